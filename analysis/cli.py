@@ -8,7 +8,10 @@ Exit codes (every command):
   4  certification: the scenario is not certifiable (reasons printed);
      fly: the pre-flight assumption checks failed, nothing armed
   5  fly: landing not confirmed for some vehicle
-  130 interrupted (Ctrl-C); what was finished is on disk (fly: every vehicle commanded to land)
+  6  unsafe: a true (simulation) or measured (flight) distance fell below d_s, or a robot
+     left W_c; the events are in LOG/events.jsonl (6 wins over every other code)
+  130 interrupted (Ctrl-C; 143 SIGTERM, 129 SIGHUP end the same way); what was finished
+     is on disk (fly: every vehicle commanded to land)
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from .scenario import HUMAN_ESTIMATORS, LAWS, OWN_ESTIMATORS, ScenarioError, loa
     preset_names, schema_text
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_STOPPED, EXIT_NOT_CERTIFIED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
+EXIT_UNSAFE = 6
 EPILOG = __doc__.split("\n\n", 1)[1]
 
 
@@ -70,10 +74,24 @@ def run_simulate(args: argparse.Namespace) -> int:
             "mean_goal_error_last_20pct", "safety_violations", "wall_time_s")
     print(json.dumps({k: m.get(k) for k in keys}, indent=2))
     print(f"wrote {args.out}/metrics.json" + ("" if args.no_plots else f" and {args.out}/report.html"))
+    for msg in result.outcome.get("stuck") or []:
+        print(f"warning: deadlock: {msg}", file=sys.stderr)
+    if not result.outcome.get("safe", True):
+        print(f"UNSAFE: {result.outcome.get('violations')} safety-distance violation(s); first: "
+              f"{result.outcome.get('first_violation')} (events in {args.out}/log/events.jsonl)", file=sys.stderr)
     if not result.completed:
         print(f"stopped early: {result.outcome.get('message')}", file=sys.stderr)
-        return EXIT_INTERRUPTED if result.outcome.get("stop_reason") == "interrupted" else EXIT_STOPPED
-    return EXIT_OK
+    return run_exit_code(result.outcome)
+
+
+def run_exit_code(outcome: dict) -> int:
+    """6 for any violation of Problem 1 (whatever else happened), then 130/143/129 for a
+    signal, 3 for a run that stopped early, 0 for a safe, complete run."""
+    if not outcome.get("safe", True):
+        return EXIT_UNSAFE
+    if outcome.get("stop_reason") == "interrupted":
+        return int(outcome.get("exit_code", EXIT_INTERRUPTED))
+    return EXIT_OK if outcome.get("completed") else EXIT_STOPPED
 
 
 # --- scenarios ------------------------------------------------------------------------
@@ -124,6 +142,28 @@ def run_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --- identify --------------------------------------------------------------------------
+def add_identify_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("files", nargs="+", metavar="FILE",
+                   help="px4-sih segment CSV, a run folder of them, or a formsafe flight folder")
+    p.add_argument("--out", required=True, type=Path, help="output folder (vehicle.toml, identify.json, plots/)")
+    p.add_argument("--check", nargs="+", default=[], metavar="FILE",
+                   help="recordings not used in the fit, on which the fitted model is checked")
+
+
+def run_identify(args: argparse.Namespace) -> int:
+    from estimation.identify import IdentificationError
+
+    from .identify import InputFileError, run
+
+    try:
+        run(args.files, args.out, args.check)
+    except (InputFileError, IdentificationError) as exc:
+        raise InputError(str(exc)) from None
+    print(f"wrote {args.out}/vehicle.toml, {args.out}/identify.json and {args.out}/plots/")
+    return EXIT_OK
+
+
 Command = tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
 
 
@@ -142,6 +182,8 @@ def commands() -> list[Command]:
          add_certify_arguments, run_certify),
         ("campaign", "Monte Carlo campaigns: scenario × laws × sweep × M trials, local or on Dask, resumable",
          add_campaign_arguments, run_campaign),
+        ("identify", "fit the vehicle model (a [vehicle] table) to recorded commands and telemetry",
+         add_identify_arguments, run_identify),
         ("fly", "fly the formation on PX4 vehicles through MAVSDK offboard velocity control", add_fly_arguments,
          run_fly),
         ("sim-vehicles", "start N simulated MAVLink vehicles (PX4-like) on 127.0.0.1 for dry runs",
@@ -164,16 +206,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    from .signals import exit_code_of, install_termination_handlers
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    install_termination_handlers()
     try:
         return int(args.func(args))
     except (ScenarioError, InputError, FileNotFoundError) as exc:
         print(f"formsafe {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
-    except KeyboardInterrupt:
-        print(f"formsafe {args.command}: interrupted; finished results are on disk", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        print(f"formsafe {args.command}: interrupted ({getattr(exc, 'signal_name', 'Ctrl-C')}); finished results "
+              "are on disk", file=sys.stderr)
+        return exit_code_of(exc)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,9 @@ import numpy as np
 
 from estimation import (ActivePassiveConfig, ActivePassiveEstimator, ConfigError, KalmanConfig, KalmanFilter,
                         LowPassConfig, LowPassEstimator)
+from estimation.kalman import VehicleKalmanFilter
 from estimation.passthrough import MeasurementHumanEstimator, MeasurementOwnEstimator
+from estimation.vehicle import VehicleModel
 
 DERIVED_KALMAN_KEYS = ("sigma_eps", "variant")
 
@@ -70,11 +72,30 @@ def check_estimation(data: Mapping[str, Any]) -> None:
     lowpass_config(data)
 
 
+def vehicle_model(data: Mapping[str, Any]) -> VehicleModel:
+    """The scenario's [vehicle] model (the paper's integrator when the table is absent)."""
+    return VehicleModel.from_dict(data.get("vehicle") or {})
+
+
+def uses_vehicle_filter(model: VehicleModel) -> bool:
+    """Whether "kalman"/"kalman-q" run the vehicle-model filter: for anything but the plain
+    integrator (a lag, a wander or a reported-position error), which (26) does not describe."""
+    p = model.axes()
+    return not model.is_integrator or bool(np.any(p.sigma_w > 0) or np.any(p.sigma_b > 0))
+
+
 def own_estimator(kind: str, data: Mapping[str, Any], n: int, dt: float):
-    """The own-position estimator `kind` for n robots sampled every dt."""
+    """The own-position estimator `kind` for n robots sampled every dt.
+
+    "kalman" is the Kalman filter of the scenario's vehicle: (26) exactly for the paper's
+    integrator, `VehicleKalmanFilter` (the model's response, wander and reported-position
+    error) otherwise; "kalman-q" adds the white process noise Q to either."""
     noise = data["noise"]
     if kind in ("kalman", "kalman-q"):
-        return KalmanFilter(n, kalman_config(data, kind), dt=dt)
+        model, config = vehicle_model(data), kalman_config(data, kind)
+        if config.prediction == "vehicle" and uses_vehicle_filter(model):
+            return VehicleKalmanFilter(n, config, model, dt=dt)
+        return KalmanFilter(n, config, dt=dt)
     if kind == "measurement":
         return MeasurementOwnEstimator(n, np.diag([noise["sigma_x2"], noise["sigma_y2"]]))
     if kind == "truth":

@@ -8,6 +8,12 @@ last flush survives.  `read_log` concatenates the chunks.
 
 A step record is a dict of name → array (fixed shape per name); the standard names are
 in `STANDARD_FIELDS`.  Other names (e.g. a QP filter's) are kept as given.
+
+Events (a safety violation, a deadlock, a failsafe; `analysis.monitor`) are not per
+step: each is one JSON line appended to ``events.jsonl`` and flushed at once, so a run
+that dies keeps every event up to its death.  Steps are flushed every ``chunk_steps``
+steps and at least every ``flush_seconds`` of wall time (a flight at 20 Hz loses at
+most its last second when it is killed).
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import time
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -75,25 +82,38 @@ def _json_default(o: Any) -> Any:
 class LogWriter:
     """Collects step records and flushes them in chunks as the run goes."""
 
-    def __init__(self, folder: Path | str, meta: Mapping[str, Any], chunk_steps: int = 200):
+    def __init__(self, folder: Path | str, meta: Mapping[str, Any], chunk_steps: int = 200,
+                 flush_seconds: float = 1.0):
         self.folder = Path(folder)
         (self.folder / "steps").mkdir(parents=True, exist_ok=True)
         for old in (self.folder / "steps").glob("chunk-*.npz"):
             old.unlink()
+        (self.folder / "events.jsonl").unlink(missing_ok=True)
         self.meta = dict(meta)
         self.chunk_steps = chunk_steps
+        self.flush_seconds = flush_seconds
         self._buffer: list[dict[str, np.ndarray]] = []
         self._chunks = 0
+        self._last_flush = time.monotonic()
         self.steps = 0
+        self.events: list[dict] = []
         write_json_atomic(self.folder / "meta.json", self.meta)
 
     def append(self, record: Mapping[str, Any]) -> None:
         self._buffer.append({k: np.asarray(v) for k, v in record.items()})
         self.steps += 1
-        if len(self._buffer) >= self.chunk_steps:
+        if len(self._buffer) >= self.chunk_steps or time.monotonic() - self._last_flush >= self.flush_seconds:
             self.flush()
 
+    def event(self, record: Mapping[str, Any]) -> None:
+        """Append one event to events.jsonl now (and keep it for the outcome)."""
+        line = json.dumps(dict(record), sort_keys=True, default=_json_default)
+        with open(self.folder / "events.jsonl", "a", encoding="utf-8") as fh:
+            fh.write(line + "\n")
+        self.events.append(dict(record))
+
     def flush(self) -> None:
+        self._last_flush = time.monotonic()
         if not self._buffer:
             return
         keys = self._buffer[0].keys()
@@ -120,11 +140,18 @@ class MemoryLog:
     def __init__(self, meta: Mapping[str, Any]):
         self.meta: dict[str, Any] = dict(meta)
         self.records: list[dict[str, np.ndarray]] = []
+        self.events: list[dict] = []
         self.steps = 0
 
     def append(self, record: Mapping[str, Any]) -> None:
         self.records.append({k: np.asarray(v) for k, v in record.items()})
         self.steps += 1
+
+    def event(self, record: Mapping[str, Any]) -> None:
+        self.events.append(dict(record))
+
+    def flush(self) -> None:
+        """Nothing to write (kept in memory)."""
 
     def close(self, outcome: Mapping[str, Any]) -> None:
         self.meta["outcome"], self.meta["steps"] = dict(outcome), self.steps
@@ -133,6 +160,20 @@ class MemoryLog:
         if not self.records:
             return {}
         return {k: np.stack([r[k] for r in self.records]) for k in self.records[0]}
+
+
+def read_events(folder: Path | str) -> list[dict]:
+    """The events of a log folder in order (a truncated last line, from a killed run, is skipped)."""
+    path = Path(folder) / "events.jsonl"
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            continue
+    return out
 
 
 def read_log(folder: Path | str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:

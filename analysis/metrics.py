@@ -46,6 +46,7 @@ def compute_metrics(scenario: Scenario, law: str, seed: int, arrays: dict[str, N
                          "wall_time_s": outcome.get("wall_time_s"), "completed": bool(outcome.get("completed")),
                          "stop_reason": outcome.get("stop_reason"), "stop_message": outcome.get("message"),
                          "d_s": nominal.d_s, "d_s_robust": d_s_law}
+    m.update(safety_summary(outcome))
     if m["steps"] == 0:
         return m
     ge = goal_error(arrays)
@@ -60,10 +61,20 @@ def compute_metrics(scenario: Scenario, law: str, seed: int, arrays: dict[str, N
         "safety_violations": int(violation_steps(arrays, nominal.d_s, nominal.d_s_h, scenario.R).sum()),
         "simulated_time_s": float(arrays["t"][-1] + scenario.get("dt")),
     })
+    if "safe" not in outcome:  # a log from before the runtime monitor: judge by its steps
+        m["safe"] = m["safety_violations"] == 0
     if m["wall_time_s"]:
         m["real_time_factor"] = m["simulated_time_s"] / m["wall_time_s"]
     m.update(estimation_metrics(arrays))
     return m
+
+
+def safety_summary(outcome: dict[str, Any]) -> dict[str, Any]:
+    """The runtime monitor's verdict (analysis.monitor) as it is in the run's outcome."""
+    stuck = outcome.get("stuck") or []
+    return {"safe": bool(outcome.get("safe", True)), "violation_events": int(outcome.get("violations", 0)),
+            "first_violation_t": outcome.get("first_violation_t"), "first_violation": outcome.get("first_violation"),
+            "stuck_robots": len(stuck), "stuck": stuck}
 
 
 def estimation_metrics(arrays: dict[str, NDArray]) -> dict[str, Any]:

@@ -19,12 +19,15 @@ import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import TYPE_CHECKING, Any, Callable, Optional
 
 import numpy as np
 from numpy.typing import NDArray
 
 from safety import BarrierParams, rho1_from_sigma, robust_params
+
+if TYPE_CHECKING:
+    from estimation.vehicle import VehicleModel
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 LAWS = ("nominal", "robust", "robust+qp", "qp")
@@ -76,6 +79,8 @@ SCHEMA: dict[str, tuple[Any, bool, Any, str, Check]] = {
     "barrier.d_s_robust": (float, False, None, "robust safety distance of (27) [m]; default d_s + 2ρ₁ (Assumption 3)",
                            _pos),
     "barrier.d_s_human": (float, False, None, "safety distance to the human [m]; default d_s", _pos),
+    "barrier.lag_margins": (bool, False, False, "true: the robust law's default d_s_robust and R_robust also cover the "
+                            "vehicle's tracking margin ρ_track (Assumptions 3′–4′; [vehicle] model = \"lag\")", None),
     "barrier.R_z": (float, True, None, "radius of full collision avoidance [m], 0 < R_z < R_s", _pos),
     "barrier.R_s": (float, True, None, "sensing radius [m], > R_z", _pos),
     "barrier.delta": (float, True, None, "exponent δ of (13), ≥ 1", lambda v: v >= 1),
@@ -105,7 +110,8 @@ SCHEMA: dict[str, tuple[Any, bool, Any, str, Check]] = {
     "integration.min_substep": (float, False, 1e-6, "smallest substep [s] before the run stops as stiff, > 0", _pos),
 }
 # Tables whose contents other modules validate (estimator and QP options).
-OPEN_TABLES = ("estimation.kalman", "estimation.active_passive", "estimation.lowpass", "qp", "flight")
+OPEN_TABLES = ("estimation.kalman", "estimation.active_passive", "estimation.lowpass", "qp", "flight", "vehicle",
+               "monitor")
 WAYPOINT_KEYS = {"position": _point, "speed": lambda v: isinstance(v, (int, float)) and v > 0,
                  "wait": lambda v: isinstance(v, (int, float)) and v >= 0}
 
@@ -116,8 +122,25 @@ def schema_text() -> str:
     for key, (typ, req, default, rule, _) in SCHEMA.items():
         lines.append(f"{key:<27} {typ.__name__:<6} {'yes' if req else 'no':<9} {str(default):<10} {rule}")
     lines.append("tables passed to their modules: " + ", ".join(f"[{t}]" for t in OPEN_TABLES))
+    lines.append(vehicle_schema_text())
+    from .monitor import MONITOR_DEFAULTS, MONITOR_RULES
+
+    lines.append("[monitor] (the runtime safety monitor's deadlock detection):")
+    lines += [f"  {k:<20} default {v:<6g} {MONITOR_RULES[k]}" for k, v in MONITOR_DEFAULTS.items()]
     lines.append("human: give waypoints or trajectory (not both); waypoint keys: position (required), "
                  "speed (m/s, default 0.5), wait (s, default 0)")
+    return "\n".join(lines)
+
+
+def vehicle_schema_text() -> str:
+    """The [vehicle] keys (estimation.vehicle.VehicleModel) with unit and valid range."""
+    from estimation.vehicle import RANGES, UNITS
+
+    lines = ['[vehicle] (default model = "integrator", the paper\'s (1)); model = "lag" needs gain, delay, tau_fast;',
+             "  each value a number or an [x, y] pair (east, north):"]
+    for key, (lo, hi, closed) in RANGES.items():
+        lines.append(f"  {key:<20} [{UNITS[key]}] {'≥' if closed else '>'} {lo:g}, ≤ {hi:g}")
+    lines.append("  source               free text: where the numbers come from")
     return "\n".join(lines)
 
 
@@ -250,13 +273,34 @@ class Scenario:
                              R_s=b["R_s"], delta=b["delta"], d_s_human=b.get("d_s_human"))
 
     def robust_params(self, rho1: Optional[float] = None) -> BarrierParams:
-        """Parameters of the robust law (27): R_robust = R − ρ₁, d_s_robust (Assumptions 3–4)."""
+        """Parameters of the robust law (27): R_robust = R − ρ₁ (− ρ_track), d_s_robust
+        (Assumptions 3–4; with barrier.lag_margins, 3′–4′ with the tracking margin)."""
         b = self.data["barrier"]
+        rho_track = self.tracking_margin().rho if b.get("lag_margins") else 0.0
         return robust_params(self.nominal_params(), self.rho1 if rho1 is None else rho1, b["d_s"],
-                             b.get("d_s_robust"))
+                             b.get("d_s_robust"), rho_track)
+
+    @property
+    def speed_limit(self) -> Optional[float]:
+        """The horizontal command limit: the smaller of robots.max_speed and vehicle.max_speed."""
+        limits = [v for v in (self.get("robots.max_speed"), self.vehicle.max_speed) if v is not None]
+        return min(limits) if limits else None
+
+    def tracking_margin(self):
+        """ρ_track of the scenario's vehicle at its speed limit (`estimation.vehicle.tracking_margin`)."""
+        from estimation.vehicle import tracking_margin
+
+        return tracking_margin(self.vehicle, self.speed_limit, float(self.get("dt")))
 
     def law_params(self, law: str) -> BarrierParams:
         return self.nominal_params() if law == "nominal" else self.robust_params()
+
+    @property
+    def vehicle(self) -> "VehicleModel":
+        """The vehicle model of the [vehicle] table (the paper's integrator when absent)."""
+        from estimation.vehicle import VehicleModel
+
+        return VehicleModel.from_dict(self.data.get("vehicle") or {})
 
     @property
     def sigma_eps(self) -> NDArray[np.float64]:
@@ -320,7 +364,7 @@ def _coerce(typ: type, value: Any, source: str, key: str, rule: str) -> Any:
         value = float(value)
     if typ is float and isinstance(value, float) and not math.isfinite(value):
         raise ScenarioError(source, key, value, "must be finite")
-    if not isinstance(value, typ) or (typ is int and isinstance(value, bool)):
+    if not isinstance(value, typ) or (typ in (int, float) and isinstance(value, bool)):
         raise ScenarioError(source, key, value, f"expected {typ.__name__}: {rule}")
     return value
 
@@ -354,12 +398,17 @@ def validate(raw: dict, source: str, base_dir: Path) -> Scenario:
 
 def _check_estimation(data: dict, source: str) -> None:
     from estimation import ConfigError
+    from estimation.vehicle import VehicleModel
 
     from .estimators import check_estimation
 
+    from .monitor import MonitorConfigError, monitor_options
+
     try:
+        VehicleModel.from_dict(data.get("vehicle") or {})
         check_estimation(data)
-    except ConfigError as err:
+        monitor_options(data.get("monitor"))
+    except (ConfigError, MonitorConfigError) as err:
         raise ScenarioError(source, err.key, err.value, err.rule) from None
 
 

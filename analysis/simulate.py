@@ -1,15 +1,23 @@
-"""Closed-loop simulation of N single integrators (1) around a moving human.
+"""Closed-loop simulation of N robots around a moving human.
 
 Every dt the robots take the measurements of Assumption 1 (own position + N(0, Σ_ε);
 human position and velocity + uniform ±Δ_p, ±Δ_v per coordinate and robot) and their
-estimators update.  Between samples the law is evaluated continuously, as in the paper's
-continuous-time analysis, on the estimates propagated with the command (x̂̇ = u, the
-prediction of (26)), and the true positions follow ẋ_i = u_i.  The interval is split
-into substeps so that no robot covers more than a fraction κ (`integration.kappa`) of
-its distance to the nearest barrier of the law in one substep: the step shrinks as a
-barrier nears, and a fixed step that jumps across a barrier cannot happen.  A substep
-below `integration.min_substep` stops the run as stiff.  Substeps also end at the
-human path's corners, where v_h jumps.
+estimators update.  The robots move by the scenario's vehicle model
+(`estimation.vehicle`, the ``[vehicle]`` table):
+
+* the paper's single integrator (1) (the default): between samples the law is evaluated
+  continuously, as in the paper's continuous-time analysis, on the estimates propagated
+  with the command (x̂̇ = u, the prediction of (26)), and the true positions follow
+  ẋ_i = u_i.  The interval is split into substeps so that no robot covers more than a
+  fraction κ (`integration.kappa`) of its distance to the nearest barrier of the law in
+  one substep: the step shrinks as a barrier nears, and a fixed step that jumps across
+  a barrier cannot happen.  A substep below `integration.min_substep` stops the run as
+  stiff.  Substeps also end at the human path's corners, where v_h jumps.
+* an identified lag: as in flight, the command is computed once per sample and held
+  (a velocity setpoint every dt); the vehicles respond through their dead time and
+  modes, with the wander moving them and the reported position's own error in what they
+  measure (own measurement = reported position + N(0, Σ_ε)).  The interval is split into
+  fixed substeps of at most `ZOH_SUBSTEP` for the true distances' minima.
 
 A run whose estimates leave the barriers' domain stops with a report (time, robot,
 constraint) and keeps everything logged up to then.  Deterministic for a given seed.
@@ -17,6 +25,7 @@ constraint) and keeps everything logged up to then.  Deterministic for a given s
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,11 +35,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from estimation import human_measurements, own_measurements
+from estimation.vehicle import VehicleDynamics
 from safety import BarrierDomainError, barrier_distances
 
 from . import __version__
 from .log import LogWriter, MemoryLog, write_json_atomic
 from .metrics import compute_metrics
+from .monitor import RunWatch
 from .scenario import Scenario
 from .stack import ControlStack
 
@@ -50,15 +61,18 @@ class SimResult:
 
 
 def measure(rng: np.random.Generator, scenario: Scenario, x: NDArray, xh: NDArray, vh: NDArray,
-            noise_free: tuple[bool, bool]) -> tuple[NDArray, NDArray, NDArray]:
+            noise_free: tuple[bool, bool], x_reported: Optional[NDArray] = None) -> tuple[NDArray, NDArray, NDArray]:
     """Measurements of Assumption 1 (estimation.measurements): own position + N(0, Σ_ε); the human's
     position and velocity + uniform ±Δ_p, ±Δ_v per coordinate for the robots within R_s of
     the human (NaN rows for the others: they are passive).  Each sample is dropped (NaN)
-    with probability `noise.dropout`.  A 'truth' estimator gets exact, complete samples."""
+    with probability `noise.dropout`.  A 'truth' estimator gets exact, complete samples.
+    x_reported: what the vehicle's autopilot reports as its position (the true x plus its
+    own error, `VehicleDynamics.reported_position`); the own measurement is that plus Σ_ε."""
     n = len(x)
     own_free, human_free = noise_free
     sigma = scenario.sigma_eps
-    z_own = x.copy() if own_free or not sigma.any() else own_measurements(rng, x, sigma)
+    base = x if x_reported is None else x_reported
+    z_own = x.copy() if own_free else (base.copy() if not sigma.any() else own_measurements(rng, base, sigma))
     if human_free:
         z_hp, z_hv = np.tile(xh, (n, 1)), np.tile(vh, (n, 1))
     else:
@@ -73,38 +87,54 @@ def measure(rng: np.random.Generator, scenario: Scenario, x: NDArray, xh: NDArra
     return z_own, z_hp, z_hv
 
 
+ZOH_SUBSTEP = 0.01  # [s] largest substep of a lag vehicle's interval (true-distance minima)
+
+
 class _Interval:
     """Integrates one sampling interval [t, t + dt] in substeps (see the module docstring)."""
 
-    def __init__(self, scenario: Scenario, stack: ControlStack):
-        self.s, self.stack = scenario, stack
+    def __init__(self, scenario: Scenario, stack: ControlStack, vehicles: VehicleDynamics, watch: RunWatch):
+        self.s, self.stack, self.vehicles, self.watch = scenario, stack, vehicles, watch
         self.kappa = scenario.get("integration.kappa")
         self.h_min = scenario.get("integration.min_substep")
         self.x0 = np.asarray(scenario.get("workspace.x0"), float)
+        self.held = not vehicles.model.is_integrator  # a lag vehicle gets one setpoint per sample
 
-    def run(self, t: float, dt: float, x: NDArray) -> tuple[NDArray, Any, dict]:
+    def run(self, t: float, dt: float) -> tuple[NDArray, Any, dict]:
+        """Move the robots over the interval; returns (positions, the step's first output, extras)."""
         path = self.s.human_path
         breaks = list(path.knot_times_after(t, t + dt)) + [t + dt]
         tau, first, n_sub = 0.0, None, 0
+        x = self.vehicles.x
         mins = [np.full(len(x), np.inf), np.full(len(x), np.inf), np.zeros(len(x))]
         while t + tau < t + dt - 1e-12:
-            out = self.stack.command(tau)
-            first = first or out
-            speed = np.linalg.norm(out.u_cmd, axis=1) + 1e-12
-            h_bar = float(np.min(self.kappa * np.maximum(self.stack.margins(), 0.0) / speed))
-            t_next = next(b for b in breaks if b > t + tau + 1e-12)
-            h = min(h_bar, t_next - (t + tau))
-            if h < self.h_min:
-                raise _Stiff(t + tau, h, int(np.argmin(self.stack.margins())))
-            x = x + out.u_cmd * h
+            if first is None or not self.held:
+                out = self.stack.command(tau)
+                first = first or out
+                self.vehicles.command(out.u_cmd)
+            h = self._substep(t, tau, dt, breaks, out)
+            x = self.vehicles.advance(h)
             self.stack.advance(out.u_cmd, h)
             tau += h
             n_sub += 1
             xh, _ = path.state(t + tau)
             dr, dh, rad = barrier_distances(x, xh, self.x0)
+            self.watch.substep(t + tau, x, xh, dr, dh, rad, lambda: self.stack.estimates()[:2])
             mins = [np.minimum(mins[0], dr), np.minimum(mins[1], dh), np.maximum(mins[2], rad)]
         extras = {"min_dist_robot": mins[0], "min_dist_human": mins[1], "max_radius": mins[2], "substeps": n_sub}
         return x, first, extras
+
+    def _substep(self, t: float, tau: float, dt: float, breaks: list[float], out: Any) -> float:
+        left = t + dt - (t + tau)
+        if self.held:
+            return min(left, dt / math.ceil(dt / ZOH_SUBSTEP - 1e-9))
+        speed = np.linalg.norm(out.u_cmd, axis=1) + 1e-12
+        h_bar = float(np.min(self.kappa * np.maximum(self.stack.margins(), 0.0) / speed))
+        t_next = next(b for b in breaks if b > t + tau + 1e-12)
+        h = min(h_bar, t_next - (t + tau))
+        if h < self.h_min:
+            raise _Stiff(t + tau, h, int(np.argmin(self.stack.margins())))
+        return h
 
 
 class _Stiff(Exception):
@@ -133,7 +163,9 @@ def simulate(scenario: Scenario, law: Optional[str] = None, seed: Optional[int] 
                        "rho1": scenario.rho1}}
     log = LogWriter(Path(out_dir) / "log", meta) if out_dir is not None else MemoryLog(meta)
     t0 = time.perf_counter()
-    outcome = _loop(scenario, stack, rng, log, progress)
+    watch = RunWatch(scenario, stack.params, log.event)
+    outcome = _loop(scenario, stack, rng, log, progress, seed, watch)
+    outcome.update(watch.finish(float(outcome.get("t_end", 0.0))))
     outcome["wall_time_s"] = time.perf_counter() - t0
     log.close(outcome)
     if out_dir is not None:
@@ -148,17 +180,26 @@ def simulate(scenario: Scenario, law: Optional[str] = None, seed: Optional[int] 
     return SimResult(metrics=metrics, arrays=arrays, meta=log.meta, outcome=outcome)
 
 
-def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log: Any, progress: bool) -> dict:
+def vehicle_rng(seed: int) -> np.random.Generator:
+    """The vehicles' own random stream (wander, reported-position error), apart from the
+    measurements' so that the paper's integrator draws exactly what it always drew."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), 0x7E41C1E]))
+
+
+def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log: Any, progress: bool,
+          seed: int, watch: RunWatch) -> dict:
     dt, duration = scenario.get("dt"), scenario.get("duration")
     n_steps = int(round(duration / dt))
-    x = scenario.initial_positions.copy()
-    interval = _Interval(scenario, stack)
+    vehicles = VehicleDynamics(scenario.vehicle, scenario.initial_positions, vehicle_rng(seed))
+    interval = _Interval(scenario, stack, vehicles, watch)
     bar = _progress(n_steps, progress, scenario.name)
+    k = 0
     try:
         for k in range(n_steps):
             t = k * dt
             xh, vh = scenario.human_path.state(t)
-            z_own, z_hp, z_hv = measure(rng, scenario, x, xh, vh, stack.noise_free)
+            x = vehicles.x
+            z_own, z_hp, z_hv = measure(rng, scenario, x, xh, vh, stack.noise_free, vehicles.reported_position)
             if k == 0:
                 stack.reset(z_own, z_hp, z_hv)
                 infeasible = _qp_infeasible_at_start(stack)
@@ -168,26 +209,35 @@ def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log
                 stack.measure(z_own, z_hp, z_hv, dt)
             x_start, cov = x.copy(), stack.own.cov.copy()  # the covariance at t, before the prediction
             try:
-                x, out, extras = interval.run(t, dt, x)
+                x, out, extras = interval.run(t, dt)
             except BarrierDomainError as exc:
                 return {"completed": False, "stop_reason": "barrier_domain", "t": t, "robot": exc.robot,
                         "constraint": exc.constraint, "other": exc.other, "value": exc.value, "limit": exc.limit,
-                        "message": f"t = {t:.3f} s: {exc}", "steps": k}
+                        "message": f"t = {t:.3f} s: the estimates left the barriers' domain: {exc}", "steps": k,
+                        "t_end": t}
             except _Stiff as exc:
                 return {"completed": False, "stop_reason": "stiff", "t": exc.t, "robot": exc.robot,
-                        "message": str(exc), "steps": k}
+                        "message": str(exc), "steps": k, "t_end": t}
+            watch.sample(t + dt, t, out.u_cmd, out.human_vel_hat, np.linalg.norm(x_start - (xh + scenario.offsets),
+                                                                                  axis=1))
             log.append({"t": t, "x_true": x_start, "x_meas": z_own, "x_hat": out.x_hat, "x_cov": cov,
                         "rho1": np.full(len(x), stack.rho1), "human_true": xh, "human_vel_true": vh,
                         "human_hat": out.human_hat, "human_vel_hat": out.human_vel_hat,
                         "goal_true": xh + scenario.offsets, **out.record(), **extras})
             if bar is not None:
                 bar.update(1)
-    except KeyboardInterrupt:
-        return {"completed": False, "stop_reason": "interrupted", "message": "interrupted (Ctrl-C)"}
+    except KeyboardInterrupt as exc:
+        return {"completed": False, "stop_reason": "interrupted", "message": f"interrupted ({_signal_name(exc)})",
+                "steps": k, "t_end": k * dt, "exit_code": int(getattr(exc, "exit_code", 130))}
     finally:
         if bar is not None:
             bar.close()
-    return {"completed": True, "stop_reason": None, "steps": n_steps}
+    return {"completed": True, "stop_reason": None, "steps": n_steps, "t_end": n_steps * dt}
+
+
+def _signal_name(exc: BaseException) -> str:
+    """"Ctrl-C", or the signal's name when the CLI turned SIGTERM/SIGHUP into the same ending."""
+    return getattr(exc, "signal_name", "Ctrl-C")
 
 
 def _qp_infeasible_at_start(stack: ControlStack) -> Optional[dict]:

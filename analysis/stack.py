@@ -12,6 +12,20 @@ of one control step").  Estimators are chosen by name:
 The nominal law (15) defaults to "truth" for both (Theorem 1 assumes perfect
 knowledge); the robust laws use the scenario's `[estimation]` choice.  Explicit
 arguments override both.
+
+A vehicle that lags its command (a ``[vehicle]`` lag model) keeps moving toward a
+barrier after the law has turned it round, by up to its tracking margin ρ_track
+(`estimation.vehicle.tracking_margin`), and its estimate with it.  Inside a robust disc
+the barrier (8)/(2) is undefined, so instead of stopping the run there the law is
+evaluated with the disc radii relaxed to just inside the estimates (d_s′ = 0.999·the
+smallest offending distance, R′ = 1.001·the largest offending radius): the offending
+robots then sit at the relaxed barrier's edge, where ∇V_i is large and points out, and
+the saturated command takes them out at the speed limit (logged as ``escape``).  The
+band allowed is 2ρ_track for robot–robot and robot–human distances, ρ_track for the
+disc; deeper, or for an integrator (ρ_track = 0), the estimates have left the domain and
+`BarrierDomainError` is raised as before.  The guarantee that remains is Assumption 3′:
+d_s_robust ≥ d_s + 2ρ₁ + 2ρ_track (`formsafe certify` and `fly`'s checks say whether it
+holds; barrier.lag_margins makes it the default).
 """
 
 from __future__ import annotations
@@ -22,7 +36,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 from numpy.typing import NDArray
 
-from safety import BarrierParams, QPFilter, barrier_distances, goal_tracking_law
+from safety import BarrierDomainError, BarrierParams, QPFilter, barrier_distances, domain_violations, goal_tracking_law
 from safety.barriers import compile_kernels as _compile_barrier_kernels
 from safety.laws import FormationController, LawOutput, saturate
 from safety.qp_exact import compile_kernels as _compile_qp_kernels
@@ -51,8 +65,7 @@ def make_qp_filter(scenario: Scenario, law: str) -> Optional[QPFilter]:
         return None
     options = dict(scenario.data.get("qp") or {})
     options.pop("nominal_gain", None)
-    defaults = {"e_v": float(np.sqrt(2.0) * scenario.get("noise.delta_v")),
-                "speed_limit": scenario.get("robots.max_speed")}
+    defaults = {"e_v": float(np.sqrt(2.0) * scenario.get("noise.delta_v")), "speed_limit": scenario.speed_limit}
     return QPFilter.from_options(scenario.law_params(law), options, **defaults)
 
 
@@ -91,7 +104,9 @@ class ControlStack:
             raise ValueError(f"law {self.law!r}: must be one of {', '.join(LAWS)}")
         self.own_kind, self.human_kind = estimator_kinds(scenario, self.law, own, human)
         self.params: BarrierParams = scenario.law_params(self.law)
-        self.max_speed = scenario.get("robots.max_speed")
+        self.max_speed = scenario.speed_limit
+        tracking = scenario.tracking_margin()
+        self.escape_band = tracking.rho if np.isfinite(tracking.rho) else 0.0
         self.controller = FormationController(self.params, scenario.offsets, max_speed=None,
                                              gain=scenario.get("control.gain"))
         n, dt = scenario.n_robots, scenario.get("dt")
@@ -146,16 +161,46 @@ class ControlStack:
             extras = info if isinstance(info, dict) else getattr(info, "record", lambda: {})()
         u, sat = saturate(u, self.max_speed)
         extras["saturated"] = sat
+        extras["escape"] = out.escape if len(out.escape) else np.zeros(len(u), bool)
         return StepOutput(u, out.u, out.V, x_hat.copy(), xh.copy(), vh.copy(), extras)
 
     def _law(self, x_hat: NDArray, xh: NDArray, vh: NDArray) -> LawOutput:
         """The gradient law (15)/(27), or for 'qp' the plain goal-tracking nominal the QP filters
         (u_i = v̂_h − k(x̂_i − x̂_id); V is then not evaluated and logged as NaN)."""
         if self.law != "qp":
-            return self.controller.step(x_hat, xh, vh)
+            try:
+                return self.controller.step(x_hat, xh, vh)
+            except BarrierDomainError:
+                if self.escape_band <= 0.0:
+                    raise
+                return self._escape(x_hat, xh, vh)
         u = goal_tracking_law(x_hat, xh, vh, self.scenario.offsets, self.nominal_gain)
         n = len(x_hat)
         return LawOutput(u=u, V=np.full(n, np.nan), grad=np.full((n, 2), np.nan), saturated=np.zeros(n, bool))
+
+    def _escape(self, x_hat: NDArray, xh: NDArray, vh: NDArray) -> LawOutput:
+        """The law with the robust radii relaxed to just inside the estimates that a lagging
+        vehicle pushed into a robust disc (see the module docstring); raises the domain
+        error when an estimate is deeper than the tracking band or a goal left the disc."""
+        p, band = self.params, self.escape_band
+        bad = domain_violations(x_hat, xh, self.scenario.offsets, p)
+        d_s, d_h, R = p.d_s, p.d_s_h, p.R
+        for e in bad:
+            if "at the goal" in e.constraint:
+                raise e  # the human led a goal out of the disc: not the vehicle's lag
+            if e.constraint.startswith("connectivity"):
+                too_deep, R = e.value - e.limit > band, max(R, 1.001 * e.value)
+            elif e.other == "human":
+                too_deep, d_h = e.limit - e.value > 2 * band, min(d_h, 0.999 * e.value)
+            else:
+                too_deep, d_s = e.limit - e.value > 2 * band, min(d_s, 0.999 * e.value)
+            if too_deep:
+                raise BarrierDomainError(e.robot, e.constraint + f" (deeper than the tracking band {band:.3g} m)",
+                                         e.value, e.limit, e.other)
+        relaxed = p.with_(R=R, d_s=d_s, d_s_human=d_h)
+        out = FormationController(relaxed, self.scenario.offsets, gain=self.controller.gain).step(x_hat, xh, vh)
+        out.escape = np.isin(np.arange(len(x_hat)), [e.robot for e in bad])
+        return out
 
     def advance(self, u: NDArray, h: float) -> None:
         """Propagate the estimates over h seconds under the command u."""

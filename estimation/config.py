@@ -86,6 +86,7 @@ def _from_mapping(cls, d: Mapping[str, Any], prefix: str):
 
 OWN_VARIANTS = ("paper", "process_noise")
 MARGINS = ("paper", "filter")
+PREDICTIONS = ("vehicle", "command")
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,10 @@ class KalmanConfig:
     margin: "paper" — constant ρ₁ = 3·sqrt(σ_x² + σ_y²) (Assumption 3); "filter" — ρ₁(t) from
         the filter's Σ(t) at probability ``margin_probability`` (see `estimation.margins`).
     margin_probability: probability p in (0, 1) at which ρ₁(t) is taken from Σ(t).
+    prediction: "vehicle" — predict with the scenario's vehicle model ([vehicle];
+        `VehicleKalmanFilter` for a lag model); "command" — with x̂̇ = u, i.e. (26) as
+        printed, which assumes the robot executes its command exactly (the same filter
+        for the paper's integrator; `formsafe fly` refuses it for a lag vehicle).
     """
 
     sigma_eps: Any = ((0.1, 0.0), (0.0, 0.1))
@@ -107,6 +112,7 @@ class KalmanConfig:
     Q: Any = ((0.01, 0.0), (0.0, 0.01))
     margin: str = "paper"
     margin_probability: float = 0.9973
+    prediction: str = "vehicle"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sigma_eps", check_covariance("sigma_eps", self.sigma_eps))
@@ -120,6 +126,8 @@ class KalmanConfig:
         if not 0.0 < p < 1.0:
             raise ConfigError("margin_probability", self.margin_probability, "must be in (0, 1)")
         object.__setattr__(self, "margin_probability", p)
+        if self.prediction not in PREDICTIONS:
+            raise ConfigError("prediction", self.prediction, f"must be one of {', '.join(PREDICTIONS)}")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], prefix: str = "") -> "KalmanConfig":

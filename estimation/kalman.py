@@ -190,3 +190,155 @@ class KalmanFilter:
         """Normalised estimation error squared (x − x̂)ᵀ Σ⁻¹ (x − x̂) per robot; χ²(2) if consistent."""
         e = _as_rows("truth", truth, self.n) - self.mean
         return np.einsum("ni,nij,nj->n", e, np.linalg.inv(self.cov), e)
+
+
+class VehicleKalmanFilter:
+    """Own-position filter for a robot that moves by a `VehicleModel`, not by its command.
+
+    The paper's (26) predicts with x̂̇ = u, i.e. it assumes the robot executes its command
+    exactly.  A lagging, wandering vehicle does not, and a filter without process noise
+    then stops listening to its measurements and drifts.  This is the Kalman filter of the
+    model itself (`estimation.vehicle`), per robot and axis, on the state s = [x, w, b]:
+
+        ẋ = v_r(u) − w + η,   ẇ = −w/τ_w + sqrt(2σ_w²/τ_w) ξ_w,   ḃ = −b/τ_b + sqrt(2σ_b²/τ_b) ξ_b,
+        z = x + b + ε,  ε ~ N(0, Σ_ε) (Assumption 1, Σ_ε diagonal),
+
+    where v_r(u) is the model's deterministic response to the commands sent (dead time and
+    both modes, `LagResponse`), w the wander (the autopilot's velocity-estimate error plus
+    the model's error, as identified), b the reported position's own slowly varying error
+    and η an optional white model error of intensity Q ([estimation.kalman] Q, variant
+    "process_noise").  The prediction over h is exact (`vehicle.ou_step`):
+    x̂ ← x̂ + ∫v_r − β ŵ, ŵ ← a ŵ, b̂ ← a_b b̂, P ← F P Fᵀ + Q_d; the update is the Joseph
+    form with H = [1, 0, 1].  The wander keeps P away from 0, so the filter keeps
+    listening; the position block of P is an honest Σ(t) for ρ₁(t) (`estimation.margins`),
+    b included (a position error the filter cannot average away).  NaN rows are dropped
+    samples, as in `KalmanFilter`.
+    """
+
+    H = np.array([1.0, 0.0, 1.0])
+
+    def __init__(self, n_robots: int, config: KalmanConfig, model, dt: float = 0.05):
+        from .vehicle import LagResponse
+
+        if int(n_robots) < 1:
+            raise ConfigError("n_robots", n_robots, "must be ≥ 1")
+        self.n, self.config, self.model = int(n_robots), config, model
+        self.dt = check_positive("dt", dt)
+        R = np.asarray(config.sigma_eps, float)
+        if abs(R[0, 1]) > 1e-12 * max(R[0, 0], R[1, 1]):
+            raise ConfigError("sigma_eps", R.tolist(), "the vehicle-model filter needs a diagonal Σ_ε (per axis)")
+        self.R = R
+        self.r_axis = np.diag(R).copy()
+        self.q_axis = np.diag(config.Q).copy() if config.variant == "process_noise" else np.zeros(2)
+        self.params = model.axes()
+        self._response_cls = LagResponse
+        self.state = np.full((self.n, 2, 3), np.nan)  # robot, axis, [x, w, b]
+        self.P = np.zeros((self.n, 2, 3, 3))
+        self.response = LagResponse(self.params, self.n, 2)
+
+    @property
+    def mean(self) -> NDArray[np.float64]:
+        """x̂ (N, 2)."""
+        return self.state[:, :, 0]
+
+    @property
+    def cov(self) -> NDArray[np.float64]:
+        """Covariance (N, 2, 2) of the position estimate (the axes are independent)."""
+        out = np.zeros((self.n, 2, 2))
+        out[:, 0, 0], out[:, 1, 1] = self.P[:, 0, 0, 0], self.P[:, 1, 0, 0]
+        return out
+
+    def reset(self, z0: ArrayLike) -> None:
+        """x̂(0) = z̄(0) with Σ_ε + σ_b², ŵ = b̂ = 0 with their stationary variances, at rest."""
+        z0 = _as_rows("z0", z0, self.n)
+        if not np.all(np.isfinite(z0)):
+            bad = int(np.flatnonzero(~_rows_finite(z0))[0])
+            raise ValueError(f"z0[{bad}] = {z0[bad].tolist()}: the first sample must be finite (x̂_i(0) = x̄_i(0))")
+        p = self.params
+        self.state = np.zeros((self.n, 2, 3))
+        self.state[:, :, 0] = z0
+        self.P[:] = 0.0
+        self.P[:, :, 0, 0] = self.r_axis + p.sigma_b ** 2
+        self.P[:, :, 1, 1] = p.sigma_w ** 2
+        self.P[:, :, 2, 2] = p.sigma_b ** 2
+        self.P[:, :, 0, 2] = self.P[:, :, 2, 0] = -p.sigma_b ** 2  # x = z − b − ε: x and b anticorrelated
+        self.response = self._response_cls(self.params, self.n, 2)
+
+    def _transition(self, h: float) -> tuple[NDArray, NDArray]:
+        """(F, Q_d) per axis (2, 3, 3) for a step of h seconds."""
+        from .vehicle import ou_step
+
+        p = self.params
+        a, beta, var_w, var_i, cov_wi = ou_step(np.maximum(p.sigma_w, 1e-300), p.tau_w, h)
+        a_b = np.exp(-h / p.tau_b)
+        F = np.zeros((2, 3, 3))
+        F[:, 0, 0], F[:, 0, 1], F[:, 1, 1], F[:, 2, 2] = 1.0, -beta, a, a_b
+        Q = np.zeros((2, 3, 3))
+        Q[:, 0, 0] = var_i + self.q_axis * h
+        Q[:, 0, 1] = Q[:, 1, 0] = -cov_wi  # x takes −∫w
+        Q[:, 1, 1] = var_w
+        Q[:, 2, 2] = p.sigma_b ** 2 * (1.0 - a_b ** 2)
+        return F, Q
+
+    def predict(self, u: ArrayLike, h: float) -> None:
+        """Propagate over h seconds with the command u (N, 2) sent now and held."""
+        if not (h >= 0.0 and np.isfinite(h)):
+            raise ValueError(f"h = {h!r}: must be a finite number ≥ 0")
+        u = _as_rows("u", u, self.n)
+        if not np.all(np.isfinite(u)):
+            raise ValueError("u: the velocity command must be finite (it is the robot's own command)")
+        self.response.command(u)
+        disp = self.response.advance(h)
+        if h == 0.0:
+            return
+        F, Q = self._transition(h)
+        self.state = np.einsum("aij,raj->rai", F, self.state)
+        self.state[:, :, 0] += disp
+        self.P = np.einsum("aij,rajk,alk->rail", F, self.P, F) + Q
+
+    def update(self, z: ArrayLike) -> None:
+        """Correct with the samples z (N, 2); rows with NaN/inf are skipped (dropped samples)."""
+        z = _as_rows("z", z, self.n)
+        ok = _rows_finite(z)
+        if not ok.any():
+            return
+        P, s, H = self.P[ok], self.state[ok], self.H
+        S = np.einsum("i,raij,j->ra", H, P, H) + self.r_axis
+        K = np.einsum("raij,j->rai", P, H) / S[:, :, None]
+        innov = z[ok] - np.einsum("i,rai->ra", H, s)
+        self.state[ok] = s + K * innov[:, :, None]
+        IK = np.eye(3) - K[..., :, None] * H[None, None, None, :]
+        KR = K[..., :, None] * K[..., None, :] * self.r_axis[None, :, None, None]
+        Pn = np.einsum("raij,rajk,ralk->rail", IK, P, IK) + KR
+        self.P[ok] = 0.5 * (Pn + np.swapaxes(Pn, -1, -2))
+
+    def steady_covariance(self, steps: int = 20000, tol: float = 1e-12) -> NDArray[np.float64]:
+        """The position covariance (2, 2) after an update once P has converged (sampling every dt)."""
+        F, Q = self._transition(self.dt)
+        P = np.zeros((2, 3, 3))
+        p = self.params
+        P[:, 0, 0], P[:, 1, 1], P[:, 2, 2] = self.r_axis + p.sigma_b ** 2, p.sigma_w ** 2, p.sigma_b ** 2
+        H = self.H
+        for _ in range(steps):
+            S = np.einsum("i,aij,j->a", H, P, H) + self.r_axis
+            K = np.einsum("aij,j->ai", P, H) / S[:, None]
+            IK = np.eye(3) - K[:, :, None] * H[None, None, :]
+            post = np.einsum("aij,ajk,alk->ail", IK, P, IK) + K[:, :, None] * K[:, None, :] * self.r_axis[:, None, None]
+            nxt = np.einsum("aij,ajk,alk->ail", F, post, F) + Q
+            if np.max(np.abs(nxt - P)) < tol:
+                P = nxt
+                break
+            P = nxt
+        return np.diag(post[:, 0, 0])
+
+    def rho1(self) -> float:
+        """ρ₁ in use: constant from Σ_ε ("paper") or from the position block of P ("filter")."""
+        if self.config.margin == "paper":
+            return rho1_paper(self.R)
+        return rho1_filter(self.cov, self.config.margin_probability)
+
+    def nees(self, truth: ArrayLike) -> NDArray[np.float64]:
+        """(x − x̂)ᵀ Σ⁻¹ (x − x̂) per robot with the position covariance; χ²(2) if consistent."""
+        e = _as_rows("truth", truth, self.n) - self.mean
+        c = self.cov
+        return e[:, 0] ** 2 / c[:, 0, 0] + e[:, 1] ** 2 / c[:, 1, 1]

@@ -21,12 +21,14 @@ from .params import BarrierParams, ParameterError
 
 @dataclass
 class LawOutput:
-    """One control step: u (N, 2) is the command, V (N,) the barrier values, grad (N, 2) ∇V_i."""
+    """One control step: u (N, 2) is the command, V (N,) the barrier values, grad (N, 2) ∇V_i;
+    escape (N,) marks robots whose command came from relaxed radii (analysis.stack)."""
 
     u: NDArray[np.float64]
     V: NDArray[np.float64]
     grad: NDArray[np.float64]
     saturated: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    escape: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
 
 
 def saturate(u: NDArray[np.float64], max_speed: Optional[float]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:

@@ -87,10 +87,16 @@ class BarrierParams:
 
 
 def robust_params(
-    nominal: BarrierParams, rho1: float, d_s: float, d_s_robust: Optional[float] = None
+    nominal: BarrierParams, rho1: float, d_s: float, d_s_robust: Optional[float] = None, rho_track: float = 0.0
 ) -> BarrierParams:
-    """Robust hyper-parameters of the law (27): R_robust = R − ρ₁ (Assumption 4) and
-    d_s_robust (Assumption 3: ≥ d_s + 2ρ₁; that value is the default).
+    """Robust hyper-parameters of the law (27): R_robust = R − ρ₁ − ρ_track (Assumption 4)
+    and d_s_robust (Assumption 3: ≥ d_s + 2ρ₁ + 2ρ_track; that value is the default).
+
+    ρ_track is the tracking margin of a vehicle that lags its command
+    (`estimation.vehicle.tracking_margin`): how far it goes on toward a barrier after
+    the law turns it round.  It is 0 for the paper's single integrator, which gives
+    Assumptions 3–4 exactly; a lag vehicle's robots and estimates can each overshoot by
+    ρ_track, so a pair needs 2ρ_track more and the disc ρ_track less (Assumptions 3′–4′).
 
     ``nominal`` carries R = R0 − r_a; ``d_s`` is the true safety distance of Problem 1.
     A given d_s_robust is used as given, even below d_s + 2ρ₁ (the paper's printed
@@ -100,14 +106,18 @@ def robust_params(
     rho1 = _finite("rho1", rho1)
     if rho1 < 0.0:
         raise ParameterError(f"rho1 = {rho1}: must be ≥ 0")
+    rho_track = _finite("rho_track", rho_track)
+    if rho_track < 0.0:
+        raise ParameterError(f"rho_track = {rho_track}: must be ≥ 0")
     if d_s_robust is None:
-        d_s_robust = d_s + 2.0 * rho1
+        d_s_robust = d_s + 2.0 * rho1 + 2.0 * rho_track
     d_s_robust = _finite("d_s_robust", d_s_robust)
     if d_s_robust < d_s:
         raise ParameterError(f"d_s_robust = {d_s_robust}: must be ≥ d_s = {d_s}")
-    R_robust = nominal.R - rho1
+    R_robust = nominal.R - rho1 - rho_track
     if R_robust <= 0.0:
-        raise ParameterError(f"R_robust = R − ρ₁ = {nominal.R} − {rho1:.6g} = {R_robust:.6g}: must be > 0 (Assumption 4)")
+        raise ParameterError(f"R_robust = R − ρ₁ − ρ_track = {nominal.R} − {rho1:.6g} − {rho_track:.6g} = "
+                             f"{R_robust:.6g}: must be > 0 (Assumption 4)")
     # The human's disc is enlarged by the same amount (Theorem 4 (iii), "similar arguments").
     d_h = None if nominal.d_s_human is None else nominal.d_s_human + (d_s_robust - d_s)
     return replace(nominal, R=R_robust, d_s=d_s_robust, d_s_human=d_h)

@@ -1,0 +1,88 @@
+"""SIGTERM and SIGHUP end a run the way Ctrl-C does.
+
+A run killed by its supervisor (``kill``, a closed terminal, a CI timeout) must keep what
+it finished and, in flight, land the vehicles, exactly as after Ctrl-C.  The CLI turns
+both signals into `Terminated`, a KeyboardInterrupt, so every ``except
+KeyboardInterrupt`` path (the simulator's, the campaign's, the certifier's) runs; the
+process then exits 128 + the signal's number (143 for SIGTERM, 129 for SIGHUP) instead of
+130.  The flight runtime installs its own handlers for the duration of a flight
+(`flight.runtime`): there a signal only sets a flag that the control loop reads, so no
+MAVSDK call or log write is cut in half.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from typing import Optional
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class Terminated(KeyboardInterrupt):
+    """A run ended by SIGINT, SIGTERM or SIGHUP (`signal_name`, `exit_code` = 128 + signum)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+        self.signal_name = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
+        self.exit_code = 128 + int(signum)
+
+
+def _raise(signum: int, _frame: object) -> None:
+    raise Terminated(signum)
+
+
+def install_termination_handlers() -> None:
+    """SIGTERM and SIGHUP raise `Terminated` in the main thread (SIGINT keeps Python's own
+    KeyboardInterrupt, exit 130).  A no-op outside the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _raise)
+
+
+def exit_code_of(exc: BaseException) -> int:
+    """130 for Ctrl-C, 128 + signum for a `Terminated`."""
+    return int(getattr(exc, "exit_code", 130))
+
+
+class StopFlag:
+    """Signals set a flag instead of raising (for the flight loop): `requested` holds the
+    first signal's number, `count` how many arrived.  A context manager that restores the
+    previous handlers; outside the main thread it installs nothing (tests call `fly` there)."""
+
+    def __init__(self) -> None:
+        self.requested: Optional[int] = None
+        self.count = 0
+        self._old: dict[int, object] = {}
+
+    def _set(self, signum: int, _frame: object) -> None:
+        self.count += 1
+        if self.requested is None:
+            self.requested = int(signum)
+
+    def request(self, signum: int = signal.SIGINT) -> None:
+        """As if the signal had arrived (a KeyboardInterrupt raised by the process itself)."""
+        self._set(signum, None)
+
+    @property
+    def name(self) -> str:
+        if self.requested is None:
+            return ""
+        return "Ctrl-C" if self.requested == signal.SIGINT else signal.Signals(self.requested).name
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + int(self.requested or signal.SIGINT)
+
+    def __enter__(self) -> "StopFlag":
+        if threading.current_thread() is threading.main_thread():
+            for sig in SIGNALS:
+                self._old[sig] = signal.signal(sig, self._set)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)  # type: ignore[arg-type]
+        self._old = {}
