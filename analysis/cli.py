@@ -164,6 +164,35 @@ def run_identify(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --- predict ------------------------------------------------------------------------------
+def add_predict_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("flight", type=Path, help="a flight folder (holding log/) written by formsafe fly")
+    p.add_argument("--vehicle-model", type=Path, metavar="FILE",
+                   help="a TOML file with a [vehicle] table to simulate with (default: the flight's scenario's)")
+    p.add_argument("--seeds", type=int, default=5, help="simulations with seeds seed, seed+1, ... (default 5)")
+    p.add_argument("--out", type=Path, help="write predict.json and predict.md here (default: the flight folder)")
+
+
+def run_predict(args: argparse.Namespace) -> int:
+    from .log import write_json_atomic, write_text_atomic
+    from .predict import markdown, predict_flight
+
+    if args.seeds < 1:
+        raise InputError(f"--seeds {args.seeds}: must be ≥ 1")
+    if args.vehicle_model is not None and not args.vehicle_model.is_file():
+        raise InputError(f"--vehicle-model {args.vehicle_model}: no such file")
+    try:
+        result = predict_flight(args.flight, args.vehicle_model, args.seeds)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    out = args.out or args.flight
+    write_json_atomic(out / "predict.json", result)
+    write_text_atomic(out / "predict.md", markdown(result))
+    print(markdown(result))
+    print(f"wrote {out}/predict.json and {out}/predict.md")
+    return EXIT_OK
+
+
 Command = tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
 
 
@@ -184,6 +213,8 @@ def commands() -> list[Command]:
          add_campaign_arguments, run_campaign),
         ("identify", "fit the vehicle model (a [vehicle] table) to recorded commands and telemetry",
          add_identify_arguments, run_identify),
+        ("predict", "simulate a flight as it was flown and compare: does the simulator predict it?",
+         add_predict_arguments, run_predict),
         ("fly", "fly the formation on PX4 vehicles through MAVSDK offboard velocity control", add_fly_arguments,
          run_fly),
         ("sim-vehicles", "start N simulated MAVLink vehicles (PX4-like) on 127.0.0.1 for dry runs",

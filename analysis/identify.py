@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
@@ -36,6 +37,7 @@ from estimation.vehicle import VehicleModel
 
 from .log import read_log, write_json_atomic, write_text_atomic
 
+FLIGHT_MAX_SPEED = 2.0  # [m/s] formsafe fly's default horizontal setpoint limit (flight.runtime.FlightOptions)
 CSV_COLUMNS = ["kind", "t", "vn_cmd", "ve_cmd", "vd_cmd", "n", "e", "d", "vn", "ve", "vd"]
 
 
@@ -262,6 +264,9 @@ def run(paths: Sequence[str | Path], out: Path, check_paths: Sequence[str | Path
     checks_in = [(str(c), load_inputs([c])[0]) for c in check_paths]
     source = "formsafe identify " + " ".join(str(p) for p in paths)
     ident = identify(recs, source)
+    # Not identified: the bound on the setpoints this vehicle is flown with (the tracking margin
+    # and the escape band are computed at it); formsafe fly's default, as in the recordings.
+    ident.model = replace(ident.model, max_speed=FLIGHT_MAX_SPEED)
     ident.notes[:0] = notes
     checks = [{"file": name, "recording": r.name, "axis": axis, "rms": rms}
               for name, rs in checks_in for r in rs for axis, rms in check_rms(ident.model, r).items()]
@@ -271,7 +276,8 @@ def run(paths: Sequence[str | Path], out: Path, check_paths: Sequence[str | Path
     write_text_atomic(out / "vehicle.toml", vehicle_toml(ident.model, [
         "The vehicle model identified by formsafe identify (see identify.json): append this table to a",
         "scenario file, e.g.  cat scenarios/paper-sim-consistent.toml vehicle.toml > px4.toml",
-        "With it, estimation.own = \"kalman\" runs the Kalman filter of this model (estimation.kalman)."]))
+        "With it, estimation.own = \"kalman\" runs the Kalman filter of this model (estimation.kalman).",
+        f"max_speed is not identified: it is formsafe fly's default setpoint limit ({FLIGHT_MAX_SPEED:g} m/s)."]))
     write_json_atomic(out / "identify.json", result)
     plots = []
     for r in recs + [r for _, rs in checks_in for r in rs]:

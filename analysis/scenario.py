@@ -137,7 +137,8 @@ def vehicle_schema_text() -> str:
     from estimation.vehicle import RANGES, UNITS
 
     lines = ['[vehicle] (default model = "integrator", the paper\'s (1)); model = "lag" needs gain, delay, tau_fast;',
-             "  each value a number or an [x, y] pair (east, north):"]
+             '  file = "x.toml" takes the [vehicle] table of that file (formsafe identify\'s vehicle.toml),',
+             "  keys given beside it override it; each value a number or an [x, y] pair (east, north):"]
     for key, (lo, hi, closed) in RANGES.items():
         lines.append(f"  {key:<20} [{UNITS[key]}] {'≥' if closed else '>'} {lo:g}, ≤ {hi:g}")
     lines.append("  source               free text: where the numbers come from")
@@ -392,8 +393,38 @@ def validate(raw: dict, source: str, base_dir: Path) -> Scenario:
                 raise ScenarioError(source, table, flat[table], "expected a table")
             _put(data, table, copy.deepcopy(flat[table]))
     path = _check_rules(data, source, base_dir)
+    _include_vehicle_file(data, source, base_dir)
     _check_estimation(data, source)
     return Scenario(data=data, source=source, human_path=path)
+
+
+def _include_vehicle_file(data: dict, source: str, base_dir: Path) -> None:
+    """``[vehicle] file = "x.toml"``: the [vehicle] table of that file (e.g. what formsafe
+    identify wrote), with the other keys given here on top.  The merged table replaces
+    the reference, so the scenario (and every log of it) carries the numbers themselves."""
+    table = data.get("vehicle")
+    if not isinstance(table, dict) or "file" not in table:
+        return
+    ref = table["file"]
+    if not isinstance(ref, str):
+        raise ScenarioError(source, "vehicle.file", ref, "a path to a TOML file with a [vehicle] table")
+    path = (base_dir / ref).resolve()
+    try:
+        included = tomllib.loads(_read_text(path, source, "vehicle.file"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(str(path), "TOML", None, f"not valid TOML: {exc}") from None
+    if not isinstance(included.get("vehicle"), dict) or "file" in included["vehicle"]:
+        raise ScenarioError(source, "vehicle.file", ref, f"{path} has no [vehicle] table (or includes another file)")
+    data["vehicle"] = {**included["vehicle"], **{k: v for k, v in table.items() if k != "file"}}
+
+
+def _read_text(path: Path, source: str, key: str) -> str:
+    if not path.is_file():
+        raise ScenarioError(source, key, str(path), "file not found")
+    try:
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(str(path), key, None, f"not UTF-8 text (byte {exc.start})") from None
 
 
 def _check_estimation(data: dict, source: str) -> None:

@@ -49,18 +49,22 @@ def exit_code_of(exc: BaseException) -> int:
 
 class StopFlag:
     """Signals set a flag instead of raising (for the flight loop): `requested` holds the
-    first signal's number, `count` how many arrived.  A context manager that restores the
-    previous handlers; outside the main thread it installs nothing (tests call `fly` there)."""
+    first signal's number, `count` how many arrived.  With ``raising`` set (the setup stages,
+    where every wait is a plain poll), a signal also raises `Terminated`.  A context manager
+    that restores the previous handlers; outside the main thread it installs nothing."""
 
     def __init__(self) -> None:
         self.requested: Optional[int] = None
         self.count = 0
+        self.raising = False
         self._old: dict[int, object] = {}
 
     def _set(self, signum: int, _frame: object) -> None:
         self.count += 1
         if self.requested is None:
             self.requested = int(signum)
+        if self.raising and _frame is not None:
+            raise Terminated(signum)
 
     def request(self, signum: int = signal.SIGINT) -> None:
         """As if the signal had arrived (a KeyboardInterrupt raised by the process itself)."""

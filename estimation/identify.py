@@ -233,6 +233,17 @@ def check_rms(model: VehicleModel, rec: Recording) -> dict[str, float]:
 
 
 # --- the wander ----------------------------------------------------------------------------------
+def velocity_noise(recs: Sequence[Recording], axis: int, params: Sequence[float]) -> float:
+    """The white part of the reported velocity: std of successive differences of its residual
+    against the model, over √2 (the slow wander hardly changes between samples 20 ms apart)."""
+    diffs = []
+    for rec in recs:
+        if rec.has_velocity:
+            _, m, y, _ = residuals(rec, axis, params)
+            diffs.append(np.diff(y - m))
+    return float(np.std(np.concatenate(diffs)) / math.sqrt(2.0)) if diffs else 0.0
+
+
 def structure_function(recs: Sequence[Recording], axis: int, params: Sequence[float],
                        lags: NDArray) -> NDArray:
     """Empirical D(L) of r = p_tel − p_tel(t₀) − ∫ v_model, pooled over recordings (0.05 s grid)."""
@@ -373,13 +384,14 @@ def identify(recs: Sequence[Recording], source: str = "") -> Identification:
         # The true position, where known, separates the wander from the telemetry's own error.
         wander.append(fit_wander(with_truth or usable, axis, fits[-1].params()))
         pos_err.append(fit_position_error(usable, axis))
+    sigma_v = [velocity_noise(usable, axis, fits[axis].params()) for axis in range(2)]
     sigma_b = [pe.sigma_b if pe else 0.0 for pe in pos_err]
     tau_b = [pe.tau_b if pe else 3.0 for pe in pos_err]
     model = VehicleModel(model="lag", gain=[f.K for f in fits], delay=[f.theta for f in fits],
                          tau_fast=[f.tau_f for f in fits], tau_slow=[max(f.tau_s, f.tau_f) for f in fits],
                          alpha=[f.alpha for f in fits], wander_std=[w.sigma_w for w in wander],
                          wander_tau=[w.tau_w for w in wander], position_error_std=sigma_b,
-                         position_error_tau=tau_b, source=source)
+                         position_error_tau=tau_b, velocity_noise=sigma_v, source=source)
     return Identification(_rounded(model), fits, fo, wander, pos_err, notes)
 
 
@@ -392,7 +404,8 @@ def _rounded(m: VehicleModel) -> VehicleModel:
     return VehicleModel(model=m.model, gain=r(m.gain), delay=r(m.delay), tau_fast=r(m.tau_fast),
                         tau_slow=r(m.tau_slow), alpha=r(m.alpha), wander_std=r(m.wander_std),
                         wander_tau=r(m.wander_tau), position_error_std=r(m.position_error_std),
-                        position_error_tau=r(m.position_error_tau), source=m.source)
+                        position_error_tau=r(m.position_error_tau), velocity_noise=r(m.velocity_noise),
+                        source=m.source)
 
 
 # --- the own-position filter on a recording -----------------------------------------------------------------

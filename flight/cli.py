@@ -9,7 +9,10 @@ Exit codes of `fly` (same meanings as the rest of the CLI):
      or start offboard (the message names the vehicle and the reason; the others landed)
   4  pre-flight assumption checks failed (printed) and --force was not given; nothing armed
   5  landing not confirmed for some vehicle within the landing timeout
-  130 interrupted (Ctrl-C): every vehicle was commanded to land
+  6  unsafe: a measured distance fell below d_s (robot–robot or robot–leader) or a vehicle
+     left W_c; the events are in OUT/log/events.jsonl; 6 wins over every other code
+  130 interrupted (Ctrl-C): every vehicle was commanded to land; SIGTERM (143) and SIGHUP
+     (129) end the flight the same way
 `sim-vehicles` returns 0 after Ctrl-C, 2 on bad input.
 """
 
@@ -23,6 +26,7 @@ import time
 from pathlib import Path
 
 EXIT_OK, EXIT_INPUT, EXIT_STOPPED, EXIT_PREFLIGHT, EXIT_NOT_LANDED, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 130
+EXIT_UNSAFE = 6
 LAW_CHOICES = ("nominal", "robust", "robust+qp", "qp")
 
 
@@ -72,8 +76,8 @@ def run_fly(args: argparse.Namespace) -> int:
     if result.exit_code not in (0,):
         print(f"formsafe fly: {out.get('stop_reason')}: {out.get('message', '')}", file=sys.stderr)
     if result.metrics:
-        keys = ("completed", "min_interrobot_distance", "min_human_distance", "max_critical_ratio",
-                "mean_goal_error_last_20pct", "safety_violations")
+        keys = ("completed", "safe", "violation_events", "min_interrobot_distance", "min_human_distance",
+                "max_critical_ratio", "mean_goal_error_last_20pct", "safety_violations", "stuck_robots")
         print(json.dumps({k: result.metrics.get(k) for k in keys}, indent=2))
     if "landing" in out:
         print("landing: " + ", ".join(f"{k} {'landed' if v.get('landed') else 'NOT confirmed'}"
@@ -85,8 +89,8 @@ def run_fly(args: argparse.Namespace) -> int:
 
 def _exit_code(code: int) -> int:
     """Runtime codes → CLI codes (flight.runtime.EXIT_CODES and this module's docstring agree)."""
-    return {0: EXIT_OK, 2: EXIT_INPUT, 3: EXIT_STOPPED, 4: EXIT_PREFLIGHT, 5: EXIT_NOT_LANDED,
-            130: EXIT_INTERRUPTED}.get(code, EXIT_STOPPED)
+    return {0: EXIT_OK, 2: EXIT_INPUT, 3: EXIT_STOPPED, 4: EXIT_PREFLIGHT, 5: EXIT_NOT_LANDED, 6: EXIT_UNSAFE,
+            129: 129, 130: EXIT_INTERRUPTED, 143: 143}.get(code, EXIT_STOPPED)
 
 
 # --- sim-vehicles ------------------------------------------------------------------------
@@ -99,7 +103,12 @@ def add_sim_vehicles_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", help="place the vehicles at this scenario's robots.initial around --origin")
     p.add_argument("--origin", metavar="LAT,LON,ALT", default="42.2936,-83.7101,270.0",
                    help="world origin used with --scenario (default: 42.2936,-83.7101,270)")
-    p.add_argument("--tau", type=float, default=0.8, help="velocity lag time constant in seconds (default 0.8)")
+    p.add_argument("--model", metavar="FILE",
+                   help="a TOML file with a [vehicle] table (formsafe identify's vehicle.toml, or a scenario); "
+                        "default: the scenario's [vehicle] with --scenario when it has one, else the model "
+                        "identified from real PX4 SIH data (scenarios/vehicles/px4-sih.toml)")
+    p.add_argument("--ideal", action="store_true", help="ideal vehicles: velocity = setpoint at once, no wander")
+    p.add_argument("--seed", type=int, default=0, help="seed of the vehicles' wander and noise (default 0)")
     p.add_argument("--sink-rate", type=float, default=0.0, help="altitude drift in m/s, positive down (default 0)")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
 
@@ -113,7 +122,9 @@ def run_sim_vehicles(args: argparse.Namespace) -> int:
             raise ValueError(f"N = {args.n}: need at least one vehicle")
         if not (1 <= args.base_port and args.base_port + args.n - 1 <= 65535):
             raise ValueError(f"--base-port {args.base_port}: ports base..base+N−1 must be within 1..65535")
-        homes = None
+        if args.duration is not None and not (args.duration > 0 and args.duration < 1e7):
+            raise ValueError(f"--duration {args.duration}: must be a positive number of seconds")
+        homes, scenario = None, None
         if args.homes and args.scenario:
             raise ValueError("give --homes or --scenario, not both")
         if args.homes:
@@ -121,16 +132,21 @@ def run_sim_vehicles(args: argparse.Namespace) -> int:
         elif args.scenario:
             from analysis.scenario import load_scenario
 
-            s = load_scenario(args.scenario)
-            if s.n_robots != args.n:
-                raise ValueError(f"--scenario {args.scenario} has {s.n_robots} robots, N = {args.n}")
-            homes = homes_for_positions(GeodeticOrigin.parse(args.origin), s.initial_positions)
-        configs = fleet_configs(args.n, args.base_port, homes, tau=args.tau, sink_rate=args.sink_rate)
+            scenario = load_scenario(args.scenario)
+            if scenario.n_robots != args.n:
+                raise ValueError(f"--scenario {args.scenario} has {scenario.n_robots} robots, N = {args.n}")
+            homes = homes_for_positions(GeodeticOrigin.parse(args.origin), scenario.initial_positions)
+        model, noise = _sim_model(args, scenario)
+        configs = fleet_configs(args.n, args.base_port, homes, model=model, sink_rate=args.sink_rate,
+                                position_noise=noise, seed=args.seed)
     except (ValueError, FrameError) as exc:
         print(f"formsafe sim-vehicles: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     with SimFleet(configs):
+        print(f"model: {configs[0].model.model} ({configs[0].model.source or 'given'}); "
+              f"reported-position noise σ = {configs[0].position_noise:g} m", flush=True)
         for c in configs:
             print(f"vehicle {c.system_id - 1}: system {c.system_id}, connect with --vehicle udpin://127.0.0.1:{c.port}"
                   f" (home {c.home[0]:.7f}, {c.home[1]:.7f}, {c.home[2]:.1f})", flush=True)
@@ -143,3 +159,40 @@ def run_sim_vehicles(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             pass
     return EXIT_OK
+
+
+def _sim_model(args: argparse.Namespace, scenario) -> tuple:
+    """(horizontal model, reported-position noise σ) of the test vehicles (see --model)."""
+    import math
+
+    from estimation.vehicle import VehicleModel
+
+    from .sim_vehicle import default_vehicle_model
+
+    noise = math.sqrt(max(scenario.get("noise.sigma_x2"), scenario.get("noise.sigma_y2"))) if scenario else 0.0
+    if args.ideal:
+        return VehicleModel(), noise
+    if args.model:
+        import tomllib
+        from pathlib import Path
+
+        path = Path(args.model)
+        try:
+            table = tomllib.loads(path.read_text(encoding="utf-8")).get("vehicle")
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"--model {path}: cannot read it as TOML ({exc})") from None
+        if not isinstance(table, dict):
+            raise ValueError(f"--model {path}: no [vehicle] table")
+        if "file" in table:
+            from analysis.scenario import load_scenario
+
+            return load_scenario(path).vehicle, noise
+        from estimation import ConfigError
+
+        try:
+            return VehicleModel.from_dict(table), noise
+        except ConfigError as exc:
+            raise ValueError(f"--model {path}: {exc}") from None
+    if scenario is not None and scenario.data.get("vehicle"):
+        return scenario.vehicle, noise
+    return default_vehicle_model(), noise

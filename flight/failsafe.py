@@ -104,14 +104,17 @@ def preflight_checks(scenario: Scenario, law: str, x_start: NDArray, leader: Opt
                      qp_filter: Optional[object] = None) -> PreflightReport:
     """Before arming: the certification issue's assumption and consistency checks on the
     scenario's numbers for `law` (`analysis.certify.checks.check_scenario`: Assumptions
-    1–4, Problem 1's conditions, goals and barriers along the path), then the same
+    1–4, Problem 1's conditions, goals and barriers along the path), the vehicle's
+    (`analysis.certify.vehicle_checks`: the scenario models a PX4 vehicle, the own filter
+    predicts with that model, the lag-aware Assumptions 3′–4′), then the same
     questions on what was measured: the vehicles' world start positions x_start (N, 2),
     the leader path flown (None: a vehicle leader, watched in flight), and, for a QP law,
     whether the robust QP is feasible at the start."""
     from analysis.certify.checks import check_scenario
+    from analysis.certify.vehicle_checks import vehicle_checks
 
     rep = PreflightReport()
-    for c in check_scenario(scenario, law):
+    for c in check_scenario(scenario, law) + vehicle_checks(scenario, law, flight=True):
         rep.checks.append(Check(f"scenario: {c.name} ({c.reference})", c.passed,
                                 f"{c.lhs:.6g} {c.relation} {c.rhs:.6g}" + (f" — {c.detail}" if c.detail else "")))
     x0 = np.asarray(scenario.get("workspace.x0"), float)

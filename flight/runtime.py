@@ -26,6 +26,7 @@ at once (``"land"``), then all are commanded to land.  A vehicle leaving W_c
 from __future__ import annotations
 
 import math
+import signal
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -36,7 +37,9 @@ from numpy.typing import NDArray
 
 from analysis import __version__
 from analysis.log import LogWriter, MemoryLog, read_log, write_json_atomic
+from analysis.monitor import RunWatch
 from analysis.scenario import Scenario
+from analysis.signals import StopFlag
 from analysis.stack import ControlStack
 from safety import BarrierDomainError
 
@@ -46,6 +49,7 @@ from .leader import LeaderSpec, human_measurements
 from .vehicles import (FlightError, FlightMode, LandedState, Sample, VehicleLink, connect, new_mavsdk, parallel,
                        raise_first, url_problem, wait_until)
 
+VIOLATION_REACTIONS = ("continue", "hold", "land")
 MeasurementHook = Callable[[float, NDArray, NDArray, NDArray], tuple[NDArray, NDArray, NDArray]]
 PHASE_FORMATION, PHASE_HOLD = 0, 1
 
@@ -61,7 +65,11 @@ class FlightOptions:
     frame: "geodetic" (common origin `origin`, default vehicle 0's home) or "offsets"
     (`offsets`, one [x, y] per vehicle; `leader_offset` for a vehicle leader);
     *_timeout: bounds on each stage [s]; duration: formation time [s] (default: the
-    scenario's duration); yaw_deg: heading held during the flight.
+    scenario's duration); yaw_deg: heading held during the flight; on_violation: what a
+    measured distance below d_s (analysis.monitor) does: "continue" (the default: the law
+    keeps pushing the robots apart; holding would leave a robot in the way of a walking
+    human), "hold" (brake and hold hold_time, then land) or "land" (land at once); in every
+    case the event is logged and the flight exits 6.
     """
 
     rate: float = 20.0
@@ -85,6 +93,7 @@ class FlightOptions:
     duration: Optional[float] = None
     yaw_deg: float = 0.0
     telemetry_rate: Optional[float] = None
+    on_violation: str = "continue"
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -96,6 +105,9 @@ class FlightOptions:
             if isinstance(v, (int, float)) and not isinstance(v, bool) and f.name != "yaw_deg":
                 if not (math.isfinite(v) and v > 0):
                     raise ValueError(f"flight.{f.name} = {v}: must be a positive finite number")
+        if self.on_violation not in VIOLATION_REACTIONS:
+            raise ValueError(f"flight.on_violation = {self.on_violation!r}: must be one of "
+                             f"{', '.join(VIOLATION_REACTIONS)}")
         if self.failsafe_action not in ACTIONS:
             raise ValueError(f"flight.failsafe_action = {self.failsafe_action!r}: must be one of {', '.join(ACTIONS)}")
         if self.frame not in FRAMES:
@@ -137,7 +149,8 @@ EXIT_CODES = {
        "offboard (the message names it); every reachable vehicle was commanded to land",
     4: "pre-flight assumption checks failed and force was not given; nothing armed",
     5: "landing not confirmed for some vehicle within land_timeout",
-    130: "interrupted (Ctrl-C); every vehicle was commanded to land",
+    6: "a measured distance fell below d_s (or a vehicle left W_c): the events are in LOG/events.jsonl",
+    130: "interrupted (Ctrl-C; 143 SIGTERM, 129 SIGHUP); every vehicle was commanded to land",
 }
 
 
@@ -194,23 +207,36 @@ def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Option
         return FlightResult(2, {"completed": False, "stop_reason": "bad_input", "message": "; ".join(bad_urls)})
     law = law or scenario.get("law")
     try:
+        scenario = flown_scenario(scenario, opts)
         stack = ControlStack(scenario, law, qp_filter=qp_filter)
     except ValueError as exc:
         return FlightResult(2, {"completed": False, "stop_reason": "bad_input", "message": str(exc)})
     mavsdk = new_mavsdk()
-    try:
-        return _Flight(scenario, urls, leader, law, opts, stack, mavsdk, echo, seed, measurement_hook).run(
-            out_dir, dry_run, force)
-    finally:
-        mavsdk.destroy()
+    with StopFlag() as stop:
+        stop.raising = True  # until the formation loop: a signal ends a setup stage like Ctrl-C
+        try:
+            return _Flight(scenario, urls, leader, law, opts, stack, mavsdk, echo, seed, measurement_hook,
+                           stop).run(out_dir, dry_run, force)
+        finally:
+            mavsdk.destroy()
+
+
+def flown_scenario(scenario: Scenario, opts: FlightOptions) -> Scenario:
+    """The scenario as flown: robots.max_speed becomes the flight's speed limit (the smaller
+    of --max-speed and the scenario's own), so the law saturates, and the tracking margin
+    is computed, at the speed the vehicles are really sent."""
+    limit = min(opts.max_speed, scenario.speed_limit or math.inf)
+    if scenario.get("robots.max_speed") == limit:
+        return scenario
+    return scenario.with_overrides({"robots.max_speed": float(limit)})
 
 
 class _Flight:
     def __init__(self, scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: str, opts: FlightOptions,
                  stack: ControlStack, mavsdk: Any, echo: Callable[[str], None], seed: Optional[int],
-                 hook: Optional[MeasurementHook]):
+                 hook: Optional[MeasurementHook], stop: StopFlag):
         self.s, self.urls, self.leader_spec, self.law, self.o = scenario, list(urls), leader, law, opts
-        self.stack, self.mavsdk, self.echo, self.hook = stack, mavsdk, echo, hook
+        self.stack, self.mavsdk, self.echo, self.hook, self.stop = stack, mavsdk, echo, hook, stop
         self.seed = scenario.get("seed") if seed is None else int(seed)
         self.rng = np.random.default_rng(self.seed)
         self.links: list[VehicleLink] = []
@@ -244,11 +270,15 @@ class _Flight:
             landing = self._land_all(set())
             return FlightResult(3, {"completed": False, "stop_reason": "setup", "message": str(exc),
                                     "landing": landing}, pre, plan)
-        except KeyboardInterrupt:
-            self.echo("interrupted before the formation: landing every vehicle")
+        except KeyboardInterrupt as exc:
+            self.stop.raising = False
+            self.stop.request(getattr(exc, "signum", signal.SIGINT))
+            self.echo(f"interrupted ({self.stop.name}) before the formation: landing every vehicle")
             landing = self._land_all(set())
-            return FlightResult(130, {"completed": False, "stop_reason": "interrupted", "message":
-                                      "interrupted (Ctrl-C) during arming/take-off", "landing": landing}, pre, plan)
+            return FlightResult(self.stop.exit_code, {"completed": False, "stop_reason": "interrupted", "message":
+                                f"interrupted ({self.stop.name}) during arming/take-off", "landing": landing},
+                                pre, plan)
+        self.stop.raising = False  # from here a signal sets a flag the loop reads: no call is cut in half
         return self._formation(out_dir, pre, plan)
 
     def _connect_and_check(self) -> None:
@@ -335,66 +365,110 @@ class _Flight:
         return None
 
     def _formation(self, out_dir: Optional[Path | str], pre: PreflightReport, plan: str) -> FlightResult:
-        o, s = self.o, self.s
+        """The control loop (module docstring, step 5), then the landing; the log is flushed at
+        least every second and closed on every path, before the landing is awaited."""
         log = _open_log(out_dir, self._meta(pre))
-        period, duration = 1.0 / o.rate, self._duration()
-        failsafe: Optional[Failsafe] = None
-        stop_reason, k, hold_until = None, 0, None
-        t_start = time.monotonic()
-        initialised = False
+        self.watch = RunWatch(self.s, self.stack.params, lambda e: self._event(log, e))
+        self.t_wall0 = time.time()
+        loop = _Loop()
         try:
-            while True:
-                t_tick = t_start + k * period
-                time.sleep(max(0.0, t_tick - time.monotonic()))
-                now = time.monotonic()
-                t = now - t_start
-                x, alt, stamps, samples = self._world_positions()
-                if failsafe is None:
-                    failsafe = self._check_links(now, stamps, t) or self._check_workspace(x, t)
-                    if failsafe is not None:
-                        self.echo(f"FAILSAFE at t = {t:.2f} s: {failsafe.message}")
-                        if o.failsafe_action == "land":
-                            break
-                        hold_until = t + o.hold_time
-                if hold_until is not None and t >= hold_until:
-                    break
-                if failsafe is None and t >= duration:
-                    stop_reason = "duration"
-                    break
-                xh, vh = self._leader_truth(t)
-                z_own = x.copy()
-                z_hp, z_hv = human_measurements(self.rng, s, len(x), xh, vh)
-                if self.hook is not None:
-                    z_own, z_hp, z_hv = self.hook(t, z_own, z_hp, z_hv)
-                phase = PHASE_FORMATION if failsafe is None else PHASE_HOLD
-                rec, u, err = self._control(phase, initialised, z_own, z_hp, z_hv, period)
-                initialised = initialised or rec is not None
-                if err is not None and failsafe is None:
-                    failsafe = Failsafe(err[0], err[1], t, err[2])
-                    self.echo(f"FAILSAFE at t = {t:.2f} s: {failsafe.message}")
-                    hold_until = t + o.hold_time
-                    u = np.zeros_like(u)
-                vz = altitude_command(o.altitude, alt, o.altitude_gain, o.max_climb)
-                sent, latency = self._send(u, vz, failsafe, stamps)
-                log.append(self._record(t, phase, x, z_own, xh, vh, rec, u, alt, stamps, now, latency, sent,
-                                        samples))
-                if rec is not None:
-                    self.stack.advance(u, period)
-                k += 1
-                if time.monotonic() - t_start > (k + 2) * period:  # fell behind: drop missed ticks
-                    k = int((time.monotonic() - t_start) / period) + 1
-        except KeyboardInterrupt:
-            stop_reason = "interrupted"
-            self.echo("interrupted: landing every vehicle")
-        except BaseException:
-            self._land_all(set())  # a bug in the loop must not leave vehicles flying
-            log.close({"completed": False, "stop_reason": "internal_error", "steps": k})
+            self._run_loop(log, loop)
+        except BaseException as exc:  # a bug in the loop must not leave vehicles flying
+            self._emergency_landing(log, loop, exc)
             raise
-        lost = {failsafe.vehicle} if failsafe is not None and failsafe.reason in ("link_lost", "telemetry_stale") \
-            else set()
+        safety = self.watch.finish(loop.t)
+        lost = {loop.failsafe.vehicle} if loop.failsafe is not None and loop.failsafe.reason in (
+            "link_lost", "telemetry_stale") else set()
+        outcome = self._outcome(loop.failsafe, loop.stop_reason, {}, loop.k)
+        outcome.update(safety, landing_state="in progress", wall_time_s=time.time() - self.t_wall0)
+        log.close(outcome)  # what flew is on disk before anything waits for a touchdown
         landing = self._land_all(lost)
-        outcome = self._outcome(failsafe, stop_reason, landing, k)
+        outcome = self._outcome(loop.failsafe, loop.stop_reason, landing, loop.k)
+        outcome.update(safety, wall_time_s=time.time() - self.t_wall0)
         return self._finish(log, out_dir, outcome, pre, plan)
+
+    def _run_loop(self, log: Any, loop: "_Loop") -> None:
+        o = self.o
+        period, duration = 1.0 / o.rate, self._duration()
+        t_start = time.monotonic()
+        while True:
+            time.sleep(max(0.0, t_start + loop.k * period - time.monotonic()))
+            now = time.monotonic()
+            loop.t = t = now - t_start
+            if self.stop.requested is not None:
+                loop.stop_reason = "interrupted"
+                self.echo(f"interrupted ({self.stop.name}): landing every vehicle")
+                return
+            x, alt, stamps, samples = self._world_positions()
+            if loop.failsafe is None:
+                self._raise_failsafe(loop, t, self._check_links(now, stamps, t) or self._check_workspace(x, t))
+                if loop.failsafe is not None and o.failsafe_action == "land":
+                    return
+            if loop.hold_until is not None and t >= loop.hold_until:
+                return
+            if loop.failsafe is None and t >= duration:
+                loop.stop_reason = "duration"
+                return
+            self._step(log, loop, t, now, period, x, alt, stamps, samples)
+            loop.k += 1
+            if time.monotonic() - t_start > (loop.k + 2) * period:  # fell behind: drop missed ticks
+                loop.k = int((time.monotonic() - t_start) / period) + 1
+
+    def _step(self, log: Any, loop: "_Loop", t: float, now: float, period: float, x: NDArray, alt: NDArray,
+              stamps: NDArray, samples: list[Sample]) -> None:
+        """One tick: measurements, the control step, the runtime monitor, the setpoints, the log."""
+        o, s = self.o, self.s
+        xh, vh = self._leader_truth(t)
+        z_own = x.copy()
+        z_hp, z_hv = human_measurements(self.rng, s, len(x), xh, vh)
+        if self.hook is not None:
+            z_own, z_hp, z_hv = self.hook(t, z_own, z_hp, z_hv)
+        phase = PHASE_FORMATION if loop.failsafe is None else PHASE_HOLD
+        rec, u, err = self._control(phase, loop.initialised, z_own, z_hp, z_hv, period)
+        loop.initialised = loop.initialised or rec is not None
+        if err is not None and loop.failsafe is None:
+            self._raise_failsafe(loop, t, Failsafe(err[0], err[1], t, err[2]))
+            u = np.zeros_like(u)
+        self._monitor(loop, t, x, xh, rec, u)
+        vz = altitude_command(o.altitude, alt, o.altitude_gain, o.max_climb)
+        sent, latency = self._send(u, vz, loop.failsafe, stamps)
+        log.append(self._record(t, phase, x, z_own, xh, vh, rec, u, alt, stamps, now, latency, sent, samples))
+        if rec is not None:
+            self.stack.advance(u, period)
+
+    def _monitor(self, loop: "_Loop", t: float, x: NDArray, xh: NDArray, rec: Any, u: NDArray) -> None:
+        """Measured distances against d_s (analysis.monitor) and the configured reaction."""
+        x_hat = None if rec is None else rec.x_hat
+        human_hat = None if rec is None else rec.human_hat
+        new = self.watch.monitor.observe(t, x, xh, x_hat, human_hat)
+        vh_hat = np.zeros_like(u) if rec is None else rec.human_vel_hat
+        self.watch.sample(t, t, u, vh_hat, np.linalg.norm(x - (xh + self.s.offsets), axis=1))
+        for v in new:
+            self.echo(f"SAFETY DISTANCE VIOLATED: {v.describe()}")
+            if self.o.on_violation != "continue" and loop.failsafe is None:
+                robot = v.robots[0]
+                self._raise_failsafe(loop, t, Failsafe("violation", robot, t, v.describe()),
+                                     land=self.o.on_violation == "land")
+
+    def _raise_failsafe(self, loop: "_Loop", t: float, fs: Optional[Failsafe], land: Optional[bool] = None) -> None:
+        if fs is None or loop.failsafe is not None:
+            return
+        loop.failsafe = fs
+        self.echo(f"FAILSAFE at t = {t:.2f} s: {fs.message}")
+        if land if land is not None else self.o.failsafe_action == "land":
+            loop.hold_until = t  # land at once
+        else:
+            loop.hold_until = t + self.o.hold_time
+
+    def _event(self, log: Any, event: dict) -> None:
+        log.event({**event, "wall_time": time.time()})
+
+    def _emergency_landing(self, log: Any, loop: "_Loop", exc: BaseException) -> None:
+        try:
+            log.close({"completed": False, "stop_reason": "internal_error", "steps": loop.k,
+                       "message": f"{type(exc).__name__}: {exc}", **self.watch.finish(loop.t)})
+        finally:
+            self._land_all(set())
 
     def _check_workspace(self, x: NDArray, t: float) -> Optional[Failsafe]:
         r = np.linalg.norm(x - self.x0, axis=1)
@@ -453,7 +527,8 @@ class _Flight:
         r = {"t": t, "x_true": x, "x_meas": z_own, "human_true": xh, "human_vel_true": vh,
              "goal_true": xh + self.s.offsets, "min_dist_robot": dist.min(axis=1),
              "min_dist_human": np.linalg.norm(x - xh, axis=1), "max_radius": np.linalg.norm(x - self.x0, axis=1),
-             "substeps": 1, "rho1": np.full(n, self.s.rho1), "phase": phase, "u_cmd": u, "altitude": alt,
+             "substeps": 1, "rho1": np.full(n, self.stack.rho1), "phase": phase, "u_cmd": u, "altitude": alt,
+             "v_meas": np.array([self.world.velocity(sm) for sm in samples]),
              "telemetry_age": now - stamps, "latency": latency, "setpoint_sent": sent,
              "flight_mode": np.array([int(sm.flight_mode) for sm in samples]),
              "x_cov": np.asarray(self.stack.own.cov, float), "command_replaced": np.zeros(n, bool)}
@@ -481,45 +556,53 @@ class _Flight:
 
     # ---- landing -----------------------------------------------------------------------------------------
     def _land_all(self, lost: set) -> dict:
-        """Stop offboard (→ hold) and land every vehicle in parallel; wait for touchdown."""
-        def land(lk: VehicleLink) -> dict:
-            info: dict[str, Any] = {"url": lk.url, "commanded": False, "landed": False}
-            if lk.offboard_started:
-                try:
-                    lk.offboard.stop()
-                except Exception as exc:
-                    info["offboard_stop_error"] = str(exc)
-            s = lk.sample()
-            armed = s.armed or lk.arm_accepted  # telemetry's armed flag lags the ACK by up to a heartbeat
-            if not armed and s.landed == LandedState.ON_GROUND and lk.index not in lost:
-                info.update(landed=True, time_to_land=0.0, final_altitude=float(self.world_altitude(s)),
-                            disarmed=True)
-                return info  # never took off: nothing to land
-            if armed and s.landed == LandedState.ON_GROUND and not lk.takeoff_accepted and lk.index not in lost:
-                try:
-                    lk.action.disarm()
-                except Exception as exc:
-                    info["disarm_error"] = str(exc)
-            else:
-                try:
-                    lk.action.land()
-                    info["commanded"] = True
-                except Exception as exc:
-                    info["land_error"] = str(exc)
-            if lk.index in lost:
-                return info  # no telemetry to confirm a touchdown
-            t0 = time.monotonic()
-            while time.monotonic() - t0 < self.o.land_timeout:
+        """Stop offboard (→ hold) and land every vehicle (in parallel), then await the
+        touchdowns here; a further signal ends the wait (every vehicle was commanded to land
+        already, and PX4 finishes a landing by itself)."""
+        infos = {lk.name: info for lk, info in
+                 ((lk, res if isinstance(res, dict) else {"url": lk.url, "error": str(res), "landed": False})
+                  for lk, res in parallel(self.links, lambda lk: self._command_landing(lk, lost)))}
+        waiting = [lk for lk in self.links if not infos[lk.name].get("landed") and lk.index not in lost
+                   and "error" not in infos[lk.name]]
+        signals_before = self.stop.count
+        t0 = time.monotonic()
+        while waiting and time.monotonic() - t0 < self.o.land_timeout:
+            if self.stop.count > signals_before:
+                for lk in waiting:
+                    infos[lk.name]["wait_interrupted"] = True
+                self.echo("landing wait interrupted: every vehicle was commanded to land; PX4 finishes it")
+                break
+            for lk in list(waiting):
                 s = lk.sample()
                 if s.landed == LandedState.ON_GROUND and self.world_altitude(s) < 0.3:
-                    info.update(landed=True, time_to_land=time.monotonic() - t0,
-                                final_altitude=float(self.world_altitude(s)), disarmed=not s.armed)
-                    break
-                time.sleep(0.05)
-            return info
+                    infos[lk.name].update(landed=True, time_to_land=time.monotonic() - t0,
+                                          final_altitude=float(self.world_altitude(s)), disarmed=not s.armed)
+                    waiting.remove(lk)
+            time.sleep(0.05)
+        return infos
 
-        results = parallel(self.links, land)
-        return {lk.name: (res if isinstance(res, dict) else {"url": lk.url, "error": str(res)}) for lk, res in results}
+    def _command_landing(self, lk: VehicleLink, lost: set) -> dict:
+        """Leave offboard and land one vehicle (or disarm one that never took off)."""
+        info: dict[str, Any] = {"url": lk.url, "commanded": False, "landed": False}
+        if lk.offboard_started:
+            try:
+                lk.offboard.stop()
+            except Exception as exc:
+                info["offboard_stop_error"] = str(exc)
+        s = lk.sample()
+        armed = s.armed or lk.arm_accepted  # telemetry's armed flag lags the ACK by up to a heartbeat
+        if not armed and s.landed == LandedState.ON_GROUND and lk.index not in lost:
+            info.update(landed=True, time_to_land=0.0, final_altitude=float(self.world_altitude(s)), disarmed=True)
+            return info  # never took off: nothing to land
+        try:
+            if armed and s.landed == LandedState.ON_GROUND and not lk.takeoff_accepted and lk.index not in lost:
+                lk.action.disarm()
+            else:
+                lk.action.land()
+                info["commanded"] = True
+        except Exception as exc:
+            info["land_error"] = str(exc)
+        return info
 
     @staticmethod
     def world_altitude(s: Sample) -> float:
@@ -560,11 +643,13 @@ class _Flight:
         log.close(outcome)
         code = 0
         if outcome["stop_reason"] == "interrupted":
-            code = 130
+            code = self.stop.exit_code
         elif outcome.get("failsafe"):
             code = 3
         if not outcome["all_landed"] and code in (0, 3):
             code = 5
+        if not outcome.get("safe", True):
+            code = 6  # a violated safety distance wins over every other ending
         metrics, arrays, log_dir = None, getattr(log, "arrays", lambda: {})(), None
         if out_dir is not None:
             log_dir = Path(out_dir) / "log"
@@ -586,4 +671,19 @@ def _metrics(scenario: Scenario, law: str, seed: int, arrays: dict, outcome: dic
 
 
 def _open_log(out_dir: Optional[Path | str], meta: dict) -> Any:
-    return LogWriter(Path(out_dir) / "log", meta) if out_dir is not None else MemoryLog(meta)
+    """Chunks every second of flight (at most the last second is lost to a SIGKILL)."""
+    if out_dir is None:
+        return MemoryLog(meta)
+    return LogWriter(Path(out_dir) / "log", meta, chunk_steps=10_000, flush_seconds=1.0)
+
+
+@dataclass
+class _Loop:
+    """The formation loop's state."""
+
+    k: int = 0
+    t: float = 0.0
+    failsafe: Optional[Failsafe] = None
+    stop_reason: Optional[str] = None
+    hold_until: Optional[float] = None
+    initialised: bool = False

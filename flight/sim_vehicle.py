@@ -15,12 +15,17 @@ a PX4 SITL instance does: it *sends* to a port on which MAVSDK listens
   streaming (one within `OFFBOARD_LOSS_S`), and in offboard a gap of `OFFBOARD_LOSS_S`
   (0.5 s) in the setpoints drops the vehicle to hold (AUTO.LOITER) at its position.
 
-Dynamics are not an integrator: the velocity follows the commanded velocity through a
-first-order lag with time constant ``tau`` (PX4 reaches 0.7–0.8 m/s about 1.3–2.5 s
-after a 1 m/s step), an optional ``sink_rate`` makes a zero down-velocity sink (PX4's
-height estimate drifts, so the runtime needs its own altitude hold), and
-``drop_link()`` silences the vehicle both ways (a lost radio), while it keeps flying
-under PX4's own rules.  Many vehicles share one `SimFleet` thread.
+Dynamics are not an integrator: the horizontal velocity follows the velocity target
+through the one vehicle model of the project (`estimation.vehicle`, by default the model
+identified from real PX4 SIH data, ``scenarios/vehicles/px4-sih.toml``: dead time, a fast
+and a slow mode, the wander of PX4's own velocity estimate that moves the vehicle under a
+zero command, and the reported position's own error), the vertical one through
+`VERTICAL_PX4_SIH` (first order, with its wander: with a zero down-velocity the height
+drifts by metres, so the runtime needs its own altitude hold; ``sink_rate`` adds a
+constant drift).  LOCAL_POSITION_NED and GLOBAL_POSITION_INT report the model's
+reported position (plus white ``position_noise``) and velocity.  ``drop_link()``
+silences the vehicle both ways (a lost radio), while it keeps flying under PX4's own
+rules.  Many vehicles share one `SimFleet` thread.
 """
 
 from __future__ import annotations
@@ -38,6 +43,22 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 import pymap3d
 from pymavlink.dialects.v20 import common as mav
+
+from analysis.scenario import PRESET_DIR
+from estimation.vehicle import VehicleDynamics, VehicleModel
+
+DEFAULT_MODEL_FILE = PRESET_DIR / "vehicles" / "px4-sih.toml"
+# PX4 SIH's vertical response (../shared/px4-sih README, alt_hold): FOPDT K 1.03–1.13,
+# τ 0.09–0.15 s, θ 0.13–0.27 s; its height estimate's velocity error 0.17 m/s RMS.
+VERTICAL_PX4_SIH = VehicleModel(model="lag", gain=1.05, delay=0.2, tau_fast=0.12, alpha=1.0, wander_std=0.17,
+                                wander_tau=3.0, source="px4-sih README: alt_hold FOPDT, EKF vd error")
+
+
+def default_vehicle_model() -> VehicleModel:
+    """The horizontal model identified from the shared PX4 SIH data (formsafe identify)."""
+    import tomllib
+
+    return VehicleModel.from_dict(tomllib.loads(DEFAULT_MODEL_FILE.read_text())["vehicle"])
 
 # PX4 custom modes (px4_custom_mode.h): main mode in bits 16-23, sub mode in bits 24-31.
 MAIN_MANUAL, MAIN_POSCTL, MAIN_AUTO, MAIN_OFFBOARD = 1, 3, 4, 6
@@ -77,9 +98,14 @@ class VehicleConfig:
     between vehicles that share one MAVSDK instance.
     home: (latitude deg, longitude deg, altitude m AMSL) of its home and local origin.
     start_ned: initial position (north, east, down) in its local frame, metres.
-    tau: time constant of the first-order velocity lag, s.
-    sink_rate: vertical speed (m/s, positive down) added to the commanded one in the air:
-    the altitude drift that makes a zero down-velocity sink.
+    model: the horizontal vehicle model (None: `default_vehicle_model()`, PX4 SIH);
+    vertical: the vertical one (None: `VERTICAL_PX4_SIH`); an integrator model makes an
+    ideal vehicle (velocity = target at once).
+    position_noise: std of the white noise on the reported position, m (e.g. the
+    scenario's σ_x, so that flights see Assumption 1's measurement noise).
+    seed: seed of the vehicle's own random stream (wander, errors, noise).
+    sink_rate: vertical speed (m/s, positive down) added to the target in the air: a
+    constant altitude drift on top of the vertical wander.
     max_speed / max_climb: PX4's own limits on horizontal / vertical speed, m/s.
     healthy: False keeps the pre-arm and position health bits off (never armable).
     accept_arm: False answers MAV_CMD_COMPONENT_ARM_DISARM with DENIED.
@@ -92,7 +118,10 @@ class VehicleConfig:
     system_id: int = 1
     home: tuple[float, float, float] = (42.2936, -83.7101, 270.0)
     start_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    tau: float = 0.8
+    model: Optional[VehicleModel] = None
+    vertical: Optional[VehicleModel] = None
+    position_noise: float = 0.0
+    seed: Optional[int] = None
     sink_rate: float = 0.0
     max_speed: float = 5.0
     max_climb: float = 2.0
@@ -112,12 +141,18 @@ class VehicleConfig:
         lat, lon, _alt = self.home
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
             raise ValueError(f"home = {self.home}: latitude must be in [-90, 90], longitude in [-180, 180]")
-        for name in ("tau", "max_speed", "max_climb", "takeoff_altitude", "land_speed"):
+        for name in ("max_speed", "max_climb", "takeoff_altitude", "land_speed"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value}: must be a positive finite number")
         if not math.isfinite(self.sink_rate):
             raise ValueError(f"sink_rate = {self.sink_rate}: must be finite")
+        if not (math.isfinite(self.position_noise) and self.position_noise >= 0):
+            raise ValueError(f"position_noise = {self.position_noise}: must be a finite number ≥ 0")
+        if self.model is None:
+            self.model = default_vehicle_model()
+        if self.vertical is None:
+            self.vertical = VERTICAL_PX4_SIH
 
 
 class SimVehicle:
@@ -133,7 +168,11 @@ class SimVehicle:
         self.peer: Optional[tuple[str, int]] = None  # where replies go once MAVSDK has spoken
         self.lock = threading.Lock()
         self.t0 = time.monotonic()
-        self.pos = np.array(config.start_ned, dtype=float)
+        self.rng = np.random.default_rng(config.seed)
+        start = np.array(config.start_ned, dtype=float)
+        self.horizontal = VehicleDynamics(config.model, [[start[1], start[0]]], self.rng)  # world x east, y north
+        self.vertical = VehicleDynamics(config.vertical, [[start[2]]], self.rng)
+        self.pos = start
         self.vel = np.zeros(3)
         self.v_cmd = np.zeros(3)
         self.hold_pos = self.pos.copy()
@@ -337,7 +376,7 @@ class SimVehicle:
         """Advance PX4's mode rules and the lagged velocity dynamics by dt seconds."""
         if self.cfg.drive_velocity is not None:  # a rover: constant velocity on the ground
             self.vel = np.array([*self.cfg.drive_velocity, 0.0], dtype=float)
-            self.pos += self.vel * dt
+            self.pos = self.pos + self.vel * dt
             return
         if self.in_offboard and not self._setpoints_streaming(now):
             self._hold_here()  # PX4's offboard-loss failsafe: hold position
@@ -346,11 +385,45 @@ class SimVehicle:
         airborne = self.landed_state != mav.MAV_LANDED_STATE_ON_GROUND
         if airborne:
             target = target + np.array([0.0, 0.0, self.cfg.sink_rate])
-        # First-order lag: v̇ = (v_cmd − v)/τ, integrated exactly over dt.
-        alpha = 1.0 - math.exp(-dt / self.cfg.tau)
-        self.vel += alpha * (target - self.vel)
-        self.pos += self.vel * dt
+            self.horizontal.command([[target[1], target[0]]])
+            self.horizontal.advance(dt)
+        if airborne or target[2] < 0.0:  # on the ground only a climb moves it (no wander through the floor)
+            self.vertical.command([[target[2]]])
+            self.vertical.advance(dt)
+        self._sync()
         self._ground_contact(now)
+
+    def place(self, ned: Sequence[float]) -> None:
+        """Put the vehicle at a NED position (true), at rest."""
+        n, e, d = (float(v) for v in ned)
+        self.horizontal.x[0] = (e, n)
+        self.vertical.x[0] = (d,)
+        self._sync()
+
+    def _sync(self) -> None:
+        """pos, vel (NED, true) from the dynamics."""
+        (e, n), (d,) = self.horizontal.x[0], self.vertical.x[0]
+        (ve, vn), (vd,) = self.horizontal.true_velocity[0], self.vertical.true_velocity[0]
+        self.pos = np.array([n, e, d])
+        self.vel = np.array([vn, ve, vd])
+
+    def _on_ground(self) -> None:
+        """Touching the ground: no way down, and at rest horizontally."""
+        self.vertical.x[0, 0] = 0.0
+        self.vertical.response.v_f[:] = np.minimum(self.vertical.response.v_f, 0.0)
+        self.vertical.response.v_s[:] = np.minimum(self.vertical.response.v_s, 0.0)
+        self._sync()
+
+    def reported(self) -> tuple[np.ndarray, np.ndarray]:
+        """(position, velocity) NED as the autopilot reports them (its estimates, with noise)."""
+        p_h, v_h = self.horizontal.sample_telemetry()
+        p_v, v_v = self.vertical.sample_telemetry()
+        noise = self.rng.standard_normal(2) * self.cfg.position_noise if self.cfg.position_noise > 0 else 0.0
+        p = np.array([p_h[0, 1], p_h[0, 0], p_v[0, 0]])
+        p[:2] += noise
+        if self.landed_state == mav.MAV_LANDED_STATE_ON_GROUND:
+            p[2], v_v = min(p[2], 0.0), np.zeros((1, 1))
+        return p, np.array([v_h[0, 1], v_h[0, 0], v_v[0, 0]])
 
     def _velocity_target(self, now: float) -> np.ndarray:
         if not self.armed:
@@ -359,7 +432,7 @@ class SimVehicle:
             v = getattr(self, "v_cmd_offboard", np.zeros(3)).copy()
         elif self.sub_mode == SUB_AUTO_TAKEOFF and self.main_mode == MAIN_AUTO:
             v = self._goto(np.array([self.hold_pos[0], self.hold_pos[1], -self.takeoff_target]))
-            if abs(self.pos[2] + self.takeoff_target) < 0.1:
+            if abs(self.pos[2] + self.takeoff_target) < 0.2:
                 self._hold_here()
                 self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
         elif self.sub_mode == SUB_AUTO_LAND and self.main_mode == MAIN_AUTO:
@@ -375,14 +448,19 @@ class SimVehicle:
         return v
 
     def _goto(self, point: np.ndarray) -> np.ndarray:
-        return 0.6 * (point - self.pos)  # PX4's position loop as a proportional gain (ζ≈0.7 with τ=0.8)
+        # PX4's position loop: proportional, MPC_XY_P = 0.95, MPC_Z_P = 1.0 (the px4-sih parameters)
+        return np.array([0.95, 0.95, 1.0]) * (point - self.pos)
 
     def _ground_contact(self, now: float) -> None:
         if self.pos[2] >= 0.0:  # down is positive: at or below the ground
-            self.pos[2] = 0.0
-            self.vel[2] = min(self.vel[2], 0.0)
+            self._on_ground()
             if self.landed_state in (mav.MAV_LANDED_STATE_LANDING, mav.MAV_LANDED_STATE_IN_AIR):
                 self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+                for dyn in (self.horizontal, self.vertical):
+                    dyn.response.v_f[:] = 0.0
+                    dyn.response.v_s[:] = 0.0
+                    dyn.command(np.zeros_like(dyn.x))
+                self._sync()
                 self.vel[:] = 0.0
                 self.landed_since = now
                 self._hold_here()
@@ -394,9 +472,11 @@ class SimVehicle:
             self.landed_since = None
 
     # ---- telemetry -------------------------------------------------------------------------------
-    def geodetic(self) -> tuple[float, float, float]:
+    def geodetic(self, ned: Optional[np.ndarray] = None) -> tuple[float, float, float]:
+        """Geodetic coordinates of a NED point (default: the true position)."""
+        p = self.pos if ned is None else ned
         lat0, lon0, alt0 = self.cfg.home
-        lat, lon, alt = pymap3d.ned2geodetic(self.pos[0], self.pos[1], self.pos[2], lat0, lon0, alt0)
+        lat, lon, alt = pymap3d.ned2geodetic(p[0], p[1], p[2], lat0, lon0, alt0)
         return float(lat), float(lon), float(alt)
 
     def _build(self, name: str, now: float) -> mav.MAVLink_message:
@@ -413,7 +493,7 @@ class SimVehicle:
             return mav.MAVLink_sys_status_message(present, present, health, 200, 16000, 500, 90,
                                                   0, 0, 0, 0, 0, 0, 0, 0, 0)
         if name == "GPS_RAW_INT":
-            lat, lon, alt = self.geodetic()
+            lat, lon, alt = self.geodetic(self._telemetry(now)[0])
             fix = 3 if self.cfg.healthy else 0
             return mav.MAVLink_gps_raw_int_message(int((now - self.t0) * 1e6), fix, int(lat * 1e7), int(lon * 1e7),
                                                    int(alt * 1000), 80, 120, 0, 65535, 12)
@@ -426,13 +506,14 @@ class SimVehicle:
         if name == "ATTITUDE":
             return mav.MAVLink_attitude_message(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         if name == "LOCAL_POSITION_NED":
-            p, v = self.pos, self.vel
+            p, v = self._telemetry(now)
             return mav.MAVLink_local_position_ned_message(t_ms, p[0], p[1], p[2], v[0], v[1], v[2])
         if name == "GLOBAL_POSITION_INT":
-            lat, lon, alt = self.geodetic()
-            v = self.vel * 100.0
+            p, v = self._telemetry(now)
+            lat, lon, alt = self.geodetic(p)
+            v = v * 100.0
             return mav.MAVLink_global_position_int_message(t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                                           int(alt * 1000), int(-self.pos[2] * 1000),
+                                                           int(alt * 1000), int(-p[2] * 1000),
                                                            int(v[0]), int(v[1]), int(v[2]), 0)
         if name == "AUTOPILOT_VERSION":
             caps = (mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
@@ -440,6 +521,17 @@ class SimVehicle:
             return mav.MAVLink_autopilot_version_message(caps, 0x010E0000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                          0, 0, self.cfg.system_id, [0] * 18)
         raise KeyError(name)
+
+    def _telemetry(self, now: float) -> tuple[np.ndarray, np.ndarray]:
+        """One reported (position, velocity) per instant, shared by the messages sent then
+        (LOCAL_POSITION_NED and GLOBAL_POSITION_INT of one estimate agree, as PX4's do)."""
+        if getattr(self, "_tel_at", None) != now:
+            if self.cfg.drive_velocity is not None:
+                self._tel = (self.pos.copy(), self.vel.copy())
+            else:
+                self._tel = self.reported()
+            self._tel_at = now
+        return self._tel
 
     def send_due(self, now: float) -> None:
         """Send every stream whose interval has elapsed."""
@@ -526,5 +618,8 @@ def fleet_configs(n: int, base_port: int, homes: Optional[Sequence[tuple[float, 
         homes = list(homes) * n
     elif len(homes) != n:
         raise ValueError(f"homes: got {len(homes)} homes for {n} vehicles (give one, or one per vehicle)")
-    return [VehicleConfig(port=base_port + k, system_id=k + 1, home=tuple(homes[k]), **overrides)  # type: ignore[arg-type]
-            for k in range(n)]
+    seed = overrides.pop("seed", None)
+    seed = 0 if seed is None else int(seed)
+    # every vehicle its own random stream: one seed would give the whole fleet one wander
+    return [VehicleConfig(port=base_port + k, system_id=k + 1, home=tuple(homes[k]),  # type: ignore[arg-type]
+                          seed=seed * 1000 + k, **overrides) for k in range(n)]

@@ -100,8 +100,10 @@ def check_scenario(scenario, law: Optional[str] = None) -> list[Check]:
                          "Assumptions 3–4", err or ""))
         return out
     if robust:
-        out.append(_cmp("robust connectivity radius", params.R, "==", scenario.R - rho1,
-                        "Assumption 4: R_robust = R − ρ₁", f"R = R0 − r_a = {scenario.R:.6g}"))
+        lag = scenario.tracking_margin().rho if b.get("lag_margins") else 0.0
+        out.append(_cmp("robust connectivity radius", params.R, "==", scenario.R - rho1 - lag,
+                        "Assumption 4: R_robust = R − ρ₁" + (" − ρ_track (barrier.lag_margins)" if lag else ""),
+                        f"R = R0 − r_a = {scenario.R:.6g}"))
     out.append(_cmp("full avoidance zone contains the safety distance", max(params.d_s, params.d_s_h), "<", R_z,
                     "(12): σ = 1 for d_s ≤ d ≤ R_z", "d_s used by the law vs R_z"))
     out += _initial_checks(scenario, params, x0, R0)

@@ -11,6 +11,7 @@ from flight_helpers import fast_configs, flight_options, free_ports, homes_at
 from pymavlink.dialects.v20 import common as mav
 
 from analysis.scenario import load_scenario
+from estimation.vehicle import VehicleModel
 from flight.cli import add_fly_arguments, run_fly
 from flight.leader import LeaderSpecError, parse_leader
 from flight.runtime import fly
@@ -137,8 +138,9 @@ def test_different_homes_map_into_one_world_frame(scenario, fleet_factory):
     """Vehicles 40–60 m apart each start at their own local NED origin; the geodetic frame
     puts them where the homes say, and the offsets frame with the same offsets agrees."""
     base = free_ports(4)
-    world = np.array([[-10.0, 4.0], [-10.0, -4.0], [-6.0, 0.0], [-14.0, 0.0]])
-    fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
+    world = scenario.initial_positions
+    # ideal vehicles: the identified model's reported-position error (σ_b ≈ 0.2 m) is not what this is about
+    fleet = fleet_factory(fast_configs(4, base, homes_at(scenario), model=VehicleModel()))
     assert all(np.allclose(v.pos, 0.0) for v in fleet.vehicles)  # every local frame says (0, 0)
     geo = fly(scenario, _urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario),
               dry_run=True, echo=_quiet)

@@ -17,36 +17,74 @@ from analysis.scenario import load_scenario
 from flight.failsafe import altitude_command, preflight_checks, sanitize_command
 from flight.frames import FrameError, GeodeticOrigin, homes_for_positions, parse_offsets, world_velocity_to_ned
 from flight.runtime import FlightOptions
+from estimation.vehicle import VehicleModel
 from flight.sim_vehicle import (MAIN_AUTO, MAIN_OFFBOARD, SUB_AUTO_LOITER, SimFleet, SimVehicle, VehicleConfig,
-                                fleet_configs)
+                                default_vehicle_model, fleet_configs)
+
+
+STILL_VERTICAL = VehicleModel(model="lag", gain=1.0, delay=0.0, tau_fast=0.1)  # no wander: a steady height
 
 
 def _offboard_vehicle(**kw) -> SimVehicle:
+    kw.setdefault("vertical", STILL_VERTICAL)
     v = SimVehicle(VehicleConfig(port=9, **kw))
     v.armed, v.landed_state = True, mav.MAV_LANDED_STATE_IN_AIR
-    v.pos[:] = (0.0, 0.0, -2.0)
+    v.place((0.0, 0.0, -2.0))
     v.main_mode, v.sub_mode = MAIN_OFFBOARD, 0
     return v
 
 
-def test_velocity_follows_a_first_order_lag():
-    """After a 1 m/s step, v(t) = 1 − exp(−t/τ) (PX4: 0.7–0.8 m/s after 1.3–2.5 s)."""
-    tau, dt = 1.2, 0.01
-    v = _offboard_vehicle(tau=tau)
+def test_velocity_follows_the_identified_two_mode_lag():
+    """After a 1 m/s north step from rest, the PX4 SIH model's north response is
+    K[α(1 − e^{−(t−θ)/τ_f}) + (1 − α)(1 − e^{−(t−θ)/τ_s})] for t > θ and 0 before
+    (the transfer function of the px4-sih README, written out here), without its wander."""
+    import tomllib
+    from dataclasses import replace
+
+    from flight.sim_vehicle import DEFAULT_MODEL_FILE
+
+    table = tomllib.loads(DEFAULT_MODEL_FILE.read_text())["vehicle"]
+    K, th, tf, ts, al = (table[k][1] for k in ("gain", "delay", "tau_fast", "tau_slow", "alpha"))  # [east, north]
+    model = replace(default_vehicle_model(), wander_std=0.0, position_error_std=0.0, velocity_noise=0.0)
+    v, dt = _offboard_vehicle(model=model), 0.01
     try:
-        for k in range(1, 201):
+        seen = []
+        for k in range(1, 301):
             now = k * dt
             v.last_setpoint, v.v_cmd_offboard = now, np.array([1.0, 0.0, 0.0])
             v.step(now, dt)
-        assert v.vel[0] == pytest.approx(1.0 - math.exp(-2.0 / tau), rel=1e-9)
-        # x(t) = t − τ(1 − e^{−t/τ}): about 1.03 m, not an integrator's 2 m
-        assert v.pos[0] == pytest.approx(2.0 - tau * (1 - math.exp(-2.0 / tau)), abs=0.01)
+            seen.append((now, v.vel[0]))
+        for t, vel in seen:
+            s = t - th
+            want = 0.0 if s <= 0 else K * (al * (1 - math.exp(-s / tf)) + (1 - al) * (1 - math.exp(-s / ts)))
+            assert vel == pytest.approx(want, abs=1e-9)
+        assert 0.62 < seen[-1][1] < 0.85  # about two thirds after 3 s: the slow mode still creeping
     finally:
         v.close()
 
 
+def test_wander_moves_a_vehicle_under_a_zero_command():
+    """PX4 regulates its estimated velocity: the true position drifts by the wander's integral
+    (σ_w ≈ 0.14–0.29 m/s, τ_w ≈ 2.5 s: a std of sqrt(2σ²τ(T − τ(1 − e^{−T/τ}))) ≈ 1.3 m east
+    after 15 s), while the vehicle reports itself at rest."""
+    drifts = []
+    for seed in range(12):
+        v = _offboard_vehicle(seed=seed)
+        try:
+            for k in range(1, 1501):
+                v.last_setpoint, v.v_cmd_offboard = k * 0.01, np.zeros(3)
+                v.step(k * 0.01, 0.01)
+            drifts.append(v.pos[1])  # east
+            assert np.abs(v.reported()[1][:2]).max() < 0.05  # it says it stands still
+        finally:
+            v.close()
+    sigma, tau, T = 0.285, 2.689, 15.0
+    expected = math.sqrt(2 * sigma ** 2 * tau * (T - tau * (1 - math.exp(-T / tau))))
+    assert 0.5 * expected < float(np.std(drifts)) < 1.6 * expected
+
+
 def test_sink_rate_makes_zero_down_velocity_sink():
-    v = _offboard_vehicle(sink_rate=0.2, tau=0.5)
+    v = _offboard_vehicle(sink_rate=0.2)
     try:
         for k in range(1, 301):
             v.last_setpoint, v.v_cmd_offboard = k * 0.01, np.zeros(3)
@@ -117,8 +155,8 @@ def test_fleet_refuses_shared_ports_and_ids():
         SimFleet([VehicleConfig(port=24001, system_id=1), VehicleConfig(port=24002, system_id=1)])
     with pytest.raises(ValueError, match="homes: got 2 homes for 3"):
         fleet_configs(3, 24001, [(0, 0, 0), (0, 0, 0)])
-    with pytest.raises(ValueError, match="tau"):
-        VehicleConfig(port=24001, tau=0.0)
+    with pytest.raises(ValueError, match="position_noise"):
+        VehicleConfig(port=24001, position_noise=-1.0)
 
 
 @settings(max_examples=50, deadline=None)
@@ -175,11 +213,19 @@ def test_preflight_checks_report_numbers():
     fails = rep.failures()
     assert any("Assumption 3" in f for f in fails) and not any(f.startswith("measured") for f in fails)
     assert "2.5 >= 4.78" in rep.text()
-    assert preflight_checks(s, "nominal", s.initial_positions, s.human_path).ok
+    # the nominal law has no Assumption 3 to fail; what is left is that paper-experiment models
+    # its vehicles as the paper's integrators, which a PX4 vehicle is not
+    nominal = preflight_checks(s, "nominal", s.initial_positions, s.human_path).failures()
+    assert len(nominal) == 1 and "PX4 under offboard velocity control is not a single integrator" in nominal[0]
     far = s.initial_positions.copy()
     far[0] = [40.0, 0.0]
     assert "measured: vehicles start inside the law's disc (Assumption 2, (2))" in \
         preflight_checks(s, "nominal", far, s.human_path).failures()
+    lag = load_scenario("paper-sim-consistent", {"vehicle.file": "vehicles/px4-sih.toml"})
+    fails = preflight_checks(lag, "robust", lag.initial_positions, lag.human_path).failures()
+    assert any("Assumption 3′" in f for f in fails) and not any("not a single integrator" in f for f in fails)
+    ok = load_scenario("paper-sim-px4")
+    assert preflight_checks(ok, "robust", ok.initial_positions, ok.human_path).ok
 
 
 def test_flight_table_is_validated():

@@ -1,0 +1,126 @@
+"""Does the simulator predict a flight?  `formsafe predict FLIGHT_DIR`.
+
+The simulator's job is to predict the flight (DESIGN.md): when it does not, the model
+is wrong, not the vehicle.  `predict_flight` re-runs a flight log's scenario in
+`simulate` as it was flown: the same law and estimators, the vehicles starting where
+telemetry put them when the formation began, the leader on the path it really took
+(the log's ``human_true``, as a t,x,y trajectory), for the formation's duration, with
+several seeds (the wander and the noise are random), and puts the flight's headline
+numbers beside the simulations':
+
+* minimum robot–robot and robot–leader distances: predicted when the flight's value is
+  within ``distance_tol`` (0.5 m) of the simulations' range;
+* goal error over the last 20 %: predicted when the flight's is within a factor
+  ``goal_factor`` (2) of the simulations' range;
+* violations of d_s, and the largest own-position error.
+
+A vehicle model may be given (``vehicle``: a TOML file with a [vehicle] table) for a
+log flown before the scenario had one; the own-position filter is then kept as flown:
+a log without a [vehicle] table ran (26) as printed, so ``estimation.kalman.prediction``
+is set to "command".
+"""
+
+from __future__ import annotations
+
+import copy
+import tempfile
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+
+from .log import read_log
+from .report import find_log
+from .scenario import Scenario, validate
+
+KEYS = ("min_interrobot_distance", "min_human_distance", "mean_goal_error_last_20pct", "safety_violations",
+        "max_own_estimation_error")
+
+
+def flown_scenario_data(meta: dict, arrays: dict, vehicle: Optional[Path], folder: Path) -> dict:
+    """The log's scenario with the flight's start, leader path and duration (see the module docstring)."""
+    data = copy.deepcopy(meta["scenario_data"])
+    keep = arrays["phase"] == 0 if "phase" in arrays else np.ones(len(arrays["t"]), bool)
+    t, xh = arrays["t"][keep], arrays["human_true"][keep]
+    order = np.concatenate([[True], np.diff(t) > 1e-9])
+    t, xh = t[order] - t[order][0], xh[order]
+    path = folder / "leader.csv"
+    path.write_text("t,x,y\n" + "".join(f"{a!r},{b!r},{c!r}\n" for a, (b, c) in zip(t.tolist(), xh.tolist())))
+    data["human"] = {"start": [float(v) for v in xh[0]], "trajectory": str(path)}
+    data["robots"]["initial"] = arrays["x_true"][keep][0].tolist()
+    data["duration"] = float(t[-1] + data["dt"])
+    data["seed"] = int(meta.get("seed", 0))
+    data["law"] = meta["law"]
+    est = meta.get("estimators", {})
+    data.setdefault("estimation", {})
+    data["estimation"]["own"], data["estimation"]["human"] = est.get("own", "kalman"), est.get("human", "measurement")
+    if vehicle is not None:
+        had_model = bool(data.get("vehicle"))
+        data["vehicle"] = {"file": str(Path(vehicle).resolve())}
+        if not had_model and data["estimation"]["own"] in ("kalman", "kalman-q"):
+            data["estimation"].setdefault("kalman", {})["prediction"] = "command"  # what that flight ran
+    return data
+
+
+def predict_flight(flight_dir: Path | str, vehicle: Optional[Path | str] = None, seeds: int = 5,
+                   distance_tol: float = 0.5, goal_factor: float = 2.0) -> dict[str, Any]:
+    """Simulate the flight `seeds` times and compare (returns the comparison as a dict)."""
+    from .metrics import compute_metrics
+    from .simulate import simulate
+
+    log_dir = find_log(Path(flight_dir))
+    meta, arrays = read_log(log_dir)
+    if not arrays:
+        raise ValueError(f"{flight_dir}: the flight log holds no steps")
+    flight = compute_metrics(_scenario(meta, log_dir), meta["law"], meta.get("seed", 0), _formation(arrays),
+                             meta.get("outcome", {}))
+    with tempfile.TemporaryDirectory() as tmp:
+        data = flown_scenario_data(meta, arrays, Path(vehicle) if vehicle else None, Path(tmp))
+        scenario = validate(data, f"{flight_dir} (as flown)", Path(tmp))
+        sims = [simulate(scenario, seed=int(data["seed"]) + k).metrics for k in range(seeds)]
+    return compare(flight, sims, distance_tol, goal_factor) | {"scenario": scenario.name, "law": meta["law"],
+                                                                 "vehicle": scenario.vehicle.to_table(), "seeds": seeds}
+
+
+def _scenario(meta: dict, log_dir: Path) -> Scenario:
+    src = meta.get("scenario_source", "log")
+    return validate(meta["scenario_data"], src, Path(src).parent)
+
+
+def _formation(arrays: dict) -> dict:
+    keep = arrays["phase"] == 0 if "phase" in arrays else slice(None)
+    return {k: v[keep] for k, v in arrays.items()}
+
+
+def compare(flight: dict, sims: list[dict], distance_tol: float, goal_factor: float) -> dict[str, Any]:
+    """The flight's numbers against the simulations' range, with a verdict per number."""
+    rows = {}
+    for key in KEYS:
+        values = [s.get(key) for s in sims if s.get(key) is not None]
+        f = flight.get(key)
+        lo, hi = (min(values), max(values)) if values else (None, None)
+        row: dict[str, Any] = {"flight": f, "sim_min": lo, "sim_max": hi,
+                               "sim_mean": float(np.mean(values)) if values else None}
+        if f is not None and lo is not None:
+            if key.startswith("min_"):
+                row["predicted"] = bool(lo - distance_tol <= f <= hi + distance_tol)
+                row["rule"] = f"within {distance_tol:g} m of the simulations' range"
+            elif key.startswith("mean_goal"):
+                row["predicted"] = bool(lo / goal_factor <= f <= hi * goal_factor)
+                row["rule"] = f"within a factor {goal_factor:g} of the simulations' range"
+        rows[key] = row
+    verdicts = [r["predicted"] for r in rows.values() if "predicted" in r]
+    return {"rows": rows, "predicted": bool(verdicts) and all(verdicts),
+            "flight_completed": flight.get("completed"), "sims_completed": [s.get("completed") for s in sims]}
+
+
+def markdown(result: dict) -> str:
+    """The comparison as a Markdown table."""
+    lines = [f"# Does the simulator predict the flight? {'yes' if result['predicted'] else 'no'}", "",
+             f"scenario {result['scenario']}, law {result['law']}, {result['seeds']} simulations", "",
+             "| quantity | flight | simulations (min – max) | predicted |", "|---|---|---|---|"]
+    for key, r in result["rows"].items():
+        fmt = (lambda v: "—" if v is None else f"{v:.3g}")
+        verdict = {True: "yes", False: "**no**"}.get(r.get("predicted"), "")
+        lines.append(f"| {key} | {fmt(r['flight'])} | {fmt(r['sim_min'])} – {fmt(r['sim_max'])} | {verdict} |")
+    return "\n".join(lines) + "\n"
