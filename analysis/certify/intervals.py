@@ -198,9 +198,12 @@ def _pow_const(a: Interval, c: float) -> Interval:
             lo = np.where(straddle, 0.0, np.minimum(plo, phi))
             hi = np.maximum(plo, phi)
         lo, hi = _widen(lo, hi)
-        # 0ⁿ = 0 exactly: keep exact zeros exact (an exactly-zero term must stay exactly 0)
-        lo = np.where(a.lo == 0, 0.0, lo)
-        hi = np.where(a.hi == 0, 0.0, hi)
+        # 0ⁿ = 0 exactly: keep exact zeros exact (an exactly-zero term must stay exactly 0).
+        # The lower end is exactly 0 where it is 0ⁿ or an even power's minimum over [lo, 0];
+        # the upper end only where it is 0ⁿ itself: [−2, 0]² is [0, 4], not [0, 0]
+        even = n % 2 == 0
+        lo = np.where((a.lo == 0) | (even & (a.hi == 0)), 0.0, lo)
+        hi = np.where((a.hi == 0) & (~even | (a.lo == 0)), 0.0, hi)
         if n % 2 == 0:
             lo = np.maximum(lo, 0.0)  # an even power is never negative
         return _clean(lo, hi, a.bad.copy())
@@ -222,8 +225,10 @@ def power(a: Interval, b: Interval) -> Interval:
     if np.all(b.lo == b.hi) and np.all(b.lo == b.lo.flat[0]) and not b.bad.any():
         return _pow_const(a, float(b.lo.flat[0]))
     out = exp(mul(b, log(a)))
-    out.bad |= b.bad
-    return out
+    # a < 0 with an integer b has a real power of either sign that exp(b·log a) misses:
+    # such boxes get the whole line (flagged)
+    neg_base = a.lo < 0
+    return Interval(np.where(neg_base, -_INF, out.lo), np.where(neg_base, _INF, out.hi), out.bad | b.bad | neg_base)
 
 
 def fmax(a: Interval, b: Interval) -> Interval:

@@ -49,7 +49,7 @@ from safety.params import BarrierParams
 
 from . import intervals as I
 from .closed_loop import closed_loop
-from .intervals import IntervalFunction
+from .compiled import compiled
 
 STATUSES = ("proved", "refuted", "undecided", "domain")
 
@@ -212,7 +212,7 @@ class _Evaluator:
     def __init__(self, st: Setting):
         self.st = st
         self.cl = closed_loop(st.K, st.params_V.delta)
-        self.IF = IntervalFunction(self.cl.F)
+        self.IF = compiled(self.cl.F)
         self.Y = np.asarray(st.neighbours, float).reshape(st.K, 2)
         self.Yv = self.Y.reshape(-1)  # column-major vec of the 2×K matrix: x0, y0, x1, y1, ...
         self.PV = param_vector(st.params_V)
