@@ -75,7 +75,7 @@ def _settings(scenario, law: str, i: int, xh: np.ndarray, eb: ErrorBounds, theor
     nb = tuple(tuple(map(float, xh + d[j])) for j in range(len(d)) if j != i)
     nominal = scenario.nominal_params()
     common = dict(offset=tuple(map(float, d[i])), human=tuple(map(float, xh)), neighbours=nb,
-                  v_max=human_speed_max(scenario), follow=True)
+                  v_max=human_speed_max(scenario), follow=True, gain=float(scenario.get("control.gain")))
     if theorem == THEOREM_1_AT_REST:  # the case (16) covers exactly: v_h = 0, neighbours still
         return Setting(params_V=nominal, params_law=nominal, **{**common, "v_max": 0.0})
     if theorem == 1:

@@ -121,6 +121,9 @@ class ClosedLoop(NamedTuple):
     F: ca.Function
     V: ca.Function
     terms: ca.Function
+    values: ca.Function
+    W: ca.Function
+    hessian: ca.Function
 
 
 @lru_cache(maxsize=16)
@@ -164,7 +167,30 @@ def closed_loop(K: int, delta: float) -> ClosedLoop:
         rows.append(ca.vertcat(t, ca.gradient(t, true.x), ca.gradient(t, true.offset)))
     T = ca.Function(f"terms_K{K}", [true.x, true.human, true.offset, Yv, true.params], [ca.horzcat(*rows)],
                     ["x", "x_h", "d", "Y", "P"], ["terms"])
-    return ClosedLoop(K, F, Vf, T)
+    values = ca.Function(f"closed_loop_values_K{K}",
+                         [true.x, true.human, true.offset, Yv, est.x, est.human, Yhv, true.params, PL, follow],
+                         [ca.densify(e) for e in (g, ghat, s)],
+                         ["x", "x_h", "d", "Y", "xhat", "xhhat", "Yhat", "P_V", "P_law", "follow"], ["g", "ghat", "s"])
+    return ClosedLoop(K, F, Vf, T, values, _worst_case_W(K, true, est, g, ghat, s, follow),
+                      ca.Function(f"grad_hess_K{K}", [true.x, true.human, true.offset, Yv, true.params],
+                                  [ca.densify(g), ca.densify(Jg)], ["x", "x_h", "d", "Y", "P"], ["g", "H"]))
+
+
+def _worst_case_W(K: int, true: BarrierExpr, est: BarrierExpr, g, ghat, s, follow) -> ca.Function:
+    """W = −k g·ĝ + v_max‖s‖ + e_v‖g‖ (module doc, with the gain k of u = v̂_h − k∇V_i) at
+    x̂_i = x_i + e_i, x̂_h = x_h + e_h, Ŷ = Y + e_Y, and its gradient in z = (x_i, e_i, e_h, e_Y)
+    for the counterexample search's projected gradient ascent."""
+    e_i, e_h, e_Y = ca.SX.sym("e_i", 2), ca.SX.sym("e_h", 2), ca.SX.sym("e_Y", 2 * K)
+    k, v_max, e_v = ca.SX.sym("k"), ca.SX.sym("v_max"), ca.SX.sym("e_v")
+    Yv = ca.vec(true.neighbours)
+    # ĝ still holds est.offset (the law's offset is the true d_i) and est.params (P_law)
+    gh = ca.substitute([ghat], [est.x, est.human, ca.vec(est.neighbours), est.offset],
+                       [true.x + e_i, true.human + e_h, Yv + e_Y, true.offset])
+    W = -k * ca.dot(g, gh[0]) + v_max * ca.sqrt(ca.dot(s, s)) + e_v * ca.sqrt(ca.dot(g, g))
+    z = ca.vertcat(true.x, e_i, e_h, e_Y)
+    return ca.Function(f"worst_W_K{K}", [z, true.human, true.offset, Yv, true.params, est.params, follow, k, v_max, e_v],
+                       [W, ca.gradient(W, z)], ["z", "x_h", "d", "Y", "P_V", "P_law", "follow", "k", "v_max", "e_v"],
+                       ["W", "dW"])
 
 
 N_PARAMS = len(PARAM_NAMES)

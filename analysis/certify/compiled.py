@@ -479,3 +479,154 @@ def _run(code, const, in_lo, in_hi, out_lo, out_hi, out_bad, chunk, ulps):
             else:
                 _binary(op, wl, wh, wb, k, a, b, c, m, ulps)
     return 0
+
+
+# --- plain floating point: the same program, IEEE operations, CasADi's semantics -------------
+class CompiledFloatFunction:
+    """Plain (non-interval) evaluation of a dense-output SX Function at many points by one
+    compiled kernel: the counterexample search's W and its gradient at thousands of points per
+    call, ~10× faster than CasADi's virtual machine over a map.  Same numbers as CasADi's own
+    evaluation (a test pins them), NaN where CasADi gives NaN.
+
+    ``f(columns)`` takes one array per input shaped (n_elements, n) or (n_elements, 1)
+    (broadcast), and returns one (n_elements, n) array per output."""
+
+    def __init__(self, f: ca.Function):
+        self.f = f
+        self.program = _Program(f)
+        self.out_sizes = [f.nnz_out(i) for i in range(f.n_out())]
+
+    def __call__(self, columns: Sequence[ArrayLike]) -> list[np.ndarray]:
+        f = self.f
+        cols = [np.atleast_2d(np.asarray(c, float)) for c in columns]
+        n = max([1] + [c.shape[1] for c in cols])
+        ins = np.empty((self.program.n_in, n))
+        r = 0
+        for i, c in enumerate(cols):
+            m = f.nnz_in(i)
+            if c.shape[0] != m:
+                raise ValueError(f"input {f.name_in(i)}: {c.shape[0]} rows, expected {m}")
+            ins[r:r + m] = np.broadcast_to(c, (m, n))
+            r += m
+        out = np.empty((self.program.n_out, n))
+        _run_float(self.program.code, self.program.const, ins, out, _CHUNK)
+        result, r = [], 0
+        for m in self.out_sizes:
+            result.append(out[r:r + m])
+            r += m
+        return result
+
+
+@lru_cache(maxsize=32)
+def compiled_float(f: ca.Function) -> CompiledFloatFunction:
+    return CompiledFloatFunction(f)
+
+
+@njit(cache=True, error_model="numpy")
+def _float_op(op, w, k, a, b, c, m):
+    """One instruction over the m points of the chunk, in IEEE double (CasADi's operations)."""
+    if op == ASSIGN:
+        for j in range(m):
+            w[k, j] = w[a, j]
+    elif op == NEG:
+        for j in range(m):
+            w[k, j] = -w[a, j]
+    elif op == SQ:
+        for j in range(m):
+            w[k, j] = w[a, j] * w[a, j]
+    elif op == TWICE:
+        for j in range(m):
+            w[k, j] = 2.0 * w[a, j]
+    elif op == SQRT:
+        for j in range(m):
+            w[k, j] = math.sqrt(w[a, j]) if w[a, j] >= 0.0 else math.nan
+    elif op == LOG:
+        for j in range(m):
+            v = w[a, j]
+            w[k, j] = math.log(v) if v > 0.0 else (-math.inf if v == 0.0 else math.nan)
+    elif op == EXP:
+        for j in range(m):
+            w[k, j] = math.exp(w[a, j])
+    elif op == FABS:
+        for j in range(m):
+            w[k, j] = abs(w[a, j])
+    elif op == INV:
+        for j in range(m):
+            w[k, j] = 1.0 / w[a, j]
+    elif op == SIGN:
+        for j in range(m):
+            w[k, j] = np.sign(w[a, j])
+    elif op == NOT:
+        for j in range(m):
+            w[k, j] = 1.0 if w[a, j] == 0.0 else 0.0
+    elif op == ADD or op == LE_PAIR:
+        for j in range(m):
+            w[k, j] = w[a, j] + w[b, j]
+    elif op == SUB:
+        for j in range(m):
+            w[k, j] = w[a, j] - w[b, j]
+    elif op == MUL:
+        for j in range(m):
+            w[k, j] = w[a, j] * w[b, j]
+    elif op == DIV:
+        for j in range(m):
+            w[k, j] = w[a, j] / w[b, j]
+    elif op == POW:
+        for j in range(m):
+            w[k, j] = np.power(w[a, j], w[b, j])
+    elif op == FMAX:
+        for j in range(m):
+            w[k, j] = np.fmax(w[a, j], w[b, j])
+    elif op == FMIN:
+        for j in range(m):
+            w[k, j] = np.fmin(w[a, j], w[b, j])
+    elif op == LT:
+        for j in range(m):
+            w[k, j] = 1.0 if w[a, j] < w[b, j] else 0.0
+    elif op == LE:
+        for j in range(m):
+            w[k, j] = 1.0 if w[a, j] <= w[b, j] else 0.0
+    elif op == EQ:
+        for j in range(m):
+            w[k, j] = 1.0 if w[a, j] == w[b, j] else 0.0
+    elif op == NE:
+        for j in range(m):
+            w[k, j] = 1.0 if w[a, j] != w[b, j] else 0.0
+    elif op == AND:
+        for j in range(m):
+            w[k, j] = 1.0 if (w[a, j] != 0.0 and w[b, j] != 0.0) else 0.0
+    elif op == OR:
+        for j in range(m):
+            w[k, j] = 1.0 if (w[a, j] != 0.0 or w[b, j] != 0.0) else 0.0
+    elif op == IF_ELSE_ZERO:
+        for j in range(m):
+            w[k, j] = w[b, j] if w[a, j] != 0.0 else 0.0
+    elif op == FUSED_IF_ELSE:  # CasADi's if_else_zero(c, x) + if_else_zero(!c, y)
+        for j in range(m):
+            cnd = w[a, j]
+            x = w[b, j] if cnd != 0.0 else 0.0
+            y = w[c, j] if cnd == 0.0 else 0.0
+            w[k, j] = x + y
+
+
+@njit(cache=True, error_model="numpy")
+def _run_float(code, const, ins, out, chunk):
+    n_ins = code.shape[0]
+    n = ins.shape[1]
+    w = np.empty((n_ins, chunk))
+    for start in range(0, n, chunk):
+        m = min(chunk, n - start)
+        for k in range(n_ins):
+            op, a, b, c, row = code[k, 0], code[k, 1], code[k, 2], code[k, 3], code[k, 4]
+            if op == CONST:
+                for j in range(m):
+                    w[k, j] = const[k]
+            elif op == INPUT:
+                for j in range(m):
+                    w[k, j] = ins[row, start + j]
+            elif op == OUTPUT:
+                for j in range(m):
+                    out[row, start + j] = w[a, j]
+            else:
+                _float_op(op, w, k, a, b, c, m)
+    return 0

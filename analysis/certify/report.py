@@ -13,8 +13,9 @@ import numpy as np
 
 from analysis.log import write_text_atomic
 
-COLOURS = {0: "#4caf50", 1: "#e53935", 2: "#ffb300", 3: "#9e9e9e"}
-LABELS = {0: "proved V̇ < 0", 1: "refuted (counterexample)", 2: "undecided", 3: "domain edge"}
+COLOURS = {0: "#4caf50", 1: "#e53935", 2: "#ffb300", 3: "#8e24aa", 4: "#9e9e9e"}
+LABELS = {0: "proved V̇ < 0", 1: "refuted (counterexample)", 2: "undecided", 3: "law may be undefined",
+          4: "edge of V's domain"}
 
 
 def _clean(obj):
@@ -54,7 +55,7 @@ def _map_figure(entry: dict, title: str) -> str:
 
     fig, ax = plt.subplots(figsize=(6, 6))
     cells = np.asarray(entry["cells"], float).reshape(-1, 5)
-    for st in (0, 3, 2, 1):
+    for st in (0, 4, 3, 2, 1):
         c = cells[cells[:, 4] == st]
         if len(c):
             polys = [[(a, b), (cx, b), (cx, d), (a, d)] for a, b, cx, d in c[:, :4]]
@@ -216,10 +217,10 @@ def render_html(cert: dict) -> str:
         cnt = e["counts"]
         rows.append([e["theorem"], e["robot"], _num(e["human"]), _num(e["rho_certified"]), _num(e["rho_refuted"]),
                      _num(e.get("rho_max_paper")),
-                     f"{cnt['proved']}/{cnt['refuted']}/{cnt['undecided']}/{cnt['domain']}",
+                     f"{cnt['proved']}/{cnt['refuted']}/{cnt['undecided']}/{cnt['undefined']}/{cnt['edge']}",
                      "budget exhausted" if e["budget_exhausted"] else ""])
     parts.append(_table(rows, ["theorem", "robot", "human at", "smallest certified ρ", "farthest counterexample",
-                               "ρ_max (32)", "cells proved/refuted/undecided/domain", ""]))
+                               "ρ_max (32)", "cells proved/refuted/undecided/undefined/edge", ""]))
     parts.append(_dense_table(c["decrease"]))
     shown = set()
     for e in c["decrease"]:

@@ -13,26 +13,35 @@ their discs, split as needed (sub-boxes that miss the disc are dropped: the rest
 still cover it).  Each box ends
 
 * ``proved``: the interval enclosure (natural and mean-value forms, outward rounding)
-  of W is < 0 on the whole box, for every error in its error boxes;
-* ``refuted``: a concrete admissible point with W ≥ 0, found by plain evaluation and
-  confirmed independently by a central difference of safety.barriers' own V_i along
-  the closed-loop velocity built from safety.barriers' own gradient;
+  of W is < 0 on the whole box, for every error in its error boxes, *and* the law is
+  defined for every admissible error at every x of the box inside V_i's domain;
+* ``refuted``: a concrete admissible point with W ≥ 0, found by projected gradient
+  ascent over the box and every admissible error (`refute`), and confirmed
+  independently by a central difference of safety.barriers' own V_i along the
+  closed-loop velocity built from safety.barriers' own gradient;
 * ``undecided``: neither, at the resolution limit;
-* ``domain``: neither, and the box touches the edge of the closed loop's domain (V_i
-  or the law undefined somewhere in it: the workspace edge, a safety disc, or an
-  admissible estimate outside the law's domain).  Such boxes are reported, not
-  counted against ρ: Theorem 4 (ii)–(iii) is about staying away from those edges;
-* ``outside``: the whole box lies outside V_i's domain (dropped).
+* ``undefined``: the law (27) may be undefined in the box: some admissible estimate
+  lies outside its domain (beyond R_robust, within d_s_robust of the estimated human or
+  of a neighbour's estimate).  Decided geometrically (`law_undefined`), these boxes are
+  not evaluated; they count against ρ like refuted ones: where the law can fail, V̇_i < 0
+  is not certified;
+* ``edge``: neither proved nor refuted, and the box meets the edge of V_i's own domain
+  (the workspace edge ‖x_i − x0‖ = R or a safety disc d_s at the true state, where
+  V_i → 1 and no enclosure stays bounded).  Only possible where the law's margins do
+  not cover that edge (the nominal law (15)); such boxes are drawn and reported, and
+  not counted against ρ: Theorem 1's (ii)–(iii) are about staying away from that edge;
+* ``outside``: the whole box lies outside V_i's domain (dropped).  Points of a box that
+  lie outside V_i's domain are not states: a box is proved on its part inside.
 
 Boxes that lie within the distance of a counterexample already found are not refined
 further (they cannot lower the smallest certified ρ) and end ``undecided``.
 
-A proved box with the domain flag is proved wherever the closed loop is defined.
-
 The smallest certified ρ is the largest distance from x_id to a point of an
-undecided or refuted box: for every ρ at or above it, every box that meets
+undecided, refuted or undefined box: for every ρ at or above it, every box that meets
 {‖x_i − x_id‖ > ρ} is proved.  The counterexamples give a lower bound: no ρ below the
-farthest counterexample can be certified.
+farthest counterexample can be certified.  Where that is the whole workspace (the law
+is undefined near its edge whenever ρ₁ > 0), the certified annuli say where the
+decrease does hold: open ranges a < ‖x_i − x_id‖ < b over which every box is proved.
 """
 
 from __future__ import annotations
@@ -44,14 +53,15 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from safety.barriers import barrier_function, param_vector
+from safety.barriers import param_vector
 from safety.params import BarrierParams
 
 from . import intervals as I
 from .closed_loop import closed_loop
 from .compiled import compiled
+from .refute import Counterexample, PointModel, ascend, confirm
 
-STATUSES = ("proved", "refuted", "undecided", "domain")
+STATUSES = ("proved", "refuted", "undecided", "undefined", "edge")
 
 
 @dataclass(frozen=True)
@@ -63,7 +73,8 @@ class Setting:
     offset: d_i; human: x_h; neighbours: (K, 2) true neighbour positions;
     v_max: bound on ‖v_h‖; follow: neighbours move with v_h (True) or stand still;
     rho1, e_x, e_v: the error radii (all 0 for Theorem 1's law (15));
-    neighbour_error: radius of the neighbours' shared-estimate errors (default ρ₁).
+    neighbour_error: radius of the neighbours' shared-estimate errors (default ρ₁);
+    gain: k of u_i = v̂_h − k∇V_i (the scenario's control.gain; 1 is the paper's law).
     """
 
     params_V: BarrierParams
@@ -77,10 +88,13 @@ class Setting:
     e_x: float = 0.0
     e_v: float = 0.0
     neighbour_error: Optional[float] = None
+    gain: float = 1.0
 
     def __post_init__(self) -> None:
         if self.params_V.delta != self.params_law.delta:
             raise ValueError(f"delta: the law's δ = {self.params_law.delta} differs from V's δ = {self.params_V.delta}")
+        if not (np.isfinite(self.gain) and self.gain > 0):
+            raise ValueError(f"gain = {self.gain}: must be a finite number > 0")
         for name in ("v_max", "rho1", "e_x", "e_v"):
             v = float(getattr(self, name))
             if not np.isfinite(v) or v < 0:
@@ -134,25 +148,6 @@ class Resolution:
 
 
 @dataclass
-class Counterexample:
-    """A state where V̇_i ≥ 0: x_i, the errors, the worst v_h and ε_v, W (plain
-    evaluation of the closed-loop expression) and V̇ by central difference of
-    safety.barriers' V_i (the independent confirmation)."""
-
-    x: list[float]
-    dist_to_goal: float
-    e_i: list[float]
-    e_h: list[float]
-    v_h: list[float]
-    eps_v: list[float]
-    W: float
-    Vdot_fd: float
-
-    def to_dict(self) -> dict:
-        return dict(self.__dict__)
-
-
-@dataclass
 class DecreaseResult:
     """Leaves of the B&B (x-boxes with status), counterexamples and the ρ figures."""
 
@@ -169,11 +164,28 @@ class DecreaseResult:
 
     @property
     def rho_certified(self) -> float:
-        """Smallest ρ with every box outside the ρ-ball proved (inf: none; see module doc)."""
-        bad = (self.status == 1) | (self.status == 2)
+        """Smallest ρ with every box outside the ρ-ball proved (see module doc)."""
+        bad = (self.status == 1) | (self.status == 2) | (self.status == 3)
         if not bad.any():
             return self.resolution.inner
         return float(np.max(_far_dist(self.boxes[bad], self.setting.goal)))
+
+    def annuli(self, min_width: Optional[float] = None) -> list[tuple[float, float]]:
+        """Certified annuli: maximal open ranges (a, b) of ‖x_i − x_id‖, a ≥ ρ_min, over which
+        every box is proved (no refuted, undecided or undefined box meets them), at least
+        ``min_width`` wide (default: two cells); the last one ends at the workspace's reach."""
+        bad = (self.status == 1) | (self.status == 2) | (self.status == 3)
+        g = self.setting.goal
+        lo2, hi2 = self.boxes[bad, 0:2], self.boxes[bad, 2:4]
+        spans = sorted(zip(_near_dist(lo2, hi2, g), _far_dist(self.boxes[bad], g)))
+        reach = float(self.setting.params_V.R + np.linalg.norm(g - np.asarray(self.setting.params_V.x0)))
+        width = 2 * self.resolution.cell if min_width is None else min_width
+        out, start = [], self.resolution.inner
+        for a, b in spans + [(reach, reach)]:
+            if a - start >= width:
+                out.append((float(start), float(a)))
+            start = max(start, b)
+        return out
 
     @property
     def rho_refuted(self) -> float:
@@ -183,6 +195,7 @@ class DecreaseResult:
     def summary(self) -> dict:
         return {
             "rho_certified": self.rho_certified,
+            "annuli": [list(a) for a in self.annuli()],
             "rho_refuted": self.rho_refuted,
             "counts": {s: self.count(s) for s in STATUSES},
             "boxes_evaluated": self.n_evaluated,
@@ -207,17 +220,18 @@ def _far_dist_lohi(lo: NDArray, hi: NDArray, p: NDArray) -> NDArray:
 
 
 class _Evaluator:
-    """Interval and point evaluation of W for one Setting."""
+    """Interval evaluation of W for one Setting (compiled kernel), and its point model."""
 
     def __init__(self, st: Setting):
         self.st = st
         self.cl = closed_loop(st.K, st.params_V.delta)
         self.IF = compiled(self.cl.F)
+        self.IV = compiled(self.cl.values)
         self.Y = np.asarray(st.neighbours, float).reshape(st.K, 2)
         self.Yv = self.Y.reshape(-1)  # column-major vec of the 2×K matrix: x0, y0, x1, y1, ...
         self.PV = param_vector(st.params_V)
         self.PL = param_vector(st.params_law)
-        self._maps: dict[int, ca.Function] = {}
+        self.pm = PointModel(st)
 
     def _inputs(self, lo: NDArray, hi: NDArray, point_neighbours: bool) -> list[tuple[NDArray, NDArray]]:
         """Interval inputs (one column per box) of the closed-loop Function."""
@@ -245,14 +259,16 @@ class _Evaluator:
         cc = np.clip(0.5 * (lo + hi), lo, hi)
         box_in = self._inputs(lo, hi, point_neighbours=False)
         cen_in = self._inputs(cc, cc, point_neighbours=True)
-        ins = [(np.hstack([a[0], b[0]]), np.hstack([a[1], b[1]])) for a, b in zip(box_in, cen_in)]
-        g, Jg, gh, Jgh, s, Js = self.IF(ins)
+        g, Jg, gh, Jgh, s, Js = self.IF(box_in)
+        gc, ghc, sc = self.IV(cen_in)
         dx = self._dev(box_in, cen_in, 0)
         dz = self._dev(box_in, cen_in, 4) + self._dev(box_in, cen_in, 5) + self._dev(box_in, cen_in, 6)
-        G = [_mean_value(g, Jg, dx, r, B) for r in range(2)]
-        GH = [_mean_value(gh, Jgh, dz, r, B) for r in range(2)]
-        S = [_mean_value(s, Js, dx, r, B) for r in range(2)]
+        G = [_mean_value(g, Jg, gc, dx, r) for r in range(2)]
+        GH = [_mean_value(gh, Jgh, ghc, dz, r) for r in range(2)]
+        S = [_mean_value(s, Js, sc, dx, r) for r in range(2)]
         f = I.neg(I.add(I.mul(G[0], GH[0]), I.mul(G[1], GH[1])))
+        if self.st.gain != 1.0:  # V̇ = −k g·ĝ + ...: the gain of u = v̂_h − k∇V_i (27)
+            f = I.mul(I.Interval.of(np.full(B, float(self.st.gain))), f)
         total = f
         for vec, scale in ((S, self.st.v_max), (G, self.st.e_v)):
             if scale == 0.0:
@@ -268,61 +284,73 @@ class _Evaluator:
         (blo, bhi), (clo, _) = box_in[i], cen_in[i]
         return [I.sub(I.Interval.of(blo[r], bhi[r]), I.Interval.of(clo[r])) for r in range(blo.shape[0])]
 
-    def point_values(self, x: NDArray, ei: NDArray, eh: NDArray):
-        """Plain evaluation at points (rows): W, the worst v_h and ε_v, with x̂_j = x_j."""
-        n = x.shape[0]
-        F = self._maps.get(n)
-        if F is None:
-            F = self._maps[n] = self.cl.F.map(n, "serial")
-        st = self.st
-        xh = np.asarray(st.human, float)
-        g, _, gh, _, s, _ = F(x.T, xh, np.asarray(st.offset, float), self.Yv, (x + ei).T, (xh + eh).T, self.Yv,
-                              self.PV, self.PL, float(st.follow))
-        g, gh, s = np.asarray(g).T, np.asarray(gh).T, np.asarray(s).T
-        f = -np.sum(g * gh, axis=1)
-        ns, ng = np.linalg.norm(s, axis=1), np.linalg.norm(g, axis=1)
-        W = f + st.v_max * ns + st.e_v * ng
-        vh = st.v_max * s / np.maximum(ns, 1e-300)[:, None]
-        ev = st.e_v * g / np.maximum(ng, 1e-300)[:, None]
-        return W, vh, ev
+    def point_values(self, x: NDArray, ei: NDArray, eh: NDArray, eY: Optional[NDArray] = None):
+        """Plain evaluation at points (rows): W, the worst v_h and ε_v (x̂_j = x_j + e_Y, default exact)."""
+        eY = np.zeros((len(x), 2 * self.st.K)) if eY is None else eY
+        return self.pm.worst_velocities(np.hstack([x, ei, eh, eY]))
 
 
-def _mean_value(v: I.Interval, J: I.Interval, dev: list, r: int, B: int) -> I.Interval:
-    """Row r of v enclosed by natural ∩ mean-value form; v and J hold box columns then centre columns."""
-    box, cen = slice(0, B), slice(B, 2 * B)
-    nat = I.Interval(v.lo[r, box], v.hi[r, box], v.bad[r, box])
-    mv = I.Interval(v.lo[r, cen], v.hi[r, cen], v.bad[r, cen])
+def _mean_value(v: I.Interval, J: I.Interval, vc: I.Interval, dev: list, r: int) -> I.Interval:
+    """Row r of v enclosed by natural ∩ mean-value form v(c) + J(X)(X − c); vc: v at the centres."""
+    nat = I.Interval(v.lo[r], v.hi[r], v.bad[r])
+    mv = I.Interval(vc.lo[r], vc.hi[r], vc.bad[r])
     for c, d in enumerate(dev):
         k = r + 2 * c  # column-major element of the 2×m Jacobian
-        mv = I.add(mv, I.mul(I.Interval(J.lo[k, box], J.hi[k, box], J.bad[k, box]), d))
+        mv = I.add(mv, I.mul(I.Interval(J.lo[k], J.hi[k], J.bad[k]), d))
     return I.Interval(np.maximum(nat.lo, mv.lo), np.minimum(nat.hi, mv.hi), nat.bad | mv.bad)
 
 
-def confirm_counterexample(st: Setting, x, e_i, e_h, v_h, eps_v) -> float:
-    """V̇_i by central difference of safety.barriers' V_i along the closed-loop velocity.
+def confirm_counterexample(st: Setting, x, e_i, e_h, v_h, eps_v, e_Y=None) -> float:
+    """V̇_i by central difference of safety.barriers' V_i along the closed-loop velocity
+    (`refute.confirm` for one point)."""
+    e_Y = np.zeros(2 * st.K) if e_Y is None else np.asarray(e_Y, float).reshape(-1)
+    z = np.concatenate([np.asarray(x, float), np.asarray(e_i, float), np.asarray(e_h, float), e_Y])[None]
+    return float(confirm(st, z, np.asarray(v_h, float)[None], np.asarray(eps_v, float)[None])[0])
 
-    Independent of closed_loop: the law's gradient and V_i both come from
-    `safety.barriers.barrier_function` (the δ-norm form of (13)).  Neighbours'
-    estimates are taken exact (x̂_j = x_j), as in the point search.
-    """
-    K = max(st.K, 1)
-    Fb = barrier_function(K, st.params_V.delta)
-    Y = np.asarray(st.neighbours, float).reshape(st.K, 2)
-    Ym = np.full((2, K), 1e6) if st.K == 0 else Y.T
-    mask = np.zeros((1, K)) if st.K == 0 else np.ones((1, K))
-    xh, d = np.asarray(st.human, float), np.asarray(st.offset, float)
-    x = np.asarray(x, float)
-    _, ghat = Fb(x + np.asarray(e_i), xh + np.asarray(e_h), d, Ym, mask, param_vector(st.params_law))
-    u = np.asarray(v_h) + np.asarray(eps_v) - np.asarray(ghat).ravel()  # (27): v̂_h − ∇V_i|_X̂
-    vY = np.zeros((2, K)) if st.K == 0 else np.repeat(np.asarray(v_h, float)[:, None], K, 1) * float(st.follow)
-    speed = max(1.0, float(np.linalg.norm(u)), float(np.linalg.norm(v_h)))
-    h = 1e-6 / speed
-    PV = param_vector(st.params_V)
 
-    def V(t: float) -> float:
-        return float(Fb(x + t * u, xh + t * np.asarray(v_h), d, Ym + t * vY, mask, PV)[0])
+def _annulus_meets(lo: NDArray, hi: NDArray, p: NDArray, a: float, b: float, closed_outer: bool) -> NDArray:
+    """Boxes meeting {a < ‖x − p‖ ≤ b} (closed_outer) or {a ≤ ‖x − p‖ < b} (otherwise)."""
+    if not a < b:
+        return np.zeros(len(lo), bool)
+    near, far = _near_dist(lo, hi, p), _far_dist_lohi(lo, hi, p)
+    return ((far > a) & (near <= b)) if closed_outer else ((far >= a) & (near < b))
 
-    return (V(h) - V(-h)) / (2 * h)
+
+def on_domain_edge(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
+    """x-boxes (rows lo, hi) that meet the edge of V_i's domain: the circle ‖x − x0‖ = R, or a
+    safety circle (d_s around the human or a neighbour, within R_s)."""
+    p = st.params_V
+    x0 = np.asarray(p.x0, float)
+    out = (_near_dist(lo, hi, x0) < p.R) & (_far_dist_lohi(lo, hi, x0) >= p.R)
+    for y, d in [(np.asarray(st.human, float), p.d_s_h)] + [(y, p.d_s) for y in
+                                                           np.asarray(st.neighbours, float).reshape(st.K, 2)]:
+        out |= (_near_dist(lo, hi, y) <= d) & (_far_dist_lohi(lo, hi, y) > d)
+    return out
+
+
+def law_undefined(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
+    """x-boxes (rows lo, hi) holding an x in V_i's domain at which the law is undefined for some
+    admissible error: ‖x̂_i − x0‖ ≥ R_law, or an active barrier (distance < R_s) at or within its
+    d_s (the human's and each neighbour's, of x̂_i and of the goal x̂_id = x̂_h + d_i) — see
+    safety.barriers' domain.  Exact for the disc errors: ‖x̂_i − x0‖ ranges up to ‖x_i − x0‖ + ρ₁,
+    ‖x̂_i − x̂_h‖ down to ‖x_i − x_h‖ − ρ₁ − e_x, ‖x̂_i − x̂_j‖ down to ‖x_i − x_j‖ − ρ₁ − ρ₁."""
+    pv, pl = st.params_V, st.params_law
+    x0, xh, goal = np.asarray(pv.x0, float), np.asarray(st.human, float), st.goal
+    if np.linalg.norm(goal - x0) + st.e_x >= pl.R:  # the goal estimate can leave the law's disc
+        return np.ones(len(lo), bool)
+    out = _annulus_meets(lo, hi, x0, pl.R - st.rho1, pv.R, closed_outer=False)
+    reach_h = st.rho1 + st.e_x
+    if np.linalg.norm(np.asarray(st.offset)) <= pl.d_s_h:  # the goal term (10) itself undefined when active
+        out |= _near_dist(lo, hi, xh) < pl.R_s + reach_h
+    elif pl.d_s_h < pl.R_s:
+        out |= _annulus_meets(lo, hi, xh, pv.d_s_h, pl.d_s_h + reach_h, closed_outer=True)
+    reach_j = st.rho1 + st.ne
+    for y in np.asarray(st.neighbours, float).reshape(st.K, 2):
+        if np.linalg.norm(goal - y) - st.e_x - st.ne <= pl.d_s:  # x̂_id within d_s of x̂_j
+            out |= _near_dist(lo, hi, y) < pl.R_s + reach_j
+        elif pl.d_s < pl.R_s:
+            out |= _annulus_meets(lo, hi, y, pv.d_s, pl.d_s + reach_j, closed_outer=True)
+    return out
 
 
 def _initial_boxes(st: Setting, res: Resolution) -> tuple[NDArray, NDArray]:
@@ -384,27 +412,30 @@ def _split(lo: NDArray, hi: NDArray, st: Setting, res: Resolution) -> tuple[NDAr
     return clo[keep], chi[keep], final
 
 
-def _sample(rng: np.random.Generator, lo: NDArray, hi: NDArray, st: Setting, m: int):
-    """m random admissible points per box (errors pulled radially into their discs)."""
-    n = lo.shape[0]
-    u = rng.random((m, n, 6))
-    p = lo[None] + u * (hi - lo)[None]
-    p = p.reshape(m * n, 6)
-    for k, radius in ((1, st.rho1), (2, st.e_x)):
-        e = p[:, 2 * k:2 * k + 2]
-        r = np.linalg.norm(e, axis=1)
-        scale = np.where(r > radius, radius / np.maximum(r, 1e-300), 1.0)
-        p[:, 2 * k:2 * k + 2] = e * scale[:, None]
-    return p, np.tile(np.arange(n), m)
-
-
 def _centres(lo: NDArray, hi: NDArray, st: Setting) -> NDArray:
+    """Box centres as points z = (x_i, e_i, e_h, e_Y = 0), errors pulled radially into their discs."""
     p = 0.5 * (lo + hi)
     for k, radius in ((1, st.rho1), (2, st.e_x)):
         e = p[:, 2 * k:2 * k + 2]
         r = np.linalg.norm(e, axis=1)
         p[:, 2 * k:2 * k + 2] = e * np.where(r > radius, radius / np.maximum(r, 1e-300), 1.0)[:, None]
-    return p
+    return np.hstack([p, np.zeros((len(p), 2 * st.K))])
+
+
+def _split_x(lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
+    """Quarter each box in x (its error boxes unchanged)."""
+    kids_lo, kids_hi = [], []
+    mid = 0.5 * (lo[:, 0:2] + hi[:, 0:2])
+    for q in range(4):
+        a, b = lo.copy(), hi.copy()
+        for axis in range(2):
+            if (q >> axis) & 1:
+                a[:, axis] = mid[:, axis]
+            else:
+                b[:, axis] = mid[:, axis]
+        kids_lo.append(a)
+        kids_hi.append(b)
+    return np.vstack(kids_lo), np.vstack(kids_hi)
 
 
 def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[np.random.Generator] = None,
@@ -424,42 +455,70 @@ def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[n
     while len(lo):
         if n_eval >= res.max_boxes:
             exhausted = True
-            leaves_b.append(np.hstack([lo[:, 0:2], hi[:, 0:2]]))
-            leaves_s.append(np.full(len(lo), 2))
+            und = law_undefined(st, lo[:, 0:2], hi[:, 0:2])
+            _leaf(leaves_b, leaves_s, lo, hi, np.where(und, 3, 2))
             break
         blo, bhi = lo[: res.batch], hi[: res.batch]
         lo, hi = lo[res.batch:], hi[res.batch:]
-        n_eval += len(blo)
-        U, bad = ev.upper_bound(blo, bhi)
-        proved = U < 0
-        _leaf(leaves_b, leaves_s, blo[proved], bhi[proved], 0)
-        blo, bhi, bad = blo[~proved], bhi[~proved], bad[~proved]
-        # try the box centres first: a counterexample ends the box at any size
-        ref = _refute(ev, st, _centres(blo, bhi, st), np.arange(len(blo)), len(blo), cex, max_counterexamples)
-        _leaf(leaves_b, leaves_s, blo[ref], bhi[ref], 1)
-        blo, bhi, bad = blo[~ref], bhi[~ref], bad[~ref]
-        # a counterexample at distance r already rules out every ρ < r: boxes within r of
-        # the goal cannot change the smallest certified ρ, so they are not refined further
-        r_ref = max((c.dist_to_goal for c in cex), default=0.0)
-        inside = _far_dist(np.hstack([blo[:, 0:2], bhi[:, 0:2]]), st.goal) <= r_ref
-        _leaf(leaves_b, leaves_s, blo[inside], bhi[inside], np.where(bad[inside], 3, 2))
-        blo, bhi, bad = blo[~inside], bhi[~inside], bad[~inside]
-        clo, chi, final = _split(blo, bhi, st, res)
-        if final.any():
-            flo, fhi, fbad = blo[final], bhi[final], bad[final]
-            pts, owner = _sample(rng, flo, fhi, st, res.samples)
-            ref = _refute(ev, st, pts, owner, len(flo), cex, max_counterexamples)
-            _leaf(leaves_b, leaves_s, flo[ref], fhi[ref], 1)
-            _leaf(leaves_b, leaves_s, flo[~ref], fhi[~ref], np.where(fbad[~ref], 3, 2))
-        if len(clo):
-            o = _outside(st, clo, chi)
-            lo, hi = np.vstack([clo[~o], lo]), np.vstack([chi[~o], hi])
+        # where the law may be undefined nothing can be proved: refine those boxes in x only,
+        # without evaluating them, down to the cell size (they count against ρ)
+        und = law_undefined(st, blo[:, 0:2], bhi[:, 0:2])
+        ulo, uhi = blo[und], bhi[und]
+        blo, bhi = blo[~und], bhi[~und]
+        wide = (uhi[:, 0:2] - ulo[:, 0:2]).max(axis=1, initial=0.0) > res.cell if len(ulo) else np.zeros(0, bool)
+        _leaf(leaves_b, leaves_s, ulo[~wide], uhi[~wide], 3)
+        queued = [_split_x(ulo[wide], uhi[wide])] if wide.any() else []
+        if len(blo):
+            n_eval += len(blo)
+            U, _ = ev.upper_bound(blo, bhi)
+            proved = U < 0
+            _leaf(leaves_b, leaves_s, blo[proved], bhi[proved], 0)
+            blo, bhi = blo[~proved], bhi[~proved]
+            # try the box centres first: a counterexample ends the box at any size
+            ref = _refute(ev, st, _centres(blo, bhi, st), np.arange(len(blo)), len(blo), cex, max_counterexamples)
+            _leaf(leaves_b, leaves_s, blo[ref], bhi[ref], 1)
+            blo, bhi = blo[~ref], bhi[~ref]
+            # a counterexample at distance r already rules out every ρ < r: boxes within r of
+            # the goal cannot change the smallest certified ρ, so they are not refined further
+            r_ref = max((c.dist_to_goal for c in cex), default=0.0)
+            inside = _far_dist(np.hstack([blo[:, 0:2], bhi[:, 0:2]]), st.goal) <= r_ref
+            _leaf(leaves_b, leaves_s, blo[inside], bhi[inside], _open_status(st, blo[inside], bhi[inside]))
+            blo, bhi = blo[~inside], bhi[~inside]
+            clo, chi, final = _split(blo, bhi, st, res)
+            if final.any():
+                _final_leaves(ev, st, blo[final], bhi[final], rng, cex, max_counterexamples, leaves_b, leaves_s)
+            queued.append((clo, chi))
+        for clo, chi in queued:
+            if len(clo):
+                o = _outside(st, clo, chi)
+                lo, hi = np.vstack([clo[~o], lo]), np.vstack([chi[~o], hi])
         if progress is not None:
             progress(n_eval)
     boxes = np.vstack(leaves_b) if leaves_b else np.zeros((0, 4))
     status = np.concatenate(leaves_s) if leaves_s else np.zeros(0, np.int64)
     boxes, status = _merge(boxes, status.astype(np.int64))
     return DecreaseResult(st, res, boxes, status, cex, n_eval, exhausted)
+
+
+def _final_leaves(ev: _Evaluator, st: Setting, flo: NDArray, fhi: NDArray, rng: np.random.Generator, cex: list,
+                  max_cex: int, leaves_b: list, leaves_s: list) -> None:
+    """Leaves at the resolution limit: the worst-case search (`refute.ascend`) once per distinct
+    x-box, over the box and every admissible error; refuted where a confirmed point is found."""
+    xb, inv = np.unique(np.hstack([flo[:, 0:2], fhi[:, 0:2]]), axis=0, return_inverse=True)
+    inv = inv.ravel()
+    z, W = ascend(ev.pm, xb[:, 0:2], xb[:, 2:4], rng)
+    cand = np.flatnonzero(W >= 0)
+    ref_x = np.zeros(len(xb), bool)
+    ref_x[cand] = _refute(ev, st, z[cand], np.arange(len(cand)), len(cand), cex, max_cex)
+    ref = ref_x[inv]
+    _leaf(leaves_b, leaves_s, flo[ref], fhi[ref], 1)
+    _leaf(leaves_b, leaves_s, flo[~ref], fhi[~ref], _open_status(st, flo[~ref], fhi[~ref]))
+
+
+def _open_status(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
+    """Status of boxes left neither proved nor refuted: edge (4) where they meet V_i's domain edge,
+    else undecided (2)."""
+    return np.where(on_domain_edge(st, lo[:, 0:2], hi[:, 0:2]), 4, 2)
 
 
 def dense_cross_check(result: DecreaseResult, n: int = 4000, rng: Optional[np.random.Generator] = None) -> dict:
@@ -480,7 +539,8 @@ def dense_cross_check(result: DecreaseResult, n: int = 4000, rng: Optional[np.ra
         r, a = radius * np.sqrt(rng.random(n)), 2 * np.pi * rng.random(n)
         return np.column_stack([r * np.cos(a), r * np.sin(a)])
 
-    W, _, _ = _Evaluator(st).point_values(x, disc(st.rho1), disc(st.e_x))
+    eY = np.hstack([disc(st.ne) for _ in range(st.K)]) if st.K else np.zeros((n, 0))
+    W, _, _ = _Evaluator(st).point_values(x, disc(st.rho1), disc(st.e_x), eY)
     nonneg = np.isfinite(W) & (W >= 0)
     dist = np.linalg.norm(x - st.goal, axis=1)
     in_proved = status[pick] == STATUSES.index("proved")
@@ -497,41 +557,38 @@ def _leaf(bs: list, ss: list, lo: NDArray, hi: NDArray, status) -> None:
 
 
 def _merge(boxes: NDArray, status: NDArray) -> tuple[NDArray, NDArray]:
-    """One row per distinct x-box (error sub-boxes merged): refuted > undecided > domain > proved."""
+    """One row per distinct x-box (error sub-boxes merged): refuted > undefined > undecided > edge > proved."""
     if not len(boxes):
         return boxes, status
-    rank = np.array([0, 3, 2, 1])[status]
+    rank_of = np.array([0, 4, 2, 3, 1])  # status -> rank
     keys, inv = np.unique(boxes, axis=0, return_inverse=True)
     inv = inv.ravel()
     best = np.zeros(len(keys), np.int64)
-    np.maximum.at(best, inv, rank)
-    back = np.array([0, 3, 2, 1])  # rank -> status (the map is its own inverse)
-    return keys, back[best]
+    np.maximum.at(best, inv, rank_of[status])
+    return keys, np.argsort(rank_of)[best]
 
 
 def _refute(ev: _Evaluator, st: Setting, pts: NDArray, owner: NDArray, n_boxes: int, cex: list,
             max_cex: int) -> NDArray:
-    """Boxes (by owner index) holding a point with W ≥ 0 confirmed by `confirm_counterexample`."""
+    """Boxes (by owner index) holding a point z (rows: x_i, e_i, e_h, e_Y) with W ≥ 0 confirmed by
+    `refute.confirm`; one candidate per box (its largest W), all confirmed in one batch."""
     found = np.zeros(n_boxes, bool)
     if not len(pts):
         return found
-    W, vh, epsv = ev.point_values(pts[:, 0:2], pts[:, 2:4], pts[:, 4:6])
+    W, vh, epsv = ev.pm.worst_velocities(pts)
     cand = np.flatnonzero(np.isfinite(W) & (W >= 0))
-    # one candidate per box: its largest W
+    if not len(cand):
+        return found
     order = cand[np.argsort(-W[cand])]
-    seen: set[int] = set()
-    for k in order:
-        b = int(owner[k])
-        if b in seen:
-            continue
-        seen.add(b)
-        fd = confirm_counterexample(st, pts[k, 0:2], pts[k, 2:4], pts[k, 4:6], vh[k], epsv[k])
-        if not (np.isfinite(fd) and fd >= -1e-9 * max(1.0, abs(W[k]))):
-            continue
-        found[b] = True
+    _, first = np.unique(owner[order], return_index=True)
+    pick = order[first]
+    fd = confirm(st, pts[pick], vh[pick], epsv[pick])
+    ok = np.isfinite(fd) & (fd >= -1e-9 * np.maximum(1.0, np.abs(W[pick])))
+    for k, f in zip(pick[ok], fd[ok]):
+        found[int(owner[k])] = True
         if len(cex) < max_cex:
             cex.append(Counterexample(
                 x=pts[k, 0:2].tolist(), dist_to_goal=float(np.linalg.norm(pts[k, 0:2] - st.goal)),
                 e_i=pts[k, 2:4].tolist(), e_h=pts[k, 4:6].tolist(), v_h=vh[k].tolist(), eps_v=epsv[k].tolist(),
-                W=float(W[k]), Vdot_fd=float(fd)))
+                W=float(W[k]), Vdot_fd=float(f), e_Y=pts[k, 6:].reshape(-1, 2).tolist()))
     return found
