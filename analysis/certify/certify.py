@@ -19,6 +19,7 @@ import numpy as np
 
 from .bounds import identity_test, rho1_bound, sphere_bounds
 from .checks import ROBUST_LAWS, Check, check_scenario, human_speed_max
+from .critical import find_critical_points
 from .verify import STATUSES, Resolution, Setting, dense_cross_check, verify_decrease
 
 
@@ -94,12 +95,12 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
 
     law = law or scenario.get("law")
     rng = np.random.default_rng(seed)
-    checks: list[Check] = check_scenario(scenario, law)
     eb = human_error_bounds(scenario)
     if e_x is not None or e_v is not None:
         eb = ErrorBounds(eb.e_x if e_x is None else float(e_x), eb.e_v if e_v is None else float(e_v),
                          "given on the command line" + ("" if e_x is not None and e_v is not None
                                                         else f" (the other from: {eb.source})"))
+    checks: list[Check] = check_scenario(scenario, law, e_x=eb.e_x)
     r1 = rho1_bound(scenario.get("noise.sigma_x2"), scenario.get("noise.sigma_y2"))
     H = default_human_positions(scenario) if human_positions is None else np.asarray(human_positions, float)
     cert: dict = {
@@ -108,6 +109,7 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
         "resolution": asdict(resolution),
         "placement": __doc__.split("Placement")[1].split("\n\n")[0].strip(),
         "checks": [c.to_dict() for c in checks],
+        "choices": parameter_choices(scenario, law),
         "bounds": {"rho1": asdict(r1), "e_x": eb.e_x, "e_v": eb.e_v, "error_source": eb.source,
                    "v_max": human_speed_max(scenario)},
         "decrease": [], "sphere": [], "identity": None, "complete": False,
@@ -157,6 +159,7 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
             entry["dense_check"] = dense_cross_check(res, rng=rng)
             cert["decrease"].append(entry)
         cert["complete"] = True
+        _critical_points(cert, scenario, law, H, results, progress)
     except KeyboardInterrupt:
         cert["interrupted"] = True
     finally:
@@ -165,6 +168,62 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
     cert["verdict"] = _verdict(cert, checks, law)
     cert["_results"] = results
     return cert
+
+
+def parameter_choices(scenario, law: str) -> list[str]:
+    """The scenario's own choices that break one of the paper's assumptions, in words (the
+    report leads with them: a reader must not mistake a chosen number for the paper's)."""
+    out = []
+    b = scenario.data["barrier"]
+    need = b["d_s"] + 2 * scenario.rho1
+    if law in ROBUST_LAWS and b.get("d_s_robust") is not None and b["d_s_robust"] < need - 1e-12:
+        out.append(f"barrier.d_s_robust = {b['d_s_robust']:.4g} is this scenario's choice (the paper prints no "
+                   f"d_s_robust); it violates Assumption 3, which asks for d_s_robust ≥ d_s + 2ρ₁ = {need:.4g}. "
+                   f"The preset paper-sim-printed takes Assumption 3's value instead.")
+    return out
+
+
+def _critical_points(cert: dict, scenario, law: str, H: np.ndarray, results: list, progress=None,
+                     max_starts: int = 1500) -> None:
+    """Certified critical points of V_i (field "V", nominal parameters) and equilibria of the law
+    (field "law", the law's parameters, robust laws only), each robot and human position, the
+    human at rest and the others at their goals (critical.py).  Newton starts: the centres of the
+    cells the matching decrease region left unproved (Theorem 1 at rest for "V", Theorem 4 for
+    "law"), at most ``max_starts`` of them, evenly spread."""
+    cert["critical_points"], cert["critical_candidates"], cert["critical_search"] = [], [], []
+    d = scenario.offsets
+    fields = [("V", scenario.nominal_params(), THEOREM_1_AT_REST)]
+    if law in ROBUST_LAWS:
+        fields.append(("law", scenario.law_params(law), 4))
+    regions = {(th, i, k): r for th, i, k, r in results}
+    for i in range(len(d)):
+        for k, xh in enumerate(H):
+            nb = np.array([xh + d[j] for j in range(len(d)) if j != i]).reshape(-1, 2)
+            for name, params, th in fields:
+                if progress:
+                    progress(f"critical points of robot {i}, field {name}, human at {xh.tolist()}")
+                r = regions.get((th, i, k))
+                starts = None
+                if r is not None:
+                    cells = r.boxes[r.status != 0]
+                    centres = 0.5 * (cells[:, 0:2] + cells[:, 2:4])
+                    pick = np.linspace(0, len(centres) - 1, min(len(centres), max_starts)).astype(int)
+                    starts = centres[pick] if len(centres) else None
+                try:
+                    cs = find_critical_points(params, i, d[i], xh, nb, starts=starts, field_name=name)
+                except Exception as exc:  # noqa: BLE001 - reported, the rest of the certificate stands
+                    cert["critical_search"].append({"robot": i, "human": xh.tolist(), "field": name, "error": str(exc)})
+                    continue
+                cert["critical_points"] += [c.to_dict() for c in cs.points]
+                cert["critical_candidates"] += cs.candidates
+                cert["critical_search"].append({"robot": i, "human": xh.tolist(), "field": name, **cs.summary()})
+
+
+def deadlocks(cert: dict, law: str) -> list[dict]:
+    """Certified minima of the field that moves the robot ("law" for robust laws, else "V"): where
+    a robot at rest stays at rest, other than its goal."""
+    field = "law" if law in ROBUST_LAWS else "V"
+    return [c for c in cert.get("critical_points", []) if c["field"] == field and c["type"] == "minimum"]
 
 
 def measured_in_simulation(scenario, law: str, e_x: float, e_v: float, rho1: float) -> dict:
@@ -237,4 +296,10 @@ def _verdict(cert: dict, checks: list[Check], law: str) -> dict:
                            + (f"; counterexample at {e['rho_refuted']:.4g} m" if e["counterexamples"] else ""))
     if not cert.get("complete", False) and law in ROBUST_LAWS:
         reasons.append("the decrease verification did not complete")
+    for c in deadlocks(cert, law):
+        x, y = c["centre"]
+        reasons.append(f"robot {c['robot']} can stop {c['distance_to_human']:.3g} m from the human, "
+                       f"{c['distance_to_goal']:.2g} m from its goal: a certified spurious minimum of V_i "
+                       f"({'the law' + chr(39) + 's parameters' if c['field'] == 'law' else 'nominal parameters'}) "
+                       f"at ({x:.3f}, {y:.3f}), human at rest at {c['human']}, the others at their goals")
     return {"certified": not reasons, "reasons": reasons}

@@ -45,7 +45,32 @@ def _png(fig) -> str:
     return base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def _map_figure(entry: dict, title: str) -> str:
+MARKERS = {"minimum": ("o", "#d50000", "certified spurious minimum (deadlock)"),
+           "saddle": ("X", "#6a1b9a", "certified saddle"), "maximum": ("^", "#0277bd", "certified maximum"),
+           "undetermined": ("d", "k", "certified critical point, type undetermined")}
+
+
+def _critical_on_map(ax, cert: dict, entry: dict) -> list:
+    """Mark the critical points of the map's field (law for Theorem 4, V otherwise); legend handles."""
+    from matplotlib.lines import Line2D
+
+    field = "law" if entry["theorem"] == 4 else "V"
+    same = lambda c: c["robot"] == entry["robot"] and c["field"] == field and c["human"] == entry["human"]  # noqa: E731
+    handles = []
+    for kind, (m, col, label) in MARKERS.items():
+        pts = np.asarray([c["centre"] for c in cert.get("critical_points", []) if same(c) and c["type"] == kind])
+        if len(pts):
+            ax.plot(pts[:, 0], pts[:, 1], m, color=col, mec="k", ms=9, zorder=5)
+            handles.append(Line2D([], [], marker=m, color=col, mec="k", ls="none", label=label))
+    cand = np.asarray([c["centre"] for c in cert.get("critical_candidates", []) if same(c)])
+    if len(cand):
+        ax.plot(cand[:, 0], cand[:, 1], "o", mfc="none", mec="k", ms=7, zorder=5)
+        handles.append(Line2D([], [], marker="o", mfc="none", mec="k", ls="none",
+                              label="nearly critical, not certified"))
+    return handles
+
+
+def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -78,7 +103,9 @@ def _map_figure(entry: dict, title: str) -> str:
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
-    ax.legend(handles=[Patch(color=COLOURS[k], label=LABELS[k]) for k in COLOURS], fontsize=7, loc="lower left")
+    extra = _critical_on_map(ax, cert, entry) if cert else []
+    ax.legend(handles=[Patch(color=COLOURS[k], label=LABELS[k]) for k in COLOURS] + extra, fontsize=7,
+              loc="lower left")
     return _png(fig)
 
 
@@ -162,6 +189,40 @@ def _dense_table(entries: list[dict]) -> str:
                             "V̇ ≥ 0 in proved cells"]))
 
 
+def _choices(c: dict) -> str:
+    """Parameter choices the scenario makes against the paper's own assumptions, said in words."""
+    notes = c.get("choices") or []
+    return "".join(f"<p class='bad'><b>Parameter choice:</b> {html.escape(n)}</p>" for n in notes)
+
+
+def _critical_section(c: dict) -> str:
+    """Certified critical points and uncertified nearly critical points, one table each."""
+    pts = c.get("critical_points")
+    if pts is None:
+        return ""
+    out = ["<h2>Critical points and equilibria (human at rest, the others at their goals)</h2>",
+           "<p>Zeros of ∇<sub>x_i</sub>V_i, each certified unique in its enclosure by the Krawczyk test; field "
+           "<b>V</b>: V_i with the nominal R, d_s (the Lyapunov function; the equilibria of (15)), field <b>law</b>: "
+           "with the law's R_robust, d_s_robust (the equilibria of (27) at zero estimation error). The goal is the "
+           "only admissible minimum: any other minimum of the field that moves the robot is a deadlock.</p>"]
+    rows = [[p["robot"], html.escape(p["field"]), _num(p["human"]), html.escape(p["type"]),
+             f"({p['centre'][0]:.4f}, {p['centre'][1]:.4f})", _num(p["distance_to_goal"]), _num(p["distance_to_human"]),
+             f"{max(p['enclosure'][2] - p['enclosure'][0], p['enclosure'][3] - p['enclosure'][1]):.2g}",
+             f"[{p['det'][0]:.3g}, {p['det'][1]:.3g}]"] for p in pts]
+    out.append(_table(rows, ["robot", "field", "human at", "type", "centre", "to goal [m]", "to human [m]",
+                             "enclosure side [m]", "det H"]) if rows else "<p>none certified</p>")
+    cand = c.get("critical_candidates") or []
+    if cand:
+        out.append("<p>Nearly critical points that no box certifies (Hessian nearly singular: a ring or ridge of "
+                   "almost-stationary V_i; they may hold zeros of any type):</p>")
+        out.append(_table([[k["robot"], html.escape(k["field"]), html.escape(k["type_float"]),
+                            f"({k['centre'][0]:.3f}, {k['centre'][1]:.3f})", _num(k["distance_to_goal"]), k["count"],
+                            _num(k["gradient_norm"]), _num(min(k["eigenvalues_float"], key=abs))] for k in cand],
+                          ["robot", "field", "type (floats)", "centre", "to goal [m]", "points in cluster", "‖∇V‖",
+                           "smallest |eigenvalue|"]))
+    return "".join(out)
+
+
 def render_html(cert: dict) -> str:
     c = _clean(cert)
     v = c["verdict"]
@@ -173,7 +234,9 @@ def render_html(cert: dict) -> str:
     if v["reasons"]:
         parts.append("<ul>" + "".join(f"<li>{html.escape(r)}</li>" for r in v["reasons"]) + "</ul>")
     parts.append("<h2>Assumptions and standing conditions</h2>")
-    parts.append(_table([[("<span class='ok'>pass</span>" if k["passed"] else "<span class='bad'>fail</span>"),
+    parts.append(_choices(c))
+    parts.append(_table([[("n/a" if not k.get("applicable", True) else
+                           "<span class='ok'>pass</span>" if k["passed"] else "<span class='bad'>fail</span>"),
                           html.escape(k["name"]), _num(k["lhs"]), html.escape(k["relation"]), _num(k["rhs"]),
                           html.escape(k["reference"]), html.escape(k["detail"])] for k in c["checks"]],
                         ["", "check", "value", "", "limit", "needed by", "detail"]))
@@ -222,6 +285,7 @@ def render_html(cert: dict) -> str:
     parts.append(_table(rows, ["theorem", "robot", "human at", "smallest certified ρ", "farthest counterexample",
                                "ρ_max (32)", "cells proved/refuted/undecided/undefined/edge", ""]))
     parts.append(_dense_table(c["decrease"]))
+    parts.append(_critical_section(c))
     shown = set()
     for e in c["decrease"]:
         if "error" in e or (e["theorem"], e["robot"]) in shown:
@@ -229,7 +293,7 @@ def render_html(cert: dict) -> str:
         shown.add((e["theorem"], e["robot"]))
         title = (f"Theorem {e['theorem']}, robot {e['robot']}, human at {e['human']}: "
                  f"certified outside ρ = {_num(e['rho_certified'])}")
-        parts.append(f"<figure><img alt='{html.escape(title)}' src='data:image/png;base64,{_map_figure(e, title)}'>"
+        parts.append(f"<figure><img alt='{html.escape(title)}' src='data:image/png;base64,{_map_figure(e, title, c)}'>"
                      f"<figcaption>{html.escape(title)}</figcaption></figure>")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}table{border-collapse:collapse;"
              "margin:.5em 0}td,th{border:1px solid #ccc;padding:2px 6px;font-size:13px}.ok{color:#2e7d32}"
