@@ -71,7 +71,10 @@ def default_human_positions(scenario) -> np.ndarray:
 THEOREM_1_AT_REST = "1 (human at rest)"
 
 
-def _settings(scenario, law: str, i: int, xh: np.ndarray, eb: ErrorBounds, theorem) -> Setting:
+def _settings(scenario, law: str, i: int, xh: np.ndarray, eb: ErrorBounds, theorem,
+              rho1: Optional[float] = None) -> Setting:
+    """The verification problem of robot i, human at xh (rho1: the own-position error radius,
+    default the scenario's ρ₁; the law's parameters stay the scenario's)."""
     d = scenario.offsets
     nb = tuple(tuple(map(float, xh + d[j])) for j in range(len(d)) if j != i)
     nominal = scenario.nominal_params()
@@ -81,8 +84,8 @@ def _settings(scenario, law: str, i: int, xh: np.ndarray, eb: ErrorBounds, theor
         return Setting(params_V=nominal, params_law=nominal, **{**common, "v_max": 0.0})
     if theorem == 1:
         return Setting(params_V=nominal, params_law=nominal, **common)
-    return Setting(params_V=nominal, params_law=scenario.law_params(law), rho1=scenario.rho1, e_x=eb.e_x,
-                   e_v=eb.e_v, **common)
+    return Setting(params_V=nominal, params_law=scenario.law_params(law),
+                   rho1=scenario.rho1 if rho1 is None else float(rho1), e_x=eb.e_x, e_v=eb.e_v, **common)
 
 
 def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolution(),

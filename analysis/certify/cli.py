@@ -26,7 +26,8 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--error-resolution", type=float, default=None,
                         help="smallest side of an estimation-error sub-box [m] (default: max(resolution, radius/2))")
     parser.add_argument("--max-boxes", type=int, default=15_000, help="box budget per region (default 15000)")
-    parser.add_argument("--law", default=None, help="law to certify (default: the scenario's)")
+    parser.add_argument("--law", default=None, help=f"law to certify: one of {', '.join(_laws())} (default: the "
+                        "scenario's)")
     parser.add_argument("--e-x", type=float, default=None, help="bound on ‖x_h − x̂_h‖ [m] (default: from the estimator)")
     parser.add_argument("--e-v", type=float, default=None, help="bound on ‖v_h − v̂_h‖ [m/s] (default: from the estimator)")
     parser.add_argument("--human-at", action="append", default=None, metavar="X,Y",
@@ -36,6 +37,65 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-simulation", action="store_true",
                         help="skip the closed-loop simulation whose measured values stand beside the claims")
+    parser.add_argument("--synthesize", default=None, metavar="{gain,warmup}",
+                        help="gain: the smallest gain k of u = v̂_h − k∇V_i that certifies the robust law's decrease "
+                             "on the smallest annulus (a full sound run per k); warmup: the earliest time at which "
+                             "the Kalman filter's shrinking ρ₁(t) satisfies Assumptions 3–4, and the certificate "
+                             "then")
+    parser.add_argument("--range", default=None, metavar="LO:HI",
+                        help="search range: gains for --synthesize gain (default 1:100), times in seconds for "
+                             "--synthesize warmup (default 0:duration)")
+
+
+def _laws() -> tuple[str, ...]:
+    from analysis.scenario import LAWS
+
+    return LAWS
+
+
+def _finite(name: str, v, lo: float, strict: bool, unit: str) -> None:
+    import math
+
+    if v is None:
+        return
+    if not (math.isfinite(v) and (v > lo if strict else v >= lo)):
+        raise ValueError(f"{name} {v!r}: must be a finite number {'>' if strict else '≥'} {lo:g}{unit}")
+
+
+def check_options(args: argparse.Namespace) -> None:
+    """Every option checked before any computation; ValueError names the option, value and rule."""
+    if args.law is not None and args.law not in _laws():
+        raise ValueError(f"--law {args.law!r}: must be one of {', '.join(_laws())}")
+    _finite("--e-x", args.e_x, 0.0, False, " m")
+    _finite("--e-v", args.e_v, 0.0, False, " m/s")
+    _finite("--resolution", args.resolution, 0.0, True, " m")
+    _finite("--initial-cell", args.initial_cell, 0.0, True, " m")
+    _finite("--error-resolution", args.error_resolution, 0.0, True, " m")
+    if args.max_boxes < 1:
+        raise ValueError(f"--max-boxes {args.max_boxes}: must be an integer ≥ 1")
+    if args.seed < 0:
+        raise ValueError(f"--seed {args.seed}: must be ≥ 0")
+    if args.synthesize is not None and args.synthesize not in ("gain", "warmup"):
+        raise ValueError(f"--synthesize {args.synthesize!r}: must be gain or warmup")
+    if args.range is not None:
+        if args.synthesize is None:
+            raise ValueError(f"--range {args.range!r}: only with --synthesize gain or warmup")
+        parse_range(args.range, args.synthesize)
+
+
+def parse_range(text: str, mode: str) -> tuple[float, float]:
+    """LO:HI; gains need 0 < LO < HI, times 0 ≤ LO < HI (finite)."""
+    import math
+
+    try:
+        lo, hi = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise ValueError(f"--range {text!r}: expected LO:HI, two numbers") from None
+    positive = mode == "gain"
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi and (lo > 0 if positive else lo >= 0)):
+        rule = "0 < LO < HI (gains)" if positive else "0 ≤ LO < HI (seconds)"
+        raise ValueError(f"--range {text!r}: must satisfy {rule}, both finite")
+    return lo, hi
 
 
 def run_certify(args: argparse.Namespace) -> int:
@@ -48,6 +108,7 @@ def run_certify(args: argparse.Namespace) -> int:
     from .verify import Resolution
 
     try:
+        check_options(args)
         scenario = load_scenario(args.scenario)
         res = Resolution(cell=args.resolution, error=args.error_resolution, initial=args.initial_cell,
                          max_boxes=args.max_boxes)
@@ -62,13 +123,53 @@ def run_certify(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     cert = certify(scenario, law=args.law, resolution=res, e_x=args.e_x, e_v=args.e_v, human_positions=H,
                    seed=args.seed, bar=not args.no_progress, measure=not args.no_simulation)
+    if args.synthesize:
+        cert["synthesis"] = _synthesis(args, scenario, cert, res, H)
     cpath = write_certificate(cert, args.out)
     rpath = write_report(cert, args.out)
     v = cert["verdict"]
     print(f"{scenario.name}: {'CERTIFIED' if v['certified'] else 'NOT CERTIFIABLE'}  ({cpath}, {rpath})")
     for r in v["reasons"]:
         print(f"  - {r}")
+    if args.synthesize:
+        print(synthesis_text(cert["synthesis"]))
     return EXIT_CERTIFIED if v["certified"] else EXIT_NOT_CERTIFIABLE
+
+
+def _synthesis(args: argparse.Namespace, scenario, cert: dict, res, H) -> dict:
+    from .certify import ErrorBounds, default_human_positions
+    from .synthesis import synthesize_gain, synthesize_warmup
+
+    H = default_human_positions(scenario)[:1] if H is None else H
+    law = cert["law"]
+    b = cert["bounds"]
+    eb = ErrorBounds(b["e_x"], b["e_v"], b["error_source"])
+    say = None if args.no_progress else (lambda m: print(f"  {m}", file=sys.stderr))
+    if args.synthesize == "gain":
+        lo, hi = parse_range(args.range, "gain") if args.range else (1.0, 100.0)
+        return synthesize_gain(scenario, law, lo, hi, H, eb, res, seed=args.seed, progress=say)
+    lo, hi = parse_range(args.range, "warmup") if args.range else (0.0, float(scenario.get("duration")))
+    return synthesize_warmup(scenario, law, lo, hi, H, eb, res, seed=args.seed, progress=say)
+
+
+def synthesis_text(syn: dict) -> str:
+    """The synthesis table as printed lines."""
+    lines = [f"synthesis ({syn['mode']}): {syn['statement']}"]
+    for r in syn.get("table", []):
+        if syn["mode"] == "gain":
+            ann = r["annulus"]
+            cx = r["best_counterexample"]
+            what = (f"certified on {ann[0]:.3g} < ρ < {ann[1]:.3g} m" if ann else
+                    "refuted" + (f" (worst counterexample: robot {cx['robot']} at ({cx['x'][0]:.2f}, {cx['x'][1]:.2f}), "
+                                 f"{cx['dist_to_goal']:.3g} m from its goal, V̇ = {cx['Vdot_fd']:.3g})" if cx else
+                                 " or undefined everywhere"))
+            sh = r["area_share"]
+            lines.append(f"  k = {r['gain']:<8.4g} proved {100 * sh['proved']:5.1f} %, refuted {100 * sh['refuted']:5.1f} %, "
+                         f"law undefined {100 * sh['undefined']:5.1f} % of the area; {what}")
+        else:
+            lines.append(f"  t = {r['t']:<8.4g} ρ₁ = {r['rho1']:.4g}  Assumptions 3–4 "
+                         f"{'hold' if r['assumptions_3_4'] else 'fail'}; failing checks: {len(r['failing'])}")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:

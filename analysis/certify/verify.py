@@ -170,6 +170,11 @@ class DecreaseResult:
             return self.resolution.inner
         return float(np.max(_far_dist(self.boxes[bad], self.setting.goal)))
 
+    def areas(self) -> dict:
+        """Area [m²] of the cells of each status (the x-boxes cover the verified disc once)."""
+        a = np.prod(self.boxes[:, 2:4] - self.boxes[:, 0:2], axis=1) if len(self.boxes) else np.zeros(0)
+        return {s: float(a[self.status == k].sum()) for k, s in enumerate(STATUSES)}
+
     def annuli(self, min_width: Optional[float] = None) -> list[tuple[float, float]]:
         """Certified annuli: maximal open ranges (a, b) of ‖x_i − x_id‖, a ≥ ρ_min, over which
         every box is proved (no refuted, undecided or undefined box meets them), at least
@@ -196,6 +201,7 @@ class DecreaseResult:
         return {
             "rho_certified": self.rho_certified,
             "annuli": [list(a) for a in self.annuli()],
+            "areas": self.areas(),
             "rho_refuted": self.rho_refuted,
             "counts": {s: self.count(s) for s in STATUSES},
             "boxes_evaluated": self.n_evaluated,

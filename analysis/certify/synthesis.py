@@ -1,0 +1,180 @@
+"""Certification that guides a design: the gain k that certifies the robust law's decrease,
+and the time after which a Kalman filter's shrinking covariance makes Assumptions 3–4 hold.
+
+`synthesize_gain`: for k in a range, the scenario with ``control.gain = k`` is verified soundly
+(Theorem 4, the robust law (27) u_i = v̂_h − k∇V_i, every robot and human position; each k a
+full branch and bound of `verify`), and each run gives the certified annulus
+a < ‖x_i − x_id‖ < b common to every robot (`verify.DecreaseResult.annuli`; b is where the
+law may become undefined near the workspace edge, or the workspace's reach) or, where no
+annulus is certified, the best counterexample.  A log-spaced grid over the range is refined
+by bisection towards the smallest gain that reaches the smallest inner radius a.
+
+`synthesize_warmup`: the paper's filter (26), Σ̇ = −Σ Σ_ε⁻¹ Σ, Σ(0) = Σ_ε, read with the
+per-sample covariance Σ_ε as the intensity Σ_ε·dt (the reading of estimation/kalman.py), has
+Σ(t) = Σ_ε / (1 + t/dt), so ρ₁(t) = 3·sqrt(tr Σ(t)) = ρ₁(0)/sqrt(1 + t/dt).  With the law's
+parameters fixed (R_robust, d_s_robust as designed for ρ₁(0)), the earliest t at which
+Assumption 3 (d_s_robust ≥ d_s + 2ρ₁(t)) and Assumption 4's need (R_robust + ρ₁(t) ≤ R) hold
+is solved in closed form, the earliest t at which every check Theorem 4 relies on holds by
+bisection (the checks only get easier as ρ₁ shrinks), and the certificate at that time is
+the decrease verification with error radius ρ₁(t).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Optional
+
+import numpy as np
+
+from .checks import check_scenario
+from .verify import Resolution, verify_decrease
+
+
+def _theorem4(scenario, law: str, H: np.ndarray, eb, resolution: Resolution, seed: int,
+              rho1: Optional[float] = None) -> dict:
+    """Theorem 4's decrease verification for every robot and human position; the common annulus,
+    the whole-workspace certified ρ and the best counterexample."""
+    from .certify import _settings
+
+    rng = np.random.default_rng(seed)
+    rows, best = [], None
+    inner, outer, rho_all = 0.0, math.inf, 0.0
+    areas: dict[str, float] = {}
+    for i in range(scenario.n_robots):
+        for xh in H:
+            res = verify_decrease(_settings(scenario, law, i, xh, eb, 4, rho1=rho1), resolution, rng)
+            ann = max(res.annuli(), key=lambda a: a[1] - a[0], default=None)
+            rows.append({"robot": i, "human": xh.tolist(), "rho_certified": res.rho_certified,
+                         "annulus": None if ann is None else list(ann), "counts": res.summary()["counts"]})
+            for k, v in res.areas().items():
+                areas[k] = areas.get(k, 0.0) + v
+            rho_all = max(rho_all, res.rho_certified)
+            if ann is None:
+                inner, outer = math.inf, -math.inf
+            else:
+                inner, outer = max(inner, ann[0]), min(outer, ann[1])
+            for c in res.counterexamples:
+                if best is None or c.W > best["W"]:
+                    best = {"robot": i, **c.to_dict()}
+    annulus = [inner, outer] if inner < outer else None
+    total = sum(areas.values()) or 1.0
+    share = {k: v / total for k, v in areas.items()}
+    return {"annulus": annulus, "rho_certified": rho_all, "regions": rows, "best_counterexample": best,
+            "area_share": share}
+
+
+def synthesize_gain(scenario, law: str, lo: float, hi: float, H: np.ndarray, eb, resolution: Resolution,
+                    seed: int = 0, grid: int = 5, bisections: int = 3,
+                    progress: Optional[Callable[[str], None]] = None) -> dict:
+    """The table k → certified annulus (or refuted, with the best counterexample); see module doc."""
+    runs: dict[float, dict] = {}
+
+    def run(k: float) -> dict:
+        k = float(f"{k:.4g}")
+        if k not in runs:
+            if progress:
+                progress(f"gain k = {k:.4g}")
+            runs[k] = _theorem4(scenario.with_overrides({"control.gain": k}), law, H, eb, resolution, seed)
+        return runs[k]
+
+    inner = lambda r: r["annulus"][0] if r["annulus"] else math.inf  # noqa: E731
+    for k in np.geomspace(lo, hi, grid):
+        run(k)
+    ks = sorted(runs)
+    best = min(inner(runs[k]) for k in ks)
+    if math.isfinite(best):
+        # the smallest gain reaching the best inner radius: bisect (log scale) below the first grid gain that does
+        first = next(k for k in ks if inner(runs[k]) <= best + resolution.cell)
+        below = [k for k in ks if k < first]
+        a, b = (below[-1], first) if below else (None, first)
+        for _ in range(bisections if a is not None else 0):
+            m = math.sqrt(a * b)
+            if inner(run(m)) <= best + resolution.cell:
+                b = m
+            else:
+                a = m
+        chosen = b
+    else:
+        chosen = None
+    table = []
+    for k in sorted(runs):
+        r = runs[k]
+        table.append({"gain": k, "annulus": r["annulus"], "rho_certified": r["rho_certified"],
+                      "refuted": r["annulus"] is None, "best_counterexample": r["best_counterexample"],
+                      "area_share": r["area_share"],
+                      "regions": r["regions"]})
+    return {"mode": "gain", "range": [lo, hi], "law": law, "table": table, "chosen_gain": chosen,
+            "smallest_inner_radius": best if math.isfinite(best) else None,
+            "statement": _gain_statement(chosen, best, runs)}
+
+
+def _gain_statement(chosen: Optional[float], best: float, runs: dict) -> str:
+    if chosen is None:
+        return ("no gain in the range certifies the robust law's decrease on any annulus around the goal "
+                "(refuted or undefined everywhere at every gain tried)")
+    ann = runs[float(f"{chosen:.4g}")]["annulus"]
+    return (f"k = {chosen:.4g} is the smallest gain found that certifies V̇_i < 0 for every robot on "
+            f"{ann[0]:.3g} m < ‖x_i − x_id‖ < {ann[1]:.3g} m (the smallest inner radius over the range)")
+
+
+def rho1_at(scenario, t: float) -> float:
+    """ρ₁(t) = 3·sqrt(tr Σ(t)) of the paper's Kalman filter (26), Σ(t) = Σ_ε / (1 + t/dt) (module doc)."""
+    return scenario.rho1 / math.sqrt(1.0 + t / float(scenario.get("dt")))
+
+
+def synthesize_warmup(scenario, law: str, lo: float, hi: float, H: np.ndarray, eb, resolution: Resolution,
+                      seed: int = 0, progress: Optional[Callable[[str], None]] = None) -> dict:
+    """Earliest t (in [lo, hi]) at which Assumptions 3–4 hold with ρ₁(t), at which every check Theorem 4
+    relies on holds, and the certificate at that time (module doc)."""
+    own = scenario.get("estimation.own")
+    out: dict = {"mode": "warmup", "range": [lo, hi], "law": law, "estimator": own}
+    if own != "kalman":
+        out["statement"] = (f"estimation.own = {own!r}: only the paper's Kalman filter (26) ('kalman') has a "
+                            "covariance that shrinks by (26); nothing to warm up")
+        return out
+    b = scenario.data["barrier"]
+    p = scenario.law_params(law)
+    dt, r0 = float(scenario.get("dt")), scenario.rho1
+    target = min((p.d_s - b["d_s"]) / 2.0, scenario.R - p.R)  # Assumption 3, Assumption 4's need
+    t34 = 0.0 if r0 <= target else (math.inf if target <= 0 else dt * ((r0 / target) ** 2 - 1.0))
+    passes = lambda t: all(c.passed for c in check_scenario(scenario, law, e_x=eb.e_x, rho1=rho1_at(scenario, t))  # noqa: E731
+                           if c.theorem4)
+    t_all = None
+    if passes(hi):
+        a, bb = lo, hi
+        if passes(lo):
+            bb = lo
+        else:
+            for _ in range(40):
+                m = 0.5 * (a + bb)
+                a, bb = (a, m) if passes(m) else (m, bb)
+        t_all = bb
+    times = sorted({lo, hi, *(t for t in (t34, t_all) if t is not None and lo <= t <= hi)})
+    out["table"] = [{"t": t, "rho1": rho1_at(scenario, t),
+                     "assumptions_3_4": rho1_at(scenario, t) <= target + 1e-12,
+                     "failing": [c.name for c in check_scenario(scenario, law, e_x=eb.e_x, rho1=rho1_at(scenario, t))
+                                 if c.theorem4 and not c.passed]} for t in times]
+    out["t_assumptions_3_4"] = t34 if math.isfinite(t34) else None
+    out["t_all_checks"] = t_all
+    t_cert = t_all if t_all is not None else (t34 if math.isfinite(t34) and lo <= t34 <= hi else None)
+    if t_cert is not None:
+        if progress:
+            progress(f"certificate at t = {t_cert:.4g} s")
+        out["certificate"] = {"t": t_cert, "rho1": rho1_at(scenario, t_cert),
+                              **_theorem4(scenario, law, H, eb, resolution, seed, rho1=rho1_at(scenario, t_cert))}
+    out["statement"] = _warmup_statement(out, target, r0)
+    return out
+
+
+def _warmup_statement(out: dict, target: float, r0: float) -> str:
+    t34, ta = out["t_assumptions_3_4"], out["t_all_checks"]
+    s = (f"Assumptions 3–4 need ρ₁(t) ≤ {target:.4g} m (ρ₁(0) = {r0:.4g} m): "
+         + (f"from t = {t34:.4g} s" if t34 is not None else "never (the law's margins leave no room)"))
+    s += "; every check Theorem 4 relies on holds " + (f"from t = {ta:.4g} s" if ta is not None else
+                                                      "at no time in the range")
+    cert = out.get("certificate")
+    if cert:
+        ann = cert["annulus"]
+        s += (f"; at t = {cert['t']:.4g} s V̇_i < 0 is certified for every robot on {ann[0]:.3g} m < ‖x_i − x_id‖ "
+              f"< {ann[1]:.3g} m" if ann else f"; at t = {cert['t']:.4g} s no annulus is certified")
+    return s
