@@ -190,7 +190,8 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
     centres of unproved cells) and a grid of side ``grid`` over the workspace disc."""
     fld = _Field(params, offset, human, neighbours)
     lo, hi = _grid(params, grid)
-    pts = 0.5 * (lo + hi) if starts is None else np.vstack([np.asarray(starts, float).reshape(-1, 2), 0.5 * (lo + hi)])
+    pts = np.vstack([0.5 * (lo + hi), _band_starts(fld)] + ([] if starts is None else
+                                                          [np.asarray(starts, float).reshape(-1, 2)]))
     pts = pts[~fld.outside(pts, pts)]
     out = CriticalSearch(evaluated=len(pts))
     for x in _newton(fld, pts, goal_radius):
@@ -206,6 +207,17 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
             out.candidates.append(_candidate(fld, robot, field_name, x))
     out.candidates = _cluster(out.candidates)
     return out
+
+
+def _band_starts(fld: _Field, n_angles: int = 72) -> NDArray:
+    """Starts on circles around the human and each neighbour inside the bump's slope, down to
+    millimetres below R_s: where σ′q² balances the flat V_i0, spurious equilibria sit in narrow
+    radial basins (the lone robot's deadlock is 2 mm inside R_s)."""
+    p = fld.params
+    radii = np.concatenate([np.linspace(p.R_z, p.R_s, 7)[1:-1], p.R_s - np.array([0.5, 0.1, 0.02, 0.004, 0.001])])
+    a = np.linspace(0.0, 2 * np.pi, n_angles, endpoint=False)
+    ring = np.stack([np.cos(a), np.sin(a)], 1)
+    return np.vstack([c + r * ring for c in [fld.human, *fld.Y] for r in radii])
 
 
 def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: float = 1e-11) -> list[NDArray]:

@@ -195,6 +195,67 @@ def _choices(c: dict) -> str:
     return "".join(f"<p class='bad'><b>Parameter choice:</b> {html.escape(n)}</p>" for n in notes)
 
 
+def _synthesis_figure(syn: dict) -> str:
+    """k → certified annulus and area shares (gain), or t → ρ₁(t) (warmup)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.4))
+    if syn["mode"] == "gain":
+        t = syn["table"]
+        k = [r["gain"] for r in t]
+        for key, col in (("proved", "#4caf50"), ("refuted", "#e53935"), ("undefined", "#8e24aa")):
+            a1.semilogx(k, [100 * r["area_share"][key] for r in t], "o-", color=col, label=key)
+        a1.set_xlabel("gain k")
+        a1.set_ylabel("share of the verified area [%]")
+        a1.legend(fontsize=7)
+        for r in t:
+            if r["annulus"]:
+                a2.semilogx([r["gain"]] * 2, r["annulus"], "g-", lw=4)
+            else:
+                a2.semilogx([r["gain"]], [0.0], "rx")
+        a2.set_xlabel("gain k")
+        a2.set_ylabel("certified annulus ‖x_i − x_id‖ [m] (x: none)")
+    else:
+        t = syn.get("table", [])
+        a1.plot([r["t"] for r in t], [r["rho1"] for r in t], "o-")
+        a1.set_xlabel("t [s]")
+        a1.set_ylabel("ρ₁(t) [m]")
+        a2.plot([r["t"] for r in t], [len(r["failing"]) for r in t], "o-")
+        a2.set_xlabel("t [s]")
+        a2.set_ylabel("failing checks")
+    return _png(fig)
+
+
+def _synthesis_section(c: dict) -> str:
+    syn = c.get("synthesis")
+    if not syn:
+        return ""
+    out = [f"<h2>Synthesis ({html.escape(syn['mode'])})</h2>", f"<p>{html.escape(syn['statement'])}</p>"]
+    if syn["mode"] == "gain":
+        rows = []
+        for r in syn["table"]:
+            cx = r["best_counterexample"]
+            rows.append([_num(r["gain"]), _num(r["annulus"]) if r["annulus"] else "refuted",
+                         _num(100 * r["area_share"]["proved"]), _num(100 * r["area_share"]["refuted"]),
+                         _num(100 * r["area_share"]["undefined"]),
+                         "—" if not cx else html.escape(f"robot {cx['robot']} at ({cx['x'][0]:.2f}, {cx['x'][1]:.2f}), "
+                                                        f"{cx['dist_to_goal']:.3g} m from its goal, V̇ = {cx['Vdot_fd']:.3g}, "
+                                                        f"e_i = {np.round(cx['e_i'], 3).tolist()}, "
+                                                        f"e_h = {np.round(cx['e_h'], 3).tolist()}")])
+        out.append(_table(rows, ["gain k", "certified annulus [m]", "proved [% area]", "refuted [%]",
+                                 "law undefined [%]", "worst counterexample"]))
+    elif syn.get("table"):
+        out.append(_table([[_num(r["t"]), _num(r["rho1"]), "hold" if r["assumptions_3_4"] else "fail",
+                            html.escape("; ".join(r["failing"]) or "none")] for r in syn["table"]],
+                          ["t [s]", "ρ₁(t)", "Assumptions 3–4", "failing checks"]))
+    if syn.get("table"):
+        out.append(f"<img alt='synthesis' src='data:image/png;base64,{_synthesis_figure(syn)}'>")
+    return "".join(out)
+
+
 def _critical_section(c: dict) -> str:
     """Certified critical points and uncertified nearly critical points, one table each."""
     pts = c.get("critical_points")
@@ -286,6 +347,7 @@ def render_html(cert: dict) -> str:
                                "ρ_max (32)", "cells proved/refuted/undecided/undefined/edge", ""]))
     parts.append(_dense_table(c["decrease"]))
     parts.append(_critical_section(c))
+    parts.append(_synthesis_section(c))
     shown = set()
     for e in c["decrease"]:
         if "error" in e or (e["theorem"], e["robot"]) in shown:

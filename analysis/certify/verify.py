@@ -33,8 +33,8 @@ still cover it).  Each box ends
 * ``outside``: the whole box lies outside V_i's domain (dropped).  Points of a box that
   lie outside V_i's domain are not states: a box is proved on its part inside.
 
-Boxes that lie within the distance of a counterexample already found are not refined
-further (they cannot lower the smallest certified ρ) and end ``undecided``.
+Every box is refined to the resolution limit (or until the box budget runs out), also
+inside the farthest counterexample: the certified annuli and the areas need them.
 
 The smallest certified ρ is the largest distance from x_id to a point of an
 undecided, refuted or undefined box: for every ρ at or above it, every box that meets
@@ -484,12 +484,6 @@ def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[n
             ref = _refute(ev, st, _centres(blo, bhi, st), np.arange(len(blo)), len(blo), cex, max_counterexamples)
             _leaf(leaves_b, leaves_s, blo[ref], bhi[ref], 1)
             blo, bhi = blo[~ref], bhi[~ref]
-            # a counterexample at distance r already rules out every ρ < r: boxes within r of
-            # the goal cannot change the smallest certified ρ, so they are not refined further
-            r_ref = max((c.dist_to_goal for c in cex), default=0.0)
-            inside = _far_dist(np.hstack([blo[:, 0:2], bhi[:, 0:2]]), st.goal) <= r_ref
-            _leaf(leaves_b, leaves_s, blo[inside], bhi[inside], _open_status(st, blo[inside], bhi[inside]))
-            blo, bhi = blo[~inside], bhi[~inside]
             clo, chi, final = _split(blo, bhi, st, res)
             if final.any():
                 _final_leaves(ev, st, blo[final], bhi[final], rng, cex, max_counterexamples, leaves_b, leaves_s)

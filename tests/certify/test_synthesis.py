@@ -1,0 +1,129 @@
+"""`formsafe certify --synthesize gain|warmup`, and options refused before any computation."""
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+
+from analysis.certify.certify import ErrorBounds
+from analysis.certify.checks import check_scenario
+from analysis.certify.cli import EXIT_BAD_INPUT, add_certify_arguments, run_certify
+from analysis.certify.synthesis import rho1_at, synthesize_warmup
+from analysis.certify.verify import Resolution
+from analysis.scenario import load_scenario
+
+LONE = """
+name = "lone"
+dt = 0.05
+duration = 20.0
+law = "robust"
+[workspace]
+R0 = 30.0
+x0 = [0.1, 0.1]
+r_a = 1.0
+[barrier]
+d_s = 2.1
+d_s_robust = 2.5
+R_z = 3.0
+R_s = 6.0
+delta = 3.0
+[robots]
+initial = [[0.0, 5.0]]
+offsets = [[0.0, 3.0]]
+[human]
+start = [0.0, 0.0]
+[noise]
+sigma_x2 = 0.1
+sigma_y2 = 0.1
+delta_p = 0.5
+delta_v = 0.1
+[estimation]
+own = "kalman"
+human = "measurement"
+"""
+
+
+def _args(*argv):
+    p = argparse.ArgumentParser()
+    add_certify_arguments(p)
+    return p.parse_args(list(argv))
+
+
+@pytest.mark.parametrize("option, value, words", [
+    ("--e-x", "-1", "≥ 0"), ("--e-v", "nan", "finite"), ("--max-boxes", "0", "≥ 1"),
+    ("--law", "fastest", "one of nominal, robust"), ("--synthesize", "speed", "gain or warmup"),
+    ("--resolution", "0", "> 0"),
+])
+def test_bad_options_are_refused_before_any_computation(tmp_path, capsys, option, value, words):
+    out = tmp_path / "o"
+    assert run_certify(_args("paper-sim", "--out", str(out), f"{option}={value}")) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert option in err and value in err and words in err
+    assert not out.exists()  # nothing computed, nothing written
+
+
+@pytest.mark.parametrize("rng, words", [("5:1", "0 < LO < HI"), ("1", "LO:HI"), ("0:3", "0 < LO < HI")])
+def test_bad_gain_range(tmp_path, capsys, rng, words):
+    assert run_certify(_args("paper-sim", "--out", str(tmp_path), "--synthesize", "gain", f"--range={rng}")) \
+        == EXIT_BAD_INPUT
+    assert words in capsys.readouterr().err
+
+
+def test_range_without_synthesis_is_refused(tmp_path, capsys):
+    assert run_certify(_args("paper-sim", "--out", str(tmp_path), "--range", "1:2")) == EXIT_BAD_INPUT
+    assert "--range" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def gain_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("syn")
+    sc = d / "lone.toml"
+    sc.write_text(LONE)
+    code = run_certify(_args(str(sc), "--out", str(d), "--resolution", "1.0", "--initial-cell", "4",
+                             "--max-boxes", "600", "--no-simulation", "--no-progress", "--synthesize", "gain",
+                             "--range", "1:30"))
+    return code, d
+
+
+def test_gain_synthesis_table_is_stored_printed_and_plotted(gain_run, capsys):
+    code, d = gain_run
+    cert = json.loads((d / "certificate.json").read_text())
+    syn = cert["synthesis"]
+    gains = [r["gain"] for r in syn["table"]]
+    assert gains == sorted(gains) and gains[0] == 1.0 and gains[-1] == 30.0
+    refuted = {r["gain"]: r["area_share"]["refuted"] for r in syn["table"]}
+    assert refuted[30.0] < 0.5 * refuted[1.0]  # where V̇ > 0 is confirmed shrinks as the gain grows
+    for r in syn["table"]:
+        assert r["refuted"] == (r["annulus"] is None)
+        if r["refuted"] and r["best_counterexample"]:
+            assert r["best_counterexample"]["Vdot_fd"] >= -1e-9
+    html = (d / "report.html").read_text()
+    assert "Synthesis (gain)" in html and "alt='synthesis'" in html
+
+
+def test_warmup_matches_the_discrete_kalman_recursion():
+    """Reference: the scalar Kalman update P ← P R/(P + R) from P = R, one sample per dt: the first
+    sample after which ρ₁ = 3·sqrt(2P) meets Assumption 3's need (d_s_robust − d_s)/2."""
+    sc = load_scenario("paper-sim").with_overrides({"robots.initial": [[0.0, 5.0]], "robots.offsets": [[0.0, 3.0]],
+                                                     "human.waypoints": []})
+    need = (2.5 - 2.1) / 2
+    P, k = 0.1, 0
+    while 3 * math.sqrt(2 * P) > need + 1e-12:
+        P, k = P * 0.1 / (P + 0.1), k + 1
+    eb = ErrorBounds(math.sqrt(2) * 0.5, math.sqrt(2) * 0.1, "test")
+    out = synthesize_warmup(sc, "robust", 0.0, 10.0, np.zeros((1, 2)), eb,
+                            Resolution(cell=1.0, initial=4.0, max_boxes=300))
+    assert out["t_assumptions_3_4"] == pytest.approx(k * 0.05, rel=1e-9)
+    assert rho1_at(sc, out["t_assumptions_3_4"]) == pytest.approx(need, rel=1e-12)
+
+    def a3(t):
+        return next(c for c in check_scenario(sc, "robust", e_x=eb.e_x, rho1=rho1_at(sc, t))
+                    if "Assumption 3" in c.reference)
+
+    t = out["t_assumptions_3_4"]
+    assert a3(t).passed and not a3(0.98 * t).passed  # the earliest time, tight
+    # the goal check needs ρ₁ < ‖d_i‖ − d_s,robust − e_x < 0: it never holds, so no time passes every check
+    assert out["t_all_checks"] is None
+    assert out["certificate"]["t"] == pytest.approx(t) and out["certificate"]["rho1"] == pytest.approx(need)
