@@ -1,9 +1,16 @@
-"""Time to certify a scenario at the default resolution (target ≤ 60 s on one core).
+"""CPU time to certify each preset at the default resolution, and one static single-robot
+region at 1/64 m, against the targets of issue 11 (PASS/MISS; a benchmark measures, it does
+not gate):
+
+    every preset ≤ 10 s of CPU (certify as `formsafe certify PRESET` runs it: checks, bounds,
+    decrease regions of Theorems 4 and 1, critical points, the measured simulation);
+    the single-robot region (paper parameters, goal (0, 3), human at rest at the origin,
+    Theorem 1's V̇ = −‖∇V_i‖²) at cell 1/64 m ≤ 2 s.
 
     .venv/bin/python benchmarks/bench_certify.py [SCENARIO ...]
 
-Prints, per scenario: wall time, verdict, and per robot the smallest certified ρ for
-Theorem 4 (robust law) and Theorem 1 (nominal law), with ρ_max of (32).
+CPU seconds are process time (this process, all threads), after one warm-up run that loads
+Numba's cached kernels, so they do not depend on what else the machine runs.
 """
 
 from __future__ import annotations
@@ -14,31 +21,53 @@ import time
 import warnings
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+PRESET_TARGET, REGION_TARGET = 10.0, 2.0
+
+
+def _cpu(fn):
+    t0 = time.process_time()
+    out = fn()
+    return time.process_time() - t0, out
+
+
+def region() -> tuple[float, object]:
+    from analysis.certify.verify import Resolution, Setting, verify_decrease
+    from analysis.scenario import load_scenario
+
+    p = load_scenario("paper-sim").nominal_params()
+    st = Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0))
+    return _cpu(lambda: verify_decrease(st, Resolution(cell=1 / 64)))
 
 
 def main(names: list[str]) -> None:
     from analysis.certify.certify import certify, default_human_positions
     from analysis.certify.verify import Resolution
-    from analysis.scenario import load_scenario
+    from analysis.scenario import load_scenario, preset_names
 
     warnings.simplefilter("ignore", RuntimeWarning)
-    for name in names or ["paper-sim"]:
+    region()  # warm-up: Numba's kernels from its cache, CasADi's Functions built
+    for name in names or preset_names():
         sc = load_scenario(name)
-        t0 = time.perf_counter()
-        cert = certify(sc, resolution=Resolution(), human_positions=default_human_positions(sc)[:1], bar=False)
-        dt = time.perf_counter() - t0
+        dt, cert = _cpu(lambda: certify(sc, resolution=Resolution(), human_positions=default_human_positions(sc)[:1],
+                                        bar=False))
         v = cert["verdict"]
-        print(f"{name}: {dt:.1f} s  {'CERTIFIED' if v['certified'] else 'NOT CERTIFIABLE'}  "
-              f"(e_x = {cert['bounds']['e_x']:.3g}, e_v = {cert['bounds']['e_v']:.3g}: {cert['bounds']['error_source']})")
+        print(f"{name}: {dt:.1f} s CPU  {'PASS' if dt <= PRESET_TARGET else 'MISS'} (target ≤ {PRESET_TARGET:g} s)  "
+              f"{'CERTIFIED' if v['certified'] else 'NOT CERTIFIABLE'}  (e_x = {cert['bounds']['e_x']:.3g}, "
+              f"e_v = {cert['bounds']['e_v']:.3g})")
         for e in cert["decrease"]:
             if "error" in e:
                 print(f"  Theorem {e['theorem']} robot {e['robot']}: error {e['error']}")
                 continue
             print(f"  Theorem {e['theorem']} robot {e['robot']}: certified outside ρ = {e['rho_certified']:.3g} m, "
-                  f"farthest counterexample {e['rho_refuted']:.3g} m, ρ_max (32) = {e['rho_max_paper']}, "
-                  f"cells {e['counts']}, boxes {e['boxes_evaluated']}")
-        for r in v["reasons"][:6]:
-            print(f"  - {r}")
+                  f"annuli {[[round(a, 2) for a in x] for x in e['annuli']]}, cells {e['counts']}, "
+                  f"boxes {e['boxes_evaluated']}")
+        mins = [c for c in cert.get("critical_points", []) if c["type"] == "minimum"]
+        print(f"  critical points: {len(cert.get('critical_points', []))} certified ({len(mins)} spurious minima), "
+              f"{len(cert.get('critical_candidates', []))} uncertified clusters")
+    dt, res = region()
+    print(f"single-robot region at 1/64 m: {dt:.2f} s CPU  {'PASS' if dt <= REGION_TARGET else 'MISS'} "
+          f"(target ≤ {REGION_TARGET:g} s)  certified outside ρ = {res.rho_certified:.3g} m, boxes {res.n_evaluated}, "
+          f"cells {res.summary()['counts']}{', budget exhausted' if res.budget_exhausted else ''}")
 
 
 if __name__ == "__main__":

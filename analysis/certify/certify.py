@@ -149,7 +149,9 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
                 progress(f"Theorem {th}, robot {i}, human at {H[k].tolist()}")
             try:
                 st = _settings(scenario, law, i, H[k], eb, th)
-                res = verify_decrease(st, resolution, rng)
+                # Theorem 1 with a moving human is refuted far from the goal (the identity of (16) fails):
+                # only its refutation matters, so cells inside its farthest counterexample are not refined
+                res = verify_decrease(st, resolution, rng, prune=th == 1)
             except Exception as exc:  # noqa: BLE001 - e.g. a parameter the barrier refuses
                 cert["decrease"].append({"theorem": th, "robot": i, "human": H[k].tolist(), "error": str(exc)})
                 continue

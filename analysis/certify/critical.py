@@ -184,7 +184,7 @@ def _classify(H: I.Interval, k: int) -> tuple[str, list[float], list[float]]:
 
 
 def find_critical_points(params: BarrierParams, robot: int, offset, human, neighbours,
-                         starts: Optional[NDArray] = None, grid: float = 1.0, goal_radius: float = 0.25,
+                         starts: Optional[NDArray] = None, grid: float = 1.5, goal_radius: float = 0.25,
                          field_name: str = "V") -> CriticalSearch:
     """The certified zeros of ∇_{x_i}V_i (module doc) found from ``starts`` (rows: points, e.g. the
     centres of unproved cells) and a grid of side ``grid`` over the workspace disc."""
@@ -209,7 +209,7 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
     return out
 
 
-def _band_starts(fld: _Field, n_angles: int = 72) -> NDArray:
+def _band_starts(fld: _Field, n_angles: int = 48) -> NDArray:
     """Starts on circles around the human and each neighbour inside the bump's slope, down to
     millimetres below R_s: where σ′q² balances the flat V_i0, spurious equilibria sit in narrow
     radial basins (the lone robot's deadlock is 2 mm inside R_s)."""
@@ -234,31 +234,45 @@ def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: f
     g, H = gH(x)
     ng = np.where(np.all(np.isfinite(g), 1), np.linalg.norm(g, axis=1), np.inf)
     mu = np.full(len(x), 1e-6)
+    done = np.zeros(len(x), bool)
     for _ in range(iters):
-        # (HᵀH + μ‖H‖²I) s = Hᵀg, per point (2×2, column-major H: h0 h1 / h2 h3 → [[h0, h2], [h1, h3]])
-        h0, h1, h2, h3 = (np.nan_to_num(H[:, k]) for k in range(4))
-        a11, a12, a22 = h0 * h0 + h1 * h1, h0 * h2 + h1 * h3, h2 * h2 + h3 * h3
-        lam = mu * (a11 + a22 + 1e-300)
-        b1, b2 = h0 * g[:, 0] + h1 * g[:, 1], h2 * g[:, 0] + h3 * g[:, 1]
-        det = (a11 + lam) * (a22 + lam) - a12 * a12
-        with np.errstate(divide="ignore", invalid="ignore"):
-            step = np.stack([(a22 + lam) * b1 - a12 * b2, (a11 + lam) * b2 - a12 * b1], 1) / det[:, None]
-        step = np.nan_to_num(step)
-        n = np.linalg.norm(step, axis=1)
-        step *= np.minimum(1.0, 0.5 / np.maximum(n, 1e-300))[:, None]
-        xn = x - step
-        gn, Hn = gH(xn)
-        ngn = np.where(np.all(np.isfinite(gn), 1) & ~fld.outside(xn, xn), np.linalg.norm(gn, axis=1), np.inf)
-        up = ngn < ng
-        x, g, H, ng = np.where(up[:, None], xn, x), np.where(up[:, None], gn, g), np.where(up[:, None], Hn, H), \
-            np.where(up, ngn, ng)
-        mu = np.where(up, np.maximum(mu / 3.0, 1e-12), mu * 4.0)
+        # only the points still moving: converged ones, and ones whose damping has run away, stop
+        done |= (ng <= tol) | (mu > 1e6) | ~np.isfinite(ng)
+        act = np.flatnonzero(~done)
+        if not len(act):
+            break
+        xa, ga, Ha, nga, mua = x[act], g[act], H[act], ng[act], mu[act]
+        xa, ga, Ha, nga, mua = _lm_step(fld, gH, xa, ga, Ha, nga, mua)
+        x[act], g[act], H[act], ng[act], mu[act] = xa, ga, Ha, nga, mua
     ok = (ng <= tol) & (np.linalg.norm(x - fld.goal, axis=1) > goal_radius)
     found: list[NDArray] = []
     for p in x[ok][np.argsort(ng[ok])]:
         if all(np.linalg.norm(p - q) > 1e-6 for q in found):
             found.append(p)
     return found
+
+
+def _lm_step(fld: _Field, gH, x, g, H, ng, mu):
+    """One Levenberg–Marquardt step per point, kept where it lowers ‖g‖ (μ shrinks), else undone (μ grows)."""
+    # (HᵀH + μ‖H‖²I) s = Hᵀg, per point (2×2, column-major H: h0 h1 / h2 h3 → [[h0, h2], [h1, h3]])
+    h0, h1, h2, h3 = (np.nan_to_num(H[:, k]) for k in range(4))
+    a11, a12, a22 = h0 * h0 + h1 * h1, h0 * h2 + h1 * h3, h2 * h2 + h3 * h3
+    lam = mu * (a11 + a22 + 1e-300)
+    b1, b2 = h0 * g[:, 0] + h1 * g[:, 1], h2 * g[:, 0] + h3 * g[:, 1]
+    det = (a11 + lam) * (a22 + lam) - a12 * a12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        step = np.stack([(a22 + lam) * b1 - a12 * b2, (a11 + lam) * b2 - a12 * b1], 1) / det[:, None]
+    step = np.nan_to_num(step)
+    n = np.linalg.norm(step, axis=1)
+    step *= np.minimum(1.0, 0.5 / np.maximum(n, 1e-300))[:, None]
+    xn = x - step
+    gn, Hn = gH(xn)
+    ngn = np.where(np.all(np.isfinite(gn), 1) & ~fld.outside(xn, xn), np.linalg.norm(gn, axis=1), np.inf)
+    up = ngn < ng
+    x, g, H, ng = np.where(up[:, None], xn, x), np.where(up[:, None], gn, g), np.where(up[:, None], Hn, H), \
+        np.where(up, ngn, ng)
+    mu = np.where(up, np.maximum(mu / 3.0, 1e-12), mu * 4.0)
+    return x, g, H, ng, mu
 
 
 def _cluster(cands: list[dict], radius: float = 0.5) -> list[dict]:

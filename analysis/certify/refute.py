@@ -145,8 +145,8 @@ class PointModel:
         return np.hstack(out)
 
 
-def ascend(pm: PointModel, lo: NDArray, hi: NDArray, rng: np.random.Generator, starts: int = 3,
-           iters: int = 6) -> tuple[NDArray, NDArray]:
+def ascend(pm: PointModel, lo: NDArray, hi: NDArray, rng: np.random.Generator, starts: int = 2,
+           iters: int = 5) -> tuple[NDArray, NDArray]:
     """Projected gradient ascent of W over each cell (rows of lo, hi: x-boxes) and all admissible
     errors, from ``starts`` points per cell (the centre with zero error, then random admissible
     points).  Each block (x_i, e_i, e_h, each e_Y,j) steps along its own normalised gradient by a

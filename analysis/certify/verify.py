@@ -34,7 +34,8 @@ still cover it).  Each box ends
   lie outside V_i's domain are not states: a box is proved on its part inside.
 
 Every box is refined to the resolution limit (or until the box budget runs out), also
-inside the farthest counterexample: the certified annuli and the areas need them.
+inside the farthest counterexample: the certified annuli and the areas need them (``prune``
+stops refining there, for a claim refuted far out where only the refutation matters).
 
 The smallest certified ρ is the largest distance from x_id to a point of an
 undecided, refuted or undefined box: for every ρ at or above it, every box that meets
@@ -445,9 +446,13 @@ def _split_x(lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
 
 
 def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[np.random.Generator] = None,
-                    progress: Optional[Callable[[int], None]] = None, max_counterexamples: int = 200
-                    ) -> DecreaseResult:
-    """Branch-and-bound over x_i (and error boxes) for V̇_i < 0; see the module doc."""
+                    progress: Optional[Callable[[int], None]] = None, max_counterexamples: int = 200,
+                    prune: bool = False) -> DecreaseResult:
+    """Branch-and-bound over x_i (and error boxes) for V̇_i < 0; see the module doc.
+
+    prune: boxes within the farthest counterexample's distance from the goal are not refined
+    (they end undecided): ρ_certified is the same, the annuli and areas inside are not sought
+    (for a claim refuted far from the goal, where only the refutation matters)."""
     rng = np.random.default_rng(0) if rng is None else rng
     ev = _Evaluator(st)
     lo, hi = _initial_boxes(st, res)
@@ -484,6 +489,11 @@ def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[n
             ref = _refute(ev, st, _centres(blo, bhi, st), np.arange(len(blo)), len(blo), cex, max_counterexamples)
             _leaf(leaves_b, leaves_s, blo[ref], bhi[ref], 1)
             blo, bhi = blo[~ref], bhi[~ref]
+            if prune and cex:
+                r_ref = max(c.dist_to_goal for c in cex)
+                inside = _far_dist(np.hstack([blo[:, 0:2], bhi[:, 0:2]]), st.goal) <= r_ref
+                _leaf(leaves_b, leaves_s, blo[inside], bhi[inside], _open_status(st, blo[inside], bhi[inside]))
+                blo, bhi = blo[~inside], bhi[~inside]
             clo, chi, final = _split(blo, bhi, st, res)
             if final.any():
                 _final_leaves(ev, st, blo[final], bhi[final], rng, cex, max_counterexamples, leaves_b, leaves_s)
