@@ -1,7 +1,7 @@
 """The paper's bounds: ρ₁ and the probability it carries (Lemma 3, Assumption 3), λ and
 ρ₂ of (30)–(31) by CasADi optimisation (ipopt) over the sphere ‖x_i − x_id‖ = ρ, ρ_max
 of (32), and a term-by-term test of the identity ∇_{x_id}V_i = −∇_{x_i}V_i used in
-(16) and (28).
+(16) and (28).  With a gain k (u = v̂_h − k∇V_i), (31) reads e_v < k‖∇V_i‖: pass e_v/k.
 """
 
 from __future__ import annotations

@@ -135,8 +135,10 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
         cert["identity"] = {"error": str(exc)}
     for i in range(N):
         try:
+            # with u = v̂_h − k∇V_i, (28) carries k∇V_i·∇V_i|_X̂, so (30)–(31) compare e_v with k‖∇V_i‖: ρ₂ is
+            # that of the paper's law for e_v/k
             sb = sphere_bounds(scenario.nominal_params(), d[i], xh0, [xh0 + d[j] for j in range(N) if j != i],
-                               scenario.rho1, eb.e_x, eb.e_v)
+                               scenario.rho1, eb.e_x, eb.e_v / float(scenario.get("control.gain")))
             cert["sphere"].append({"robot": i, "human": xh0.tolist(), **asdict(sb)})
         except Exception as exc:  # noqa: BLE001
             cert["sphere"].append({"robot": i, "error": str(exc)})
@@ -250,6 +252,7 @@ def measured_in_simulation(scenario, law: str, e_x: float, e_v: float, rho1: flo
         ("share of steps with ‖x_i − x̂_i‖ ≤ ρ₁", "≥ 0.9973", 0.9973, m.get("margin_held_fraction"), "fraction"),
     ]
     return {"law": law, "seed": m.get("seed"), "completed": m.get("completed"), "stop": m.get("stop_message"),
+            "simulated_time_s": m.get("simulated_time_s"),
             "mean_goal_error_last_20pct": m.get("mean_goal_error_last_20pct"),
             "rows": [{"quantity": q, "claim": c, "bound": b, "measured": v, "kind": k} for q, c, b, v, k in rows]}
 
@@ -301,6 +304,9 @@ def _verdict(cert: dict, checks: list[Check], law: str) -> dict:
                            + (f"; counterexample at {e['rho_refuted']:.4g} m" if e["counterexamples"] else ""))
     if not cert.get("complete", False) and law in ROBUST_LAWS:
         reasons.append("the decrease verification did not complete")
+    meas = cert.get("measured") or {}
+    if meas.get("completed") is False:  # the scenario's own run left the law's domain or stopped otherwise
+        reasons.append(f"the scenario's own simulation stopped early: {meas.get('stop')}")
     for c in deadlocks(cert, law):
         x, y = c["centre"]
         reasons.append(f"robot {c['robot']} can stop {c['distance_to_human']:.3g} m from the human, "

@@ -168,7 +168,8 @@ def synthesis_text(syn: dict) -> str:
                          f"law undefined {100 * sh['undefined']:5.1f} % of the area; {what}")
         else:
             lines.append(f"  t = {r['t']:<8.4g} ρ₁ = {r['rho1']:.4g}  Assumptions 3–4 "
-                         f"{'hold' if r['assumptions_3_4'] else 'fail'}; failing checks: {len(r['failing'])}")
+                         f"{'hold' if r['assumptions_3_4'] else 'fail'}; failing checks: "
+                         + ("; ".join(r["failing"]) or "none"))
     return "\n".join(lines)
 
 

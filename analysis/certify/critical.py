@@ -116,15 +116,6 @@ class _Field:
             out |= _box_dist(lo, hi, y)[1] <= d
         return out
 
-    def edge(self, lo: NDArray, hi: NDArray) -> NDArray:
-        p = self.params
-        near, far = _box_dist(lo, hi, np.asarray(p.x0, float))
-        out = (near < p.R) & (far >= p.R)
-        for y, d in [(self.human, p.d_s_h)] + [(y, p.d_s) for y in self.Y]:
-            near, far = _box_dist(lo, hi, y)
-            out |= (near <= d) & (far > d)
-        return out
-
 
 def _row(iv: I.Interval, r: int) -> I.Interval:
     return I.Interval(iv.lo[r], iv.hi[r], iv.bad[r])

@@ -206,7 +206,8 @@ def _synthesis_figure(syn: dict) -> str:
     if syn["mode"] == "gain":
         t = syn["table"]
         k = [r["gain"] for r in t]
-        for key, col in (("proved", "#4caf50"), ("refuted", "#e53935"), ("undefined", "#8e24aa")):
+        for key, col in (("proved", "#4caf50"), ("refuted", "#e53935"), ("undecided", "#ffb300"),
+                         ("undefined", "#8e24aa")):
             a1.semilogx(k, [100 * r["area_share"][key] for r in t], "o-", color=col, label=key)
         a1.set_xlabel("gain k")
         a1.set_ylabel("share of the verified area [%]")
@@ -216,8 +217,10 @@ def _synthesis_figure(syn: dict) -> str:
                 a2.semilogx([r["gain"]] * 2, r["annulus"], "g-", lw=4)
             else:
                 a2.semilogx([r["gain"]], [0.0], "rx")
+        if not any(r["annulus"] for r in t):
+            a2.text(0.5, 0.6, "no certified annulus\nat any gain (x: refuted)", transform=a2.transAxes, ha="center")
         a2.set_xlabel("gain k")
-        a2.set_ylabel("certified annulus ‖x_i − x_id‖ [m] (x: none)")
+        a2.set_ylabel("certified annulus [m]")
     else:
         t = syn.get("table", [])
         a1.plot([r["t"] for r in t], [r["rho1"] for r in t], "o-")
@@ -226,6 +229,7 @@ def _synthesis_figure(syn: dict) -> str:
         a2.plot([r["t"] for r in t], [len(r["failing"]) for r in t], "o-")
         a2.set_xlabel("t [s]")
         a2.set_ylabel("failing checks")
+    fig.tight_layout()
     return _png(fig)
 
 

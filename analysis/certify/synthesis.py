@@ -136,7 +136,8 @@ def synthesize_warmup(scenario, law: str, lo: float, hi: float, H: np.ndarray, e
     p = scenario.law_params(law)
     dt, r0 = float(scenario.get("dt")), scenario.rho1
     target = min((p.d_s - b["d_s"]) / 2.0, scenario.R - p.R)  # Assumption 3, Assumption 4's need
-    t34 = 0.0 if r0 <= target else (math.inf if target <= 0 else dt * ((r0 / target) ** 2 - 1.0))
+    # (ρ₁(0) ≤ target up to rounding: d_s_robust's default is d_s + 2ρ₁(0) itself)
+    t34 = 0.0 if r0 <= target * (1 + 1e-12) else (math.inf if target <= 0 else dt * ((r0 / target) ** 2 - 1.0))
     passes = lambda t: all(c.passed for c in check_scenario(scenario, law, e_x=eb.e_x, rho1=rho1_at(scenario, t))  # noqa: E731
                            if c.theorem4)
     t_all = None

@@ -50,7 +50,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
-import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 

@@ -144,6 +144,15 @@ def test_undefined_cells_count_against_rho(tight_goal):
     assert not law_undefined(st, proved[:, :2], proved[:, 2:]).any()
 
 
+def test_the_measured_simulation_stopping_is_a_reason(tight_goal):
+    """certify's own simulation of the issue's case leaves the law's domain; the verdict says so."""
+    cert = certify(tight_goal.with_overrides({"duration": 10.0}), e_x=0.2,
+                   resolution=Resolution(cell=2.0, initial=4.0, max_boxes=100), bar=False)
+    assert cert["measured"]["completed"] is False
+    stop = [r for r in cert["verdict"]["reasons"] if "own simulation stopped early" in r]
+    assert len(stop) == 1 and "human collision" in stop[0]
+
+
 # --- the paper as printed ----------------------------------------------------------------------------
 def test_paper_sim_printed_lists_the_failing_checks_with_their_numbers():
     sc = load_scenario("paper-sim-printed")
