@@ -13,8 +13,9 @@ import numpy as np
 
 from analysis.log import write_text_atomic
 
-COLOURS = {0: "#4caf50", 1: "#e53935", 2: "#ffb300", 3: "#9e9e9e"}
-LABELS = {0: "proved V̇ < 0", 1: "refuted (counterexample)", 2: "undecided", 3: "domain edge"}
+COLOURS = {0: "#4caf50", 1: "#e53935", 2: "#ffb300", 3: "#8e24aa", 4: "#9e9e9e"}
+LABELS = {0: "proved V̇ < 0", 1: "refuted (counterexample)", 2: "undecided", 3: "law may be undefined",
+          4: "edge of V's domain"}
 
 
 def _clean(obj):
@@ -44,7 +45,32 @@ def _png(fig) -> str:
     return base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def _map_figure(entry: dict, title: str) -> str:
+MARKERS = {"minimum": ("o", "#d50000", "certified spurious minimum (deadlock)"),
+           "saddle": ("X", "#6a1b9a", "certified saddle"), "maximum": ("^", "#0277bd", "certified maximum"),
+           "undetermined": ("d", "k", "certified critical point, type undetermined")}
+
+
+def _critical_on_map(ax, cert: dict, entry: dict) -> list:
+    """Mark the critical points of the map's field (law for Theorem 4, V otherwise); legend handles."""
+    from matplotlib.lines import Line2D
+
+    field = "law" if entry["theorem"] == 4 else "V"
+    same = lambda c: c["robot"] == entry["robot"] and c["field"] == field and c["human"] == entry["human"]  # noqa: E731
+    handles = []
+    for kind, (m, col, label) in MARKERS.items():
+        pts = np.asarray([c["centre"] for c in cert.get("critical_points", []) if same(c) and c["type"] == kind])
+        if len(pts):
+            ax.plot(pts[:, 0], pts[:, 1], m, color=col, mec="k", ms=9, zorder=5)
+            handles.append(Line2D([], [], marker=m, color=col, mec="k", ls="none", label=label))
+    cand = np.asarray([c["centre"] for c in cert.get("critical_candidates", []) if same(c)])
+    if len(cand):
+        ax.plot(cand[:, 0], cand[:, 1], "o", mfc="none", mec="k", ms=7, zorder=5)
+        handles.append(Line2D([], [], marker="o", mfc="none", mec="k", ls="none",
+                              label="nearly critical, not certified"))
+    return handles
+
+
+def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -54,7 +80,7 @@ def _map_figure(entry: dict, title: str) -> str:
 
     fig, ax = plt.subplots(figsize=(6, 6))
     cells = np.asarray(entry["cells"], float).reshape(-1, 5)
-    for st in (0, 3, 2, 1):
+    for st in (0, 4, 3, 2, 1):
         c = cells[cells[:, 4] == st]
         if len(c):
             polys = [[(a, b), (cx, b), (cx, d), (a, d)] for a, b, cx, d in c[:, :4]]
@@ -77,7 +103,9 @@ def _map_figure(entry: dict, title: str) -> str:
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
-    ax.legend(handles=[Patch(color=COLOURS[k], label=LABELS[k]) for k in COLOURS], fontsize=7, loc="lower left")
+    extra = _critical_on_map(ax, cert, entry) if cert else []
+    ax.legend(handles=[Patch(color=COLOURS[k], label=LABELS[k]) for k in COLOURS] + extra, fontsize=7,
+              loc="lower left")
     return _png(fig)
 
 
@@ -161,6 +189,105 @@ def _dense_table(entries: list[dict]) -> str:
                             "V̇ ≥ 0 in proved cells"]))
 
 
+def _choices(c: dict) -> str:
+    """Parameter choices the scenario makes against the paper's own assumptions, said in words."""
+    notes = c.get("choices") or []
+    return "".join(f"<p class='bad'><b>Parameter choice:</b> {html.escape(n)}</p>" for n in notes)
+
+
+def _synthesis_figure(syn: dict) -> str:
+    """k → certified annulus and area shares (gain), or t → ρ₁(t) (warmup)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.4))
+    if syn["mode"] == "gain":
+        t = syn["table"]
+        k = [r["gain"] for r in t]
+        for key, col in (("proved", "#4caf50"), ("refuted", "#e53935"), ("undecided", "#ffb300"),
+                         ("undefined", "#8e24aa")):
+            a1.semilogx(k, [100 * r["area_share"][key] for r in t], "o-", color=col, label=key)
+        a1.set_xlabel("gain k")
+        a1.set_ylabel("share of the verified area [%]")
+        a1.legend(fontsize=7)
+        for r in t:
+            if r["annulus"]:
+                a2.semilogx([r["gain"]] * 2, r["annulus"], "g-", lw=4)
+            else:
+                a2.semilogx([r["gain"]], [0.0], "rx")
+        if not any(r["annulus"] for r in t):
+            a2.text(0.5, 0.6, "no certified annulus\nat any gain (x: refuted)", transform=a2.transAxes, ha="center")
+        a2.set_xlabel("gain k")
+        a2.set_ylabel("certified annulus [m]")
+    else:
+        t = syn.get("table", [])
+        a1.plot([r["t"] for r in t], [r["rho1"] for r in t], "o-")
+        a1.set_xlabel("t [s]")
+        a1.set_ylabel("ρ₁(t) [m]")
+        a2.plot([r["t"] for r in t], [len(r["failing"]) for r in t], "o-")
+        a2.set_xlabel("t [s]")
+        a2.set_ylabel("failing checks")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _synthesis_section(c: dict) -> str:
+    syn = c.get("synthesis")
+    if not syn:
+        return ""
+    out = [f"<h2>Synthesis ({html.escape(syn['mode'])})</h2>", f"<p>{html.escape(syn['statement'])}</p>"]
+    if syn["mode"] == "gain":
+        rows = []
+        for r in syn["table"]:
+            cx = r["best_counterexample"]
+            rows.append([_num(r["gain"]), _num(r["annulus"]) if r["annulus"] else "refuted",
+                         _num(100 * r["area_share"]["proved"]), _num(100 * r["area_share"]["refuted"]),
+                         _num(100 * r["area_share"]["undefined"]),
+                         "—" if not cx else html.escape(f"robot {cx['robot']} at ({cx['x'][0]:.2f}, {cx['x'][1]:.2f}), "
+                                                        f"{cx['dist_to_goal']:.3g} m from its goal, V̇ = {cx['Vdot_fd']:.3g}, "
+                                                        f"e_i = {np.round(cx['e_i'], 3).tolist()}, "
+                                                        f"e_h = {np.round(cx['e_h'], 3).tolist()}")])
+        out.append(_table(rows, ["gain k", "certified annulus [m]", "proved [% area]", "refuted [%]",
+                                 "law undefined [%]", "worst counterexample"]))
+    elif syn.get("table"):
+        out.append(_table([[_num(r["t"]), _num(r["rho1"]), "hold" if r["assumptions_3_4"] else "fail",
+                            html.escape("; ".join(r["failing"]) or "none")] for r in syn["table"]],
+                          ["t [s]", "ρ₁(t)", "Assumptions 3–4", "failing checks"]))
+    if syn.get("table"):
+        out.append(f"<img alt='synthesis' src='data:image/png;base64,{_synthesis_figure(syn)}'>")
+    return "".join(out)
+
+
+def _critical_section(c: dict) -> str:
+    """Certified critical points and uncertified nearly critical points, one table each."""
+    pts = c.get("critical_points")
+    if pts is None:
+        return ""
+    out = ["<h2>Critical points and equilibria (human at rest, the others at their goals)</h2>",
+           "<p>Zeros of ∇<sub>x_i</sub>V_i, each certified unique in its enclosure by the Krawczyk test; field "
+           "<b>V</b>: V_i with the nominal R, d_s (the Lyapunov function; the equilibria of (15)), field <b>law</b>: "
+           "with the law's R_robust, d_s_robust (the equilibria of (27) at zero estimation error). The goal is the "
+           "only admissible minimum: any other minimum of the field that moves the robot is a deadlock.</p>"]
+    rows = [[p["robot"], html.escape(p["field"]), _num(p["human"]), html.escape(p["type"]),
+             f"({p['centre'][0]:.4f}, {p['centre'][1]:.4f})", _num(p["distance_to_goal"]), _num(p["distance_to_human"]),
+             f"{max(p['enclosure'][2] - p['enclosure'][0], p['enclosure'][3] - p['enclosure'][1]):.2g}",
+             f"[{p['det'][0]:.3g}, {p['det'][1]:.3g}]"] for p in pts]
+    out.append(_table(rows, ["robot", "field", "human at", "type", "centre", "to goal [m]", "to human [m]",
+                             "enclosure side [m]", "det H"]) if rows else "<p>none certified</p>")
+    cand = c.get("critical_candidates") or []
+    if cand:
+        out.append("<p>Nearly critical points that no box certifies (Hessian nearly singular: a ring or ridge of "
+                   "almost-stationary V_i; they may hold zeros of any type):</p>")
+        out.append(_table([[k["robot"], html.escape(k["field"]), html.escape(k["type_float"]),
+                            f"({k['centre'][0]:.3f}, {k['centre'][1]:.3f})", _num(k["distance_to_goal"]), k["count"],
+                            _num(k["gradient_norm"]), _num(min(k["eigenvalues_float"], key=abs))] for k in cand],
+                          ["robot", "field", "type (floats)", "centre", "to goal [m]", "points in cluster", "‖∇V‖",
+                           "smallest |eigenvalue|"]))
+    return "".join(out)
+
+
 def render_html(cert: dict) -> str:
     c = _clean(cert)
     v = c["verdict"]
@@ -172,7 +299,9 @@ def render_html(cert: dict) -> str:
     if v["reasons"]:
         parts.append("<ul>" + "".join(f"<li>{html.escape(r)}</li>" for r in v["reasons"]) + "</ul>")
     parts.append("<h2>Assumptions and standing conditions</h2>")
-    parts.append(_table([[("<span class='ok'>pass</span>" if k["passed"] else "<span class='bad'>fail</span>"),
+    parts.append(_choices(c))
+    parts.append(_table([[("n/a" if not k.get("applicable", True) else
+                           "<span class='ok'>pass</span>" if k["passed"] else "<span class='bad'>fail</span>"),
                           html.escape(k["name"]), _num(k["lhs"]), html.escape(k["relation"]), _num(k["rhs"]),
                           html.escape(k["reference"]), html.escape(k["detail"])] for k in c["checks"]],
                         ["", "check", "value", "", "limit", "needed by", "detail"]))
@@ -216,11 +345,13 @@ def render_html(cert: dict) -> str:
         cnt = e["counts"]
         rows.append([e["theorem"], e["robot"], _num(e["human"]), _num(e["rho_certified"]), _num(e["rho_refuted"]),
                      _num(e.get("rho_max_paper")),
-                     f"{cnt['proved']}/{cnt['refuted']}/{cnt['undecided']}/{cnt['domain']}",
+                     f"{cnt['proved']}/{cnt['refuted']}/{cnt['undecided']}/{cnt['undefined']}/{cnt['edge']}",
                      "budget exhausted" if e["budget_exhausted"] else ""])
     parts.append(_table(rows, ["theorem", "robot", "human at", "smallest certified ρ", "farthest counterexample",
-                               "ρ_max (32)", "cells proved/refuted/undecided/domain", ""]))
+                               "ρ_max (32)", "cells proved/refuted/undecided/undefined/edge", ""]))
     parts.append(_dense_table(c["decrease"]))
+    parts.append(_critical_section(c))
+    parts.append(_synthesis_section(c))
     shown = set()
     for e in c["decrease"]:
         if "error" in e or (e["theorem"], e["robot"]) in shown:
@@ -228,7 +359,7 @@ def render_html(cert: dict) -> str:
         shown.add((e["theorem"], e["robot"]))
         title = (f"Theorem {e['theorem']}, robot {e['robot']}, human at {e['human']}: "
                  f"certified outside ρ = {_num(e['rho_certified'])}")
-        parts.append(f"<figure><img alt='{html.escape(title)}' src='data:image/png;base64,{_map_figure(e, title)}'>"
+        parts.append(f"<figure><img alt='{html.escape(title)}' src='data:image/png;base64,{_map_figure(e, title, c)}'>"
                      f"<figcaption>{html.escape(title)}</figcaption></figure>")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}table{border-collapse:collapse;"
              "margin:.5em 0}td,th{border:1px solid #ccc;padding:2px 6px;font-size:13px}.ok{color:#2e7d32}"
