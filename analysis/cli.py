@@ -22,7 +22,8 @@ import sys
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
-from flight.cli import add_fly_arguments, add_sim_vehicles_arguments, run_fly, run_sim_vehicles
+from flight.cli import (add_fly_arguments, add_px4_homes_arguments, add_sim_vehicles_arguments, run_fly,
+                        run_px4_homes, run_sim_vehicles)
 
 from . import __version__
 from .campaign.cli import add_campaign_arguments, run_campaign
@@ -133,12 +134,16 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def add_report_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("logdir", type=Path, help="a run or flight folder (holding log/) or a log folder")
+    p.add_argument("--out", type=Path, help="write metrics.json, the plots and report.html here (default: LOGDIR)")
 
 
 def run_report(args: argparse.Namespace) -> int:
-    from .report import write_run_report
+    from .report import ReadOnlyFolder, write_run_report
 
-    print(f"wrote {write_run_report(args.logdir)}")
+    try:
+        print(f"wrote {write_run_report(args.logdir, args.out)}")
+    except ReadOnlyFolder as exc:
+        raise InputError(str(exc)) from None
     return EXIT_OK
 
 
@@ -176,16 +181,22 @@ def add_predict_arguments(p: argparse.ArgumentParser) -> None:
 def run_predict(args: argparse.Namespace) -> int:
     from .log import write_json_atomic, write_text_atomic
     from .predict import markdown, predict_flight
+    from .report import ReadOnlyFolder, check_writable
 
     if args.seeds < 1:
         raise InputError(f"--seeds {args.seeds}: must be ≥ 1")
     if args.vehicle_model is not None and not args.vehicle_model.is_file():
         raise InputError(f"--vehicle-model {args.vehicle_model}: no such file")
+    out = args.out or args.flight
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        check_writable(out)
+    except (ReadOnlyFolder, OSError) as exc:
+        raise InputError(str(exc)) from None
     try:
         result = predict_flight(args.flight, args.vehicle_model, args.seeds)
     except ValueError as exc:
         raise InputError(str(exc)) from None
-    out = args.out or args.flight
     write_json_atomic(out / "predict.json", result)
     write_text_atomic(out / "predict.md", markdown(result))
     print(markdown(result))
@@ -219,6 +230,8 @@ def commands() -> list[Command]:
          run_fly),
         ("sim-vehicles", "start N simulated MAVLink vehicles (PX4-like) on 127.0.0.1 for dry runs",
          add_sim_vehicles_arguments, run_sim_vehicles),
+        ("px4-homes", "PX4_HOME_LAT/LON/ALT that put each PX4 SITL instance at the scenario's start",
+         add_px4_homes_arguments, run_px4_homes),
     ]
 
 
@@ -247,6 +260,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (ScenarioError, InputError, FileNotFoundError) as exc:
         print(f"formsafe {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except BrokenPipeError:  # e.g. `formsafe px4-homes ... | head`: the reader has gone, nothing to report
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
     except KeyboardInterrupt as exc:
         print(f"formsafe {args.command}: interrupted ({getattr(exc, 'signal_name', 'Ctrl-C')}); finished results "
               "are on disk", file=sys.stderr)

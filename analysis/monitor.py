@@ -73,9 +73,10 @@ class Violation:
 
     def describe(self) -> str:
         who = " and ".join(f"robot {i}" for i in self.robots) + (" and the human" if self.kind == "robot-human" else "")
-        what = (f"‖x − x0‖ = {self.worst:.3f} m ≥ {self.limit:.3f} m (left W_c)" if self.kind == "workspace"
-                else f"distance {self.worst:.3f} m < d_s = {self.limit:.3f} m")
-        est = "" if self.estimated is None else f"; the estimates said {self.estimated:.3f} m"
+        worst = "" if self.t_worst == self.t_start else f" (worst at t = {self.t_worst:.2f} s)"
+        what = (f"‖x − x0‖ = {self.worst:.3f} m ≥ {self.limit:.3f} m (left W_c){worst}" if self.kind == "workspace"
+                else f"distance {self.worst:.3f} m < d_s = {self.limit:.3f} m{worst}")
+        est = "" if self.estimated is None else f"; the estimates said {self.estimated:.3f} m then"
         return f"t = {self.t_start:.2f} s: {who}: {what}{est}"
 
 

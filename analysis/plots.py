@@ -58,7 +58,7 @@ def plot_snapshots(arrays: dict[str, NDArray], meta: dict, tasks: NDArray, path:
     for ax, k in zip(axes[0], snaps):
         for i in range(x.shape[1]):
             c = COLORS[i % len(COLORS)]
-            ax.plot(x[: k + 1, i, 0], x[: k + 1, i, 1], color=c, lw=1.2, label=f"robot {i + 1}")
+            ax.plot(x[: k + 1, i, 0], x[: k + 1, i, 1], color=c, lw=1.2, label=f"robot {i}")
             ax.plot(*x[0, i], marker="*", color="tab:blue", ms=10)
             ax.add_patch(plt.Circle(x[k, i], r_a, color=c, alpha=0.35))
             ax.plot(*goal[k, i], marker="x", color=c, ms=7)
@@ -79,13 +79,39 @@ def plot_snapshots(arrays: dict[str, NDArray], meta: dict, tasks: NDArray, path:
     return save_figure(fig, path)
 
 
+def mark_events(ax, events: Sequence[dict], outcome: Optional[dict] = None) -> None:
+    """Violations as red spans, deadlocks as orange lines, a failsafe as a black dashed line."""
+    labelled = set()
+
+    def label(name: str) -> Optional[str]:
+        if name in labelled:
+            return None
+        labelled.add(name)
+        return name
+
+    for e in events:
+        if e.get("event") == "violation" and e.get("phase") == "end":
+            ax.axvspan(e["t_start"], max(e.get("t_end") or e["t_start"], e["t_start"] + 0.05), color="tab:red",
+                       alpha=0.25, lw=0, label=label("violation of d_s / W_c"))
+        elif e.get("event") == "violation" and e.get("phase") == "start" and not any(
+                f.get("event") == "violation" and f.get("phase") == "end" and f.get("t_start") == e["t_start"]
+                and f.get("robots") == e.get("robots") for f in events):
+            ax.axvline(e["t_start"], color="tab:red", lw=1.5, label=label("violation of d_s / W_c"))
+        elif e.get("event") == "stuck":
+            ax.axvline(e["t"], color="tab:orange", lw=1.2, ls=":", label=label("deadlock (robot at rest)"))
+    fs = (outcome or {}).get("failsafe")
+    if fs:
+        ax.axvline(fs["t"], color="k", lw=1.2, ls="--", label=label(f"failsafe: {fs['reason']}"))
+
+
 def plot_goal_distance(arrays: dict[str, NDArray], meta: dict, path: Path,
-                       rho_max: Optional[float] = None) -> Path:
+                       rho_max: Optional[float] = None, events: Sequence[dict] = ()) -> Path:
     """‖x_i − x_id‖ over time for every robot (Fig. 5d / Fig. 7)."""
     ge = goal_error(arrays)
     fig, ax = plt.subplots(figsize=(7, 3.6))
+    mark_events(ax, events, meta.get("outcome"))
     for i in range(ge.shape[1]):
-        ax.plot(arrays["t"], ge[:, i], color=COLORS[i % len(COLORS)], label=f"robot {i + 1}")
+        ax.plot(arrays["t"], ge[:, i], color=COLORS[i % len(COLORS)], label=f"robot {i}")
     if rho_max is not None:
         ax.axhline(rho_max, color="k", ls="--", lw=1, label=f"ρ_max = {rho_max:.2f} m")
     ax.set_xlabel("t [s]")
@@ -96,12 +122,14 @@ def plot_goal_distance(arrays: dict[str, NDArray], meta: dict, path: Path,
     return save_figure(fig, path)
 
 
-def plot_critical_ratio(arrays: dict[str, NDArray], meta: dict, path: Path, d_s_robust: float) -> Path:
+def plot_critical_ratio(arrays: dict[str, NDArray], meta: dict, path: Path, d_s_robust: float,
+                        events: Sequence[dict] = ()) -> Path:
     """max_{j≠i} d_s_robust / d_ij over time (Fig. 3 / Fig. 8); safe below 1."""
     cr = critical_ratio(arrays, d_s_robust)
     fig, ax = plt.subplots(figsize=(7, 3.6))
+    mark_events(ax, events, meta.get("outcome"))
     for i in range(cr.shape[1]):
-        ax.plot(arrays["t"], cr[:, i], color=COLORS[i % len(COLORS)], label=f"robot {i + 1}")
+        ax.plot(arrays["t"], cr[:, i], color=COLORS[i % len(COLORS)], label=f"robot {i}")
     ax.axhline(1.0, color="tab:red", ls="--", lw=1, label="1 (contact with the robust disc)")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("max_j d_s,robust / d_ij")
@@ -127,7 +155,7 @@ def plot_estimation_errors(arrays: dict[str, NDArray], meta: dict, path: Path,
         (axes[2], hv, "human velocity ‖v_h − v̂_h‖ [m/s]", ("e_v", bounds.get("e_v"))),
     ):
         for i in range(err.shape[1]):
-            ax.plot(t, err[:, i], color=COLORS[i % len(COLORS)], lw=0.8, label=f"robot {i + 1}")
+            ax.plot(t, err[:, i], color=COLORS[i % len(COLORS)], lw=0.8, label=f"robot {i}")
         name, b = bound_line
         if b is not None:
             ax.plot(t, np.broadcast_to(b, t.shape), "k--", lw=1, label=name)
@@ -135,4 +163,85 @@ def plot_estimation_errors(arrays: dict[str, NDArray], meta: dict, path: Path,
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def plot_flight_status(arrays: dict[str, NDArray], meta: dict, path: Path, events: Sequence[dict] = ()) -> Path:
+    """A flight's vehicles: altitude against z_h, telemetry age and setpoint latency, flight
+    modes over time; violations, deadlocks and the failsafe marked."""
+    t = arrays["t"]
+    z_h = float((meta.get("flight_options") or {}).get("altitude", np.nan))
+    names = {int(k): v for k, v in (meta.get("flight_mode_names") or {}).items()}
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8.4), sharex=True)
+    n = arrays["altitude"].shape[1]
+    for i in range(n):
+        c = COLORS[i % len(COLORS)]
+        axes[0].plot(t, arrays["altitude"][:, i], color=c, lw=1, label=f"vehicle {i}")
+        axes[1].plot(t, 1e3 * arrays["telemetry_age"][:, i], color=c, lw=0.8, label=f"telemetry age, vehicle {i}")
+        if "latency" in arrays:
+            axes[1].plot(t, 1e3 * arrays["latency"][:, i], color=c, lw=0.8, ls=":")
+    _mode_timeline(axes[2], t, arrays["flight_mode"], names)
+    if np.isfinite(z_h):
+        axes[0].axhline(z_h, color="k", ls="--", lw=1, label=f"z_h = {z_h:g} m")
+    axes[0].set_ylabel("altitude [m]")
+    axes[0].set_title("altitude hold against z_h")
+    axes[1].set_ylabel("[ms]")
+    axes[1].set_title("telemetry age at the step (solid) and telemetry → setpoint latency (dotted)")
+    axes[2].set_title("flight mode per vehicle")
+    axes[2].set_xlabel("t [s] from the start of the formation")
+    for ax in axes:
+        mark_events(ax, events, meta.get("outcome"))
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="best", ncol=3)
+    axes[1].legend(fontsize=7, loc="upper right", ncol=2)
+    return save_figure(fig, path)
+
+
+# MAVSDK's telemetry FlightMode values, for logs written before the names were stored in meta.json
+MAVSDK_FLIGHT_MODES = {0: "UNKNOWN", 1: "READY", 2: "TAKEOFF", 3: "HOLD", 4: "MISSION", 5: "RETURN_TO_LAUNCH",
+                       6: "LAND", 7: "OFFBOARD", 8: "FOLLOW_ME", 9: "MANUAL", 10: "ALTCTL", 11: "POSCTL",
+                       12: "ACRO", 13: "STABILIZED", 14: "RATTITUDE"}
+
+
+def _mode_timeline(ax, t: NDArray, modes: NDArray, names: dict[int, str]) -> None:
+    """One row per vehicle, coloured by flight mode, with a legend of the modes seen."""
+    names = names or MAVSDK_FLIGHT_MODES
+    seen = sorted(set(np.unique(modes).astype(int).tolist()))
+    colour = {m: COLORS[(k + 2) % len(COLORS)] for k, m in enumerate(seen)}
+    end = t[-1] + (t[-1] - t[-2] if len(t) > 1 else 0.05)
+    for i in range(modes.shape[1]):
+        change = np.flatnonzero(np.diff(modes[:, i]) != 0) + 1
+        starts = np.concatenate([[0], change])
+        for a, b in zip(starts, np.concatenate([change, [len(t)]])):
+            t1 = t[b] if b < len(t) else end
+            ax.broken_barh([(t[a], t1 - t[a])], (i - 0.35, 0.7), color=colour[int(modes[a, i])])
+    ax.set_yticks(range(modes.shape[1]), [f"vehicle {i}" for i in range(modes.shape[1])])
+    for m in seen:
+        ax.plot([], [], lw=6, color=colour[m], label=names.get(m, str(m)))
+    ax.legend(fontsize=7, loc="upper right", ncol=len(seen))
+
+
+def plot_flight_velocity(arrays: dict[str, NDArray], meta: dict, path: Path, events: Sequence[dict] = ()) -> Path:
+    """Setpoint against measured (telemetry) velocity per vehicle and axis: the lag, the
+    dead time and the wander of a real vehicle, seen in the log."""
+    t, u = arrays["t"], arrays["u_cmd"]
+    v = arrays.get("v_meas")
+    n = u.shape[1]
+    fig, axes = plt.subplots(n, 2, figsize=(12, 2.3 * n), sharex=True, squeeze=False)
+    for i in range(n):
+        for a, name in ((0, "east"), (1, "north")):
+            ax = axes[i][a]
+            ax.step(t, u[:, i, a], where="post", color="0.45", lw=1, label="setpoint")
+            if v is not None:
+                ax.plot(t, v[:, i, a], color=COLORS[i % len(COLORS)], lw=1, label="measured (telemetry)")
+            mark_events(ax, events, meta.get("outcome"))
+            ax.set_ylabel(f"vehicle {i}\n{name} [m/s]", fontsize=8)
+            ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7, loc="best")
+    axes[0][0].set_title("east velocity")
+    axes[0][1].set_title("north velocity")
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    if v is None:
+        fig.suptitle("(this log has no telemetry velocity: logged since formsafe 0.2)")
     return save_figure(fig, path)

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import html
 from dataclasses import dataclass
+
+import numpy as np
 from pathlib import Path
 from typing import Any, Iterable
 
 from . import plots
-from .log import read_log, write_json_atomic, write_text_atomic
+from .log import read_events, read_log, write_json_atomic, write_text_atomic
 from .metrics import compute_metrics
 from .scenario import Scenario, validate
 
@@ -37,6 +39,7 @@ class RunFiles:
     arrays: dict
     scenario: Scenario
     metrics: dict
+    events: list
 
 
 def find_log(folder: Path) -> Path:
@@ -50,28 +53,73 @@ def find_log(folder: Path) -> Path:
 def load_run(folder: Path | str) -> RunFiles:
     """Read a run folder and recompute its metrics from the log (any log: simulation or flight)."""
     folder = Path(folder)
-    meta, arrays = read_log(find_log(folder))
-    if not arrays:
-        raise ValueError(f"{folder}: the log holds no steps")
+    log_dir = find_log(folder)
+    meta, arrays = read_log(log_dir)
     source = meta.get("scenario_source", "log")
     scenario = validate(meta["scenario_data"], source, Path(source).parent)
-    outcome = meta.get("outcome", {"completed": False, "stop_reason": "unfinished log"})
-    metrics = compute_metrics(scenario, meta["law"], meta["seed"], arrays, outcome)
-    return RunFiles(folder, meta, arrays, scenario, metrics)
+    events = read_events(log_dir) or _events_from_steps(scenario, arrays, meta)
+    outcome = meta.get("outcome") or _unfinished(events)
+    metrics = compute_metrics(scenario, meta["law"], meta["seed"], _formation(arrays), outcome)
+    return RunFiles(folder, meta, arrays, scenario, metrics, events)
+
+
+def _events_from_steps(scenario: Scenario, arrays: dict, meta: dict) -> list:
+    """Violation episodes of a log written before the runtime monitor, from its per-step
+    minima (steps with a true distance below d_s or a radius beyond R0 − r_a)."""
+    from .metrics import violation_steps
+
+    if not len(arrays.get("t", [])) or "outcome" in meta and "safe" in meta["outcome"]:
+        return []
+    p = scenario.nominal_params()
+    bad = violation_steps(arrays, p.d_s, p.d_s_h, scenario.R)
+    t, out = arrays["t"], []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(int), [0]])))
+    for a, b in zip(edges[::2], edges[1::2]):
+        worst = float(np.minimum(arrays["min_dist_robot"][a:b], arrays["min_dist_human"][a:b]).min())
+        msg = f"t = {t[a]:.2f}–{t[b - 1]:.2f} s: a distance below d_s (smallest {worst:.3f} m; from the log's steps)"
+        out.append({"event": "violation", "phase": "end", "kind": "from steps", "robots": [], "t_start": float(t[a]),
+                    "t_end": float(t[b - 1]), "worst": worst, "message": msg})
+    return out
+
+
+def _unfinished(events: list) -> dict:
+    """The outcome of a log whose run died before writing one (killed): what its events say."""
+    starts = [e for e in events if e.get("event") == "violation" and e.get("phase") == "start"]
+    out = {"completed": False, "stop_reason": "unfinished log",
+           "message": "the run ended without writing its outcome (killed?): this is the log up to its last flush",
+           "safe": not starts, "violations": len(starts)}
+    if starts:
+        out["first_violation"] = starts[0].get("message")
+    return out
+
+
+def _formation(arrays: dict) -> dict:
+    """A flight's formation phase (the simulator's arrays are all formation)."""
+    if "phase" not in arrays or not len(arrays.get("t", [])):
+        return arrays
+    keep = arrays["phase"] == 0
+    return {k: v[keep] for k, v in arrays.items()}
 
 
 def run_plots(run: RunFiles) -> list[Path]:
-    """Draw the paper's plots for a run into its folder; returns the PNG paths."""
+    """Draw the paper's plots for a run into its folder (and, for a flight, the vehicles'
+    status and velocities); returns the PNG paths (none for a log without steps)."""
+    if not len(run.arrays.get("t", [])):
+        return []
     s = run.scenario
     law_params = s.law_params(run.meta["law"])
-    f = run.folder
-    return [
-        plots.plot_snapshots(run.arrays, run.meta, s.human_path.tasks, f / "snapshots.png",
+    f, a, ev = run.folder, run.arrays, run.events
+    out = [
+        plots.plot_snapshots(a, run.meta, s.human_path.tasks, f / "snapshots.png",
                              s.get("workspace.r_a"), s.get("workspace.x0"), s.get("workspace.R0")),
-        plots.plot_goal_distance(run.arrays, run.meta, f / "goal_distance.png"),
-        plots.plot_critical_ratio(run.arrays, run.meta, f / "critical_ratio.png", law_params.d_s),
-        plots.plot_estimation_errors(run.arrays, run.meta, f / "estimation_errors.png", _bounds(run)),
+        plots.plot_goal_distance(a, run.meta, f / "goal_distance.png", events=ev),
+        plots.plot_critical_ratio(a, run.meta, f / "critical_ratio.png", law_params.d_s, events=ev),
+        plots.plot_estimation_errors(a, run.meta, f / "estimation_errors.png", _bounds(run)),
     ]
+    if run.meta.get("source") == "flight" and "altitude" in a:
+        out += [plots.plot_flight_status(a, run.meta, f / "flight_status.png", ev),
+                plots.plot_flight_velocity(a, run.meta, f / "flight_velocity.png", ev)]
+    return out
 
 
 def _bounds(run: RunFiles) -> dict[str, float]:
@@ -104,11 +152,40 @@ def run_section(run: RunFiles, pngs: Iterable[Path], base: Path, title: str) -> 
     m = run.metrics
     status = ("<p class='ok'>completed</p>" if m.get("completed")
               else f"<p class='bad'>stopped: {html.escape(str(m.get('stop_message')))}</p>")
+    if not m.get("safe", True):
+        status += (f"<p class='bad'>UNSAFE: {m.get('violation_events')} violation(s) of the safety distance; first: "
+                   f"{html.escape(str(m.get('first_violation')))}</p>")
     tags = [f'<img src="{html.escape(str(p.relative_to(base)))}" alt="{html.escape(p.stem)}">' for p in pngs]
+    if not tags:
+        status += "<p class='bad'>the log holds no steps: nothing to plot</p>"
     # snapshots full width, the two time plots side by side, the three-panel estimation plot full width
     imgs = "".join(tags[:1]) + "<div class='grid'>" + "".join(tags[1:3]) + "</div>" + "".join(tags[3:])
+    wall = run.meta.get("outcome", {}).get("wall_time_s")
+    extra = f"<p>wall time {wall:.1f} s</p>" if isinstance(wall, (int, float)) else ""
     return (f"<section><h2>{html.escape(title)}</h2><p>{html.escape(run.scenario.data.get('description', ''))}</p>"
-            f"{status}{imgs}<details><summary>metrics.json</summary>{metrics_table(m)}</details></section>")
+            f"{status}{extra}{imgs}{events_table(run.events)}"
+            f"<details><summary>metrics.json</summary>{metrics_table(m)}</details></section>")
+
+
+def events_table(events: list) -> str:
+    """The run's events (violations with what the estimates said, deadlocks, failsafes)."""
+    rows = []
+    for e in events:
+        if e.get("event") == "violation" and e.get("phase") != "end":
+            continue  # an episode shows once, when it ended (with its worst distance)
+        kind = e.get("kind") or e.get("event")
+        rows.append(f"<tr><td>{html.escape(str(e.get('event')))}</td><td>{html.escape(str(kind))}</td>"
+                    f"<td>{html.escape(str(e.get('message', '')))}</td></tr>")
+    open_ = [e for e in events if e.get("event") == "violation" and e.get("phase") == "start" and not any(
+        f.get("phase") == "end" and f.get("t_start") == e.get("t_start") and f.get("robots") == e.get("robots")
+        for f in events)]
+    rows += [f"<tr><td>violation</td><td>{html.escape(str(e.get('kind')))}</td>"
+             f"<td>{html.escape(str(e.get('message', '')))} (episode still open when the log ends)</td></tr>"
+             for e in open_]
+    if not rows:
+        return "<p class='ok'>no events: no violation of d_s or W_c, no deadlock</p>"
+    return ("<h3>events</h3><table><tr><th>event</th><th>kind</th><th>what</th></tr>" + "".join(rows)
+            + "</table>")
 
 
 SUMMARY_KEYS = ("completed", "min_interrobot_distance", "min_human_distance", "max_critical_ratio", "max_radius",
@@ -135,12 +212,31 @@ def page(title: str, body: str) -> str:
     return HEAD.format(title=html.escape(title)) + f"<h1>{html.escape(title)}</h1>" + body + "</body></html>"
 
 
-def write_run_report(folder: Path | str) -> Path:
-    """metrics.json, the plots and report.html for a run or flight log folder."""
+def write_run_report(folder: Path | str, out_dir: Path | str | None = None) -> Path:
+    """metrics.json, the plots and report.html for a run or flight log folder, written into
+    the folder itself or into out_dir (a read-only folder, e.g. shared recordings, is refused)."""
     run = load_run(folder)
+    if out_dir is not None:
+        run.folder = Path(out_dir)
+        run.folder.mkdir(parents=True, exist_ok=True)
+    check_writable(run.folder)
     pngs = run_plots(run)
     write_json_atomic(run.folder / "metrics.json", run.metrics)
     out = run.folder / "report.html"
     title = f"formsafe report — {run.scenario.name}, law {run.meta['law']}"
     write_text_atomic(out, page(title, run_section(run, pngs, run.folder, f"{run.scenario.name} ({run.meta['law']})")))
     return out
+
+
+class ReadOnlyFolder(ValueError):
+    """Results would be written into a folder marked read-only (names it; use --out)."""
+
+
+def check_writable(folder: Path) -> None:
+    """Refuse a folder whose mode has no owner-write bit, even for root (who could write
+    anyway): recordings handed out read-only must not get metrics.json rewritten."""
+    import stat
+
+    mode = Path(folder).stat().st_mode
+    if not mode & stat.S_IWUSR:
+        raise ReadOnlyFolder(f"{folder} is read-only: give --out DIR")

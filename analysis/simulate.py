@@ -109,18 +109,21 @@ class _Interval:
         mins = [np.full(len(x), np.inf), np.full(len(x), np.inf), np.zeros(len(x))]
         while t + tau < t + dt - 1e-12:
             if first is None or not self.held:
-                out = self.stack.command(tau)
+                out = self.stack.command()  # the stack's clock already stands at t + τ (advance below)
                 first = first or out
                 self.vehicles.command(out.u_cmd)
             h = self._substep(t, tau, dt, breaks, out)
             x = self.vehicles.advance(h)
-            self.stack.advance(out.u_cmd, h)
+            if not self.held:
+                self.stack.advance(out.u_cmd, h)
             tau += h
             n_sub += 1
             xh, _ = path.state(t + tau)
             dr, dh, rad = barrier_distances(x, xh, self.x0)
             self.watch.substep(t + tau, x, xh, dr, dh, rad, lambda: self.stack.estimates()[:2])
             mins = [np.minimum(mins[0], dr), np.minimum(mins[1], dh), np.maximum(mins[2], rad)]
+        if self.held:  # one prediction over the sample: the filter's own steps are exact for a held setpoint
+            self.stack.advance(first.u_cmd, dt)
         extras = {"min_dist_robot": mins[0], "min_dist_human": mins[1], "max_radius": mins[2], "substeps": n_sub}
         return x, first, extras
 

@@ -146,7 +146,8 @@ class ControlStack:
         self.controller.params = self.params
 
     def estimates(self, tau: float = 0.0) -> tuple[NDArray, NDArray, NDArray]:
-        """(x̂, x̂_h, v̂_h) with the human estimate extrapolated τ seconds past the last sample."""
+        """(x̂, x̂_h, v̂_h) now, with the human estimate extrapolated over the time since the last
+        sample (`advance` keeps that time) and τ seconds beyond it."""
         vh = self.human.velocity
         return self.own.mean, self.human.position + vh * (self._since_update + tau), vh
 

@@ -71,16 +71,19 @@ class Recording:
     t_truth: Optional[NDArray[np.float64]] = None
     truth: Optional[NDArray[np.float64]] = None
 
+    def __post_init__(self) -> None:
+        # both are asked for at every residual evaluation of the fit: computed once
+        self._has_velocity = bool(np.isfinite(self.vel).all(axis=1).mean() > 0.9) if len(self.vel) else False
+        first = self.t_tel <= (self.t_tel[0] + 0.2 if len(self.t_tel) else 0.0)
+        self._v0 = np.nanmean(self.vel[first], axis=0) if self._has_velocity else np.zeros(2)
+
     @property
     def has_velocity(self) -> bool:
-        return bool(np.isfinite(self.vel).all(axis=1).mean() > 0.9) if len(self.vel) else False
+        return self._has_velocity
 
     def initial_velocity(self) -> NDArray[np.float64]:
         """Telemetry velocity over the first 0.2 s (0 without velocity telemetry)."""
-        if not self.has_velocity:
-            return np.zeros(2)
-        first = self.t_tel <= self.t_tel[0] + 0.2
-        return np.nanmean(self.vel[first], axis=0)
+        return self._v0
 
     def problems(self) -> list[str]:
         """Why this recording cannot be used, per segment (empty: usable)."""
@@ -192,7 +195,8 @@ def fit_axis(recs: Sequence[Recording], axis: int, first_order: bool = False) ->
         return _stack_residuals(recs, axis, p)
 
     lo, hi = (_LOWER[:4], _UPPER[:4]) if first_order else (_LOWER, _UPPER)
-    starts = [[1.0, th, 0.4, 5.0, a] for th in (0.05, 0.18, 0.3) for a in (0.65, 0.95)]
+    # a few starts: PX4's dead time is 0.1–0.3 s; a one-mode (α ≈ 1) and a two-mode (α ≈ 2/3) vehicle
+    starts = [[1.0, 0.18, 0.4, 5.0, 0.65], [1.0, 0.05, 0.4, 5.0, 0.95], [1.0, 0.3, 0.3, 5.0, 0.65]]
     best = None
     for s in starts:
         z0 = np.clip(np.array(s[:4] if first_order else s), lo + 1e-6, hi - 1e-6)

@@ -196,3 +196,48 @@ def _sim_model(args: argparse.Namespace, scenario) -> tuple:
     if scenario is not None and scenario.data.get("vehicle"):
         return scenario.vehicle, noise
     return default_vehicle_model(), noise
+
+
+# --- px4-homes ------------------------------------------------------------------------------
+def add_px4_homes_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario file or preset name: one PX4 instance per robot, at robots.initial")
+    p.add_argument("--origin", required=True, metavar="LAT,LON,ALT",
+                   help="the world origin (the same --origin as formsafe fly's)")
+    p.add_argument("--build", metavar="DIR",
+                   help="a PX4 build folder (e.g. PX4-Autopilot/build/px4_sitl_sih): print a script that starts "
+                        "the instances there and records their PIDs")
+    p.add_argument("--model", default="sihsim_quadx", help="PX4_SIM_MODEL of the instances (default sihsim_quadx)")
+    p.add_argument("--pids", default="formsafe-px4.pids", help="file the script appends the PIDs to")
+
+
+def run_px4_homes(args: argparse.Namespace) -> int:
+    """PX4_HOME_LAT/LON/ALT per instance (and, with --build, the commands that start them)."""
+    import shlex
+
+    from analysis.scenario import ScenarioError, load_scenario
+
+    from .frames import FrameError, GeodeticOrigin, homes_for_positions
+
+    try:
+        scenario = load_scenario(args.scenario)
+        origin = GeodeticOrigin.parse(args.origin)
+    except (ScenarioError, FrameError, ValueError) as exc:
+        print(f"formsafe px4-homes: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    homes = homes_for_positions(origin, scenario.initial_positions)
+    print(f"# {scenario.name}: {len(homes)} PX4 instances at robots.initial around the origin "
+          f"{origin.lat},{origin.lon},{origin.alt}; instance k is MAV_SYS_ID k+1 at udpin://127.0.0.1:<14540+k>")
+    for k, ((lat, lon, alt), x) in enumerate(zip(homes, scenario.initial_positions)):
+        env = f"PX4_HOME_LAT={lat:.9f} PX4_HOME_LON={lon:.9f} PX4_HOME_ALT={alt:.3f}"
+        print(f"# instance {k}: robot {k} at x = ({x[0]:.2f}, {x[1]:.2f}) m")
+        if args.build is None:
+            print(env)
+            continue
+        build = shlex.quote(str(Path(args.build).resolve()))
+        work = f"{build}/instance_{k}"
+        print(f"mkdir -p {work} && (cd {work} && PX4_SIM_MODEL={shlex.quote(args.model)} {env} "
+              f"exec {build}/bin/px4 -i {k} -d {build}/etc > out.log 2> err.log) & echo $! >> {shlex.quote(args.pids)}")
+    if args.build is not None:
+        print(f"# stop exactly these instances (and no other px4): kill $(cat {shlex.quote(args.pids)}) && "
+              f"rm {shlex.quote(args.pids)}")
+    return EXIT_OK

@@ -621,6 +621,7 @@ class _Flight:
                 "params": {"R": p.R, "d_s": p.d_s, "d_s_h": p.d_s_h, "R_z": p.R_z, "R_s": p.R_s, "delta": p.delta,
                            "rho1": self.s.rho1},
                 "source": "flight", "vehicles": [{"url": lk.url, "system_id": lk.system_id} for lk in self.links],
+                "flight_mode_names": {int(m): m.name for m in FlightMode},
                 "leader": self.leader_spec.describe(),
                 "flight_options": {f.name: (getattr(o, f.name) if f.name != "origin" or o.origin is None
                                             else [o.origin.lat, o.origin.lon, o.origin.alt]) for f in fields(o)},

@@ -79,8 +79,9 @@ def _boxes(a, b, c, d):
 @given(st.sampled_from(sorted(OPS)), bound, bound, bound, bound, st.floats(0, 1), st.floats(0, 1))
 def test_both_evaluators_enclose_the_exact_value_and_compiled_contains_reference(name, a, b, c, d, s, t):
     box = _boxes(a, b, c, d)
-    px = float(box[0][0][0, 0] + s * (box[0][1][0, 0] - box[0][0][0, 0]))
-    py = float(box[1][0][0, 0] + t * (box[1][1][0, 0] - box[1][0][0, 0]))
+    # a point of the box: lo + s·(hi − lo) rounds past hi when hi − lo rounds up (hi = −1e-19, lo = −1)
+    px = float(np.clip(box[0][0][0, 0] + s * (box[0][1][0, 0] - box[0][0][0, 0]), box[0][0][0, 0], box[0][1][0, 0]))
+    py = float(np.clip(box[1][0][0, 0] + t * (box[1][1][0, 0] - box[1][0][0, 0]), box[1][0][0, 0], box[1][1][0, 0]))
     ref, cmp_ = REF[name](box)[0], CMP[name](box)[0]
     # the compiled enclosure contains the reference's, and flags at least where it does
     assert cmp_.lo[0, 0] <= ref.lo[0, 0] and cmp_.hi[0, 0] >= ref.hi[0, 0], (name, box, ref, cmp_)

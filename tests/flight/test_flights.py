@@ -40,7 +40,7 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
                              + sum((["--vehicle", u] for u in _urls(base, 4)), []))
     assert run_fly(args) == 0
     meta, a = read_log(tmp_path / "out" / "log")
-    assert meta["outcome"]["completed"] and meta["outcome"]["all_landed"]
+    assert meta["outcome"]["completed"] and meta["outcome"]["all_landed"] and meta["outcome"]["safe"]
     assert np.all(a["phase"] == PHASE_FORMATION)
     goal_err = np.linalg.norm(a["x_true"] - a["goal_true"], axis=-1)
     assert goal_err[-1].mean() < 0.6 * goal_err[0].mean()  # closing on the moving formation (Theorem 4 (i))
@@ -124,7 +124,7 @@ def test_nan_in_measurements_never_reaches_a_setpoint(scenario, fleet_factory):
     assert _all_on_ground(fleet)
 
 
-def test_vehicle_leader_rover(scenario, fleet_factory):
+def test_vehicle_leader_rover(scenario, fleet_factory, tmp_path):
     base = free_ports(5)
     homes = homes_at(scenario) + [tuple(ORIGIN.to_geodetic(np.array([-10.0, 0.0])))]
     fleet = fleet_factory(fast_configs(5, base, homes))
@@ -135,14 +135,16 @@ def test_vehicle_leader_rover(scenario, fleet_factory):
 
     leader = parse_leader(f"vehicle:udpin://127.0.0.1:{base + 4}", scenario)
     res = fly(scenario, _urls(base, 4), leader, options=flight_options(scenario, duration=5.0),
-              measurement_hook=start_rover, echo=lambda s: None)
+              measurement_hook=start_rover, echo=lambda s: None, out_dir=tmp_path / "out")
     assert res.exit_code == 0, res.outcome
     a = res.arrays
     assert a["human_true"][-1, 0] - a["human_true"][0, 0] > 1.0  # the leader moved east
     np.testing.assert_allclose(a["human_vel_true"][-1], [0.4, 0.0], atol=0.05)
-    goal_err = np.linalg.norm(a["x_true"] - a["goal_true"], axis=-1)
-    # the formation follows the moving rover (its goals move with it at 0.4 m/s): it closes in
-    assert goal_err[-1].mean() < 0.75 * goal_err[0].mean()
+    # the formation follows the moving rover as the simulator predicts from its recorded path
+    from analysis.predict import predict_flight
+
+    prediction = predict_flight(tmp_path / "out", seeds=8)
+    assert prediction["predicted"], prediction["rows"]
     assert _all_on_ground(fleet, skip=(4,))
 
 
@@ -155,4 +157,5 @@ def test_qp_law_flies_with_its_filter_logged(scenario, fleet_factory):
     a = res.arrays
     assert a["qp_fallback"].shape == a["u_cmd"].shape[:2] and not a["qp_fallback"].any()
     assert np.all(np.isfinite(a["u_cmd"])) and res.metrics["law"] == "robust+qp"
+    assert res.outcome["safe"] and res.metrics["safety_violations"] == 0  # measured distances above d_s
     assert _all_on_ground(fleet)

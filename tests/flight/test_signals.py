@@ -1,0 +1,133 @@
+"""`formsafe fly` as a process: SIGTERM and SIGHUP end a flight like Ctrl-C (every vehicle
+lands, exit 143/129), the log survives a kill up to its last second, a second Ctrl-C during
+the landing keeps the log, and a measured distance below d_s exits 6 with its event."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from flight_helpers import ORIGIN, fast_configs, free_ports, homes_at
+from pymavlink.dialects.v20 import common as mav
+
+from analysis.log import read_events, read_log
+from analysis.report import write_run_report
+
+WAIT = 120.0  # a bound on every wait below (a hung process fails the test), never a speed requirement
+
+
+def _fly(scenario, base: int, out: Path, *extra: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "analysis.cli", "fly", str(scenario.source), "--out", str(out),
+           "--origin", f"{ORIGIN.lat},{ORIGIN.lon},{ORIGIN.alt}", "--altitude", "1.5", *extra]
+    cmd += sum((["--vehicle", f"udpin://127.0.0.1:{base + k}"] for k in range(4)), [])
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=Path(__file__).resolve().parents[2])
+
+
+def _wait_for(predicate, proc: subprocess.Popen, what: str) -> None:
+    deadline = time.monotonic() + WAIT
+    while not predicate():
+        if proc.poll() is not None:
+            raise AssertionError(f"fly ended (exit {proc.returncode}) before {what}: {proc.stdout.read()}")
+        if time.monotonic() > deadline:
+            proc.kill()
+            raise AssertionError(f"no {what} within {WAIT:g} s")
+        time.sleep(0.05)
+
+
+def _flying_steps(out: Path) -> int:
+    """Steps of the formation on disk (the log flushes at least every second)."""
+    return len(list((out / "log" / "steps").glob("chunk-*.npz"))) if (out / "log" / "steps").is_dir() else 0
+
+
+def _on_ground(fleet) -> bool:
+    return all(v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND and v.pos[2] > -0.05 for v in fleet.vehicles)
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+def test_a_signal_mid_flight_lands_every_vehicle_and_keeps_the_log(scenario, fleet_factory, tmp_path, sig, code):
+    base = free_ports(4)
+    fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
+    out = tmp_path / "out"
+    proc = _fly(scenario, base, out, "--duration", "60")
+    _wait_for(lambda: _flying_steps(out) >= 2, proc, "two flushed chunks of the formation")
+    proc.send_signal(sig)
+    assert proc.wait(timeout=WAIT) == code
+    text = proc.stdout.read()
+    assert f"interrupted ({signal.Signals(sig).name})" in text
+    assert _on_ground(fleet)
+    meta, a = read_log(out / "log")
+    assert meta["outcome"]["stop_reason"] == "interrupted" and meta["outcome"]["all_landed"]
+    assert len(a["t"]) >= 20  # at least the two seconds flushed before the signal
+    assert write_run_report(out).is_file()
+
+
+def test_a_killed_fly_leaves_a_log_report_reads(scenario, fleet_factory, tmp_path):
+    """SIGKILL: no handler runs; the log holds every whole second flushed before it."""
+    base = free_ports(4)
+    fleet_factory(fast_configs(4, base, homes_at(scenario)))
+    out = tmp_path / "out"
+    proc = _fly(scenario, base, out, "--duration", "60")
+    _wait_for(lambda: _flying_steps(out) >= 2, proc, "two flushed chunks")
+    proc.kill()
+    proc.wait(timeout=WAIT)
+    meta, a = read_log(out / "log")
+    assert "outcome" not in meta and len(a["t"]) >= 20
+    html = write_run_report(out).read_text()
+    assert "without writing its outcome" in html
+
+
+def test_a_second_ctrl_c_during_the_landing_keeps_the_log(scenario, fleet_factory, tmp_path):
+    base = free_ports(4)
+    fleet_factory(fast_configs(4, base, homes_at(scenario), land_speed=0.3))  # a slow landing to interrupt
+    out = tmp_path / "out"
+    proc = _fly(scenario, base, out, "--duration", "60")
+    _wait_for(lambda: _flying_steps(out) >= 2, proc, "two flushed chunks")
+    proc.send_signal(signal.SIGINT)
+
+    def landing_started() -> bool:
+        try:
+            return json.loads((out / "log" / "meta.json").read_text()).get("outcome", {}).get(
+                "landing_state") == "in progress"
+        except ValueError:
+            return False
+    _wait_for(landing_started, proc, "the outcome written before the landing")
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=WAIT) == 130
+    meta, a = read_log(out / "log")
+    landing = meta["outcome"]["landing"]
+    assert all(v["commanded"] for v in landing.values())  # everyone was told to land before the wait
+    assert any(v.get("wait_interrupted") for v in landing.values())
+    assert len(a["t"]) >= 20 and write_run_report(out).is_file()
+
+
+def test_a_leader_walking_into_a_robot_exits_6_with_the_event(scenario, fleet_factory, tmp_path):
+    """The leader runs at 3 m/s straight at robot 0's start (8.4 m away, 20° east of north) and on,
+    while the vehicles may do 1.5 m/s and lag: the measured distance drops below d_s (whatever
+    failsafe the estimates trigger on the way: a hold only leaves the robot in the way), the
+    event is logged, every vehicle lands and the flight exits 6 (--force: the path takes the
+    goals out of the law's disc, which the pre-flight refuses)."""
+    base = free_ports(4)
+    fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
+    traj = tmp_path / "run.csv"
+    x0, robot0 = np.array([-10.0, 0.0]), scenario.initial_positions[0]
+    far = x0 + 2.5 * (robot0 - x0)  # through robot 0's start and beyond, 21 m in 7 s
+    traj.write_text(f"t,x,y\n0,{x0[0]},{x0[1]}\n1,{x0[0]},{x0[1]}\n8,{far[0]:.3f},{far[1]:.3f}\n")
+    out = tmp_path / "out"
+    proc = _fly(scenario, base, out, "--duration", "9", "--leader", f"trajectory:{traj}", "--force")
+    code, text = proc.wait(timeout=WAIT), proc.stdout.read()
+    assert code == 6, text
+    assert "SAFETY DISTANCE VIOLATED" in text
+    events = read_events(out / "log")
+    v = next(e for e in events if e["event"] == "violation")
+    assert v["kind"] == "robot-human" and v["worst"] < scenario.get("barrier.d_s")
+    meta, _ = read_log(out / "log")
+    assert meta["outcome"]["safe"] is False and meta["outcome"]["all_landed"]
+    assert _on_ground(fleet)

@@ -1,0 +1,183 @@
+"""The vehicle model (estimation.vehicle) against references written out here: the ODE
+solved by scipy's solve_ivp, closed forms of the step response and of the OU process,
+and sampling.  Bad [vehicle] tables are refused at load with key, value and rule."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from analysis.scenario import ScenarioError, load_scenario
+from estimation.vehicle import VehicleDynamics, VehicleModel, tracking_margin
+
+SIH = dict(model="lag", gain=0.98, delay=0.17, tau_fast=0.35, tau_slow=6.5, alpha=0.67)
+
+
+def reference_response(t_cmd, u_cmd, K, th, tf, ts, al, t_end):
+    """Velocity and position of one axis from the ODE itself (solve_ivp, tight tolerances),
+    the delayed command looked up by its send times: v_f' = (αK u(t−θ) − v_f)/τ_f, ..."""
+    def u_at(t):
+        k = np.searchsorted(t_cmd, t - th, side="right") - 1
+        return u_cmd[k] if k >= 0 else 0.0
+
+    def rhs(t, y):
+        u = u_at(t)
+        return [(al * K * u - y[0]) / tf, ((1 - al) * K * u - y[1]) / ts, y[0] + y[1]]
+
+    breaks = np.unique(np.concatenate([[0.0], t_cmd + th, [t_end]]))
+    breaks = breaks[(breaks >= 0) & (breaks <= t_end)]
+    y, out_t, out_y = np.zeros(3), [], []
+    for a, b in zip(breaks[:-1], breaks[1:]):
+        sol = solve_ivp(rhs, (a, b), y, rtol=1e-11, atol=1e-12, dense_output=True)
+        y = sol.y[:, -1]
+        out_t.append(sol)
+    def at(t):
+        for sol in out_t:
+            if sol.t[0] <= t <= sol.t[-1]:
+                return sol.sol(t)
+        raise ValueError(t)
+    return at
+
+
+def test_lag_response_matches_the_ode_for_held_delayed_commands():
+    rng = np.random.default_rng(3)
+    t_cmd = np.arange(0.0, 12.0, 0.05)
+    u = np.repeat(rng.uniform(-1.5, 1.5, len(t_cmd) // 10), 10)
+    dyn = VehicleDynamics(VehicleModel(**SIH), np.zeros((1, 2)))
+    ref = reference_response(t_cmd, u, 0.98, 0.17, 0.35, 6.5, 0.67, 12.0)
+    worst = 0.0
+    for k, tc in enumerate(t_cmd[:-1]):
+        dyn.command([[u[k], 0.0]])
+        for _ in range(5):
+            dyn.advance(0.01)
+            t = dyn.response.t
+            y = ref(t)
+            worst = max(worst, abs(dyn.reported_velocity[0, 0] - (y[0] + y[1])), abs(dyn.x[0, 0] - y[2]))
+    assert worst < 1e-7
+
+
+def test_step_response_written_out():
+    """1 m/s from rest: v(t) = K[α(1 − e^{−(t−θ)/τ_f}) + (1 − α)(1 − e^{−(t−θ)/τ_s})] after θ, 0 before."""
+    dyn = VehicleDynamics(VehicleModel(**SIH), np.zeros((1, 2)))
+    dyn.command([[1.0, 0.0]])
+    for k in range(1, 400):
+        dyn.advance(0.025)
+        t, s = 0.025 * k, 0.025 * k - 0.17
+        want = 0.0 if s <= 0 else 0.98 * (0.67 * (1 - math.exp(-s / 0.35)) + 0.33 * (1 - math.exp(-s / 6.5)))
+        assert dyn.reported_velocity[0, 0] == pytest.approx(want, abs=1e-12)
+
+
+def test_integrator_is_exactly_x_plus_u_h():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-5, 5, (6, 2))
+    dyn = VehicleDynamics(VehicleModel(), x)
+    for _ in range(50):
+        u, h = rng.normal(size=(6, 2)), float(rng.uniform(0.001, 0.05))
+        dyn.command(u)
+        x = x + u * h
+        np.testing.assert_array_equal(dyn.advance(h), x)
+
+
+def test_wander_and_its_integral_have_the_ou_statistics():
+    """Stationary OU (σ, τ): Var w = σ², Var ∫₀ᵀ w = 2σ²τ(T − τ(1 − e^{−T/τ})) (derived from its
+    covariance σ²e^{−|s|/τ}), and the vehicle reports none of it."""
+    sigma, tau, T, n = 0.3, 2.0, 6.0, 20000
+    dyn = VehicleDynamics(VehicleModel(wander_std=sigma, wander_tau=tau), np.zeros((n, 2)),
+                          np.random.default_rng(11))
+    for _ in range(60):
+        dyn.advance(T / 60)
+    drift = dyn.x.ravel()
+    var_int = 2 * sigma ** 2 * tau * (T - tau * (1 - math.exp(-T / tau)))
+    assert np.var(drift) == pytest.approx(var_int, rel=0.04)  # 40 000 samples: ±2.2 % (3σ of a variance)
+    assert np.std(dyn.wander.value) == pytest.approx(sigma, rel=0.03)
+    assert np.all(dyn.reported_velocity == 0.0)
+
+
+def test_accel_limit_bounds_the_response_rate():
+    m = VehicleModel(**SIH, accel_max=1.5)
+    dyn = VehicleDynamics(m, np.zeros((1, 2)))
+    dyn.command([[2.0, 2.0]])
+    v_prev, steps = dyn.reported_velocity.copy(), 0
+    for _ in range(300):
+        dyn.advance(0.01)
+        v = dyn.reported_velocity
+        assert np.linalg.norm(v - v_prev) / 0.01 <= 1.5 * (1 + 1e-9)
+        v_prev, steps = v.copy(), steps + 1
+    free = VehicleDynamics(VehicleModel(**SIH), np.zeros((1, 2)))
+    free.command([[2.0, 2.0]])
+    free.advance(0.5)
+    assert np.linalg.norm(free.reported_velocity) / 0.33 > 1.5  # without the bound it would be faster
+
+
+def _overshoot(history_u, U, model_kw, dt=1e-3):
+    """Distance travelled on along +x after the command turns to −U (reference: the ODE by
+    explicit small steps of the exact first-order updates, written out here)."""
+    K, th, tf, ts, al = (model_kw[k] for k in ("gain", "delay", "tau_fast", "tau_slow", "alpha"))
+    vf = vs = 0.0
+    pipe = list(history_u) + [-U] * int(5.0 / dt)
+    lag = int(round(th / dt))
+    x, moving_on, travelled = 0.0, True, 0.0
+    for k, _ in enumerate(pipe):
+        u_d = pipe[k - lag] if k >= lag else 0.0
+        vf += (al * K * u_d - vf) * (1 - math.exp(-dt / tf))
+        vs += ((1 - al) * K * u_d - vs) * (1 - math.exp(-dt / ts))
+        if k >= len(history_u):
+            v = vf + vs
+            if v <= 0:
+                break
+            travelled += v * dt
+    return travelled
+
+
+def test_tracking_margin_holds_for_any_bounded_command_and_is_attained():
+    """ρ_track (no wander, no sampling term) bounds the overshoot after a reversal for random
+    command histories |u| ≤ U, and the worst case (u ≡ +U before) attains it."""
+    U = 1.2
+    m = tracking_margin(VehicleModel(**SIH), U, dt=0.0)
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for _ in range(40):
+        hist = np.repeat(rng.uniform(-U, U, 80), 150)  # 12 s of random holds
+        worst = max(worst, _overshoot(hist, U, SIH))
+    steady = _overshoot(np.full(80000, U), U, SIH)  # 80 s of +U: the slow mode (6.5 s) at steady state
+    assert worst <= m.rho + 1e-3
+    assert steady == pytest.approx(m.rho, rel=2e-3)
+
+
+def test_tracking_margin_terms():
+    """ρ_track = (KU + w̄)dt + response + w̄·T_stop, w̄ = 3σ_w; the integrator has none; a lag
+    model without a speed limit has no finite margin."""
+    m0 = tracking_margin(VehicleModel(**SIH), 1.0, dt=0.0)
+    m = tracking_margin(VehicleModel(**SIH, wander_std=0.1), 1.0, dt=0.05)
+    assert m.w_bar == pytest.approx(0.3)
+    assert m.rho == pytest.approx((0.98 + 0.3) * 0.05 + m0.rho + 0.3 * m0.t_stop, rel=1e-9)
+    assert m.dominates and not tracking_margin(VehicleModel(**SIH, wander_std=0.4), 1.0, 0.05).dominates
+    assert tracking_margin(VehicleModel(), 2.0, 0.05).rho == 0.0
+    assert tracking_margin(VehicleModel(**SIH), None, 0.05).rho == math.inf
+
+
+@pytest.mark.parametrize("key,value,rule", [
+    ("vehicle.tau_fast", -1.0, "must be > 0"), ("vehicle.delay", -0.1, "must be ≥ 0"),
+    ("vehicle.gain", 0.0, "must be > 0"), ("vehicle.bogus", 1, "unknown key"),
+    ("vehicle.alpha", 1.5, "≤ 1"), ("vehicle.wander_std", -0.1, "≥ 0"), ("vehicle.gain", [1.0, 2.0, 3.0], "pair"),
+])
+def test_bad_vehicle_values_are_refused_at_load(key, value, rule):
+    with pytest.raises(ScenarioError) as err:
+        load_scenario("paper-sim-consistent", {"vehicle.model": "lag", "vehicle.gain": 1.0, "vehicle.delay": 0.1,
+                                               "vehicle.tau_fast": 0.3, key: value})
+    assert err.value.key == key and rule in err.value.rule and repr(value) in str(err.value)
+
+
+def test_model_rules_on_the_table():
+    with pytest.raises(ScenarioError, match="only for model"):
+        load_scenario("paper-sim-consistent", {"vehicle.tau_fast": 0.3})
+    with pytest.raises(ScenarioError, match="needs the slow mode"):
+        load_scenario("paper-sim-consistent", {"vehicle.model": "lag", "vehicle.gain": 1.0, "vehicle.delay": 0.1,
+                                               "vehicle.tau_fast": 0.3, "vehicle.alpha": 0.6})
+    with pytest.raises(ScenarioError, match="file not found"):
+        load_scenario("paper-sim-consistent", {"vehicle.file": "nowhere.toml"})
+    s = load_scenario("paper-sim-consistent", {"vehicle.file": "vehicles/px4-sih.toml", "vehicle.max_speed": 1.0})
+    assert s.vehicle.model == "lag" and s.speed_limit == 1.0 and "file" not in s.data["vehicle"]
