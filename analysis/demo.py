@@ -38,6 +38,29 @@ def simulation_section(out_dir: Path, progress: bool) -> str:
     return "<h2>Closed-loop simulations</h2>" + summary_table(runs) + "".join(parts)
 
 
+def vehicle_section(out_dir: Path, progress: bool) -> str:
+    """PX4 vehicles (the model identified from PX4 SIH data): the paper's filter (26) against
+    the vehicle-model filter on paper-sim-consistent, and paper-sim-px4 built for that vehicle."""
+    px4 = {"vehicle.file": "vehicles/px4-sih.toml"}
+    cases = [("paper-sim-consistent, PX4 vehicle, (26) as printed", "paper-sim-consistent",
+              {**px4, "estimation.kalman.prediction": "command"}),
+             ("paper-sim-consistent, PX4 vehicle, vehicle-model filter", "paper-sim-consistent", px4),
+             ("paper-sim-px4 (lag-aware margins, gain 5)", "paper-sim-px4", {})]
+    runs, parts = [], []
+    for k, (title, name, over) in enumerate(cases):
+        run_dir = out_dir / "px4" / f"case{k}"
+        simulate(load_scenario(name, over), out_dir=run_dir, progress=progress)
+        run = load_run(run_dir)
+        runs.append((title, run))
+        if k == len(cases) - 1:
+            parts.append(run_section(run, run_plots(run), out_dir, title))
+    return ("<section><h2>PX4 vehicles: the model identified from PX4 SIH data</h2><p>The vehicle lags its "
+            "setpoint (dead time 0.17–0.20 s, a fast and a slow mode) and PX4's velocity estimate wanders "
+            "(0.14–0.29 m/s): the paper's filter, which assumes the robot executes its command, drifts by metres; "
+            "the vehicle-model filter stays within its bound.</p>" + summary_table(runs) + "</section>"
+            + "".join(parts))
+
+
 def compare_section(out_dir: Path, progress: bool) -> str:
     """The robust gradient law against the QP-filtered laws on the same seeds (formsafe compare)."""
     from .compare import compare, markdown_table
@@ -83,8 +106,9 @@ def campaign_section(out_dir: Path, progress: bool) -> str:
     return demo_section(out_dir, progress)
 
 
-SECTIONS: list[tuple[str, Section]] = [("simulation", simulation_section), ("compare", compare_section),
-                                       ("certify", certify_section), ("campaign", campaign_section)]
+SECTIONS: list[tuple[str, Section]] = [("simulation", simulation_section), ("vehicle", vehicle_section),
+                                       ("compare", compare_section), ("certify", certify_section),
+                                       ("campaign", campaign_section)]
 
 
 def run_demo(out_dir: Path | str, progress: bool = True, workers: int | None = None) -> tuple[Path, list[str]]:

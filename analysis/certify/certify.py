@@ -115,7 +115,7 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
         "checks": [c.to_dict() for c in checks],
         "choices": parameter_choices(scenario, law),
         "bounds": {"rho1": asdict(r1), "e_x": eb.e_x, "e_v": eb.e_v, "error_source": eb.source,
-                   "v_max": human_speed_max(scenario)},
+                   "v_max": human_speed_max(scenario), "tracking": tracking_bounds(scenario)},
         "decrease": [], "sphere": [], "identity": None, "complete": False,
     }
     if measure:
@@ -138,8 +138,10 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
         try:
             # with u = v̂_h − k∇V_i, (28) carries k∇V_i·∇V_i|_X̂, so (30)–(31) compare e_v with k‖∇V_i‖: ρ₂ is
             # that of the paper's law for e_v/k
+            # a lagging vehicle's tracking error v − u enters (28) beside v_h − v̂_h: e_v + e_track
+            e_v = eb.e_v + cert["bounds"]["tracking"]["e_track"]
             sb = sphere_bounds(scenario.nominal_params(), d[i], xh0, [xh0 + d[j] for j in range(N) if j != i],
-                               scenario.rho1, eb.e_x, eb.e_v / float(scenario.get("control.gain")))
+                               scenario.rho1, eb.e_x, e_v / float(scenario.get("control.gain")))
             cert["sphere"].append({"robot": i, "human": xh0.tolist(), **asdict(sb)})
         except Exception as exc:  # noqa: BLE001
             cert["sphere"].append({"robot": i, "error": str(exc)})
@@ -264,6 +266,25 @@ def _bar(n: int, enabled: bool):
     from tqdm import tqdm
 
     return tqdm(total=n, desc="certify", unit="region", leave=False)
+
+
+def tracking_bounds(scenario) -> dict:
+    """What a lagging vehicle ([vehicle], `estimation.vehicle`) adds to Theorem 4's bounds.
+
+    rho_track: the overshoot after a reversal at the speed limit (Assumptions 3′–4′, see
+    `estimation.vehicle.tracking_margin`); e_track = (1 + K)·U bounds the tracking error
+    ‖v − u‖ of a vehicle commanded within U (a full reversal), which enters (28) as a velocity
+    error beside e_v, so ρ₂ of (30)–(31) is computed for e_v + e_track; the true position's
+    convergence ball is ρ_max + ρ_track.  Zero for the paper's integrator."""
+    model, tm = scenario.vehicle, scenario.tracking_margin()
+    U = scenario.speed_limit
+    if model.is_integrator:
+        return {"model": "integrator", "rho_track": 0.0, "e_track": 0.0, "note": "the paper's (1): v = u"}
+    K = float(np.max(model.axes().K))
+    e_track = (1.0 + K) * U if U is not None else float("inf")
+    return {"model": model.model, "source": model.source, "speed_limit": U, "rho_track": tm.rho, "t_stop": tm.t_stop,
+            "w_bar": tm.w_bar, "dominates": tm.dominates, "parts": tm.parts, "e_track": e_track,
+            "note": "ρ_max of the true position = ρ_max (32) + ρ_track; ρ₂ computed with e_v + e_track"}
 
 
 def _decrease_entry(th: int, i: int, xh: np.ndarray, res, rho_max: Optional[float]) -> dict:
