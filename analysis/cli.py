@@ -187,6 +187,12 @@ def run_predict(args: argparse.Namespace) -> int:
         raise InputError(f"--seeds {args.seeds}: must be ≥ 1")
     if args.vehicle_model is not None and not args.vehicle_model.is_file():
         raise InputError(f"--vehicle-model {args.vehicle_model}: no such file")
+    from .report import find_log
+
+    try:
+        find_log(args.flight)  # the flight first: nothing is created for a folder that holds no log
+    except FileNotFoundError as exc:
+        raise InputError(str(exc)) from None
     out = args.out or args.flight
     try:
         out.mkdir(parents=True, exist_ok=True)

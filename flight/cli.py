@@ -177,6 +177,8 @@ def _sim_model(args: argparse.Namespace, scenario) -> tuple:
         from pathlib import Path
 
         path = Path(args.model)
+        if not path.is_file():
+            raise ValueError(f"--model {path}: no such file")
         try:
             table = tomllib.loads(path.read_text(encoding="utf-8")).get("vehicle")
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
