@@ -116,8 +116,7 @@ class LogWriter:
         self._last_flush = time.monotonic()
         if not self._buffer:
             return
-        keys = self._buffer[0].keys()
-        arrays = {k: np.stack([r[k] for r in self._buffer]) for k in keys}
+        arrays = stack_records(self._buffer)
         path = self.folder / "steps" / f"chunk-{self._chunks:05d}.npz"
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".npz")
         with os.fdopen(fd, "wb") as fh:
@@ -157,9 +156,23 @@ class MemoryLog:
         self.meta["outcome"], self.meta["steps"] = dict(outcome), self.steps
 
     def arrays(self) -> dict[str, np.ndarray]:
-        if not self.records:
-            return {}
-        return {k: np.stack([r[k] for r in self.records]) for k in self.records[0]}
+        return stack_records(self.records) if self.records else {}
+
+
+def _blank(example: np.ndarray, n: int | None = None) -> np.ndarray:
+    """What a step that did not produce a field holds in it: NaN (False for flags)."""
+    shape = example.shape if n is None else (n, *example.shape[1:])
+    return np.zeros(shape, bool) if example.dtype == bool else np.full(shape, np.nan)
+
+
+def stack_records(records: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Records stacked along time; a field some steps lack (a robot team holding before its
+    first samples, a flight phase without a control step) is NaN/False in those steps."""
+    examples: dict[str, np.ndarray] = {}
+    for r in records:
+        for k, v in r.items():
+            examples.setdefault(k, v)
+    return {k: np.stack([r[k] if k in r else _blank(ex) for r in records]) for k, ex in examples.items()}
 
 
 def read_events(folder: Path | str) -> list[dict]:
@@ -182,11 +195,30 @@ def read_log(folder: Path | str) -> tuple[dict[str, Any], dict[str, np.ndarray]]
     meta_path = folder / "meta.json"
     if not meta_path.is_file():
         raise FileNotFoundError(f"{folder}: not a formsafe log (no meta.json)")
-    meta = json.loads(meta_path.read_text())
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise LogError(f"{meta_path}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or "scenario_data" not in meta or "law" not in meta:
+        raise LogError(f"{meta_path}: not a formsafe log's meta.json (no scenario_data or law)")
     chunks = sorted((folder / "steps").glob("chunk-*.npz"))
-    parts: dict[str, list[np.ndarray]] = {}
+    loaded = []
     for c in chunks:
-        with np.load(c) as z:
-            for k in z.files:
-                parts.setdefault(k, []).append(z[k])
-    return meta, {k: np.concatenate(v) for k, v in parts.items()}
+        try:
+            with np.load(c) as z:
+                loaded.append({k: z[k] for k in z.files})
+        except (OSError, ValueError, EOFError) as exc:  # a truncated or foreign file: named, not a traceback
+            raise LogError(f"{c}: not a readable log chunk ({exc})") from None
+    examples: dict[str, np.ndarray] = {}
+    for part in loaded:
+        for k, v in part.items():
+            examples.setdefault(k, v)
+    arrays = {}
+    for k, ex in examples.items():
+        pieces = [part[k] if k in part else _blank(ex, len(next(iter(part.values())))) for part in loaded]
+        arrays[k] = np.concatenate(pieces)
+    return meta, arrays
+
+
+class LogError(ValueError):
+    """A log folder that cannot be read (names the file and why)."""

@@ -40,7 +40,13 @@ class ScenarioError(ValueError):
 
     def __init__(self, source: str, key: str, value: Any, rule: str):
         self.source, self.key, self.value, self.rule = source, key, value, rule
-        super().__init__(f"{source}: {key} = {value!r}: {rule}")
+        what = key if value is None else f"{key} = {_short(repr(value))}"
+        super().__init__(f"{_short(source)}: {what}: {rule}")
+
+
+def _short(text: str, limit: int = 120) -> str:
+    """A 100 000-character value is named, not printed."""
+    return text if len(text) <= limit else f"{text[:60]}… ({len(text)} characters)"
 
 
 # --- schema -----------------------------------------------------------------
@@ -48,72 +54,88 @@ class ScenarioError(ValueError):
 Check = Optional[Callable[[Any], bool]]
 
 
-def _pos(v: float) -> bool:
-    return v > 0
+def _in(lo: float, hi: float, open_lo: bool = False, open_hi: bool = False) -> Callable[[Any], bool]:
+    """A check that a number lies in its documented range (refused outside it, never clipped)."""
+    def ok(v: float) -> bool:
+        return (v > lo if open_lo else v >= lo) and (v < hi if open_hi else v <= hi)
+    return ok
 
 
-def _nonneg(v: float) -> bool:
-    return v >= 0
+COORD = 1e7  # [m] |x|, |y| of any position: far beyond a field, still exact in doubles at mm
+LENGTH = 1e5  # [m] radii and distances
 
 
 def _point(v: Any) -> bool:
     return isinstance(v, list) and len(v) == 2 and all(isinstance(c, (int, float)) and not isinstance(c, bool)
-                                                         and math.isfinite(c) for c in v)
+                                                         and math.isfinite(c) and abs(c) <= COORD for c in v)
 
 
 def _points(v: Any) -> bool:
-    return isinstance(v, list) and len(v) >= 1 and all(_point(p) for p in v)
+    return isinstance(v, list) and 1 <= len(v) <= 10_000 and all(_point(p) for p in v)
+
+
+def _text(limit: int) -> Callable[[Any], bool]:
+    return lambda v: len(v) <= limit
 
 
 SCHEMA: dict[str, tuple[Any, bool, Any, str, Check]] = {
-    "name": (str, True, None, "scenario name", None),
-    "description": (str, False, "", "free text", None),
-    "seed": (int, False, 0, "seed of the run's numpy Generator, ≥ 0", _nonneg),
-    "dt": (float, True, None, "measurement and estimation period [s], > 0", _pos),
-    "duration": (float, True, None, "simulated time [s], > 0", _pos),
+    "name": (str, True, None, "scenario name, at most 200 characters", _text(200)),
+    "description": (str, False, "", "free text, at most 2000 characters", _text(2000)),
+    "seed": (int, False, 0, "seed of the run's numpy Generator, 0 ≤ seed < 2⁶³", _in(0, 2**63, open_hi=True)),
+    "dt": (float, True, None, "measurement and estimation period [s], 1e-4 ≤ dt ≤ 10", _in(1e-4, 10.0)),
+    "duration": (float, True, None, "simulated time [s], 0 < duration ≤ 1e5 (and ≤ 1e7 steps of dt)",
+                 _in(0.0, 1e5, open_lo=True)),
     "law": (str, False, "robust", f"one of {', '.join(LAWS)}", lambda v: v in LAWS),
-    "workspace.R0": (float, True, None, "radius of W_c [m], > 0", _pos),
-    "workspace.x0": (list, True, None, "centre of W_c [x, y] in metres", _point),
-    "workspace.r_a": (float, True, None, "robot footprint radius [m], > 0", _pos),
-    "barrier.d_s": (float, True, None, "safety distance of Problem 1 [m], > 2 r_a", _pos),
-    "barrier.d_s_robust": (float, False, None, "robust safety distance of (27) [m]; default d_s + 2ρ₁ (Assumption 3)",
-                           _pos),
-    "barrier.d_s_human": (float, False, None, "safety distance to the human [m]; default d_s", _pos),
+    "workspace.R0": (float, True, None, "radius of W_c [m], 0 < R0 ≤ 1e5", _in(0.0, LENGTH, open_lo=True)),
+    "workspace.x0": (list, True, None, f"centre of W_c [x, y] in metres, |x|, |y| ≤ {COORD:g}", _point),
+    "workspace.r_a": (float, True, None, "robot footprint radius [m], 0 < r_a ≤ 1e3", _in(0.0, 1e3, open_lo=True)),
+    "barrier.d_s": (float, True, None, "safety distance of Problem 1 [m], > 2 r_a, ≤ 1e4", _in(0.0, 1e4, open_lo=True)),
+    "barrier.d_s_robust": (float, False, None, "robust safety distance of (27) [m], ≤ 1e4; default d_s + 2ρ₁ "
+                           "(Assumption 3; + 2ρ_track with lag_margins)", _in(0.0, 1e4, open_lo=True)),
+    "barrier.d_s_human": (float, False, None, "safety distance to the human [m], ≤ 1e4; default d_s",
+                          _in(0.0, 1e4, open_lo=True)),
     "barrier.lag_margins": (bool, False, False, "true: the robust law's default d_s_robust and R_robust also cover the "
                             "vehicle's tracking margin ρ_track (Assumptions 3′–4′; [vehicle] model = \"lag\")", None),
-    "barrier.R_z": (float, True, None, "radius of full collision avoidance [m], 0 < R_z < R_s", _pos),
-    "barrier.R_s": (float, True, None, "sensing radius [m], > R_z", _pos),
-    "barrier.delta": (float, True, None, "exponent δ of (13), ≥ 1", lambda v: v >= 1),
-    "robots.initial": (list, True, None, "initial positions [[x, y], ...]", _points),
+    "barrier.R_z": (float, True, None, "radius of full collision avoidance [m], 0 < R_z < R_s",
+                    _in(0.0, LENGTH, open_lo=True)),
+    "barrier.R_s": (float, True, None, "sensing radius [m], R_z < R_s ≤ 1e5", _in(0.0, LENGTH, open_lo=True)),
+    "barrier.delta": (float, True, None, "exponent δ of (13), 1 ≤ δ ≤ 1000", _in(1.0, 1000.0)),
+    "robots.initial": (list, True, None, "initial positions [[x, y], ...] (1 to 10 000 robots)", _points),
     "robots.offsets": (list, True, None, "formation offsets d_i [[dx, dy], ...], one per robot", _points),
-    "control.gain": (float, False, 1.0, "gain k on the gradient: u_i = v_h − k∇V_i; 1 is the paper's (15)/(27), > 0",
-                     _pos),
-    "robots.max_speed": (float, False, None, "optional speed limit [m/s], > 0 (off by default, as in the paper)",
-                         _pos),
+    "control.gain": (float, False, 1.0, "gain k on the gradient: u_i = v_h − k∇V_i; 1 is the paper's (15)/(27), "
+                     "0 < k ≤ 1e4", _in(0.0, 1e4, open_lo=True)),
+    "robots.max_speed": (float, False, None, "optional speed limit [m/s], 0 < v ≤ 1e3 (off by default, as in the "
+                         "paper)", _in(0.0, 1e3, open_lo=True)),
     "human.start": (list, True, None, "the human's start [x, y]", _point),
     "human.waypoints": (list, False, None, "task locations: [{position=[x,y], speed=m/s, wait=s}, ...]", None),
     "human.trajectory": (str, False, None, "CSV file of t,x,y (relative to the scenario file)", None),
-    "noise.sigma_x2": (float, True, None, "variance σ_x² of the own-position noise [m²], ≥ 0", _nonneg),
-    "noise.sigma_y2": (float, True, None, "variance σ_y² of the own-position noise [m²], ≥ 0", _nonneg),
-    "noise.delta_p": (float, False, 0.0, "half-width Δ_p of the uniform human-position uncertainty [m], ≥ 0",
-                      _nonneg),
-    "noise.delta_v": (float, False, 0.0, "half-width Δ_v of the uniform human-velocity uncertainty [m/s], ≥ 0",
-                      _nonneg),
+    "noise.sigma_x2": (float, True, None, "variance σ_x² of the own-position noise [m²], 0 ≤ σ² ≤ 1e4", _in(0.0, 1e4)),
+    "noise.sigma_y2": (float, True, None, "variance σ_y² of the own-position noise [m²], 0 ≤ σ² ≤ 1e4", _in(0.0, 1e4)),
+    "noise.delta_p": (float, False, 0.0, "half-width Δ_p of the uniform human-position uncertainty [m]: 0, or "
+                      "1e-6 ≤ Δ_p ≤ 1e3", lambda v: v == 0 or 1e-6 <= v <= 1e3),
+    "noise.delta_v": (float, False, 0.0, "half-width Δ_v of the uniform human-velocity uncertainty [m/s]: 0, or "
+                      "1e-6 ≤ Δ_v ≤ 1e2", lambda v: v == 0 or 1e-6 <= v <= 1e2),
     "noise.dropout": (float, False, 0.0, "probability that a sample (own position, human position, human "
-                      "velocity) is lost, in [0, 1)", lambda v: 0 <= v < 1),
+                      "velocity) is lost, in [0, 1)", _in(0.0, 1.0, open_hi=True)),
     "estimation.own": (str, False, "measurement", f"own-position estimator: one of {', '.join(OWN_ESTIMATORS)}",
                        lambda v: v in OWN_ESTIMATORS),
     "estimation.human": (str, False, "measurement", f"human estimator: one of {', '.join(HUMAN_ESTIMATORS)}",
                          lambda v: v in HUMAN_ESTIMATORS),
     "integration.kappa": (float, False, 0.25, "largest fraction of the distance to the nearest barrier a substep "
-                          "may cover, in (0, 1)", lambda v: 0 < v < 1),
-    "integration.min_substep": (float, False, 1e-6, "smallest substep [s] before the run stops as stiff, > 0", _pos),
+                          "may cover, in (0, 1)", _in(0.0, 1.0, open_lo=True, open_hi=True)),
+    "integration.min_substep": (float, False, 1e-6, "smallest substep [s] before the run stops as stiff, "
+                                "1e-12 ≤ h ≤ dt", _in(1e-12, 10.0)),
 }
+MAX_STEPS = 10_000_000
 # Tables whose contents other modules validate (estimator and QP options).
 OPEN_TABLES = ("estimation.kalman", "estimation.active_passive", "estimation.lowpass", "qp", "flight", "vehicle",
                "monitor")
-WAYPOINT_KEYS = {"position": _point, "speed": lambda v: isinstance(v, (int, float)) and v > 0,
-                 "wait": lambda v: isinstance(v, (int, float)) and v >= 0}
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+WAYPOINT_KEYS = {"position": _point, "speed": lambda v: _number(v) and 0 < v <= 100.0,
+                 "wait": lambda v: _number(v) and 0 <= v <= 1e5}
 
 
 def schema_text() -> str:
@@ -184,7 +206,8 @@ def _path_from_waypoints(start, waypoints, where: str) -> HumanPath:
             raise ScenarioError(where, f"{key}.position", None, "missing: every waypoint needs a position")
         for name, ok in WAYPOINT_KEYS.items():
             if name in wp and not ok(wp[name]):
-                raise ScenarioError(where, f"{key}.{name}", wp[name], "position [x, y]; speed > 0; wait ≥ 0")
+                raise ScenarioError(where, f"{key}.{name}", wp[name], "position [x, y]; 0 < speed ≤ 100 m/s; "
+                                                                      "0 ≤ wait ≤ 1e5 s")
         p = np.asarray(wp["position"], float)
         dist = float(np.linalg.norm(p - points[-1]))
         times.append(times[-1] + dist / float(wp.get("speed", 0.5)))
@@ -200,11 +223,10 @@ def _path_from_waypoints(start, waypoints, where: str) -> HumanPath:
 
 def load_trajectory_csv(path: Path, where: str) -> HumanPath:
     """A t,x,y CSV (header optional): times strictly increasing, every value finite, ≥ 2 rows."""
-    if not path.is_file():
-        raise ScenarioError(where, "human.trajectory", str(path), "file not found")
+    text = _read_text(path, where, "human.trajectory")
     rows = []
-    with path.open(newline="") as fh:
-        for lineno, row in enumerate(csv.reader(fh), start=1):
+    if True:
+        for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
             if not row or row[0].strip().startswith("#"):
                 continue
             try:
@@ -215,6 +237,9 @@ def load_trajectory_csv(path: Path, where: str) -> HumanPath:
                 raise ScenarioError(str(path), f"line {lineno}", ",".join(row), "expected three numbers t,x,y")
             if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
                 raise ScenarioError(str(path), f"line {lineno}", ",".join(row), "expected three finite numbers t,x,y")
+            if abs(vals[0]) > 1e6 or max(abs(vals[1]), abs(vals[2])) > COORD:
+                raise ScenarioError(str(path), f"line {lineno}", ",".join(row),
+                                    f"|t| ≤ 1e6 s and |x|, |y| ≤ {COORD:g} m")
             rows.append(vals)
     arr = np.asarray(rows, float).reshape(-1, 3)
     if len(arr) < 2:
@@ -312,11 +337,20 @@ class Scenario:
         return hashlib.sha256(json.dumps(self.data, sort_keys=True, default=str).encode()).hexdigest()
 
     def with_overrides(self, overrides: dict[str, Any]) -> "Scenario":
-        """A new scenario with dotted keys replaced, validated again (unknown keys refused)."""
+        """A new scenario with dotted keys replaced, validated again (unknown keys refused).
+        An error in a replaced key names it as ``--set KEY=VALUE``, not the file."""
         data = copy.deepcopy(self.data)
         for key, value in overrides.items():
             _set_dotted(data, key, value, self.source)
-        return validate(data, self.source, self._base_dir())
+        try:
+            return validate(data, self.source, self._base_dir())
+        except ScenarioError as err:
+            keys = err.key.split(", ")
+            hit = next((k for k in overrides if k in keys or any(e.startswith(k + ".") or k.startswith(e + ".")
+                                                                 for e in keys)), None)
+            if hit is None:
+                raise
+            raise ScenarioError(f"--set {hit}={_toml_value(overrides[hit])}", err.key, err.value, err.rule) from None
 
     def _base_dir(self) -> Path:
         p = Path(self.source)
@@ -329,9 +363,16 @@ def _set_dotted(data: dict, key: str, value: Any, source: str) -> None:
     if key not in SCHEMA and not any(table == t or table.startswith(t + ".") for t in OPEN_TABLES):
         raise ScenarioError(source, key, value, "unknown key (see `formsafe scenarios --schema`)")
     node = data
-    for part in parts[:-1]:
+    for k, part in enumerate(parts[:-1]):
         node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ScenarioError(f"--set {key}={_toml_value(value)}", key, value,
+                                f"{'.'.join(parts[:k + 1])} is a value ({node!r}), not a table")
     node[parts[-1]] = value
+
+
+def _toml_value(v: Any) -> str:
+    return json.dumps(v, ensure_ascii=False) if isinstance(v, str) else str(v).lower() if isinstance(v, bool) else str(v)
 
 
 def parse_set(items: list[str], source: str = "--set") -> dict[str, Any]:
@@ -395,7 +436,9 @@ def validate(raw: dict, source: str, base_dir: Path) -> Scenario:
     path = _check_rules(data, source, base_dir)
     _include_vehicle_file(data, source, base_dir)
     _check_estimation(data, source)
-    return Scenario(data=data, source=source, human_path=path)
+    scenario = Scenario(data=data, source=source, human_path=path)
+    _check_law_params(scenario)
+    return scenario
 
 
 def _include_vehicle_file(data: dict, source: str, base_dir: Path) -> None:
@@ -433,14 +476,39 @@ def _check_estimation(data: dict, source: str) -> None:
 
     from .estimators import check_estimation
 
+    from .flight_options import FlightOptionError, options_from_table
     from .monitor import MonitorConfigError, monitor_options
 
     try:
         VehicleModel.from_dict(data.get("vehicle") or {})
         check_estimation(data)
         monitor_options(data.get("monitor"))
-    except (ConfigError, MonitorConfigError) as err:
+        options_from_table(data.get("flight"))
+    except (ConfigError, MonitorConfigError, FlightOptionError) as err:
         raise ScenarioError(source, err.key, err.value, err.rule) from None
+
+
+def _check_law_params(scenario: "Scenario") -> None:
+    """The robust law's parameters exist (R_robust > 0, a finite tracking margin where the
+    defaults need one) and the [qp] table builds a filter: refused at load, whatever the law."""
+    from safety import ParameterError
+
+    try:
+        params = scenario.robust_params()
+    except ParameterError as err:
+        key = "barrier.lag_margins" if "rho_track" in str(err) else "noise.sigma_x2, noise.sigma_y2"
+        rule = (f"{err}: a lag vehicle's tracking margin needs a speed limit (robots.max_speed or vehicle.max_speed)"
+                if "rho_track" in str(err) else f"the robust law (27) has no parameters: {err}")
+        raise ScenarioError(scenario.source, key, scenario.data["barrier"].get("lag_margins") if "rho_track" in
+                            str(err) else [scenario.get("noise.sigma_x2"), scenario.get("noise.sigma_y2")],
+                            rule) from None
+    if scenario.data.get("qp") is not None:
+        from .stack import qp_filter_from
+
+        try:
+            qp_filter_from(scenario, params)
+        except (ValueError, TypeError) as err:
+            raise ScenarioError(scenario.source, "qp", scenario.data["qp"], str(err)) from None
 
 
 def _put(data: dict, key: str, value: Any) -> None:
@@ -487,6 +555,11 @@ def _check_rules(d: dict, source: str, base_dir: Path) -> HumanPath:
                             f"closer than d_s = {d_h} to the human's start (distance {dh[i]:.4g})")
     if d["dt"] >= d["duration"]:
         raise ScenarioError(source, "dt", d["dt"], f"must be smaller than duration = {d['duration']}")
+    if d["duration"] / d["dt"] > MAX_STEPS:
+        raise ScenarioError(source, "duration", d["duration"], f"at most {MAX_STEPS:g} steps of dt = {d['dt']:g} s")
+    if d["integration"]["min_substep"] > d["dt"]:
+        raise ScenarioError(source, "integration.min_substep", d["integration"]["min_substep"],
+                            f"must be ≤ dt = {d['dt']:g} s")
     return path
 
 
@@ -553,7 +626,7 @@ def load_scenario(name_or_path: str | Path, overrides: Optional[dict[str, Any]] 
     """Load, validate and return a scenario (a file path or a preset name)."""
     path = resolve(name_or_path)
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(_read_text(path, str(path), "scenario"))
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(str(path), "TOML", None, f"not valid TOML: {exc}") from None
     scenario = validate(raw, str(path), path.parent)

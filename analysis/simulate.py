@@ -129,7 +129,9 @@ class _Interval:
 
     def _substep(self, t: float, tau: float, dt: float, breaks: list[float], out: Any) -> float:
         left = t + dt - (t + tau)
-        if self.held:
+        if self.held or not self.stack.started:  # holding before the first samples: nothing moves
+            if not self.stack.started:
+                return next(b for b in breaks if b > t + tau + 1e-12) - (t + tau)
             return min(left, dt / math.ceil(dt / ZOH_SUBSTEP - 1e-9))
         speed = np.linalg.norm(out.u_cmd, axis=1) + 1e-12
         h_bar = float(np.min(self.kappa * np.maximum(self.stack.margins(), 0.0) / speed))
@@ -246,7 +248,7 @@ def _signal_name(exc: BaseException) -> str:
 def _qp_infeasible_at_start(stack: ControlStack) -> Optional[dict]:
     """A QP law whose robust constraints cannot be met at t = 0 is reported before the run."""
     check = getattr(stack.qp_filter, "check_feasible", None)
-    if check is None:
+    if check is None or not stack.started:
         return None
     x_hat, xh, vh = stack.estimates()
     report = check(x_hat, xh, vh)

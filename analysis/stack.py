@@ -63,10 +63,17 @@ def make_qp_filter(scenario: Scenario, law: str) -> Optional[QPFilter]:
     robots.max_speed when set."""
     if law not in QP_LAWS:
         return None
+    return qp_filter_from(scenario, scenario.law_params(law))
+
+
+def qp_filter_from(scenario: Scenario, params: BarrierParams) -> QPFilter:
+    """The filter of the scenario's [qp] table for the given barrier parameters."""
     options = dict(scenario.data.get("qp") or {})
-    options.pop("nominal_gain", None)
+    gain = options.pop("nominal_gain", 1.0)
+    if isinstance(gain, bool) or not isinstance(gain, (int, float)) or not (0 < gain <= 1e4):
+        raise ValueError(f"qp.nominal_gain = {gain!r}: the 'qp' law's goal-tracking gain, 0 < k ≤ 1e4")
     defaults = {"e_v": float(np.sqrt(2.0) * scenario.get("noise.delta_v")), "speed_limit": scenario.speed_limit}
-    return QPFilter.from_options(scenario.law_params(law), options, **defaults)
+    return QPFilter.from_options(params, options, **defaults)
 
 
 @dataclass
@@ -116,6 +123,8 @@ class ControlStack:
         self.qp_filter = qp_filter if qp_filter is not None else make_qp_filter(scenario, self.law)
         self.nominal_gain = float((scenario.data.get("qp") or {}).get("nominal_gain", 1.0))
         self._since_update = 0.0
+        self.started = False
+        self._first = np.full((scenario.n_robots, 2), np.nan)
 
     @property
     def noise_free(self) -> tuple[bool, bool]:
@@ -123,12 +132,33 @@ class ControlStack:
         return self.own_kind == "truth", self.human_kind == "truth"
 
     def reset(self, z_own: NDArray, z_hpos: NDArray, z_hvel: NDArray) -> None:
-        self.own.reset(z_own)
-        self.human.reset(z_hpos, z_hvel, self.own.mean)
+        """Start from the first samples: x̂_i(0) = x̄_i(0) (26).  A robot whose first own sample
+        was dropped has no estimate to start from: the team holds (zero command, `started`
+        false) and each robot takes its first finite sample as it comes (`measure`), until
+        every robot has one and some robot has sampled the human."""
+        self._first = np.full((len(z_own), 2), np.nan)
+        self.started = False
+        self._since_update = 0.0
+        self._try_start(z_own, z_hpos, z_hvel)
+
+    def _try_start(self, z_own: NDArray, z_hpos: NDArray, z_hvel: NDArray) -> None:
+        z_own = np.asarray(z_own, float)
+        ok = np.all(np.isfinite(z_own), axis=1)
+        self._first[ok] = z_own[ok]
+        hp, hv = np.asarray(z_hpos, float), np.asarray(z_hvel, float)
+        seen = np.all(np.isfinite(hp), axis=1) & np.all(np.isfinite(hv), axis=1)
+        if not (np.all(np.isfinite(self._first)) and seen.any()):
+            return
+        self.own.reset(self._first)
+        self.human.reset(hp, hv, self.own.mean)
+        self.started = True
         self._since_update = 0.0
 
     def measure(self, z_own: NDArray, z_hpos: NDArray, z_hvel: NDArray, dt: float) -> None:
         """Feed one sample of every measurement (NaN rows are dropped samples)."""
+        if not self.started:
+            self._try_start(z_own, z_hpos, z_hvel)
+            return
         self.own.update(z_own)
         self.human.update(z_hpos, z_hvel, self.own.mean, dt)
         self._since_update = 0.0
@@ -152,8 +182,14 @@ class ControlStack:
         return self.own.mean, self.human.position + vh * (self._since_update + tau), vh
 
     def command(self, tau: float = 0.0) -> StepOutput:
-        """The law (15)/(27) at the current estimates, then the QP filter, then saturation.
+        """The law (15)/(27) at the current estimates, then the QP filter, then saturation (a
+        zero command, "holding", before every robot has its first sample: see `reset`).
         Raises `BarrierDomainError` when the estimates leave the barriers' domain."""
+        if not self.started:
+            n = len(self._first)
+            nan = np.full((n, 2), np.nan)
+            return StepOutput(np.zeros((n, 2)), np.zeros((n, 2)), np.full(n, np.nan), self._first.copy(), nan, nan,
+                              {"holding": np.ones(n, bool), "saturated": np.zeros(n, bool)})
         x_hat, xh, vh = self.estimates(tau)
         out = self._law(x_hat, xh, vh)
         u, extras = out.u, {}
@@ -163,6 +199,7 @@ class ControlStack:
         u, sat = saturate(u, self.max_speed)
         extras["saturated"] = sat
         extras["escape"] = out.escape if len(out.escape) else np.zeros(len(u), bool)
+        extras["holding"] = np.zeros(len(u), bool)
         return StepOutput(u, out.u, out.V, x_hat.copy(), xh.copy(), vh.copy(), extras)
 
     def _law(self, x_hat: NDArray, xh: NDArray, vh: NDArray) -> LawOutput:
@@ -205,6 +242,8 @@ class ControlStack:
 
     def advance(self, u: NDArray, h: float) -> None:
         """Propagate the estimates over h seconds under the command u."""
+        if not self.started:
+            return
         self.own.predict(u, h)
         self._since_update += h
 

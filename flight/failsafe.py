@@ -22,7 +22,6 @@ from numpy.typing import NDArray
 
 from analysis.scenario import HumanPath, Scenario
 
-ACTIONS = ("hold", "land")  # what the remaining vehicles do after a failsafe, before landing
 
 
 @dataclass(frozen=True)

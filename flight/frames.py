@@ -24,7 +24,6 @@ import numpy as np
 import pymap3d
 from numpy.typing import ArrayLike, NDArray
 
-FRAMES = ("geodetic", "offsets")
 
 
 class FrameError(ValueError):

@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from analysis import __version__
+from analysis.flight_options import FlightOptions, check_origin, options_from_table
 from analysis.log import LogWriter, MemoryLog, read_log, write_json_atomic
 from analysis.monitor import RunWatch
 from analysis.scenario import Scenario
@@ -43,88 +44,27 @@ from analysis.signals import StopFlag
 from analysis.stack import ControlStack
 from safety import BarrierDomainError
 
-from .failsafe import ACTIONS, Failsafe, PreflightReport, altitude_command, preflight_checks, sanitize_command
-from .frames import FRAMES, FrameError, GeodeticOrigin, OffsetFrame, parse_offsets
+from .failsafe import Failsafe, PreflightReport, altitude_command, preflight_checks, sanitize_command
+from .frames import FrameError, GeodeticOrigin, OffsetFrame, parse_offsets
 from .leader import LeaderSpec, human_measurements
 from .vehicles import (FlightError, FlightMode, LandedState, Sample, VehicleLink, connect, new_mavsdk, parallel,
                        raise_first, url_problem, wait_until)
 
-VIOLATION_REACTIONS = ("continue", "hold", "land")
 MeasurementHook = Callable[[float, NDArray, NDArray, NDArray], tuple[NDArray, NDArray, NDArray]]
 PHASE_FORMATION, PHASE_HOLD = 0, 1
 
 
-@dataclass
-class FlightOptions:
-    """Settings of a flight; the scenario's ``[flight]`` table sets them, CLI flags override.
-
-    rate: control rate [Hz]; altitude: z_h above home [m]; max_speed: horizontal command
-    limit [m/s] (also capped by robots.max_speed); altitude_gain [1/s] and max_climb [m/s]
-    of the altitude hold loop; telemetry_timeout [s]: older position telemetry is a lost
-    link; failsafe_action: "hold" (brake and hold `hold_time` s, then land) or "land";
-    frame: "geodetic" (common origin `origin`, default vehicle 0's home) or "offsets"
-    (`offsets`, one [x, y] per vehicle; `leader_offset` for a vehicle leader);
-    *_timeout: bounds on each stage [s]; duration: formation time [s] (default: the
-    scenario's duration); yaw_deg: heading held during the flight; on_violation: what a
-    measured distance below d_s (analysis.monitor) does: "continue" (the default: the law
-    keeps pushing the robots apart; holding would leave a robot in the way of a walking
-    human), "hold" (brake and hold hold_time, then land) or "land" (land at once); in every
-    case the event is logged and the flight exits 6.
-    """
-
-    rate: float = 20.0
-    altitude: float = 2.5
-    max_speed: float = 2.0
-    altitude_gain: float = 1.0
-    max_climb: float = 1.0
-    telemetry_timeout: float = 0.5
-    failsafe_action: str = "hold"
-    hold_time: float = 2.0
-    frame: str = "geodetic"
-    origin: Optional[GeodeticOrigin] = None
-    offsets: Optional[list] = None
-    leader_offset: Optional[list] = None
-    connect_timeout: float = 10.0
-    health_timeout: float = 20.0
-    arm_timeout: float = 10.0
-    takeoff_timeout: float = 30.0
-    offboard_timeout: float = 5.0
-    land_timeout: float = 40.0
-    duration: Optional[float] = None
-    yaw_deg: float = 0.0
-    telemetry_rate: Optional[float] = None
-    on_violation: str = "continue"
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(f.default, float) and not (isinstance(v, (int, float)) and not isinstance(v, bool)):
-                raise ValueError(f"flight.{f.name} = {v!r}: must be a number")
-            if v is not None and f.name in ("duration", "telemetry_rate") and not isinstance(v, (int, float)):
-                raise ValueError(f"flight.{f.name} = {v!r}: must be a number")
-            if isinstance(v, (int, float)) and not isinstance(v, bool) and f.name != "yaw_deg":
-                if not (math.isfinite(v) and v > 0):
-                    raise ValueError(f"flight.{f.name} = {v}: must be a positive finite number")
-        if self.on_violation not in VIOLATION_REACTIONS:
-            raise ValueError(f"flight.on_violation = {self.on_violation!r}: must be one of "
-                             f"{', '.join(VIOLATION_REACTIONS)}")
-        if self.failsafe_action not in ACTIONS:
-            raise ValueError(f"flight.failsafe_action = {self.failsafe_action!r}: must be one of {', '.join(ACTIONS)}")
-        if self.frame not in FRAMES:
-            raise ValueError(f"flight.frame = {self.frame!r}: must be one of {', '.join(FRAMES)}")
-        if self.origin is not None and not isinstance(self.origin, GeodeticOrigin):
-            self.origin = GeodeticOrigin.parse(self.origin)
-
-
 def options_from_scenario(scenario: Scenario, **overrides: Any) -> FlightOptions:
-    """FlightOptions from the scenario's [flight] table, then the given overrides (None ignored)."""
-    table = dict(scenario.data.get("flight") or {})
-    known = {f.name for f in fields(FlightOptions)}
-    unknown = sorted(set(table) - known)
-    if unknown:
-        raise ValueError(f"{scenario.source}: [flight] {unknown[0]!r}: unknown key (known: {', '.join(sorted(known))})")
-    table.update({k: v for k, v in overrides.items() if v is not None})
-    return FlightOptions(**table)
+    """FlightOptions from the scenario's [flight] table (`analysis.flight_options`), then the
+    given overrides (None ignored); the origin as a `GeodeticOrigin`."""
+    opts = options_from_table(scenario.data.get("flight"), **overrides)
+    return with_origin(opts)
+
+
+def with_origin(opts: FlightOptions) -> FlightOptions:
+    if opts.origin is not None and not isinstance(opts.origin, GeodeticOrigin):
+        opts.origin = GeodeticOrigin(*check_origin(opts.origin))
+    return opts
 
 
 @dataclass
@@ -196,7 +136,7 @@ def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Option
     docstring).  Returns a `FlightResult`; setup failures come back as exit codes 2/3 with
     a message naming the vehicle, never as a traceback.  `measurement_hook(t, z_own, z_hp,
     z_hv)` may replace the measurements of a step (fault injection for tests)."""
-    opts = options or options_from_scenario(scenario)
+    opts = with_origin(options) if options is not None else options_from_scenario(scenario)
     if len(urls) != scenario.n_robots:
         return FlightResult(2, {"completed": False, "stop_reason": "bad_input", "message":
                                 f"{len(urls)} --vehicle URL(s) for a scenario of {scenario.n_robots} robots"})
@@ -539,19 +479,6 @@ class _Flight:
         else:
             r.update({"x_hat": nan2, "human_hat": nan2, "human_vel_hat": nan2, "u_law": nan2, "V": np.full(n, np.nan),
                       "saturated": np.zeros(n, bool)})
-        return self._same_fields(r)
-
-    def _same_fields(self, r: dict) -> dict:
-        """Every record carries the fields of the first law step (a QP filter's extras
-        included), so the log stacks: a field the step did not produce is NaN / False."""
-        template = getattr(self, "_template", None)
-        if template is None:
-            if "u_law" in r and np.all(np.isfinite(np.asarray(r["u_law"], float))):
-                self._template = {k: (np.asarray(v).shape, np.asarray(v).dtype) for k, v in r.items()}
-            return r
-        for k, (shape, dtype) in template.items():
-            if k not in r:
-                r[k] = np.zeros(shape, bool) if dtype == bool else np.full(shape, np.nan)
         return r
 
     # ---- landing -----------------------------------------------------------------------------------------

@@ -234,13 +234,16 @@ def test_preflight_checks_report_numbers():
 
 
 def test_flight_table_is_validated():
+    """At load, whatever the command: a typo in [flight] must not wait for the first flight."""
+    from analysis.scenario import ScenarioError
     from flight.runtime import options_from_scenario
 
     s = load_scenario("paper-experiment")
-    bad = s.with_overrides({"flight.rat": 20.0})
-    with pytest.raises(ValueError, match="'rat': unknown key"):
-        options_from_scenario(bad)
-    with pytest.raises(ValueError, match="flight.rate = 'fast': must be a number"):
-        options_from_scenario(s.with_overrides({"flight.rate": "fast"}))
+    with pytest.raises(ScenarioError, match="flight.rat = 20.0: unknown key"):
+        s.with_overrides({"flight.rat": 20.0})
+    with pytest.raises(ScenarioError, match="flight.rate = 'fast': must be a finite number"):
+        s.with_overrides({"flight.rate": "fast"})
+    with pytest.raises(ScenarioError, match="flight.on_violation"):
+        s.with_overrides({"flight.on_violation": "panic"})
     o = options_from_scenario(s.with_overrides({"flight.origin": [42.0, -83.0, 10.0]}), rate=10.0, altitude=None)
     assert o.rate == 10.0 and o.altitude == 2.5 and (o.origin.lat, o.origin.alt) == (42.0, 10.0)
