@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.formsafe-installed
 OUT    ?= demo-out
 
-.PHONY: demo test bench install clean
+.PHONY: demo test bench install clean chromium
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "formsafe needs Python >= 3.11 (set PYTHON=...)")'
@@ -18,10 +18,19 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/formsafe demo --out $(OUT)
+	$(BIN)/formsafe demo --out $(OUT) --overwrite
 	@echo "open $(OUT)/index.html"
 
-test: $(STAMP)
+# The certification report test opens report.html in headless Chromium: installed here when
+# missing and possible (Debian's package, as root), else `make test` stops with the one command to run.
+chromium:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing Debian's chromium for the report test"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
+	  else echo "make test needs Chromium for the report test: run  sudo apt-get install -y chromium"; exit 1; fi; }
+
+test: $(STAMP) chromium
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -241,6 +241,10 @@ def commands() -> list[Command]:
     ]
 
 
+# commands whose --out is a run of their own (report and predict write beside their input)
+FRESH_OUT = ("simulate", "demo", "compare", "certify", "campaign", "identify", "fly")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="formsafe", description="Robust leader-follower formation control "
                                      "around a human leader.", epilog=EPILOG,
@@ -251,6 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text, epilog=EPILOG,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         add(p)
+        if name in FRESH_OUT:
+            p.add_argument("--overwrite", action="store_true",
+                           help="--out may hold an earlier run: clear it first (only formsafe's own outputs)")
         p.set_defaults(func=run)
     return parser
 
@@ -261,9 +268,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     install_termination_handlers()
+    from safety import ParameterError
+
+    from .log import LogError
+    from .outdir import OutDirError, prepare_out
+
     try:
+        if args.command in FRESH_OUT and getattr(args, "out", None) is not None and not getattr(args, "dry_run", False):
+            prepare_out(args.out, args.overwrite, getattr(args, "resume", False))
         return int(args.func(args))
-    except (ScenarioError, InputError, FileNotFoundError) as exc:
+    except (ScenarioError, InputError, FileNotFoundError, OutDirError, LogError, ParameterError) as exc:
         print(f"formsafe {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     except BrokenPipeError:  # e.g. `formsafe px4-homes ... | head`: the reader has gone, nothing to report

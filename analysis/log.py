@@ -49,6 +49,21 @@ STANDARD_FIELDS = {
 }
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+FILE_MODE = 0o666 & ~_umask()  # what open() would give (0644 under the usual umask), not mkstemp's 0600
+
+
+def publish(tmp: str | Path, path: Path) -> None:
+    """Rename a finished temporary file into place with the mode of an ordinary file."""
+    os.chmod(tmp, FILE_MODE)
+    os.replace(tmp, path)
+
+
 def write_json_atomic(path: Path, obj: Any) -> None:
     """Write JSON to path through a temporary file and a rename."""
     path = Path(path)
@@ -56,7 +71,7 @@ def write_json_atomic(path: Path, obj: Any) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
     with os.fdopen(fd, "w") as fh:
         json.dump(obj, fh, indent=2, sort_keys=True, default=_json_default)
-    os.replace(tmp, path)
+    publish(tmp, path)
 
 
 def write_text_atomic(path: Path, text: str) -> None:
@@ -66,7 +81,7 @@ def write_text_atomic(path: Path, text: str) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
     with os.fdopen(fd, "w", encoding="utf-8") as fh:
         fh.write(text)
-    os.replace(tmp, path)
+    publish(tmp, path)
 
 
 def _json_default(o: Any) -> Any:
@@ -121,7 +136,7 @@ class LogWriter:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".npz")
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arrays)
-        os.replace(tmp, path)
+        publish(tmp, path)
         self._chunks += 1
         self._buffer = []
 

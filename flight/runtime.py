@@ -433,10 +433,8 @@ class _Flight:
             out = self.stack.command()
         except BarrierDomainError as exc:
             return None, np.zeros((n, 2)), ("barrier_domain", exc.robot, f"estimates left the barriers' domain: {exc}")
-        except ValueError as exc:
-            if not initialised:  # no finite first sample yet: brake and try again next tick
-                return None, np.zeros((n, 2)), None
-            return None, np.zeros((n, 2)), ("control_error", None, f"control step failed: {exc}")
+        except Exception as exc:  # noqa: BLE001 - any failure of the step (a solver's, a bug) brakes, never flies on
+            return None, np.zeros((n, 2)), ("control_error", None, f"control step failed: {type(exc).__name__}: {exc}")
         u, replaced = sanitize_command(out.u_cmd, self.max_speed)
         out.extras["command_replaced"] = replaced
         return out, u, None
