@@ -104,6 +104,9 @@ SCHEMA: dict[str, tuple[Any, bool, Any, str, Check]] = {
     "robots.offsets": (list, True, None, "formation offsets d_i [[dx, dy], ...], one per robot", _points),
     "control.gain": (float, False, 1.0, "gain k on the gradient: u_i = v_h − k∇V_i; 1 is the paper's (15)/(27), "
                      "0 < k ≤ 1e4", _in(0.0, 1e4, open_lo=True)),
+    "control.wander_compensation": (bool, False, False, "true: each command also carries the own-position filter's "
+                                    "estimate ŵ of the vehicle's wander (sent u + ŵ, so the vehicle moves at ≈ u; "
+                                    "the vehicle-model filter only)", None),
     "robots.max_speed": (float, False, None, "optional speed limit [m/s], 0 < v ≤ 1e3 (off by default, as in the "
                          "paper)", _in(0.0, 1e3, open_lo=True)),
     "human.start": (list, True, None, "the human's start [x, y]", _point),

@@ -125,6 +125,10 @@ class ControlStack:
         self._since_update = 0.0
         self.started = False
         self._first = np.full((scenario.n_robots, 2), np.nan)
+        self.compensate_wander = bool(scenario.get("control.wander_compensation"))
+        if self.compensate_wander and not hasattr(self.own, "wander_estimate"):
+            raise ValueError("control.wander_compensation needs the vehicle-model filter (estimation.own = \"kalman\" "
+                             "with a [vehicle] lag model or wander): it sends the filter's wander estimate")
 
     @property
     def noise_free(self) -> tuple[bool, bool]:
@@ -196,6 +200,8 @@ class ControlStack:
         if self.qp_filter is not None:
             u, info = self.qp_filter(x_hat, xh, vh, out.u)
             extras = info if isinstance(info, dict) else getattr(info, "record", lambda: {})()
+        if self.compensate_wander:
+            u = u + self.own.wander_estimate  # the law's u is the velocity wanted; PX4 adds −w to what it is sent
         u, sat = saturate(u, self.max_speed)
         extras["saturated"] = sat
         extras["escape"] = out.escape if len(out.escape) else np.zeros(len(u), bool)

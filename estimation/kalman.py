@@ -248,6 +248,11 @@ class VehicleKalmanFilter:
         out[:, 0, 0], out[:, 1, 1] = self.P[:, 0, 0, 0], self.P[:, 1, 0, 0]
         return out
 
+    @property
+    def wander_estimate(self) -> NDArray[np.float64]:
+        """ŵ (N, 2): the estimated velocity error the vehicle moves with (true ≈ v_r − ŵ)."""
+        return self.state[:, :, 1].copy()
+
     def reset(self, z0: ArrayLike) -> None:
         """x̂(0) = z̄(0) with Σ_ε + σ_b², ŵ = b̂ = 0 with their stationary variances, at rest."""
         z0 = _as_rows("z0", z0, self.n)

@@ -161,6 +161,17 @@ def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Option
             mavsdk.destroy()
 
 
+def retry_on_timeout(call: Callable[[], Any], attempts: int = 3) -> Any:
+    """An idempotent request (a parameter write) sent again when MAVSDK reports a timeout: a
+    lost datagram on a busy link is not a refusal.  Any other error is raised at once."""
+    for k in range(attempts):
+        try:
+            return call()
+        except Exception as exc:  # MAVSDK's ActionError carries its ActionResult (an enum with a name)
+            if getattr(getattr(exc, "result", None), "name", "") != "TIMEOUT" or k == attempts - 1:
+                raise
+
+
 def flown_scenario(scenario: Scenario, opts: FlightOptions) -> Scenario:
     """The scenario as flown: robots.max_speed becomes the flight's speed limit (the smaller
     of --max-speed and the scenario's own), so the law saturates, and the tracking margin
@@ -257,7 +268,8 @@ class _Flight:
 
     def _arm_takeoff_offboard(self) -> None:
         o = self.o
-        raise_first(parallel(self.links, lambda lk: lk.action.set_takeoff_altitude(o.altitude)), "takeoff altitude")
+        raise_first(parallel(self.links, lambda lk: retry_on_timeout(lambda: lk.action.set_takeoff_altitude(o.altitude))),
+                    "takeoff altitude")
         results = parallel(self.links, lambda lk: lk.action.arm())
         for lk, res in results:
             lk.arm_accepted = not isinstance(res, BaseException)
