@@ -182,8 +182,8 @@ def compare(scenario: Scenario, laws: Sequence[str], seeds: Sequence[int], out_d
 def add_compare_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of `formsafe compare`."""
     p.add_argument("scenario", help="scenario file or preset name")
-    p.add_argument("--laws", default="robust,robust+qp,qp",
-                   help=f"comma-separated laws among {', '.join(LAWS)} (default robust,robust+qp,qp)")
+    p.add_argument("--laws", nargs="+", default=["robust,robust+qp,qp"],
+                   help=f"laws among {', '.join(LAWS)}, comma- or space-separated (default robust,robust+qp,qp)")
     p.add_argument("--seeds", type=int, default=1, metavar="K", help="number of seeds, from the scenario's (≥ 1)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
@@ -192,10 +192,10 @@ def add_compare_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_compare(args: argparse.Namespace) -> int:
     """`formsafe compare`: exit 0 when every run completed, 3 when some stopped early, 2 on bad input."""
-    laws = [s.strip() for s in args.laws.split(",") if s.strip()]
+    laws = [s.strip() for item in args.laws for s in item.split(",") if s.strip()]
     bad = [law for law in laws if law not in LAWS]
     if bad or not laws:
-        print(f"formsafe compare: error: --laws {args.laws!r}: each must be one of {', '.join(LAWS)}",
+        print(f"formsafe compare: error: --laws {' '.join(args.laws)!r}: each must be one of {', '.join(LAWS)}",
               file=sys.stderr)
         return 2
     if args.seeds < 1:

@@ -148,6 +148,9 @@ def schema_text() -> str:
         lines.append(f"{key:<27} {typ.__name__:<6} {'yes' if req else 'no':<9} {str(default):<10} {rule}")
     lines.append("tables passed to their modules: " + ", ".join(f"[{t}]" for t in OPEN_TABLES))
     lines.append(vehicle_schema_text())
+    from .flight_options import schema_lines
+
+    lines += schema_lines() + TABLE_DOCS
     from .monitor import MONITOR_DEFAULTS, MONITOR_RULES
 
     lines.append("[monitor] (the runtime safety monitor's deadlock detection):")
@@ -155,6 +158,34 @@ def schema_text() -> str:
     lines.append("human: give waypoints or trajectory (not both); waypoint keys: position (required), "
                  "speed (m/s, default 0.5), wait (s, default 0)")
     return "\n".join(lines)
+
+
+# The tables other modules validate (at load): key, default, unit and rule, as the modules state them.
+TABLE_DOCS = [
+    "[qp] (safety.qp_filter.QPFilter; laws robust+qp and qp):",
+    "  mode                 default centralized  centralized | decentralized",
+    "  backend              default (mode's)     osqp | exact (decentralized only) | cvxpy",
+    "  gamma                default 1.0          class-K gain [1/s], > 0; gamma_boundary, gamma_robot, gamma_human per family",
+    "  class_k_power        default 1.0          p in α(h) = γ·sign(h)|h|^p, > 0",
+    "  speed_limit          default robots.max_speed  u_max [m/s], > 0",
+    "  e_v                  default √2·Δ_v       radius of the human-velocity ball [m/s], ≥ 0",
+    "  e_x                  default 0            extra human-position uncertainty [m], ≥ 0",
+    "  fallback             default slack        slack | brake; slack_weight default 1e4, > 0",
+    "  skin, feas_tol, active_tol                Verlet skin [m] (R_s/4), accepted violation, activity margin [m/s]",
+    "  cvxpy_solver         default CLARABEL     the reference backend's solver",
+    "  nominal_gain         default 1.0          the qp law's goal-tracking gain k [1/s], 0 < k ≤ 1e4",
+    "[estimation.kalman] (estimation.config.KalmanConfig; own = kalman | kalman-q):",
+    "  Q                    default [0.01, 0.01] white process-noise intensity [m²/s] of kalman-q (2×2 or a pair), PSD",
+    "  margin               default paper        paper (ρ₁ = 3·sqrt(σ_x² + σ_y²)) | filter (ρ₁(t) from Σ(t))",
+    "  margin_probability   default 0.9973       probability of ρ₁(t), in (0, 1)",
+    "  prediction           default vehicle      vehicle (the [vehicle] model's filter) | command ((26) as printed)",
+    "[estimation.active_passive] (estimation.config.ActivePassiveConfig; human = active-passive), Section V's gains:",
+    "  a = 1, k0 = 1 (k0 ≥ a), alpha_p = 20, alpha_v = 30, gamma_p = 20, gamma_v = 30, omega_p = 0.0045,",
+    "  omega_v = 0.0033, beta = 0.001 (≥ 0), mu = 1.5, Gamma_p = 5, Gamma_v = 8 (> 0, ≤ 1e4); delta_hat_max_p [m],",
+    "  delta_hat_max_v [m/s] (default Δ_p, Δ_v); R_s [m] (default barrier.R_s); R_k [m], 0 ≤ R_k < R_s",
+    "[estimation.lowpass] (estimation.config.LowPassConfig; human = lowpass):",
+    "  tau_p = 0.2, tau_v = 0.2 [s], > 0; predict_with_velocity = true",
+]
 
 
 def vehicle_schema_text() -> str:

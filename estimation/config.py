@@ -146,7 +146,9 @@ class ComponentGains:
 
     def check(self, suffix: str) -> None:
         for name in ("alpha", "gamma", "omega", "Gamma", "delta_hat_max"):
-            check_positive(f"{name}_{suffix}", getattr(self, name))
+            v = check_positive(f"{name}_{suffix}", getattr(self, name))
+            if v > 1e4:  # beyond it the update's stiffness overflows its substeps (and no design needs it)
+                raise ConfigError(f"{name}_{suffix}", getattr(self, name), "must be ≤ 1e4")
 
 
 @dataclass(frozen=True)

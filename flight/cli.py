@@ -71,10 +71,11 @@ def run_fly(args: argparse.Namespace) -> int:
         print(f"formsafe fly: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     result = fly(scenario, args.vehicle, leader, law=args.law, options=opts, out_dir=args.out,
-                 dry_run=args.dry_run, force=args.force, seed=args.seed)
+                 dry_run=args.dry_run, force=args.force, seed=args.seed, progress=sys.stderr.isatty())
     out = result.outcome
     if result.exit_code not in (0,):
-        print(f"formsafe fly: {out.get('stop_reason')}: {out.get('message', '')}", file=sys.stderr)
+        print(f"formsafe fly: {STOP_WORDS.get(out.get('stop_reason'), 'stopped')}: {out.get('message', '')}",
+              file=sys.stderr)
     if result.metrics:
         keys = ("completed", "safe", "violation_events", "min_interrobot_distance", "min_human_distance",
                 "max_critical_ratio", "mean_goal_error_last_20pct", "safety_violations", "stuck_robots")
@@ -85,6 +86,14 @@ def run_fly(args: argparse.Namespace) -> int:
     if result.log_dir is not None:
         print(f"wrote {result.log_dir} (formsafe report {args.out})")
     return _exit_code(result.exit_code)
+
+
+# how a flight ended, in words (the outcome's stop_reason is for programs)
+STOP_WORDS = {"bad_input": "bad input", "setup": "setup failed", "preflight": "pre-flight checks failed",
+              "dry_run": "dry run", "interrupted": "interrupted", "duration": "completed", "link_lost": "link lost",
+              "telemetry_stale": "telemetry stale", "left_workspace": "left W_c", "barrier_domain": "stopped",
+              "control_error": "control step failed", "violation": "safety distance violated",
+              "internal_error": "internal error"}
 
 
 def _exit_code(code: int) -> int:

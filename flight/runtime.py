@@ -131,7 +131,7 @@ class _World:
 def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Optional[str] = None,
         options: Optional[FlightOptions] = None, out_dir: Optional[Path | str] = None, dry_run: bool = False,
         force: bool = False, seed: Optional[int] = None, measurement_hook: Optional[MeasurementHook] = None,
-        qp_filter: Any = None, echo: Callable[[str], None] = print) -> FlightResult:
+        qp_filter: Any = None, echo: Callable[[str], None] = print, progress: bool = False) -> FlightResult:
     """Fly the scenario's formation with one vehicle per URL around `leader` (see the module
     docstring).  Returns a `FlightResult`; setup failures come back as exit codes 2/3 with
     a message naming the vehicle, never as a traceback.  `measurement_hook(t, z_own, z_hp,
@@ -155,8 +155,9 @@ def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Option
     with StopFlag() as stop:
         stop.raising = True  # until the formation loop: a signal ends a setup stage like Ctrl-C
         try:
-            return _Flight(scenario, urls, leader, law, opts, stack, mavsdk, echo, seed, measurement_hook,
-                           stop).run(out_dir, dry_run, force)
+            flight = _Flight(scenario, urls, leader, law, opts, stack, mavsdk, echo, seed, measurement_hook, stop)
+            flight.progress = progress
+            return flight.run(out_dir, dry_run, force)
         finally:
             mavsdk.destroy()
 
@@ -209,7 +210,9 @@ class _Flight:
         self.echo(plan)
         if dry_run:
             return FlightResult(0 if pre.ok else 4, {"completed": pre.ok, "stop_reason": "dry_run",
-                                                     "message": "dry run: nothing armed"}, pre, plan, x_start=x_start)
+                                                     "message": "nothing armed" + ("" if pre.ok else
+                                                                 "; pre-flight checks failed: " + "; ".join(pre.failures()))},
+                               pre, plan, x_start=x_start)
         if not pre.ok and not force:
             return FlightResult(4, {"completed": False, "stop_reason": "preflight", "message":
                                     "pre-flight checks failed (" + "; ".join(pre.failures()) + "); use --force to fly "
@@ -340,6 +343,19 @@ class _Flight:
         return self._finish(log, out_dir, outcome, pre, plan)
 
     def _run_loop(self, log: Any, loop: "_Loop") -> None:
+        bar = None
+        if getattr(self, "progress", False):
+            from tqdm import tqdm
+
+            bar = tqdm(total=round(self._duration(), 1), unit="s", desc="formation", leave=False,
+                       bar_format="{desc}: {n:.1f}/{total} s |{bar}| {elapsed}")
+        try:
+            self._loop_ticks(log, loop, bar)
+        finally:
+            if bar is not None:
+                bar.close()
+
+    def _loop_ticks(self, log: Any, loop: "_Loop", bar: Any) -> None:
         o = self.o
         period, duration = 1.0 / o.rate, self._duration()
         t_start = time.monotonic()
@@ -362,6 +378,8 @@ class _Flight:
                 loop.stop_reason = "duration"
                 return
             self._step(log, loop, t, now, period, x, alt, stamps, samples)
+            if bar is not None:
+                bar.update(round(min(t, duration), 1) - bar.n)
             loop.k += 1
             if time.monotonic() - t_start > (loop.k + 2) * period:  # fell behind: drop missed ticks
                 loop.k = int((time.monotonic() - t_start) / period) + 1
@@ -574,6 +592,8 @@ class _Flight:
         if failsafe is not None:
             out["failsafe"] = failsafe.as_dict()
             out["message"] = failsafe.message
+        elif stop_reason == "interrupted":
+            out["message"] = f"interrupted ({self.stop.name}); every vehicle was commanded to land"
         return out
 
     def _finish(self, log: Any, out_dir: Optional[Path | str], outcome: dict, pre: PreflightReport,
