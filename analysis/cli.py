@@ -272,12 +272,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     from .log import LogError
     from .outdir import OutDirError, prepare_out
+    from .stack import StackConfigError
 
     try:
         if args.command in FRESH_OUT and getattr(args, "out", None) is not None and not getattr(args, "dry_run", False):
             prepare_out(args.out, args.overwrite, getattr(args, "resume", False))
         return int(args.func(args))
-    except (ScenarioError, InputError, FileNotFoundError, OutDirError, LogError, ParameterError) as exc:
+    except (ScenarioError, InputError, FileNotFoundError, OutDirError, LogError, ParameterError,
+            StackConfigError) as exc:
         print(f"formsafe {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     except BrokenPipeError:  # e.g. `formsafe px4-homes ... | head`: the reader has gone, nothing to report

@@ -45,6 +45,10 @@ def kalman_config(data: Mapping[str, Any], kind: str) -> KalmanConfig:
         if key not in allowed:
             raise ConfigError(f"estimation.kalman.{key}", table[key], f"unknown key; allowed: {', '.join(allowed)}")
     noise = data["noise"]
+    if not (noise["sigma_x2"] > 0 and noise["sigma_y2"] > 0):
+        raise ConfigError("noise.sigma_x2, noise.sigma_y2", [noise["sigma_x2"], noise["sigma_y2"]],
+                          f"the Kalman filter (estimation.own = {kind!r}) needs both variances > 0 (Σ_ε positive "
+                          "definite); use estimation.own = \"measurement\" or \"truth\" without noise")
     sigma = np.diag([noise["sigma_x2"], noise["sigma_y2"]])
     table.update(sigma_eps=sigma, variant="paper" if kind == "kalman" else "process_noise")
     return KalmanConfig.from_dict(table, prefix="estimation.kalman.")

@@ -40,7 +40,8 @@ class ScenarioError(ValueError):
 
     def __init__(self, source: str, key: str, value: Any, rule: str):
         self.source, self.key, self.value, self.rule = source, key, value, rule
-        what = key if value is None else f"{key} = {_short(repr(value))}"
+        shown = repr(value.tolist() if isinstance(value, np.ndarray) else value)
+        what = key if value is None else f"{key} = {_short(shown)}"
         super().__init__(f"{_short(source)}: {what}: {rule}")
 
 
@@ -471,6 +472,7 @@ def validate(raw: dict, source: str, base_dir: Path) -> Scenario:
     _include_vehicle_file(data, source, base_dir)
     _check_estimation(data, source)
     scenario = Scenario(data=data, source=source, human_path=path)
+    _check_options(scenario)
     _check_law_params(scenario)
     return scenario
 
@@ -520,6 +522,20 @@ def _check_estimation(data: dict, source: str) -> None:
         options_from_table(data.get("flight"))
     except (ConfigError, MonitorConfigError, FlightOptionError) as err:
         raise ScenarioError(source, err.key, err.value, err.rule) from None
+
+
+def _check_options(scenario: "Scenario") -> None:
+    """Options that need another: wander compensation needs the vehicle-model filter."""
+    if not scenario.get("control.wander_compensation"):
+        return
+    from .estimators import kalman_config, uses_vehicle_filter
+
+    own = scenario.get("estimation.own")
+    if own not in ("kalman", "kalman-q") or kalman_config(scenario.data, own).prediction != "vehicle" \
+            or not uses_vehicle_filter(scenario.vehicle):
+        raise ScenarioError(scenario.source, "control.wander_compensation", True,
+                            "needs the vehicle-model filter: estimation.own = \"kalman\" (prediction \"vehicle\") and "
+                            "a [vehicle] lag model or wander, whose filter estimates the wander it sends")
 
 
 def _check_law_params(scenario: "Scenario") -> None:

@@ -44,6 +44,10 @@ from safety.qp_exact import compile_kernels as _compile_qp_kernels
 from .estimators import human_estimator, own_estimator
 from .scenario import LAWS, Scenario
 
+class StackConfigError(ValueError):
+    """The law, estimators and options do not go together (a clear bad-input error)."""
+
+
 QPHook = Callable[[NDArray, NDArray, NDArray, NDArray], tuple[NDArray, Any]]
 QP_LAWS = ("robust+qp", "qp")
 
@@ -108,7 +112,7 @@ class ControlStack:
         self.scenario = scenario
         self.law = law or scenario.get("law")
         if self.law not in LAWS:
-            raise ValueError(f"law {self.law!r}: must be one of {', '.join(LAWS)}")
+            raise StackConfigError(f"law {self.law!r}: must be one of {', '.join(LAWS)}")
         self.own_kind, self.human_kind = estimator_kinds(scenario, self.law, own, human)
         self.params: BarrierParams = scenario.law_params(self.law)
         self.max_speed = scenario.speed_limit
@@ -127,8 +131,9 @@ class ControlStack:
         self._first = np.full((scenario.n_robots, 2), np.nan)
         self.compensate_wander = bool(scenario.get("control.wander_compensation"))
         if self.compensate_wander and not hasattr(self.own, "wander_estimate"):
-            raise ValueError("control.wander_compensation needs the vehicle-model filter (estimation.own = \"kalman\" "
-                             "with a [vehicle] lag model or wander): it sends the filter's wander estimate")
+            raise StackConfigError("control.wander_compensation needs the vehicle-model filter (estimation.own = "
+                                   "\"kalman\" with a [vehicle] lag model or wander): it sends the filter's wander "
+                                   f"estimate, and the own-position estimator here is {self.own_kind!r}")
 
     @property
     def noise_free(self) -> tuple[bool, bool]:
