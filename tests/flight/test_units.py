@@ -226,7 +226,8 @@ def test_preflight_checks_report_numbers():
     assert any("Assumption 3′" in f for f in fails) and not any("not a single integrator" in f for f in fails)
     ok = load_scenario("paper-sim-px4")
     assert preflight_checks(ok, "robust", ok.initial_positions, ok.human_path).ok
-    exact = ok.with_overrides({"estimation.kalman.prediction": "command"})  # (26) as printed on a lag vehicle
+    exact = ok.with_overrides({"estimation.kalman.prediction": "command",  # (26) as printed on a lag vehicle
+                               "control.wander_compensation": False})
     rep = preflight_checks(exact, "robust", exact.initial_positions, exact.human_path)
     assert rep.failures() == ["scenario: own-position filter predicts with the vehicle model "
                               "((26) assumes ẋ_i = u_i; estimation.kalman.VehicleKalmanFilter)"]
