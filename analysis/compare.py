@@ -110,8 +110,13 @@ def markdown_table(result: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_overlay(runs: dict[str, dict[str, NDArray]], d_s: float, d_s_robust: float, path: Path) -> Path:
-    """Nearest distance, goal error and command norm over time, one line per law."""
+STYLES = {"nominal": ("tab:gray", "-"), "robust": ("tab:blue", "-"), "robust+qp": ("tab:orange", "--"),
+          "qp": ("tab:green", ":")}  # robust and robust+qp often overlap: dashed over solid stays readable
+
+
+def plot_overlay(runs: dict[str, dict[str, NDArray]], d_s: float, d_s_robust: float, path: Path,
+                 seed: Optional[int] = None) -> Path:
+    """Nearest distance, goal error and command norm over time, one line per law (one seed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -122,10 +127,13 @@ def plot_overlay(runs: dict[str, dict[str, NDArray]], d_s: float, d_s_robust: fl
         if len(a.get("t", [])) == 0:
             continue
         t = a["t"]
+        colour, ls = STYLES.get(law, (None, "-"))
+        kw = {"label": law, "color": colour, "ls": ls, "lw": 1.6 if ls != "-" else 1.2}
         nearest = np.minimum(a["min_dist_robot"], a["min_dist_human"]).min(axis=1)
-        axes[0].plot(t, nearest, label=law)
-        axes[1].plot(t, np.linalg.norm(a["x_true"] - a["goal_true"], axis=-1).mean(axis=1), label=law)
-        axes[2].plot(t, np.linalg.norm(a["u_cmd"], axis=-1).max(axis=1), label=law)
+        axes[0].plot(t, nearest, **kw)
+        axes[1].plot(t, np.linalg.norm(a["x_true"] - a["goal_true"], axis=-1).mean(axis=1), **kw)
+        axes[2].plot(t, np.linalg.norm(a["u_cmd"], axis=-1).max(axis=1), **kw)
+    fig.suptitle(f"the laws on the same noise{'' if seed is None else f' (seed {seed})'}")
     axes[0].axhline(d_s, color="k", ls="--", lw=1, label="d_s")
     axes[0].axhline(d_s_robust, color="gray", ls=":", lw=1, label="d_s_robust")
     axes[0].set_ylabel("nearest distance [m]")
@@ -175,7 +183,7 @@ def compare(scenario: Scenario, laws: Sequence[str], seeds: Sequence[int], out_d
     write_json_atomic(out / "compare.json", result)
     write_text_atomic(out / "compare.md", markdown_table(result))
     if plots:
-        plot_overlay(first, nominal.d_s, scenario.robust_params().d_s, out / "compare.png")
+        plot_overlay(first, nominal.d_s, scenario.robust_params().d_s, out / "compare.png", seed=int(seeds[0]))
     return result
 
 

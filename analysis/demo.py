@@ -20,7 +20,7 @@ from .report import load_run, page, run_plots, run_section, summary_table
 from .scenario import load_scenario
 from .simulate import simulate
 
-DEMO_SCENARIOS = ("paper-sim", "paper-sim-consistent")
+DEMO_SCENARIOS = ("paper-sim", "paper-sim-consistent", "paper-experiment")
 Section = Callable[[Path, bool], str]
 
 
@@ -71,9 +71,35 @@ def compare_section(out_dir: Path, progress: bool) -> str:
     result = compare(scenario, ["robust", "robust+qp", "qp"], [base, base + 1], folder, progress=progress)
     rows = markdown_table(result)
     return ("<section><h2>QP safety filter against the gradient law (paper-sim-consistent, 2 seeds)</h2>"
-            f"<pre>{html.escape(rows)}</pre><img src='compare/compare.png' alt='compare'>"
+            f"{markdown_to_html(rows)}<img src='compare/compare.png' alt='compare'>"
             "<p><a href='compare/compare.json'>compare.json</a> · <a href='compare/compare.md'>compare.md</a></p>"
             "</section>")
+
+
+def markdown_to_html(text: str) -> str:
+    """A Markdown table (compare.md) as an HTML table; other lines as paragraphs."""
+    out, rows = [], []
+    for line in text.splitlines():
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if not all(set(c) <= set("-: ") for c in cells):
+                rows.append(cells)
+            continue
+        if rows:
+            out.append(_table(rows))
+            rows = []
+        if line.strip():
+            out.append(f"<p>{html.escape(line.lstrip('# '))}</p>")
+    if rows:
+        out.append(_table(rows))
+    return "".join(out)
+
+
+def _table(rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in rows[0])
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c.replace('**', ''))}</td>" for c in r) + "</tr>"
+                   for r in rows[1:])
+    return f"<div class='wide'><table><tr>{head}</tr>{body}</table></div>"
 
 
 def certify_section(out_dir: Path, progress: bool) -> str:

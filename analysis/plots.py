@@ -59,13 +59,13 @@ def plot_snapshots(arrays: dict[str, NDArray], meta: dict, tasks: NDArray, path:
         for i in range(x.shape[1]):
             c = COLORS[i % len(COLORS)]
             ax.plot(x[: k + 1, i, 0], x[: k + 1, i, 1], color=c, lw=1.2, label=f"robot {i}")
-            ax.plot(*x[0, i], marker="*", color="tab:blue", ms=10)
+            ax.plot(*x[0, i], marker="*", color="tab:blue", ms=10, ls="none", label="start (★)" if i == 0 else None)
             ax.add_patch(plt.Circle(x[k, i], r_a, color=c, alpha=0.35))
-            ax.plot(*goal[k, i], marker="x", color=c, ms=7)
-        ax.plot(xh[: k + 1, 0], xh[: k + 1, 1], "k--", lw=1, label="human")
-        ax.plot(*xh[k], marker="o", color="k", ms=7)
+            ax.plot(*goal[k, i], marker="x", color=c, ms=7, ls="none", label="goal x_h + d_i (×)" if i == 0 else None)
+        ax.plot(xh[: k + 1, 0], xh[: k + 1, 1], "k--", lw=1, label="human's path")
+        ax.plot(*xh[k], marker="o", color="k", ms=7, ls="none", label="human (●)")
         if len(tasks):
-            ax.plot(tasks[:, 0], tasks[:, 1], "D", color="tab:red", ms=8, mfc="none", label="task")
+            ax.plot(tasks[:, 0], tasks[:, 1], "D", color="tab:red", ms=8, mfc="none", label="task (◇)")
         ax.add_patch(plt.Circle(x0, R0, fill=False, ls=":", color="gray"))
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
@@ -75,7 +75,7 @@ def plot_snapshots(arrays: dict[str, NDArray], meta: dict, tasks: NDArray, path:
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("y [m] (north)")
     axes[0][0].legend(loc="best", fontsize=7)
-    fig.suptitle(f"{meta.get('scenario')} — law {meta.get('law')}: robots (discs), goals (×), human (●), start (*)")
+    fig.suptitle(f"{meta.get('scenario')} — law {meta.get('law')}: robots (discs of r_a), goals (×), human (●), start (★), tasks (◇)")
     return save_figure(fig, path)
 
 
@@ -158,11 +158,11 @@ def plot_estimation_errors(arrays: dict[str, NDArray], meta: dict, path: Path,
             ax.plot(t, err[:, i], color=COLORS[i % len(COLORS)], lw=0.8, label=f"robot {i}")
         name, b = bound_line
         if b is not None:
-            ax.plot(t, np.broadcast_to(b, t.shape), "k--", lw=1, label=name)
+            ax.plot(t, np.broadcast_to(b, t.shape), "k--", lw=1, label=f"{name} (bound)")
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+        ax.legend(fontsize=7)  # every panel: its bound (ρ₁, e_x, e_v) is a dashed line of its own
     return save_figure(fig, path)
 
 

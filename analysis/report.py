@@ -26,6 +26,7 @@ table{{border-collapse:collapse;margin:.5em 0}}td,th{{border:1px solid #ccc;padd
 font-size:90%}}th{{background:#f3f3f3}}img{{max-width:100%;border:1px solid #ddd;margin:.4em 0}}
 .bad{{color:#b00;font-weight:bold}}.ok{{color:#070;font-weight:bold}}code{{background:#f5f5f5;padding:0 .2em}}
 section{{margin-bottom:2.5em}}.grid{{display:grid;grid-template-columns:1fr 1fr;gap:.5em}}
+.wide{{overflow-x:auto;max-width:100%}}
 .grid img{{margin:0}}</style></head><body>
 """
 
@@ -205,7 +206,7 @@ def summary_table(runs: list[tuple[str, RunFiles]]) -> str:
             bad = (k == "safety_violations" and v) or (k == "completed" and not v)
             cells.append(f"<td{' class=bad' if bad else ''}>{html.escape(text)}</td>")
         rows.append(f"<tr><td>{html.escape(title)}</td>{''.join(cells)}</tr>")
-    return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
+    return f"<div class='wide'><table><tr>{head}</tr>{''.join(rows)}</table></div>"
 
 
 def page(title: str, body: str) -> str:

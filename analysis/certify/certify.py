@@ -1,6 +1,6 @@
 """One certification run of a Scenario: checks, bounds, decrease verification, verdict.
 
-Placement (documented, as the issue asks): for robot i and each human position in the
+Placement: for robot i and each human position in the
 list (default: the start and every task location), the other robots sit at their goals
 x_h + d_j and move with the human (ẋ_j = v_h), and the human moves with any velocity of
 norm ≤ v_max (the largest speed on the scenario's path).  Theorem 4 is verified for the
@@ -111,7 +111,7 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
         "formsafe_version": __version__, "scenario": scenario.name, "scenario_source": scenario.source,
         "scenario_sha256": scenario.digest(), "law": law, "seed": seed,
         "resolution": asdict(resolution),
-        "placement": __doc__.split("Placement")[1].split("\n\n")[0].strip(),
+        "placement": __doc__.split("Placement:")[1].split("\n\n")[0].strip(),
         "checks": [c.to_dict() for c in checks],
         "choices": parameter_choices(scenario, law),
         "bounds": {"rho1": asdict(r1), "e_x": eb.e_x, "e_v": eb.e_v, "error_source": eb.source,

@@ -14,7 +14,7 @@ BASE = ["paper-sim-consistent", "--trials", "2", "--set", "duration=1", "--worke
 
 @pytest.mark.parametrize("extra, words", [
     (["--sweep", "noise.delta_q=0.1,0.2"], ["noise.delta_q", "unknown key"]),
-    (["--sweep", "noise.sigma_x2=0.1,-1"], ["noise.sigma_x2", "-1", "≥ 0"]),
+    (["--sweep", "noise.sigma_x2=0.1,-1"], ["noise.sigma_x2", "-1", "0 ≤ σ²"]),
     (["--sweep", "barrier.R_z=5,20"], ["barrier.R_z", "R_s"]),
     (["--laws", "nominal,fastest"], ["fastest", "must be one of"]),
     (["--set", "dt=-0.1"], ["dt", "-0.1"]),

@@ -63,7 +63,7 @@ def test_a_trial_that_raises_is_recorded_and_the_others_complete(spec, tmp_path)
     result = run(broken, tmp_path, workers=0)
     assert result.complete and result.failed == 4
     bad = [r for r in result.rows if r["law"] == "no-such-law"]
-    assert all(r["status"] == "error" and r["error_type"] == "ValueError" and "no-such-law" in r["error"]
+    assert all(r["status"] == "error" and r["error_type"] == "StackConfigError" and "no-such-law" in r["error"]
                for r in bad)
     assert all(r["seed"] == trial_seed(42, "no-such-law", r["point_key"], r["trial"]) for r in bad)
     assert all(r["status"] == "ok" and r["completed"] for r in result.rows if r["law"] == "robust")

@@ -33,7 +33,7 @@ def test_unknown_sweep_key_is_refused_naming_it(short_scenario):
 def test_invalid_sweep_value_is_refused_naming_key_and_value(short_scenario):
     with pytest.raises(ScenarioError) as info:
         plan_campaign(short_scenario, 3, ["robust"], [("noise.sigma_x2", [0.1, -0.5])])
-    assert info.value.key == "noise.sigma_x2" and info.value.value == -0.5 and "≥ 0" in info.value.rule
+    assert info.value.key == "noise.sigma_x2" and info.value.value == -0.5 and "0 ≤ σ²" in info.value.rule
 
 
 def test_sweep_value_breaking_a_scenario_rule_is_refused(short_scenario):
