@@ -332,12 +332,13 @@ class _Flight:
             self._emergency_landing(log, loop, exc)
             raise
         safety = self.watch.finish(loop.t)
+        signals = self.stop.count  # a signal from here on (even while the log is written) ends the landing wait
         lost = {loop.failsafe.vehicle} if loop.failsafe is not None and loop.failsafe.reason in (
             "link_lost", "telemetry_stale") else set()
         outcome = self._outcome(loop.failsafe, loop.stop_reason, {}, loop.k)
         outcome.update(safety, landing_state="in progress", wall_time_s=time.time() - self.t_wall0)
         log.close(outcome)  # what flew is on disk before anything waits for a touchdown
-        landing = self._land_all(lost)
+        landing = self._land_all(lost, signals)
         outcome = self._outcome(loop.failsafe, loop.stop_reason, landing, loop.k)
         outcome.update(safety, wall_time_s=time.time() - self.t_wall0)
         return self._finish(log, out_dir, outcome, pre, plan)
@@ -510,7 +511,7 @@ class _Flight:
         return r
 
     # ---- landing -----------------------------------------------------------------------------------------
-    def _land_all(self, lost: set) -> dict:
+    def _land_all(self, lost: set, signals: Optional[int] = None) -> dict:
         """Stop offboard (→ hold) and land every vehicle (in parallel), then await the
         touchdowns here; a further signal ends the wait (every vehicle was commanded to land
         already, and PX4 finishes a landing by itself)."""
@@ -519,7 +520,7 @@ class _Flight:
                   for lk, res in parallel(self.links, lambda lk: self._command_landing(lk, lost)))}
         waiting = [lk for lk in self.links if not infos[lk.name].get("landed") and lk.index not in lost
                    and "error" not in infos[lk.name]]
-        signals_before = self.stop.count
+        signals_before = self.stop.count if signals is None else signals
         t0 = time.monotonic()
         while waiting and time.monotonic() - t0 < self.o.land_timeout:
             if self.stop.count > signals_before:

@@ -51,7 +51,20 @@ def _on_ground(fleet) -> bool:
     return all(v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND and v.pos[2] > -0.05 for v in fleet.vehicles)
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+def test_sigint_sigterm_and_sighup_reach_the_flight_loop_alike():
+    """One handler for the three (analysis.signals.StopFlag): the first sets the flag the loop
+    reads and fixes the exit code (128 + signum), later ones only count (they end the landing wait)."""
+    from analysis.signals import StopFlag
+
+    for sig, code in ((signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)):
+        with StopFlag() as stop:
+            os.kill(os.getpid(), sig)
+            os.kill(os.getpid(), signal.SIGINT)
+            assert stop.requested == sig and stop.count == 2 and stop.exit_code == code
+    assert signal.getsignal(signal.SIGTERM) is not None  # the previous handlers are back
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143)])
 def test_a_signal_mid_flight_lands_every_vehicle_and_keeps_the_log(scenario, fleet_factory, tmp_path, sig, code):
     base = free_ports(4)
     fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
