@@ -19,6 +19,15 @@ The δ-norm in (13) is evaluated as M·(Σ (V_k/M)^δ)^{1/δ} with M = max_k V_k
 the same number but keeps the derivative finite where every term vanishes (at the
 goal), where the plain form differentiates 0^{1/δ−1}.
 
+Evaluation.  `value_and_gradient` runs one compiled pass over the robots: each term and
+its gradient (connectivity, the human, every neighbour strictly within R_s) comes from
+code generated from `connectivity_term` and `collision_term` by `safety.codegen` (the
+CasADi instructions written out for Numba, `safety/barrier_terms.py`), and the terms are
+combined per robot by (13)–(14) and the chain rule (`_combine`).  No neighbour slots are
+padded: small teams take all pairs, larger ones compressed neighbour lists reused between
+calls within a skin distance (`safety.neighbours`).  Tests pin the result to the CasADi
+Function of `symbolic_barrier` to 1e-12 relative.
+
 Domain.  The barriers are defined only where every logarithm has a positive argument
 for the terms that are active.  `value_and_gradient` checks this first, in NumPy, and
 raises `BarrierDomainError` naming the robot and the constraint rather than returning
@@ -33,7 +42,6 @@ goal sits exactly at x0; the change is below double precision for any ‖v‖ �
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -42,10 +50,11 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from . import barrier_terms as _terms
+from .neighbours import SMALL_TEAM, Neighbours, VerletLists, nearest_all_pairs, nearest_distances, neighbour_lists
 from .params import BarrierParams
 
 _NORM_EPS2 = 1e-24
-_FAR = 1.0e6  # where masked (padding) neighbours are parked: far from every goal
 PARAM_NAMES = ("R", "x0x", "x0y", "d_s", "d_s_h", "R_z", "R_s")
 
 
@@ -182,125 +191,140 @@ def barrier_function(K: int, delta: float) -> ca.Function:
     )
 
 
-@dataclass
-class Neighbours:
-    """Neighbour lists within R_s: index[i, k] (−1 for an empty slot) and K slots per robot."""
-
-    index: NDArray[np.int64]
-
-    @property
-    def K(self) -> int:
-        return self.index.shape[1]
-
-
-def _slots(n: int) -> int:
-    """Slot counts are rounded up to a power of two so few Functions get compiled."""
-    return 1 if n <= 1 else 1 << int(np.ceil(np.log2(n)))
-
-
-def neighbour_lists(positions: NDArray[np.float64], R_s: float) -> Neighbours:
-    """Robots strictly within R_s of each robot (itself excluded), linear in N at constant density."""
-    N = len(positions)
-    if N <= 64:
-        return Neighbours(_close_pairs(np.ascontiguousarray(positions, dtype=float), float(R_s)))
-    else:
-        from scipy.spatial import cKDTree
-
-        pairs = cKDTree(positions).query_pairs(np.nextafter(R_s, 0.0), output_type="ndarray")
-        rows = np.concatenate([pairs[:, 0], pairs[:, 1]])
-        cols = np.concatenate([pairs[:, 1], pairs[:, 0]])
-        order = np.lexsort((cols, rows))
-        rows, cols = rows[order], cols[order]
-    counts = np.bincount(rows, minlength=N)
-    K = _slots(int(counts.max(initial=0)))
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    index = np.full((N, K), -1, dtype=np.int64)
-    index[rows, np.arange(len(rows)) - starts[rows]] = cols
-    return Neighbours(index)
-
-
 @njit(cache=True)
-def _close_pairs(x, R_s):
-    """All-pairs neighbour index (N, K) for small teams: the same lists and order as the
-    KD-tree path, in compiled loops (NumPy's per-call overhead dominates at N ≤ 64)."""
-    N = x.shape[0]
-    close = np.zeros((N, N), np.bool_)
-    counts = np.zeros(N, np.int64)
-    for i in range(N):
-        for j in range(N):
-            if i != j and (x[i, 0] - x[j, 0]) ** 2 + (x[i, 1] - x[j, 1]) ** 2 < R_s * R_s:
-                close[i, j] = True
-                counts[i] += 1
-    most = counts.max() if N else 0
-    K = 1
-    while K < most:
-        K *= 2
-    index = np.full((N, K), -1, np.int64)
-    for i in range(N):
-        k = 0
-        for j in range(N):
-            if close[i, j]:
-                index[i, k] = j
-                k += 1
-    return index
-
-
-@njit(cache=True)
-def _inside_kernel(x, xh, off, index, R, x0x, x0y, d_s, d_s_h, R_s):
-    """Every domain condition of `_violations` holds (squared distances, compiled loops)."""
-    N, K = index.shape
-    for i in range(N):
-        gx, gy = xh[i, 0] + off[i, 0], xh[i, 1] + off[i, 1]
-        if (x[i, 0] - x0x) ** 2 + (x[i, 1] - x0y) ** 2 >= R * R or (gx - x0x) ** 2 + (gy - x0y) ** 2 >= R * R:
+def _all_finite(a):
+    for v in a.flat:
+        if not np.isfinite(v):
             return False
-        dh = (x[i, 0] - xh[i, 0]) ** 2 + (x[i, 1] - xh[i, 1]) ** 2
-        if dh < R_s * R_s and min(dh, off[i, 0] ** 2 + off[i, 1] ** 2) <= d_s_h * d_s_h:
-            return False
-        for k in range(K):
-            j = index[i, k]
-            if j < 0:
-                continue
-            if (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2 <= d_s * d_s:
-                return False
-            if (x[j, 0] - gx) ** 2 + (x[j, 1] - gy) ** 2 <= d_s * d_s:
-                return False
     return True
 
 
 @njit(cache=True)
-def _distance_kernel(x, xh, x0):
+def _robot_outside(i, x, xh, off, R, x0x, x0y, d_s_h, R_s):
+    """Robot i's own domain conditions of `_violations` fail (boundary, goal, human)."""
+    gx, gy = xh[i, 0] + off[i, 0], xh[i, 1] + off[i, 1]
+    if (x[i, 0] - x0x) ** 2 + (x[i, 1] - x0y) ** 2 >= R * R or (gx - x0x) ** 2 + (gy - x0y) ** 2 >= R * R:
+        return True
+    dh = (x[i, 0] - xh[i, 0]) ** 2 + (x[i, 1] - xh[i, 1]) ** 2
+    return dh < R_s * R_s and min(dh, off[i, 0] ** 2 + off[i, 1] ** 2) <= d_s_h * d_s_h
+
+
+@njit(cache=True)
+def _robot_terms(i, x, xh, off, start, cols, all_pairs, R, x0x, x0y, d_s, d_s_h, R_z, R_s, check, t, g):
+    """The terms of (13) for robot i and their gradients in x_i, into t and g (rows):
+    V_i0, V_ih, then V_ij for the neighbours strictly within R_s in ascending j (the
+    order of symbolic_barrier's slots).  Returns the number of terms, or −1 when `check`
+    finds robot i outside the domain (the conditions of `_violations`, squared distances)."""
+    if check and _robot_outside(i, x, xh, off, R, x0x, x0y, d_s_h, R_s):
+        return -1
+    xi0, xi1 = x[i, 0], x[i, 1]
+    xd0, xd1 = xh[i, 0] + off[i, 0], xh[i, 1] + off[i, 1]  # (6)
+    t[0], g[0, 0], g[0, 1] = _terms.connectivity_term(xi0, xi1, xd0, xd1, R, x0x, x0y)
+    # The human's term is exactly 0 beyond R_s (the model's own test decides near R_s).
+    if (xi0 - xh[i, 0]) ** 2 + (xi1 - xh[i, 1]) ** 2 < 1.0001 * R_s * R_s:
+        t[1], g[1, 0], g[1, 1] = _terms.collision_term(xi0, xi1, xd0, xd1, xh[i, 0], xh[i, 1], d_s_h, R_z, R_s)
+    else:
+        t[1], g[1, 0], g[1, 1] = 0.0, 0.0, 0.0
+    m = 2
+    n = x.shape[0] if all_pairs else start[i + 1] - start[i]
+    for k in range(n):
+        j = k if all_pairs else cols[start[i] + k]
+        yj0, yj1 = x[j, 0], x[j, 1]
+        d2 = (yj0 - xi0) ** 2 + (yj1 - xi1) ** 2
+        if j == i or d2 >= R_s * R_s:
+            continue
+        if check and (d2 <= d_s * d_s or (yj0 - xd0) ** 2 + (yj1 - xd1) ** 2 <= d_s * d_s):
+            return -1
+        t[m], g[m, 0], g[m, 1] = _terms.collision_term(xi0, xi1, xd0, xd1, yj0, yj1, d_s, R_z, R_s)
+        m += 1
+    return m
+
+
+@njit(cache=True)
+def _ipow(r, n):
+    out = 1.0
+    for _ in range(n):
+        out *= r
+    return out
+
+
+@njit(cache=True)
+def _combine(t, g, m, delta):
+    """V_i (14) and ∇V_i from the terms of (13), in the scaled form of `delta_norm`:
+    M = max_k t_k, s = Σ_k (t_k/M)^δ, v = M s^{1/δ}.  ∂v/∂t_k = (t_k/v)^{δ−1} =
+    (t_k/M)^{δ−1} s^{1/δ−1} (the scale M cancels from v, so it has no derivative of its own),
+    and ∇V = ∇v/(1 + v)².  v = 0 and ∇V = 0 where every term vanishes (at the goal)."""
+    M = t[0]
+    for k in range(1, m):
+        M = max(M, t[k])
+    if not M > 0.0:
+        return 0.0, 0.0, 0.0
+    Ms = max(M, 1e-300)
+    n = int(delta)
+    whole = n == delta and 1 <= n <= 8  # r^δ by multiplication: pow() dominated the pair cost
+    s = 0.0
+    for k in range(m):
+        r = t[k] / Ms
+        t[k] = r  # kept for the gradient
+        s = s + (_ipow(r, n) if whole else r ** delta)
+    v = Ms * s ** (1.0 / delta)
+    gs = s ** (1.0 / delta - 1.0)
+    g0 = g1 = 0.0
+    for k in range(m):
+        if t[k] > 0.0:
+            a = (_ipow(t[k], n - 1) if whole else t[k] ** (delta - 1.0)) * gs
+            g0 += a * g[k, 0]
+            g1 += a * g[k, 1]
+    w = 1.0 / ((1.0 + v) * (1.0 + v))
+    return v / (1.0 + v), g0 * w, g1 * w
+
+
+@njit(cache=True)
+def _law_kernel(x, xh, off, start, cols, all_pairs, R, x0x, x0y, d_s, d_s_h, R_z, R_s, delta, check, V, grad):
+    """V_i (14) and ∇_{x_i}V_i for every robot (one pass: domain test if `check`, terms,
+    (13)–(14)).  Returns 0, 1 when some robot is outside the domain, 2 for non-finite input."""
+    if not (_all_finite(x) and _all_finite(xh) and _all_finite(off)):
+        return 2
     N = x.shape[0]
-    nearest = np.full(N, np.inf)
-    human = np.empty(N)
-    radius = np.empty(N)
+    most = N if all_pairs else 0
+    if not all_pairs:
+        for i in range(N):
+            most = max(most, start[i + 1] - start[i])
+    t = np.empty(most + 2)
+    g = np.empty((most + 2, 2))
     for i in range(N):
-        for j in range(i + 1, N):
-            d = np.sqrt((x[i, 0] - x[j, 0]) ** 2 + (x[i, 1] - x[j, 1]) ** 2)
-            nearest[i] = min(nearest[i], d)
-            nearest[j] = min(nearest[j], d)
-        human[i] = np.sqrt((x[i, 0] - xh[i, 0]) ** 2 + (x[i, 1] - xh[i, 1]) ** 2)
-        radius[i] = np.sqrt((x[i, 0] - x0[0]) ** 2 + (x[i, 1] - x0[1]) ** 2)
-    return nearest, human, radius
+        m = _robot_terms(i, x, xh, off, start, cols, all_pairs, R, x0x, x0y, d_s, d_s_h, R_z, R_s, check, t, g)
+        if m < 0:
+            return 1
+        V[i], grad[i, 0], grad[i, 1] = _combine(t, g, m, delta)
+    return 0
 
 
 def barrier_distances(positions: ArrayLike, human: ArrayLike, x0: ArrayLike
                       ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Per robot: distance to the nearest other robot (inf for a lone robot), to the human
-    ((2,) shared or (N, 2) per robot) and to the disc centre x0; all pairs, compiled (it is
-    called every integration substep for small teams)."""
-    # writable copies: Numba compiles a separate version for read-only arrays (a broadcast view)
-    x = np.array(positions, dtype=float, order="C")
-    xh = np.array(np.broadcast_to(np.asarray(human, dtype=float), x.shape), order="C")
-    return _distance_kernel(x, xh, np.array(x0, dtype=float))
+    ((2,) shared or (N, 2) per robot) and to the disc centre x0.  Called twice every
+    integration substep, so linear in N at constant density (`neighbours.nearest_distances`:
+    a cell grid, the same numbers as all pairs)."""
+    x = np.ascontiguousarray(positions, dtype=float)
+    xh = np.asarray(human, dtype=float)
+    c = np.asarray(x0, dtype=float)
+    dh = x - xh
+    human_d = np.sqrt(dh[:, 0] ** 2 + dh[:, 1] ** 2)
+    radius = np.sqrt((x[:, 0] - c[0]) ** 2 + (x[:, 1] - c[1]) ** 2)
+    if len(x) > SMALL_TEAM and not np.isfinite(x).all():
+        return nearest_all_pairs(x), human_d, radius
+    return nearest_distances(x), human_d, radius
 
 
 def compile_kernels() -> None:
     """Compile (or load from Numba's cache) the compiled helpers now, so that a real-time loop
     (flight) does not pay the first call's compilation inside a control period."""
-    x = np.array([[0.0, 0.0], [3.0, 0.0]])
-    index = _close_pairs(x, 6.0)
-    _inside_kernel(x, x + 1.0, np.ones((2, 2)), index, 10.0, 0.0, 0.0, 1.0, 1.0, 6.0)
-    _distance_kernel(x, x + 1.0, np.zeros(2))
+    p = BarrierParams(R=1e3, d_s=1.0, R_z=2.0, R_s=6.0)
+    for n in (2, SMALL_TEAM + 1):  # the all-pairs and the neighbour-list paths
+        x = np.column_stack([np.zeros(n), 4.0 * np.arange(n)])  # a line of robots 4 m apart, at their goals
+        value_and_gradient(x, [3.0, 0.0], x - [3.0, 0.0], p)
+        barrier_distances(x, [3.0, 0.0], np.zeros(2))
 
 
 def _as_per_robot(a: ArrayLike, N: int, name: str) -> NDArray[np.float64]:
@@ -324,9 +348,11 @@ def domain_violations(positions, human, offsets, p: BarrierParams, nb: Neighbour
 
 
 def _inside(x, xh, off, p: BarrierParams, nb: Neighbours) -> bool:
-    """Fast test that every domain condition of `_violations` holds (squared distances)."""
-    return bool(_inside_kernel(np.array(x, order="C"), np.array(xh, order="C"), np.array(off, order="C"),
-                               nb.index, p.R, p.x0[0], p.x0[1], p.d_s, p.d_s_h, p.R_s))
+    """The compiled domain test of `value_and_gradient` (squared distances): True when every
+    condition of `_violations` holds."""
+    N = len(x)
+    V, grad = np.empty(N), np.empty((N, 2))
+    return _law_kernel(*_kernel_args(x, xh, off, nb.start, nb.cols, False, p), True, V, grad) == 0
 
 
 def _violations(x, xh, off, p: BarrierParams, nb: Neighbours) -> list[BarrierDomainError]:
@@ -336,8 +362,9 @@ def _violations(x, xh, off, p: BarrierParams, nb: Neighbours) -> list[BarrierDom
     rd = np.sqrt(np.einsum("ij,ij->i", xd - x0, xd - x0))
     dh = np.sqrt(np.einsum("ij,ij->i", x - xh, x - xh))
     dgh = np.sqrt(np.einsum("ij,ij->i", off, off))
-    used = nb.index >= 0
-    Y = x[np.maximum(nb.index, 0)]
+    index = nb.index
+    used = index >= 0
+    Y = x[np.maximum(index, 0)]
     dij = np.where(used, np.sqrt(np.einsum("ikj,ikj->ik", Y - x[:, None, :], Y - x[:, None, :])), np.inf)
     dgj = np.where(used, np.sqrt(np.einsum("ikj,ikj->ik", Y - xd[:, None, :], Y - xd[:, None, :])), np.inf)
     near_h = dh < p.R_s
@@ -357,8 +384,26 @@ def _violations(x, xh, off, p: BarrierParams, nb: Neighbours) -> list[BarrierDom
         out.extend(BarrierDomainError(i, name, value[i], limit, other) for i in np.flatnonzero(bad))
     for bad, dist, name in pair_checks:
         for i, k in zip(*np.nonzero(bad)):
-            out.append(BarrierDomainError(i, name, dist[i, k], p.d_s, int(nb.index[i, k])))
+            out.append(BarrierDomainError(i, name, dist[i, k], p.d_s, int(index[i, k])))
     return out
+
+
+# Large teams reuse candidate lists between calls (substeps move robots little): lists within
+# R_s + skin while no robot moved more than skin/2, filtered by the current distance in the
+# kernel, give exactly the fresh lists (`neighbours.VerletLists`).  Keyed by (N, R_s); a list
+# handed to another team of the same size is still valid for it by the same test.
+_VERLET: dict[tuple[int, float], VerletLists] = {}
+_NO_LIST = np.zeros(1, np.int64)
+
+
+def _candidate_lists(x: NDArray[np.float64], R_s: float) -> Neighbours:
+    key = (len(x), R_s)
+    lists = _VERLET.get(key)
+    if lists is None:
+        if len(_VERLET) > 16:
+            _VERLET.clear()
+        lists = _VERLET[key] = VerletLists(R_s, 0.25 * R_s)
+    return lists.lists(x)
 
 
 def value_and_gradient(
@@ -370,56 +415,51 @@ def value_and_gradient(
     offsets: (N, 2) formation offsets d_i.  Returns V (N,) and grad (N, 2).
     Raises `BarrierDomainError` outside the domain (see the module docstring) and
     ValueError for wrong shapes or non-finite input.
+
+    Compiled: per-pair terms generated from the CasADi model (`safety.barrier_terms`), over
+    the neighbours strictly within R_s (all pairs for N ≤ SMALL_TEAM, Verlet-reused lists
+    above), combined per robot by (13)–(14) in `_combine`.
     """
-    x = np.asarray(positions, dtype=float)
+    x = np.ascontiguousarray(positions, dtype=float)
     if x.ndim != 2 or x.shape[1] != 2:
         raise ValueError(f"positions: expected shape (N, 2), got {x.shape}")
     N = len(x)
-    x = _as_per_robot(x, N, "positions")
-    xh = _as_per_robot(human, N, "human")
-    off = _as_per_robot(offsets, N, "offsets")
-    nb = neighbour_lists(x, p.R_s)
-    bad = [] if _inside(x, xh, off, p, nb) else _violations(x, xh, off, p, nb)
-    if bad:
-        first = bad[0]
-        raise BarrierDomainError(first.robot, first.constraint, first.value, first.limit, first.other, len(bad))
-    return _evaluator(nb.K, p.delta, N).evaluate(x, xh, off, nb, param_vector(p))
+    xh = _per_robot_c(human, N, "human")
+    off = _per_robot_c(offsets, N, "offsets")
+    small = N <= SMALL_TEAM
+    if small or not np.isfinite(x).all():
+        start = cols = _NO_LIST
+    else:
+        nb = _candidate_lists(x, p.R_s)
+        start, cols = nb.start, nb.cols
+    V, grad = np.empty(N), np.empty((N, 2))
+    args = _kernel_args(x, xh, off, start, cols, small, p)
+    status = _law_kernel(*args, True, V, grad)
+    if status == 2:
+        for a, name in ((x, "positions"), (xh, "human"), (off, "offsets")):
+            _as_per_robot(a, N, name)
+    if status == 1:
+        bad = _violations(x, xh, off, p, neighbour_lists(x, p.R_s))
+        if bad:
+            first = bad[0]
+            raise BarrierDomainError(first.robot, first.constraint, first.value, first.limit, first.other, len(bad))
+        _law_kernel(*args, False, V, grad)  # squared and plain distances disagreed in the last bit
+    return V, grad
 
 
-class _Evaluator:
-    """The mapped CasADi Function for N robots and K slots, evaluated through a
-    FunctionBuffer on preallocated arrays (no per-call conversion)."""
-
-    def __init__(self, K: int, delta: float, N: int):
-        self.K, self.N = K, N
-        F = barrier_function(K, delta).map(N, "serial")
-        self._args = [np.zeros(F.nnz_in(i)) for i in range(F.n_in())]
-        self.V, self.grad = np.zeros(F.nnz_out(0)), np.zeros(F.nnz_out(1))
-        self._buffer, self._run = F.buffer()
-        for i, a in enumerate(self._args):
-            self._buffer.set_arg(i, memoryview(a))
-        self._buffer.set_res(0, memoryview(self.V))
-        self._buffer.set_res(1, memoryview(self.grad))
-        self._function = F  # keeps the Function alive as long as the buffer
-        self._P = np.full(7, np.nan)
-
-    def evaluate(self, x, xh, off, nb: Neighbours, P) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        N = self.N
-        used = nb.index >= 0
-        Y = np.where(used[..., None], x[np.maximum(nb.index, 0)], x[:, None, :] + _FAR)  # (N, K, 2)
-        a = self._args
-        a[0][:], a[1][:], a[2][:] = x.ravel(), xh.ravel(), off.ravel()  # column-major 2×N = row-major N×2
-        a[3][:] = Y.ravel()
-        a[4][:] = used.ravel()
-        if not np.array_equal(self._P, P):
-            a[5][:] = np.tile(P, N)
-            self._P = P
-        self._run()
-        if self._buffer.ret() != 0:
-            raise RuntimeError(f"CasADi evaluation of V_i failed with code {self._buffer.ret()}")
-        return self.V.copy(), self.grad.reshape(N, 2).copy()
+def _kernel_args(x, xh, off, start, cols, all_pairs: bool, p: BarrierParams) -> tuple:
+    return (np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(xh, dtype=float),
+            np.ascontiguousarray(off, dtype=float), start, cols, all_pairs, p.R, p.x0[0], p.x0[1], p.d_s, p.d_s_h,
+            p.R_z, p.R_s, float(p.delta))
 
 
-@lru_cache(maxsize=128)
-def _evaluator(K: int, delta: float, N: int) -> _Evaluator:
-    return _Evaluator(K, delta, N)
+def _per_robot_c(a: ArrayLike, N: int, name: str) -> NDArray[np.float64]:
+    """(N, 2) C-contiguous writable float array from (2,) or (N, 2) (one compiled signature)."""
+    arr = np.asarray(a, dtype=float)
+    if arr.shape == (2,):
+        out = np.empty((N, 2))
+        out[:] = arr
+        return out
+    if arr.shape != (N, 2):
+        raise ValueError(f"{name}: expected shape (2,) or ({N}, 2), got {arr.shape}")
+    return np.ascontiguousarray(arr)

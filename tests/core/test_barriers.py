@@ -109,7 +109,7 @@ def test_domain_errors_name_robot_and_constraint(case, constraint):
     assert f"robot {err.value.robot}" in str(err.value)
 
 
-def test_neighbour_search_kdtree_matches_brute_force():
+def test_neighbour_search_grid_matches_brute_force():
     rng = np.random.default_rng(5)
     x = rng.uniform(0, 60, (300, 2))
     nb = neighbour_lists(x, 6.0)

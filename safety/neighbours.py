@@ -1,0 +1,298 @@
+"""Neighbour lists of a robot team: the sensing graph of Section II as compressed rows (CSR).
+
+Every per-robot sum of the project (the collision terms of (13), the consensus sums of
+(19)–(20), the QP's pair rows) runs over the robots within the sensing radius, a handful
+per robot.  They are found here in time linear in N at constant density, in compiled
+code: robots are sorted into square cells no smaller than the radius (a counting sort),
+and each robot looks at its own and the eight surrounding cells only.  Small teams
+(N ≤ SMALL_TEAM) take all pairs, which is cheaper there.
+
+Rows are sorted by neighbour index, so any sum over a row adds its terms in the same order
+whichever way the row was found.  A robot whose position is not finite has no neighbours
+and is nobody's neighbour.
+
+`VerletLists` keeps lists built for radius r + skin and hands them out again while no robot
+has moved more than skin/2 since they were built: no pair outside them can then have come
+within r (each of the two robots moved less than skin/2), so filtering a row by the current
+distance gives exactly the fresh list.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
+
+SMALL_TEAM = 64
+
+
+@dataclass(frozen=True)
+class Neighbours:
+    """Compressed rows: robot i's neighbours are cols[start[i]:start[i + 1]], ascending."""
+
+    start: NDArray[np.int64]
+    cols: NDArray[np.int64]
+    _padded: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def N(self) -> int:
+        return len(self.start) - 1
+
+    @property
+    def degree(self) -> NDArray[np.int64]:
+        return np.diff(self.start)
+
+    @property
+    def K(self) -> int:
+        """Slots of the padded layout: the largest degree rounded up to a power of two (≥ 1),
+        so that consumers with fixed per-robot slots change layout rarely."""
+        most = int(self.degree.max(initial=0))
+        return 1 if most <= 1 else 1 << (most - 1).bit_length()
+
+    @property
+    def index(self) -> NDArray[np.int64]:
+        """Padded (N, K) layout, −1 in empty slots."""
+        if "index" not in self._padded:
+            self._padded["index"] = _padded(self.start, self.cols, self.K)
+        return self._padded["index"]
+
+
+def neighbour_lists(positions: ArrayLike, radius: float, inclusive: bool = False) -> Neighbours:
+    """Robots strictly within `radius` of each robot (≤ radius with inclusive=True), itself excluded."""
+    x = np.ascontiguousarray(positions, dtype=float)
+    if x.ndim != 2 or x.shape[1] != 2:
+        raise ValueError(f"positions: expected shape (N, 2), got {x.shape}")
+    r = float(radius)
+    if not (r > 0 and math.isfinite(r)):
+        raise ValueError(f"radius = {radius!r}: must be a positive finite distance")
+    if len(x) <= SMALL_TEAM:
+        start, cols = _all_pairs(x, r, inclusive)
+    else:
+        start, cols = _grid_pairs(x, r, inclusive)
+    return Neighbours(start, cols)
+
+
+@njit(cache=True)
+def _close(x, i, j, r2, inclusive):
+    d2 = (x[i, 0] - x[j, 0]) ** 2 + (x[i, 1] - x[j, 1]) ** 2
+    return d2 <= r2 if inclusive else d2 < r2
+
+
+@njit(cache=True)
+def _finite_rows(x):
+    ok = np.empty(x.shape[0], np.bool_)
+    for i in range(x.shape[0]):
+        ok[i] = np.isfinite(x[i, 0]) and np.isfinite(x[i, 1])
+    return ok
+
+
+@njit(cache=True)
+def _all_pairs(x, r, inclusive):
+    """CSR lists by testing every pair (small teams)."""
+    N = x.shape[0]
+    ok = _finite_rows(x)
+    r2 = r * r
+    start = np.zeros(N + 1, np.int64)
+    for i in range(N):
+        c = 0
+        if ok[i]:
+            for j in range(N):
+                if j != i and ok[j] and _close(x, i, j, r2, inclusive):
+                    c += 1
+        start[i + 1] = start[i] + c
+    cols = np.empty(start[N], np.int64)
+    for i in range(N):
+        k = start[i]
+        if ok[i]:
+            for j in range(N):
+                if j != i and ok[j] and _close(x, i, j, r2, inclusive):
+                    cols[k] = j
+                    k += 1
+    return start, cols
+
+
+@njit(cache=True)
+def _grid(x, ok, cell, max_cells):
+    """Counting sort of the finite rows into square cells of side ≥ cell (enlarged until there
+    are at most max_cells).  Returns (cell, ox, oy, nx, ny, cell_start, items, cell_of)."""
+    N = x.shape[0]
+    ox, oy, mx, my = np.inf, np.inf, -np.inf, -np.inf
+    for i in range(N):
+        if ok[i]:
+            ox, oy = min(ox, x[i, 0]), min(oy, x[i, 1])
+            mx, my = max(mx, x[i, 0]), max(my, x[i, 1])
+    if ox > mx:  # no finite row
+        ox = oy = mx = my = 0.0
+    while True:
+        nx, ny = int((mx - ox) / cell) + 1, int((my - oy) / cell) + 1
+        if nx * ny <= max_cells:
+            break
+        cell *= 2.0
+    cell_of = np.full(N, -1, np.int64)
+    cell_start = np.zeros(nx * ny + 1, np.int64)
+    for i in range(N):
+        if ok[i]:
+            cx = min(int((x[i, 0] - ox) / cell), nx - 1)
+            cy = min(int((x[i, 1] - oy) / cell), ny - 1)
+            cell_of[i] = cx + nx * cy
+            cell_start[cell_of[i] + 1] += 1
+    for c in range(nx * ny):
+        cell_start[c + 1] += cell_start[c]
+    fill = cell_start[:-1].copy()
+    items = np.empty(cell_start[nx * ny], np.int64)
+    for i in range(N):  # ascending i within each cell
+        c = cell_of[i]
+        if c >= 0:
+            items[fill[c]] = i
+            fill[c] += 1
+    return cell, ox, oy, nx, ny, cell_start, items, cell_of
+
+
+@njit(cache=True)
+def _grid_row(x, i, r2, inclusive, nx, ny, cell_start, items, cell_of, out):
+    """Neighbours of robot i from the 3×3 cells around its own, into out; returns the count."""
+    c = cell_of[i]
+    if c < 0:
+        return 0
+    cx, cy = c % nx, c // nx
+    n = 0
+    for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+            g = gx + nx * gy
+            for k in range(cell_start[g], cell_start[g + 1]):
+                j = items[k]
+                if j != i and _close(x, i, j, r2, inclusive):
+                    out[n] = j
+                    n += 1
+    # insertion sort: rows are short, and sorted rows fix the order of every sum over them
+    for a in range(1, n):
+        v = out[a]
+        b = a - 1
+        while b >= 0 and out[b] > v:
+            out[b + 1] = out[b]
+            b -= 1
+        out[b + 1] = v
+    return n
+
+
+@njit(cache=True)
+def _grid_pairs(x, r, inclusive):
+    """CSR lists from a cell grid of side r: linear in N at constant density."""
+    N = x.shape[0]
+    ok = _finite_rows(x)
+    cell, ox, oy, nx, ny, cell_start, items, cell_of = _grid(x, ok, r, 4 * N + 64)
+    r2 = r * r
+    most = 0
+    for g in range(nx * ny):
+        most = max(most, cell_start[g + 1] - cell_start[g])
+    buf = np.empty(9 * most + 1, np.int64)
+    start = np.zeros(N + 1, np.int64)
+    for i in range(N):
+        start[i + 1] = start[i] + _grid_row(x, i, r2, inclusive, nx, ny, cell_start, items, cell_of, buf)
+    cols = np.empty(start[N], np.int64)
+    for i in range(N):
+        n = _grid_row(x, i, r2, inclusive, nx, ny, cell_start, items, cell_of, buf)
+        cols[start[i]:start[i] + n] = buf[:n]
+    return start, cols
+
+
+@njit(cache=True)
+def _padded(start, cols, K):
+    N = start.shape[0] - 1
+    index = np.full((N, K), -1, np.int64)
+    for i in range(N):
+        for k in range(start[i + 1] - start[i]):
+            index[i, k] = cols[start[i] + k]
+    return index
+
+
+@njit(cache=True)
+def nearest_all_pairs(x):
+    """Distance from each robot to the nearest other one over all pairs (any values: a
+    non-finite row gives whatever min() makes of NaN, as the loop always did)."""
+    N = x.shape[0]
+    nearest = np.full(N, np.inf)
+    for i in range(N):
+        for j in range(i + 1, N):
+            d = np.sqrt((x[i, 0] - x[j, 0]) ** 2 + (x[i, 1] - x[j, 1]) ** 2)
+            nearest[i] = min(nearest[i], d)
+            nearest[j] = min(nearest[j], d)
+    return nearest
+
+
+@njit(cache=True)
+def nearest_distances(x):
+    """Distance from each robot to the nearest other one (inf for a lone robot), for finite x.
+
+    Every distance is sqrt((x_i − x_j)² + (y_i − y_j)²), the same expression as an all-pairs
+    loop, so the result is the same number.  Small teams: all pairs.  Larger ones: a cell grid
+    of about two robots per cell, searched in rings of cells around the robot's own; after
+    ring r every robot not yet seen is at least r cell sides away, so the search stops as
+    soon as the nearest found is that close."""
+    N = x.shape[0]
+    if N <= SMALL_TEAM:
+        return nearest_all_pairs(x)
+    nearest = np.full(N, np.inf)
+    ok = np.ones(N, np.bool_)
+    lo0, lo1, hi0, hi1 = x[:, 0].min(), x[:, 1].min(), x[:, 0].max(), x[:, 1].max()
+    span = max(hi0 - lo0, hi1 - lo1)
+    area = max((hi0 - lo0) * (hi1 - lo1), span * span / N)
+    cell = max(np.sqrt(2.0 * area / N), 1e-300)
+    cell, ox, oy, nx, ny, cell_start, items, cell_of = _grid(x, ok, cell, 4 * N + 64)
+    for i in range(N):
+        cx, cy = cell_of[i] % nx, cell_of[i] // nx
+        best = np.inf
+        ring = 0
+        while ring <= max(nx, ny):
+            for gy in range(max(cy - ring, 0), min(cy + ring + 1, ny)):
+                step = 1 if abs(gy - cy) == ring else 2 * ring
+                gx = max(cx - ring, 0) if step == 1 else cx - ring
+                while gx <= min(cx + ring, nx - 1):
+                    if gx >= 0:
+                        g = gx + nx * gy
+                        for k in range(cell_start[g], cell_start[g + 1]):
+                            j = items[k]
+                            if j != i:
+                                best = min(best, np.sqrt((x[i, 0] - x[j, 0]) ** 2 + (x[i, 1] - x[j, 1]) ** 2))
+                    gx += step
+            if best <= ring * cell:
+                break
+            ring += 1
+        nearest[i] = best
+    return nearest
+
+
+@njit(cache=True)
+def _max_displacement2(x, anchor):
+    m = 0.0
+    for i in range(x.shape[0]):
+        m = max(m, (x[i, 0] - anchor[i, 0]) ** 2 + (x[i, 1] - anchor[i, 1]) ** 2)
+    return m
+
+
+class VerletLists:
+    """Lists within radius + skin, rebuilt only when some robot moved more than skin/2
+    since the last build (see the module docstring).  Consumers filter rows by the current
+    distance; ``builds`` counts the rebuilds."""
+
+    def __init__(self, radius: float, skin: float, inclusive: bool = False):
+        if not (radius > 0 and skin > 0 and math.isfinite(radius + skin)):
+            raise ValueError(f"radius = {radius!r}, skin = {skin!r}: must be positive finite distances")
+        self.radius, self.skin, self.inclusive = float(radius), float(skin), inclusive
+        self._state: Optional[tuple[NDArray[np.float64], Neighbours]] = None
+        self.builds = 0
+
+    def lists(self, x: NDArray[np.float64]) -> Neighbours:
+        """Candidate lists valid for positions x (finite, shape (N, 2))."""
+        state = self._state  # one read: another thread may replace it, never half of it
+        if state is not None and len(state[0]) == len(x) and \
+                _max_displacement2(x, state[0]) < (0.5 * self.skin) ** 2:
+            return state[1]
+        nb = neighbour_lists(x, self.radius + self.skin, self.inclusive)
+        self._state = (np.array(x, dtype=float), nb)
+        self.builds += 1
+        return nb
