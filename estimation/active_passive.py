@@ -48,16 +48,24 @@ the step Δ̂(t) = T + (Δ̂(0) − T)e^{−λt} (exact off the band; matched at
 |Δ̂(t)| ≤ Δ̂_max at every t.  (17)–(22) are then linear in (ξ, p) with that input and are
 advanced per component type (x/y share gains, v_x/v_y share gains; both columns at once):
   * "exact" (N ≤ N_EXACT_MAX = 8): the exact flow, one matrix exponential of the 4N+2 augmented
-    matrix per type (scipy.linalg.expm), recomputed every step as the graph and k_ih change;
-  * "radau" (N ≤ N_RADAU_MAX = 64): the same flow by RADAU_SUBSTEPS = 4 steps of the (2,3)
-    Padé approximant of e^z (Radau IIA's stability function: L-stable, order 5, ≤ 1.6e-5 of a
-    transient's amplitude for any real eigenvalue), solved through a symmetric N × N system
-    per pole; dense expm costs O((4N)³) and loses to it from N ≈ 8;
-  * "euler" (larger teams): explicit Euler substeps h ≤ 0.5/s of all of (17)–(23), s a
-    Gershgorin bound on the stiffness, Δ̂ clipped to ±Δ̂_max after each (as before; sparse).
+    matrix per type (Padé 13 with scaling and squaring), recomputed every step as the graph
+    and k_ih change;
+  * "chebyshev" (larger teams): the same flow by its Chebyshev expansion on the spectrum's
+    interval, truncated at a relative tail of 1e-10 (about 20–30 sparse sweeps per type and
+    update at Section V's gains; `estimation.active_passive_flow`);
+  * "radau": the same flow by RADAU_SUBSTEPS = 4 steps of the (2,3) Padé approximant of e^z
+    (Radau IIA's stability function: L-stable, order 5, ≤ 1.6e-5 of a transient's amplitude
+    for any real eigenvalue), solved through a symmetric N × N system per pole (dense);
+  * "euler": explicit Euler substeps h ≤ 0.5/s of all of (17)–(23), s a Gershgorin bound on
+    the stiffness, Δ̂ clipped to ±Δ̂_max after each (sparse).
+"auto" (the default) takes exact for N ≤ N_EXACT_MAX and chebyshev above.  Exact and
+chebyshev run as one compiled call per update (`estimation.active_passive_flow`);
+``compiled=False`` runs the NumPy implementation instead, with its own "auto" (exact, radau
+up to N_RADAU_MAX = 64, euler above): the readable reference the compiled update is tested
+against.  Radau and Euler run in NumPy either way.
 A step in which some Δ̂ enters the band is split in BAND_SPLIT = 8 (the path bends there).
 Against a solve_ivp reference (tests/estimation/test_est_integration.py): exact ≤ 1e-9 m,
-radau ≤ 2e-4 m, Euler ≈ 1e-2 m at Section V's gains; in a band-bound run ≤ 2e-3 m.
+chebyshev ≤ 1e-7 m, radau ≤ 2e-4 m, Euler ≈ 1e-2 m at Section V's gains; in a band-bound run ≤ 2e-3 m.
 """
 
 from __future__ import annotations
@@ -71,6 +79,7 @@ from scipy import sparse
 from scipy.linalg.lapack import dgetrf, dgetri, zgetrf, zgetri
 from scipy.spatial import cKDTree
 
+from . import active_passive_flow as _flow
 from .config import ActivePassiveConfig, ConfigError, LowPassConfig
 
 PROJ_EPS = 0.1
@@ -136,16 +145,18 @@ def _initial(meas: NDArray, name: str) -> NDArray:
     return x
 
 
-# Sizes at which `ActivePassiveEstimator` switches integrator (integrator="auto"); chosen from
-# benchmarks/bench_estimation.py: the dense matrix exponential of size 4N + 2 costs O(N³) and
-# beats the rational scheme's fixed per-call overhead only for small teams; the dense
-# N × N inverses of the rational scheme stop paying off against sparse Euler above N_RADAU_MAX
-# (at N = 128 it is 2x faster single-threaded, but its LAPACK calls then wake OpenBLAS threads).
+# Sizes at which `ActivePassiveEstimator` switches integrator (integrator="auto").  Compiled:
+# the exact flow up to N_EXACT_MAX (the paper's teams get the exact flow, which the bounds of
+# `estimation.bounds` certify; its block exponential costs O(N³): 15 µs at N = 4, 55 µs at
+# N = 8), the Chebyshev flow above (O(N), ~1e-8 relative; 8–11 µs there).  NumPy
+# (compiled=False): the dense N × N inverses of the rational scheme stop paying off against
+# sparse Euler above N_RADAU_MAX (benchmarks/bench_estimation.py).
 N_EXACT_MAX = 8
 N_RADAU_MAX = 64
 RADAU_SUBSTEPS = 4
 BAND_SPLIT = 8
-INTEGRATORS = ("auto", "exact", "radau", "euler")
+INTEGRATORS = ("auto", "exact", "chebyshev", "radau", "euler")
+COMPILED = ("exact", "chebyshev")
 
 
 def _radau_partial_fractions():
@@ -264,17 +275,23 @@ class ActivePassiveEstimator:
     """(17)–(23) for N robots and the 4 components at once; ``position``/``velocity`` (N,2)
     are each robot's own estimate of x_h and v_h.
 
-    integrator: "exact" (zero-order-hold flow by a matrix exponential), "radau" (the same flow by
-    an L-stable order-5 rational approximation, RADAU_SUBSTEPS substeps), "euler" (explicit
-    Euler substeps of the whole of (17)–(23)), or "auto": exact for N ≤ N_EXACT_MAX, radau for
-    N ≤ N_RADAU_MAX, euler above (see the module docstring).  ``method`` and ``substeps``
-    report what the last update used."""
+    integrator: "exact" (zero-order-hold flow by a matrix exponential), "chebyshev" (the same
+    flow by a Chebyshev expansion, sparse), "radau" (the same flow by an L-stable order-5
+    rational approximation, RADAU_SUBSTEPS substeps), "euler" (explicit Euler substeps of the
+    whole of (17)–(23)), or "auto" (see the module docstring and `method_for`).  compiled:
+    exact and chebyshev as one Numba call per update (default), or the NumPy implementation
+    (exact only; the reference of the tests).  ``method`` and ``substeps`` report what the
+    last update used (for chebyshev, ``substeps`` counts the sparse sweeps of both types)."""
 
-    def __init__(self, n_robots: int, config: Optional[ActivePassiveConfig] = None, integrator: str = "auto"):
+    def __init__(self, n_robots: int, config: Optional[ActivePassiveConfig] = None, integrator: str = "auto",
+                 compiled: bool = True):
         if int(n_robots) < 1:
             raise ConfigError("n_robots", n_robots, "must be ≥ 1")
         if integrator not in INTEGRATORS:
             raise ConfigError("integrator", integrator, f"must be one of {', '.join(INTEGRATORS)}")
+        if integrator == "chebyshev" and not compiled:
+            raise ConfigError("integrator", integrator, "is compiled only (compiled=True)")
+        self.compiled = bool(compiled)
         self.n = int(n_robots)
         self.config = cfg = config or ActivePassiveConfig()
         self.integrator = integrator
@@ -294,6 +311,9 @@ class ActivePassiveEstimator:
         self._idx_big, self._idx_aug = self._exact_layout(self.n)
         self._diag = np.arange(self.n)
         self._Gamma_b, self._dmax_b = (np.ascontiguousarray(np.broadcast_to(v, (self.n, 4))) for v in (self.Gamma, self.dmax))
+        # the compiled update's parameters: (dt, R_s, R_k, a, k0, β, ε, tolerance) and gains per column
+        self._par = np.array([0.0, cfg.R_s, cfg.R_k, cfg.a, cfg.k0, cfg.beta, PROJ_EPS, _flow.CHEB_TOL])
+        self._gains = np.stack([self.alpha, self.gamma, self.omega, self.Gamma, self.dmax])
 
     @staticmethod
     def _exact_layout(n: int):
@@ -338,12 +358,17 @@ class ActivePassiveEstimator:
         """The integrator used for a team of n robots."""
         if self.integrator != "auto":
             return self.integrator
+        if self.compiled:
+            return "exact" if n <= N_EXACT_MAX else "chebyshev"
         return "exact" if n <= N_EXACT_MAX else "radau" if n <= N_RADAU_MAX else "euler"
 
     def update(self, pos_meas: ArrayLike, vel_meas: ArrayLike, robot_positions: ArrayLike, dt: float) -> None:
         """Advance (17)–(23) over dt seconds with these samples held; NaN rows are passive robots."""
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt = {dt!r}: must be a finite number > 0")
+        method = self.method_for(self.n)
+        if self.compiled and method in COMPILED:
+            return self._update_compiled(pos_meas, vel_meas, robot_positions, float(dt), method)
         pos, vel, robots = _check_inputs(self.n, pos_meas, vel_meas, robot_positions)
         A, deg = _graph_operator(robots, self.config.R_s)
         k = self._activation(pos, vel, robots)
@@ -351,7 +376,6 @@ class ActivePassiveEstimator:
         w = A @ k                                    # neighbours' total activation per component
         xi_hat = np.divide(A @ (k * cbar), w, out=np.zeros_like(w), where=w > 0)
         informed = (k > 0) & (w > 0)
-        method = self.method_for(self.n)
         if method == "euler":
             self._update_euler(A, deg, k, cbar, xi_hat, informed, dt)
         else:
@@ -374,6 +398,23 @@ class ActivePassiveEstimator:
             self.xi, self.p, self.delta_hat = xi, p, dh
             self.substeps = split * (1 if method == "exact" else max(1, RADAU_SUBSTEPS // split))
         self.k, self.method = k, method
+
+    def _update_compiled(self, pos_meas, vel_meas, robot_positions, dt: float, method: str) -> None:
+        """The whole update in one compiled call (`estimation.active_passive_flow.update`);
+        missing or non-finite samples are handled there (k = 0), as NaN rows are here."""
+        arrays = []
+        for name, v in (("pos_meas", pos_meas), ("vel_meas", vel_meas), ("robot_positions", robot_positions)):
+            a = np.ascontiguousarray(v, dtype=float)
+            if a.shape != (self.n, 2):
+                raise ValueError(f"{name}: shape {a.shape}, expected ({self.n}, 2)")
+            arrays.append(a)
+        out = [np.empty((self.n, 4)) for _ in range(4)]
+        self._par[0] = dt
+        split, sweeps = _flow.update(self.xi, self.p, self.delta_hat, *arrays, self._par, self._gains,
+                                     _flow.EXACT if method == "exact" else _flow.CHEBYSHEV, BAND_SPLIT, *out)
+        self.xi, self.p, self.delta_hat, self.k = out
+        self.method = method
+        self.substeps = split if method == "exact" else sweeps
 
     def _typed(self, x: NDArray) -> NDArray:
         """(N, 4) → (2 types, N, 2 columns): type 0 = (x_h, y_h), type 1 = (v_xh, v_yh)."""

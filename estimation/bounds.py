@@ -37,10 +37,11 @@ the estimator runs (`ActivePassiveEstimator.method_for(N)`):
     for τ ≤ h), |e^{A_c (k dt + i h + τ)}| ≤ |F^k| |E_h^i| G, so
     ∫₀^∞ |e^{A_c r}| dr ≤ Σ_k |F^k| W with W = h Σ_i |E_h^i| G, and sup_t |e^{A_c t}| ≤
     sup_k |F^k| G_sup with G_sup = max_i |E_h^i| G.  G overestimates by ≈ ‖A_c‖h (≈ 3 % at
-    Section V's gains).  "radau" (N ≤ N_RADAU_MAX) integrates the same flow up to its rational approximation
-    (≤ 2·10⁻⁵ of a step's transient, `estimation.active_passive`): the flow bound is reported
-    for it, certified only up to that error.
-  * "euler" (large teams): the discrete map I + hA_c of the Euler substeps, with
+    Section V's gains).  "chebyshev" (the default above N_EXACT_MAX) and "radau" integrate the
+    same flow up to their approximations (a relative 1e-8 tail of the Chebyshev series; ≤ 2·10⁻⁵
+    of a step's transient for Radau; `estimation.active_passive`): the flow bound is reported
+    for them, certified only up to that error.
+  * "euler" (chosen explicitly): the discrete map I + hA_c of the Euler substeps, with
     per-substep input bound h ū: |e_i(s)| ≤ Σ_j sup_r |(F^r)_ij| e₀ + Σ_j Σ_r |(F^r)_ij| h ū_j.
 Either is exact worst-case arithmetic (the ℓ∞ gain) for a frozen graph and frozen
 activations; it is not a proof when they change.  It is a worst case over adversarial
@@ -213,7 +214,7 @@ def worst_case_bound(cfg: ActivePassiveConfig, positions: ArrayLike, k: ArrayLik
     """ℓ∞ worst case of the estimator's error e = ξ − c (see the module docstring).
 
     e0_max: bound on the initial error (default Δ̄: every robot starts from a sample or the
-    mean of samples).  integrator: the estimator's ("exact", "radau", "euler"; default the one
+    mean of samples).  integrator: the estimator's ("exact", "chebyshev", "radau", "euler"; default the one
     `ActivePassiveEstimator` uses for this N).  The impulse response is summed until
     ‖F^r‖_∞ < tol; the rest is bounded geometrically and added."""
     dt = check_positive("dt", dt)

@@ -304,17 +304,28 @@ def barrier_distances(positions: ArrayLike, human: ArrayLike, x0: ArrayLike
                       ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Per robot: distance to the nearest other robot (inf for a lone robot), to the human
     ((2,) shared or (N, 2) per robot) and to the disc centre x0.  Called twice every
-    integration substep, so linear in N at constant density (`neighbours.nearest_distances`:
-    a cell grid, the same numbers as all pairs)."""
+    integration substep, so one compiled call, linear in N at constant density
+    (`neighbours.nearest_distances`: a cell grid, the same numbers as all pairs)."""
     x = np.ascontiguousarray(positions, dtype=float)
-    xh = np.asarray(human, dtype=float)
-    c = np.asarray(x0, dtype=float)
-    dh = x - xh
-    human_d = np.sqrt(dh[:, 0] ** 2 + dh[:, 1] ** 2)
-    radius = np.sqrt((x[:, 0] - c[0]) ** 2 + (x[:, 1] - c[1]) ** 2)
-    if len(x) > SMALL_TEAM and not np.isfinite(x).all():
-        return nearest_all_pairs(x), human_d, radius
-    return nearest_distances(x), human_d, radius
+    xh = np.ascontiguousarray(human, dtype=float).reshape(-1, 2)
+    if len(xh) not in (1, len(x)):
+        raise ValueError(f"human: expected shape (2,) or ({len(x)}, 2), got {np.shape(human)}")
+    return _distances(x, xh, np.ascontiguousarray(x0, dtype=float))
+
+
+@njit(cache=True)
+def _distances(x, xh, x0):
+    N = x.shape[0]
+    finite = True
+    for i in range(N):
+        finite = finite and np.isfinite(x[i, 0]) and np.isfinite(x[i, 1])
+    nearest = nearest_distances(x) if finite else nearest_all_pairs(x)  # the grid needs finite rows
+    human, radius = np.empty(N), np.empty(N)
+    for i in range(N):
+        h = xh[i if xh.shape[0] > 1 else 0]
+        human[i] = np.sqrt((x[i, 0] - h[0]) ** 2 + (x[i, 1] - h[1]) ** 2)
+        radius[i] = np.sqrt((x[i, 0] - x0[0]) ** 2 + (x[i, 1] - x0[1]) ** 2)
+    return nearest, human, radius
 
 
 def compile_kernels() -> None:

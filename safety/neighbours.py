@@ -153,51 +153,75 @@ def _grid(x, ok, cell, max_cells):
 
 
 @njit(cache=True)
-def _grid_row(x, i, r2, inclusive, nx, ny, cell_start, items, cell_of, out):
-    """Neighbours of robot i from the 3×3 cells around its own, into out; returns the count."""
-    c = cell_of[i]
-    if c < 0:
-        return 0
-    cx, cy = c % nx, c // nx
-    n = 0
-    for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
-        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
-            g = gx + nx * gy
-            for k in range(cell_start[g], cell_start[g + 1]):
-                j = items[k]
-                if j != i and _close(x, i, j, r2, inclusive):
-                    out[n] = j
-                    n += 1
-    # insertion sort: rows are short, and sorted rows fix the order of every sum over them
-    for a in range(1, n):
-        v = out[a]
-        b = a - 1
-        while b >= 0 and out[b] > v:
-            out[b + 1] = out[b]
-            b -= 1
-        out[b + 1] = v
+def _sorted_rows(N, I, J, n):
+    """CSR rows from the n unordered pairs (I[k], J[k]) (each pair once): both directions,
+    rows sorted by insertion (they are short), so every row's order is ascending."""
+    start = np.zeros(N + 1, np.int64)
+    for k in range(n):
+        start[I[k] + 1] += 1
+        start[J[k] + 1] += 1
+    for i in range(N):
+        start[i + 1] += start[i]
+    fill = start[:-1].copy()
+    cols = np.empty(2 * n, np.int64)
+    for k in range(n):
+        cols[fill[I[k]]] = J[k]
+        fill[I[k]] += 1
+        cols[fill[J[k]]] = I[k]
+        fill[J[k]] += 1
+    for i in range(N):
+        for a in range(start[i] + 1, start[i + 1]):
+            v = cols[a]
+            b = a - 1
+            while b >= start[i] and cols[b] > v:
+                cols[b + 1] = cols[b]
+                b -= 1
+            cols[b + 1] = v
+    return start, cols
+
+
+@njit(cache=True)
+def _half_stencil_pairs(xs, items, nx, ny, cell_start, r2, inclusive, I, J):
+    """Every pair within r once, from the lower of its two cells over the half stencil (own
+    cell, east, north-west, north, north-east), on the coordinates xs in cell order.  Stores
+    up to len(I) pairs and returns how many there are (the caller retries with more room)."""
+    cap, n = len(I), 0
+    for cy in range(ny):
+        for cx in range(nx):
+            c = cx + nx * cy
+            for st in range(5):  # explicit offsets: a loop over a tuple of pairs is slow in Numba
+                gx = cx + (0 if st == 0 or st == 3 else (-1 if st == 2 else 1))
+                gy = cy + (0 if st < 2 else 1)
+                if gx < 0 or gx >= nx or gy >= ny:
+                    continue
+                g = gx + nx * gy
+                for a in range(cell_start[c], cell_start[c + 1]):
+                    for b in range(a + 1 if g == c else cell_start[g], cell_start[g + 1]):
+                        d2 = (xs[a, 0] - xs[b, 0]) ** 2 + (xs[a, 1] - xs[b, 1]) ** 2
+                        if (d2 <= r2) if inclusive else (d2 < r2):
+                            if n < cap:
+                                I[n], J[n] = items[a], items[b]
+                            n += 1
     return n
 
 
 @njit(cache=True)
 def _grid_pairs(x, r, inclusive):
-    """CSR lists from a cell grid of side r: linear in N at constant density."""
+    """CSR lists from a cell grid of side ≥ r, each pair tested once: linear in N at constant density."""
     N = x.shape[0]
     ok = _finite_rows(x)
-    cell, ox, oy, nx, ny, cell_start, items, cell_of = _grid(x, ok, r, 4 * N + 64)
-    r2 = r * r
-    most = 0
-    for g in range(nx * ny):
-        most = max(most, cell_start[g + 1] - cell_start[g])
-    buf = np.empty(9 * most + 1, np.int64)
-    start = np.zeros(N + 1, np.int64)
-    for i in range(N):
-        start[i + 1] = start[i] + _grid_row(x, i, r2, inclusive, nx, ny, cell_start, items, cell_of, buf)
-    cols = np.empty(start[N], np.int64)
-    for i in range(N):
-        n = _grid_row(x, i, r2, inclusive, nx, ny, cell_start, items, cell_of, buf)
-        cols[start[i]:start[i] + n] = buf[:n]
-    return start, cols
+    # cells a hair wider than r: a pair at distance r (rounded) never lands two cells apart
+    cell, ox, oy, nx, ny, cell_start, items, cell_of = _grid(x, ok, r * (1.0 + 1e-9), 4 * N + 64)
+    xs = np.empty((len(items), 2))
+    for k in range(len(items)):
+        xs[k, 0], xs[k, 1] = x[items[k], 0], x[items[k], 1]
+    cap = 8 * N + 16
+    while True:
+        I, J = np.empty(cap, np.int64), np.empty(cap, np.int64)
+        n = _half_stencil_pairs(xs, items, nx, ny, cell_start, r * r, inclusive, I, J)
+        if n <= cap:
+            return _sorted_rows(N, I, J, n)
+        cap = n
 
 
 @njit(cache=True)

@@ -81,22 +81,35 @@ def max_deviation(cfg, offsets, dp, dv, T, seed, integrators, dt=0.05):
 
 def test_exact_and_radau_match_fine_reference_on_moving_human_at_paper_parameters():
     """Section V's gains and offsets, Δ_p = 5 m, Δ_v = 1 m/s, 2 s of a walking human: the exact
-    flow agrees with the reference to 1e-9 m, Radau to 2e-4 m; the old Euler path (kept for
-    large teams) is within its own discretisation error, 0.05 m."""
-    dev, _ = max_deviation(ActivePassiveConfig(), D_SIM, 5.0, 1.0, 2.0, 5, ["exact", "radau", "euler"])
+    flow agrees with the reference to 1e-9 m, the Chebyshev flow to 1e-6 m, Radau to 2e-4 m;
+    the Euler path is within its own discretisation error, 0.05 m."""
+    dev, _ = max_deviation(ActivePassiveConfig(), D_SIM, 5.0, 1.0, 2.0, 5, ["exact", "chebyshev", "radau", "euler"])
     assert dev["exact"][0] < 1e-9 and dev["exact"][1] < 1e-9
+    assert dev["chebyshev"][0] < 1e-6 and dev["chebyshev"][1] < 1e-9
     assert dev["radau"][0] < 2e-4 and dev["radau"][1] < 1e-9
     assert dev["euler"][0] < 0.05
     assert dev["exact"][0] < 1e-6 * dev["euler"][0]
+
+
+def test_large_team_flows_match_fine_reference():
+    """100 robots 3 m apart (up to 12 neighbours within R_s, pairs at exactly R_s), the human
+    walking among them, 1 s: the compiled exact flow and the Chebyshev flow the large-team
+    default uses (at the step sizes it takes: one dt) agree with solve_ivp to 1e-9 m and 1e-6 m,
+    where Euler is off by 1e-4 m or more."""
+    side = 10
+    grid = np.array([(3.0 * (i % side) - 13.5, 3.0 * (i // side) - 13.5) for i in range(100)])
+    dev, _ = max_deviation(ActivePassiveConfig(), grid, 5.0, 1.0, 1.0, 5, ["exact", "chebyshev", "euler"])
+    assert dev["exact"][0] < 1e-9 and dev["chebyshev"][0] < 1e-6, dev
+    assert dev["euler"][0] > 1e-4 and dev["chebyshev"][0] < 1e-2 * dev["euler"][0]
 
 
 def test_projection_band_is_followed_within_stated_tolerance():
     """Δ̂_max far below the uncertainty keeps (23)'s projection active: the split steps keep
     ξ within 2e-3 m and Δ̂ within 1e-4 of the reference (vs 0.016 m for Euler)."""
     cfg = ActivePassiveConfig(delta_hat_max_p=0.5, delta_hat_max_v=0.1)
-    dev, touched = max_deviation(cfg, D_SIM, 5.0, 1.0, 1.0, 7, ["exact", "radau"])
+    dev, touched = max_deviation(cfg, D_SIM, 5.0, 1.0, 1.0, 7, ["exact", "chebyshev", "radau"])
     assert np.all(touched >= 0.99 * np.array([0.5, 0.5, 0.1, 0.1]))   # the band was reached
-    for m in ("exact", "radau"):
+    for m in ("exact", "chebyshev", "radau"):
         assert dev[m][0] < 2e-3 and dev[m][1] < 1e-4, (m, dev[m])
 
 
@@ -142,11 +155,14 @@ def test_radau_agrees_with_exact_on_a_larger_team():
 def test_integrator_choice_and_bad_name():
     cfg = ActivePassiveConfig()
     assert ActivePassiveEstimator(4, cfg).method_for(4) == "exact"
-    assert ActivePassiveEstimator(ap.N_EXACT_MAX + 1, cfg).method_for(ap.N_EXACT_MAX + 1) == "radau"
-    assert ActivePassiveEstimator(ap.N_RADAU_MAX + 1, cfg).method_for(ap.N_RADAU_MAX + 1) == "euler"
+    assert ActivePassiveEstimator(ap.N_EXACT_MAX + 1, cfg).method_for(ap.N_EXACT_MAX + 1) == "chebyshev"
+    numpy = ActivePassiveEstimator(4, cfg, compiled=False)
+    assert [numpy.method_for(n) for n in (4, ap.N_EXACT_MAX + 1, ap.N_RADAU_MAX + 1)] == ["exact", "radau", "euler"]
     assert ActivePassiveEstimator(4, cfg, integrator="euler").method_for(4) == "euler"
     with pytest.raises(ConfigError, match="integrator"):
         ActivePassiveEstimator(4, cfg, integrator="rk4")
+    with pytest.raises(ConfigError, match="compiled"):
+        ActivePassiveEstimator(4, cfg, integrator="chebyshev", compiled=False)
     e = ActivePassiveEstimator(3, cfg)
     robots = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]])
     e.reset(np.zeros((3, 2)), np.zeros((3, 2)), robots)
