@@ -310,22 +310,23 @@ def barrier_distances(positions: ArrayLike, human: ArrayLike, x0: ArrayLike
     xh = np.ascontiguousarray(human, dtype=float).reshape(-1, 2)
     if len(xh) not in (1, len(x)):
         raise ValueError(f"human: expected shape (2,) or ({len(x)}, 2), got {np.shape(human)}")
-    return _distances(x, xh, np.ascontiguousarray(x0, dtype=float))
+    out = np.empty(len(x)), np.empty(len(x)), np.empty(len(x))
+    _distances(x, xh, np.ascontiguousarray(x0, dtype=float), *out)
+    return out
 
 
 @njit(cache=True)
-def _distances(x, xh, x0):
+def _distances(x, xh, x0, nearest, human, radius):
+    """Into nearest, human, radius (filled here: see `safety.neighbours` on returned arrays)."""
     N = x.shape[0]
     finite = True
     for i in range(N):
         finite = finite and np.isfinite(x[i, 0]) and np.isfinite(x[i, 1])
-    nearest = nearest_distances(x) if finite else nearest_all_pairs(x)  # the grid needs finite rows
-    human, radius = np.empty(N), np.empty(N)
+    nearest[:] = nearest_distances(x) if finite else nearest_all_pairs(x)  # the grid needs finite rows
     for i in range(N):
         h = xh[i if xh.shape[0] > 1 else 0]
         human[i] = np.sqrt((x[i, 0] - h[0]) ** 2 + (x[i, 1] - h[1]) ** 2)
         radius[i] = np.sqrt((x[i, 0] - x0[0]) ** 2 + (x[i, 1] - x0[1]) ** 2)
-    return nearest, human, radius
 
 
 def compile_kernels() -> None:

@@ -11,6 +11,10 @@ Rows are sorted by neighbour index, so any sum over a row adds its terms in the 
 whichever way the row was found.  A robot whose position is not finite has no neighbours
 and is nobody's neighbour.
 
+Kernels called from Python fill arrays the caller allocated and return numbers only: Numba
+boxes a returned array through a Python call, where a pending Ctrl-C surfaces as a
+SystemError instead of KeyboardInterrupt.
+
 `VerletLists` keeps lists built for radius r + skin and hands them out again while no robot
 has moved more than skin/2 since they were built: no pair outside them can then have come
 within r (each of the two robots moved less than skin/2), so filtering a row by the current
@@ -57,7 +61,9 @@ class Neighbours:
     def index(self) -> NDArray[np.int64]:
         """Padded (N, K) layout, −1 in empty slots."""
         if "index" not in self._padded:
-            self._padded["index"] = _padded(self.start, self.cols, self.K)
+            index = np.full((self.N, self.K), -1, np.int64)
+            _padded(self.start, self.cols, index)
+            self._padded["index"] = index
         return self._padded["index"]
 
 
@@ -69,11 +75,14 @@ def neighbour_lists(positions: ArrayLike, radius: float, inclusive: bool = False
     r = float(radius)
     if not (r > 0 and math.isfinite(r)):
         raise ValueError(f"radius = {radius!r}: must be a positive finite distance")
-    if len(x) <= SMALL_TEAM:
-        start, cols = _all_pairs(x, r, inclusive)
-    else:
-        start, cols = _grid_pairs(x, r, inclusive)
-    return Neighbours(start, cols)
+    start = np.zeros(len(x) + 1, np.int64)
+    cols = np.empty(16 * len(x) + 16, np.int64)
+    while True:  # the kernels fill start and cols and return the number of entries (more than room: retry)
+        n = _all_pairs(x, r, inclusive, start, cols) if len(x) <= SMALL_TEAM else _grid_pairs(x, r, inclusive,
+                                                                                               start, cols)
+        if n <= len(cols):
+            return Neighbours(start, cols[:n])
+        cols = np.empty(n, np.int64)
 
 
 @njit(cache=True)
@@ -91,28 +100,22 @@ def _finite_rows(x):
 
 
 @njit(cache=True)
-def _all_pairs(x, r, inclusive):
-    """CSR lists by testing every pair (small teams)."""
+def _all_pairs(x, r, inclusive, start, cols):
+    """CSR lists by testing every pair (small teams), into start and cols; returns the count."""
     N = x.shape[0]
     ok = _finite_rows(x)
     r2 = r * r
-    start = np.zeros(N + 1, np.int64)
+    n = 0
+    start[0] = 0
     for i in range(N):
-        c = 0
         if ok[i]:
             for j in range(N):
                 if j != i and ok[j] and _close(x, i, j, r2, inclusive):
-                    c += 1
-        start[i + 1] = start[i] + c
-    cols = np.empty(start[N], np.int64)
-    for i in range(N):
-        k = start[i]
-        if ok[i]:
-            for j in range(N):
-                if j != i and ok[j] and _close(x, i, j, r2, inclusive):
-                    cols[k] = j
-                    k += 1
-    return start, cols
+                    if n < len(cols):
+                        cols[n] = j
+                    n += 1
+        start[i + 1] = n
+    return n
 
 
 @njit(cache=True)
@@ -153,17 +156,17 @@ def _grid(x, ok, cell, max_cells):
 
 
 @njit(cache=True)
-def _sorted_rows(N, I, J, n):
-    """CSR rows from the n unordered pairs (I[k], J[k]) (each pair once): both directions,
-    rows sorted by insertion (they are short), so every row's order is ascending."""
-    start = np.zeros(N + 1, np.int64)
+def _sorted_rows(N, I, J, n, start, cols):
+    """CSR rows from the n unordered pairs (I[k], J[k]) (each pair once), into start and cols
+    (room for 2n): both directions, rows sorted by insertion (they are short), so every
+    row's order is ascending."""
+    start[:] = 0
     for k in range(n):
         start[I[k] + 1] += 1
         start[J[k] + 1] += 1
     for i in range(N):
         start[i + 1] += start[i]
     fill = start[:-1].copy()
-    cols = np.empty(2 * n, np.int64)
     for k in range(n):
         cols[fill[I[k]]] = J[k]
         fill[I[k]] += 1
@@ -177,7 +180,6 @@ def _sorted_rows(N, I, J, n):
                 cols[b + 1] = cols[b]
                 b -= 1
             cols[b + 1] = v
-    return start, cols
 
 
 @njit(cache=True)
@@ -206,8 +208,9 @@ def _half_stencil_pairs(xs, items, nx, ny, cell_start, r2, inclusive, I, J):
 
 
 @njit(cache=True)
-def _grid_pairs(x, r, inclusive):
-    """CSR lists from a cell grid of side ≥ r, each pair tested once: linear in N at constant density."""
+def _grid_pairs(x, r, inclusive, start, cols):
+    """CSR lists from a cell grid of side ≥ r, each pair tested once (linear in N at constant
+    density), into start and cols; returns the number of entries (not stored if more than room)."""
     N = x.shape[0]
     ok = _finite_rows(x)
     # cells a hair wider than r: a pair at distance r (rounded) never lands two cells apart
@@ -220,18 +223,17 @@ def _grid_pairs(x, r, inclusive):
         I, J = np.empty(cap, np.int64), np.empty(cap, np.int64)
         n = _half_stencil_pairs(xs, items, nx, ny, cell_start, r * r, inclusive, I, J)
         if n <= cap:
-            return _sorted_rows(N, I, J, n)
+            if 2 * n <= len(cols):
+                _sorted_rows(N, I, J, n, start, cols)
+            return 2 * n
         cap = n
 
 
 @njit(cache=True)
-def _padded(start, cols, K):
-    N = start.shape[0] - 1
-    index = np.full((N, K), -1, np.int64)
-    for i in range(N):
+def _padded(start, cols, index):
+    for i in range(start.shape[0] - 1):
         for k in range(start[i + 1] - start[i]):
             index[i, k] = cols[start[i] + k]
-    return index
 
 
 @njit(cache=True)

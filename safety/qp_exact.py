@@ -54,7 +54,50 @@ def polygons(rows: Rows, index: tuple[NDArray[np.int64], NDArray[np.int64]]
     """Per-robot half-planes a·u ≥ b: A (N, M, 2), b (N, M); unused slots are 0·u ≥ −∞.
 
     Enforced barrier rows are packed to the left so that M is the largest count a robot has
-    (relaxed neighbour slots, beyond R_s, are most of the Verlet list)."""
+    (relaxed neighbour slots, beyond R_s, are most of the Verlet list); then the speed rows,
+    as a·u ≥ lower and −a·u ≥ −upper.  One compiled pass (`polygons_numpy` is the reference)."""
+    cbf, speed = index
+    Mc = _polygon_width(rows.lower, rows.enforced, cbf)
+    A = np.zeros((len(cbf), Mc + 2 * speed.shape[1], 2))
+    b = np.full((len(cbf), Mc + 2 * speed.shape[1]), -np.inf)
+    _polygons_kernel(rows.a_i, rows.lower, rows.upper, rows.enforced, cbf, speed, Mc, A, b)
+    return A, b
+
+
+@njit(cache=True)
+def _polygon_width(lower, enforced, cbf):
+    """The largest number of enforced barrier rows a robot has."""
+    Mc = 0
+    for i in range(cbf.shape[0]):
+        c = 0
+        for t in range(cbf.shape[1]):
+            k = cbf[i, t]
+            c += enforced[k] and np.isfinite(lower[k])
+        Mc = max(Mc, c)
+    return Mc
+
+
+@njit(cache=True)
+def _polygons_kernel(a_i, lower, upper, enforced, cbf, speed, Mc, A, b):
+    """Into A, b (filled here: see `safety.neighbours` on Ctrl-C and returned arrays)."""
+    N, C = cbf.shape
+    S = speed.shape[1]
+    for i in range(N):
+        m = 0
+        for t in range(C):  # enforced rows first, in their order
+            k = cbf[i, t]
+            if enforced[k] and np.isfinite(lower[k]):
+                A[i, m, 0], A[i, m, 1], b[i, m] = a_i[k, 0], a_i[k, 1], lower[k]
+                m += 1
+        for t in range(S):
+            k = speed[i, t]
+            A[i, Mc + t, 0], A[i, Mc + t, 1], b[i, Mc + t] = a_i[k, 0], a_i[k, 1], lower[k]
+            A[i, Mc + S + t, 0], A[i, Mc + S + t, 1], b[i, Mc + S + t] = -a_i[k, 0], -a_i[k, 1], -upper[k]
+
+
+def polygons_numpy(rows: Rows, index: tuple[NDArray[np.int64], NDArray[np.int64]]
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """`polygons` in NumPy (the reference of the compiled pass)."""
     cbf, speed = index
     on = rows.enforced[cbf] & np.isfinite(rows.lower[cbf])
     count = on.sum(axis=1)
@@ -193,12 +236,10 @@ def _small_qp_one(aR, bR, nR, u0, u1, tol):
 
 
 @njit(cache=True)
-def _planar_kernel(A, b, u_ref, tol, max_iter):
-    """`planar_projection_numpy`, robot by robot in compiled loops (same rounds, same answers)."""
+def _planar_kernel(A, b, u_ref, tol, max_iter, u, empty, unsettled):
+    """`planar_projection_numpy`, robot by robot in compiled loops (same rounds, same answers),
+    into u, empty, unsettled (zero-initialised by the caller); returns the rounds."""
     N, M = b.shape
-    u = u_ref.copy()
-    empty = np.zeros(N, np.bool_)
-    unsettled = np.zeros(N, np.bool_)
     rounds = 0
     aR = np.zeros((3, 2))
     bR = np.zeros(3)
@@ -239,7 +280,7 @@ def _planar_kernel(A, b, u_ref, tol, max_iter):
             x0, x1 = v0, v1
         u[i, 0], u[i, 1] = x0, x1
         rounds = max(rounds, it)
-    return u, empty, unsettled, rounds
+    return rounds
 
 
 def planar_projection(A: NDArray[np.float64], b: NDArray[np.float64], u_ref: NDArray[np.float64],
@@ -250,14 +291,23 @@ def planar_projection(A: NDArray[np.float64], b: NDArray[np.float64], u_ref: NDA
     rounds are a few scalar operations that NumPy's per-call overhead would dominate."""
     A = np.ascontiguousarray(A, dtype=float)
     b = np.ascontiguousarray(b, dtype=float)
-    u, empty, unsettled, rounds = _planar_kernel(A, b, np.ascontiguousarray(u_ref, dtype=float), float(tol),
-                                                 int(max_iter))
+    N = len(b)
+    u, empty, unsettled = np.empty((N, 2)), np.zeros(N, bool), np.zeros(N, bool)
+    rounds = _planar_kernel(A, b, np.ascontiguousarray(u_ref, dtype=float), float(tol), int(max_iter), u, empty,
+                            unsettled)
     return u, empty, unsettled, int(rounds)
 
 
 def compile_kernels() -> None:
-    """Compile (or load from Numba's cache) the planar projection now (see barriers.compile_kernels)."""
-    planar_projection(np.array([[[1.0, 0.0]]]), np.array([[1.0]]), np.zeros((1, 2)))
+    """Compile (or load from Numba's cache) the decentralised filter's kernels now (the rows,
+    residuals, polygons, the planar projection and the record; see barriers.compile_kernels)."""
+    from .params import BarrierParams
+    from .qp_filter import QPFilter  # here, not at the top: qp_filter imports this module
+
+    f = QPFilter(BarrierParams(R=10.0, d_s=1.0, R_z=2.0, R_s=6.0), mode="decentralized", speed_limit=1.0)
+    x = np.array([[0.0, 0.0], [1.5, 0.0]])
+    _, info = f.filter(x, [0.0, 4.0], [0.0, 0.0], np.array([[1.0, 0.0], [-1.0, 0.0]]))  # the pair row binds
+    info.record()
 
 
 class ExactBackend:

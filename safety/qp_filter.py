@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from .params import BarrierParams
@@ -120,9 +121,8 @@ class QPInfo:
         min_law = np.full(N, np.inf)
         n_active = np.zeros(N, np.int64)
         if self.rows is not None and len(self.residual_law):
-            enforced = self.rows.enforced
-            np.minimum.at(min_law, self.rows.pattern.robot[enforced], self.residual_law[enforced])
-            np.add.at(n_active, self.rows.pattern.robot[self.active], 1)
+            _per_robot_record(self.rows.pattern.robot, self.rows.enforced, self.residual_law, self.active,
+                              min_law, n_active)
         fb = np.zeros(N, bool)
         if self.fallback:
             fb[self.fallback_robots] = True
@@ -161,6 +161,16 @@ class FeasibilityReport:
         lines += [f"  outside the robust set: {s}" for s in self.outside]
         lines += [f"  conflicting row: {s}" for s in self.conflicts]
         return "\n".join(lines)
+
+
+@njit(cache=True)
+def _per_robot_record(robot, enforced, residual_law, active, min_law, n_active):
+    """Per robot: the smallest law residual over its enforced rows, and its active rows."""
+    for k in range(len(robot)):
+        if enforced[k]:
+            min_law[robot[k]] = min(min_law[robot[k]], residual_law[k])
+    for k in active:
+        n_active[robot[k]] += 1
 
 
 def goal_tracking_law(positions: ArrayLike, human: ArrayLike, human_velocity: ArrayLike, offsets: ArrayLike,

@@ -46,7 +46,9 @@ from typing import Optional
 import numpy as np
 from numpy.typing import NDArray
 
-from .barriers import neighbour_lists
+from numba import njit
+
+from .neighbours import _max_displacement2, neighbour_lists
 from .params import BarrierParams
 
 BOUNDARY, HUMAN, ROBOT, SPEED = 0, 1, 2, 3
@@ -89,11 +91,10 @@ class VerletPairs:
     def update(self, x: NDArray[np.float64]) -> bool:
         """Refresh the list for positions x; True when it was rebuilt."""
         if self.anchor is not None and len(self.anchor) == len(x):
-            moved = np.max(np.einsum("ij,ij->i", x - self.anchor, x - self.anchor), initial=0.0)
-            if moved < (0.5 * self.skin) ** 2:
+            if _max_displacement2(np.ascontiguousarray(x, dtype=float), self.anchor) < (0.5 * self.skin) ** 2:
                 return False
         self.slots = neighbour_lists(x, self.R_s + self.skin).index
-        self.anchor = x.copy()
+        self.anchor = np.array(x, dtype=float)
         self.builds += 1
         return True
 
@@ -175,11 +176,32 @@ class Rows:
         return val
 
     def residual(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Signed margin in m/s: ≥ 0 when the row holds (min of the two sides; +∞ when relaxed)."""
+        """Signed margin in m/s: ≥ 0 when the row holds (min of the two sides; +∞ when relaxed).
+        Decentralised rows (one robot each) in one compiled pass, `residual_numpy` otherwise."""
+        if self.pattern.mode == "decentralized":
+            r = np.empty(len(self.lower))
+            _residual_kernel(self.a_i, self.lower, self.upper, self.enforced, self.pattern.robot,
+                             np.ascontiguousarray(u, dtype=float), r)
+            return r
+        return self.residual_numpy(u)
+
+    def residual_numpy(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """`residual` in NumPy for every layout (the reference of the compiled pass)."""
         v = self.lhs(u)
         with np.errstate(invalid="ignore"):
             r = np.minimum(v - self.lower, self.upper - v)
         return np.where(self.enforced, r, np.inf)
+
+
+@njit(cache=True)
+def _residual_kernel(a_i, lower, upper, enforced, robot, u, r):
+    """Into r (arrays are filled, not returned: see `safety.neighbours` on Ctrl-C)."""
+    for k in range(len(lower)):
+        if not enforced[k]:
+            r[k] = np.inf
+            continue
+        v = a_i[k, 0] * u[robot[k], 0] + a_i[k, 1] * u[robot[k], 1]
+        r[k] = min(v - lower[k], upper[k] - v)
 
 
 def _normalise(a_i, a_j, b):
@@ -192,7 +214,87 @@ def _normalise(a_i, a_j, b):
 def assemble(pattern: Pattern, slots: NDArray[np.int64], x: NDArray[np.float64], xh: NDArray[np.float64],
              vh: NDArray[np.float64], params: BarrierParams, k: ClassK, e_v: float, e_x: float,
              u_max: Optional[NDArray[np.float64]]) -> Rows:
-    """All rows for positions x (N, 2) and per-robot human estimates xh, vh (N, 2)."""
+    """All rows for positions x (N, 2) and per-robot human estimates xh, vh (N, 2): the
+    decentralised layout in one compiled pass (`_decentralized_kernel`), the centralised one
+    by `assemble_numpy`."""
+    if pattern.mode != "decentralized":
+        return assemble_numpy(pattern, slots, x, xh, vh, params, k, e_v, e_x, u_max)
+    N, K = pattern.N, pattern.K
+    f = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731  one compiled signature
+    umax = np.zeros(0) if u_max is None else f(u_max)
+    m = pattern.m
+    rows = Rows(pattern, np.empty(m, np.int64), np.empty(m), np.empty((m, 2)), np.zeros((m, 2)), np.empty(m),
+                np.empty(m), np.empty(m, np.bool_))  # a_j = 0: every row is one robot's
+    _decentralized_kernel(f(x), f(xh), f(vh), np.ascontiguousarray(slots, dtype=np.int64), K, float(params.x0[0]),
+                          float(params.x0[1]), params.R, params.d_s, params.d_s_h + e_x, params.R_s, k.boundary,
+                          k.human, k.robot, float(k.power), float(e_v), umax, rows.other, rows.h, rows.a_i,
+                          rows.lower, rows.upper, rows.enforced)
+    return rows
+
+
+@njit(cache=True)
+def _alpha(h, gain, power):
+    """The extended class-K function of `ClassK.alpha` for one value."""
+    s = 1.0 if h > 0.0 else (-1.0 if h < 0.0 else 0.0)
+    return gain * s * (abs(h) if power == 1.0 else abs(h) ** power)  # pow(x, 1) = x exactly; pow() is slow
+
+
+@njit(cache=True)
+def _unit(a0, a1, b):
+    """`_normalise` for one row with a_j = 0."""
+    n = np.sqrt(a0 * a0 + a1 * a1 + 0.0)
+    s = 1.0 / max(n, 1e-300) if n > 1e-12 else 1.0
+    return a0 * s, a1 * s, b * s
+
+
+@njit(cache=True)
+def _decentralized_kernel(x, xh, vh, slots, K, x0x, x0y, R, d_s, d_h, R_s, g_b, g_h, g_r, power, e_v, u_max,
+                          other, h, a_i, lower, upper, enforced):
+    """The rows of `assemble_numpy` for the decentralised layout [boundary N | human N | slots N·K |
+    speed 4N], the same formulas row by row, into other, h, a_i, lower, upper, enforced."""
+    N = x.shape[0]
+    speed = len(u_max) > 0
+    other[:], a_i[:], upper[:], enforced[:] = NONE, 0.0, np.inf, True
+    for i in range(N):
+        d0, d1 = x[i, 0] - x0x, x[i, 1] - x0y                        # boundary (2)
+        r0 = np.sqrt(d0 * d0 + d1 * d1 + _NORM_EPS2)
+        h[i] = R - r0
+        a_i[i, 0], a_i[i, 1], lower[i] = _unit(-d0 / r0, -d1 / r0, -_alpha(R - r0, g_b, power))
+        p0, p1 = x[i, 0] - xh[i, 0], x[i, 1] - xh[i, 1]               # human (8), robust over e_v, e_x
+        dh = np.sqrt(p0 * p0 + p1 * p1)
+        hh = dh ** 2 - d_h ** 2
+        k = N + i
+        other[k], h[k] = HUMAN_ID, hh
+        a_i[k, 0], a_i[k, 1], lower[k] = _unit(2.0 * p0, 2.0 * p1, -_alpha(hh, g_h, power) +
+                                               2.0 * (p0 * vh[i, 0] + p1 * vh[i, 1]) + 2.0 * e_v * dh)
+        for s in range(K):                                            # robot pairs (8), robot i's half
+            k = 2 * N + i * K + s
+            j = slots[i, s] if s < slots.shape[1] else NONE
+            other[k] = j
+            if j < 0:
+                h[k], lower[k], enforced[k] = np.nan, -np.inf, False
+                continue
+            q0, q1 = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1]
+            d2 = q0 * q0 + q1 * q1
+            h[k] = d2 - d_s ** 2
+            if d2 < R_s ** 2:
+                a_i[k, 0], a_i[k, 1], lower[k] = _unit(2.0 * q0, 2.0 * q1, -0.5 * _alpha(d2 - d_s ** 2, g_r, power))
+            else:                                                     # listed, beyond R_s: relaxed
+                lower[k], enforced[k] = -np.inf, False
+    if speed:                                                         # the inscribed octagon
+        base = N * (2 + K)
+        for i in range(N):
+            c = u_max[i] * np.cos(np.pi / 8)
+            for o in range(4):
+                k = base + 4 * i + o
+                a_i[k, 0], a_i[k, 1] = _OCTAGON[o, 0], _OCTAGON[o, 1]
+                h[k], lower[k], upper[k] = np.nan, -c, c
+
+
+def assemble_numpy(pattern: Pattern, slots: NDArray[np.int64], x: NDArray[np.float64], xh: NDArray[np.float64],
+                   vh: NDArray[np.float64], params: BarrierParams, k: ClassK, e_v: float, e_x: float,
+                   u_max: Optional[NDArray[np.float64]]) -> Rows:
+    """`assemble` in NumPy for every layout (the reference of the compiled decentralised pass)."""
     N = pattern.N
     # Boundary (2): one row per robot.
     d0 = x - np.asarray(params.x0)

@@ -30,9 +30,9 @@ import numpy as np
 
 from .spec import TrialTask
 
-# The barrier evaluator keeps preallocated CasADi buffers per process
-# (safety.barriers._evaluator): two threads of one process must not simulate at once, or
-# they overwrite each other's inputs.  Threads of a Dask worker take turns here.
+# Threads of a Dask worker take turns here: the compiled kernels hold the GIL, so two
+# simulations in one process gain nothing from running at once, and taking turns keeps the
+# per-process caches (the law's reused neighbour lists, safety.barriers) uncontended.
 _SIMULATE_LOCK = threading.Lock()
 
 STATUS_OK, STATUS_ERROR, STATUS_INTERRUPTED = "ok", "error", "interrupted"
@@ -52,10 +52,26 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
                               human=task.human_estimator)
         row.update(_reduce(task, result))
     except Exception as exc:  # recorded, the campaign goes on (the issue's rule)
+        if _interrupted(exc):
+            raise KeyboardInterrupt from exc
         row.update({"status": STATUS_ERROR, "error_type": type(exc).__name__, "error": str(exc),
                     "traceback": traceback.format_exc(limit=20)})
     row["wall_time_s"] = time.perf_counter() - t0
     return row
+
+
+def _interrupted(exc: BaseException) -> bool:
+    """A Ctrl-C that arrived while compiled (Numba) code handed a value back to Python comes out
+    as a SystemError whose cause is the KeyboardInterrupt: it is an interruption, not a failed
+    trial."""
+    seen: BaseException | None = exc
+    for _ in range(16):  # a chain, not a cycle: bounded
+        if seen is None:
+            return False
+        if isinstance(seen, KeyboardInterrupt):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
 
 
 def _reduce(task: TrialTask, result: Any) -> dict[str, Any]:

@@ -100,3 +100,22 @@ def test_statistics_count_the_rows(reference):
     for name in ("summary.json", "summary.md", "summary.html", "p_safe.png", "min_distance.png",
                  "max_critical_ratio.png", "goal_error.png"):
         assert (reference.out_dir / name).stat().st_size > 0
+
+
+def test_ctrl_c_surfacing_from_compiled_code_is_an_interruption_not_a_failed_trial():
+    """Numba hands arrays back through a Python call; a Ctrl-C pending there comes out as a
+    SystemError caused by the KeyboardInterrupt.  The trial runner treats that chain as Ctrl-C."""
+    from analysis.campaign.trial import _interrupted
+
+    def chained():
+        try:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt as ki:
+                raise SystemError("returned a result with an exception set") from ki
+        except SystemError as exc:
+            return exc
+
+    assert _interrupted(chained())
+    assert not _interrupted(ValueError("a real failure"))
+    assert not _interrupted(SystemError("no cause"))
