@@ -1,32 +1,39 @@
-"""Campaign throughput: trials per second on paper-sim-consistent with 1 and 2 local
-worker processes and on a 2-worker Dask LocalCluster (the issue's target: ≥ 1.8× from 1
-to 2 workers).  Prints figures; it does not gate.
+"""Campaign throughput: trials per second on paper-sim-consistent (robust law, the paper's
+estimators) with 1 and 2 warm local workers and on a warm 2-worker Dask LocalCluster, for
+20 trials × 20 s and 200 trials × 110 s (issue 13's target: ≥ 1.8× from 1 to 2 local workers
+on the short campaign).  Prints figures; it does not gate.
 
-    .venv/bin/python benchmarks/bench_campaign.py [--trials 12] [--duration 110] [--law robust]
+    .venv/bin/python benchmarks/bench_campaign.py [--quick] [--law robust]
 
-A local pool is started by each campaign, so its figures include the workers' start-up
-(spawned interpreters importing numpy, CasADi, SciPy, ...); that start-up is measured on
-its own (a campaign of one tiny trial per worker) and the "steady" rate subtracts it.
-The LocalCluster is started before timing and warmed up, as a running cluster would be.
-The machine's other load counts too: on a shared 2-core machine the ratio says as much
-about the neighbours as about formsafe.
+Workers pay their start-up once (`analysis.campaign.workers`): a pool is started and warmed
+(imports, compiled kernels) on first use and kept for later campaigns of the process, a Dask
+worker plugin does the same on a cluster.  So the start-up is measured on its own (starting
+and warming a pool of k workers) and the campaigns run on warm workers, as every campaign
+after the first in a process, or on a running cluster, does.  The machine's other load
+counts too: on a shared 2-core machine the ratio says as much about the neighbours as about
+formsafe (the load is printed before and after).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from analysis.campaign import plan_campaign, run
-from analysis.scenario import load_scenario
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from analysis.campaign import plan_campaign, run  # noqa: E402
+from analysis.campaign.workers import close_pools, start_pool, warm_dask  # noqa: E402
+from analysis.scenario import load_scenario  # noqa: E402
+
+TARGET = 1.8
 
 
-def _campaign(trials: int, duration: float | None, law: str, seed: int):
-    overrides = {} if duration is None else {"duration": duration}
-    return plan_campaign(load_scenario("paper-sim-consistent", overrides), trials, [law], seed=seed)
+def _campaign(trials: int, duration: float, law: str, seed: int):
+    return plan_campaign(load_scenario("paper-sim-consistent", {"duration": duration}), trials, [law], seed=seed)
 
 
 def _timed(spec, **where) -> float:
@@ -40,36 +47,41 @@ def _timed(spec, **where) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--trials", type=int, default=30,
-                    help="trials per measurement (default 30: enough that worker start-up, ~1.4 s, does not dominate)")
-    ap.add_argument("--duration", type=float, help="override the scenario's duration [s] (default: 110)")
+    ap.add_argument("--quick", action="store_true", help="only the 20 trials × 20 s campaign")
     ap.add_argument("--law", default="robust", help="law (default robust)")
     args = ap.parse_args()
-    spec = _campaign(args.trials, args.duration, args.law, seed=1)
-    tiny = lambda k: _campaign(k, 0.2, args.law, seed=2)  # noqa: E731  one-step-ish trials: start-up only
-    print(f"paper-sim-consistent, law {args.law}, {args.trials} trials of "
-          f"{spec.scenario.get('duration'):g} s simulated; {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
-    rows = []
-    for k in (1, 2):
-        startup = _timed(tiny(k), workers=k)
-        total = _timed(spec, workers=k)
-        rows.append((f"local pool, {k} worker{'s' if k > 1 else ''}", total, startup))
+    sizes = [(20, 20.0)] + ([] if args.quick else [(200, 110.0)])
+    print(f"paper-sim-consistent, law {args.law}; {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
+    close_pools()
+    startup = {k: start_pool(k) for k in (1, 2)}
+    print("start-up of a warm pool (spawn, imports, kernels from cache, warm-up runs): "
+          + ", ".join(f"{k} worker{'s' if k > 1 else ''} {s:.2f} s" for k, s in startup.items()))
     from distributed import Client, LocalCluster
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             Client(cluster) as client:
-        _timed(tiny(2), client=client)  # warm-up: the workers import formsafe
-        rows.append(("Dask LocalCluster, 2 workers", _timed(spec, client=client), 0.0))
-    serial = _timed(spec, workers=0)
-    rows.insert(0, ("in process (workers=0)", serial, 0.0))
-    print(f"{'where':<30} {'wall s':>8} {'trials/s':>9} {'start-up s':>11} {'steady trials/s':>16}")
-    for name, total, startup in rows:
-        steady = args.trials / max(total - startup, 1e-9)
-        print(f"{name:<30} {total:8.2f} {args.trials / total:9.3f} {startup:11.2f} {steady:16.3f}")
-    one, two, dask = rows[1], rows[2], rows[3]
-    print(f"speed-up 1 -> 2 local workers: {one[1] / two[1]:.2f}x end to end, "
-          f"{(one[1] - one[2]) / (two[1] - two[2]):.2f}x steady (target >= 1.8x); "
-          f"Dask 2 workers vs 1 local worker (steady): {(one[1] - one[2]) / dask[1]:.2f}x")
+        t0 = time.perf_counter()
+        warm_dask(client)
+        print(f"Dask LocalCluster, 2 workers: plugin warm-up {time.perf_counter() - t0:.2f} s")
+        ratios = {}
+        for trials, duration in sizes:
+            spec = _campaign(trials, duration, args.law, seed=1)
+            rows = [(f"local pool, {k} worker{'s' if k > 1 else ''}", _timed(spec, workers=k)) for k in (1, 2)]
+            rows.append(("Dask LocalCluster, 2 workers", _timed(spec, client=client)))
+            if trials <= 20:
+                rows.insert(0, ("in process (workers=0)", _timed(spec, workers=0)))
+            print(f"\n{trials} trials × {duration:g} s simulated (load {os.getloadavg()[0]:.2f})")
+            print(f"{'where':<30} {'wall s':>8} {'trials/s':>9}")
+            for name, wall in rows:
+                print(f"{name:<30} {wall:8.2f} {trials / wall:9.3f}")
+            times = dict(rows)
+            ratios[(trials, duration)] = times["local pool, 1 worker"] / times["local pool, 2 workers"]
+            print(f"speed-up 1 -> 2 local workers: {ratios[(trials, duration)]:.2f}x; Dask 2 workers vs 1 local "
+                  f"worker: {times['local pool, 1 worker'] / times['Dask LocalCluster, 2 workers']:.2f}x")
+    close_pools()
+    r = ratios[(20, 20.0)]
+    print(f"\n{'PASS' if r >= TARGET else 'MISS'}: 20 trials × 20 s, 2 warm local workers vs 1: {r:.2f}x "
+          f"(target ≥ {TARGET}x; load {os.getloadavg()[0]:.2f})")
 
 
 if __name__ == "__main__":

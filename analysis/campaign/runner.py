@@ -6,13 +6,16 @@ the trials run changes nothing in the numbers: every trial carries its own seed
 (`analysis.campaign.spec`) and `run_trial` is a pure function of its task.
 
 * ``workers=0``: in this process, one trial after another (tests, the demo page).
-* ``workers=K`` (default: every core): a `ProcessPoolExecutor` of K spawned processes.
-  The workers ignore SIGINT so that Ctrl-C reaches only this process, which then
-  cancels what has not started, waits for the running trials (at most one per worker)
-  and stores them with everything else that finished.
+* ``workers=K`` (default: every core): the warm pool of K spawned processes of
+  `analysis.campaign.workers` (started and warmed once per process, kept for later
+  campaigns), fed batches of trials.  The workers ignore SIGINT so that Ctrl-C reaches
+  only this process, which then cancels what has not started, waits for the running
+  batches (at most one per worker, and one queued) and stores them with everything else
+  that finished.
 * ``client=distributed.Client``: the trials are Dask tasks, keyed by campaign and trial,
-  so the cluster may run them anywhere and rerun them after a lost worker.  A trial that
-  keeps killing its workers (KilledWorker) is recorded as a failed trial.
+  so the cluster may run them anywhere and rerun them after a lost worker; a worker plugin
+  warms every worker before its first trial.  A trial that keeps killing its workers
+  (KilledWorker) is recorded as a failed trial.
 
 A failing pool or cluster (a local worker process killed: BrokenProcessPool; a lost
 scheduler) stops the campaign with `CampaignAborted` and what finished stored;
@@ -23,11 +26,8 @@ from __future__ import annotations
 
 import abc
 import concurrent.futures as cf
-import contextlib
 import hashlib
-import multiprocessing
 import os
-import signal
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +36,7 @@ from typing import Any, Iterator, Optional
 from .spec import CampaignError, CampaignSpec, TrialTask
 from .store import ResultStore, rows_for
 from .trial import STATUS_ERROR, STATUS_INTERRUPTED, run_trial
+from .workers import chunks, forget_pool, local_pool, run_chunk, warm_dask
 
 DEFAULT_BATCH = 20
 
@@ -186,54 +187,33 @@ class _SerialExecutor(_Executor):
             yield run_trial(task)
 
 
-def _ignore_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-# One trial is a sequence of tiny matrix operations: BLAS threads inside a worker only
-# contend with the other workers for the same cores (measured on 2 cores: 1.65× from 1 to 2
-# workers with OpenBLAS's default threads, 1.80× with one thread each).  The workers are
-# spawned with these set unless the user set them; BLAS reads them when it loads.
-_ONE_BLAS_THREAD = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-@contextlib.contextmanager
-def _single_threaded_blas_for_children():
-    added = [k for k in _ONE_BLAS_THREAD if k not in os.environ]
-    for k in added:
-        os.environ[k] = "1"
-    try:
-        yield
-    finally:
-        for k in added:
-            os.environ.pop(k, None)
-
-
 class _PoolExecutor(_Executor):
     def __init__(self, todo: list[TrialTask], workers: int):
-        # spawn: fresh interpreters (no forked CasADi/BLAS thread state), the same on every OS
-        self.pool = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                           initializer=_ignore_sigint)
-        with _single_threaded_blas_for_children():  # the spawn start method starts every worker at the first submit
-            self.futures = [self.pool.submit(run_trial, t) for t in todo]
+        self.pool = local_pool(workers)
+        self.futures = [self.pool.submit(run_chunk, batch) for batch in chunks(todo, workers)]
         self.taken: set[cf.Future] = set()
 
     def completed(self) -> Iterator[dict[str, Any]]:
         for fut in cf.as_completed(self.futures):
             self.taken.add(fut)
             try:
-                row = fut.result()
+                rows = fut.result()
             except Exception as exc:  # run_trial records its own errors: this is the pool failing
+                forget_pool(self.pool)
                 raise CampaignAborted(f"the local process pool failed ({type(exc).__name__}: {exc}); finished "
                                       "trials are stored, run again with --resume") from None
-            yield row
+            yield from rows
 
     def close(self) -> None:
-        self.pool.shutdown(wait=True, cancel_futures=True)
+        """Cancel the batches not started, wait for the running ones; the pool stays warm."""
+        for f in self.futures:
+            f.cancel()
+        cf.wait(self.futures)
 
     def salvage(self) -> list[dict[str, Any]]:
-        return [f.result() for f in self.futures
-                if f not in self.taken and f.done() and not f.cancelled() and f.exception() is None]
+        return [row for f in self.futures
+                if f not in self.taken and f.done() and not f.cancelled() and f.exception() is None
+                for row in f.result()]
 
 
 class _DaskExecutor(_Executor):
@@ -241,6 +221,7 @@ class _DaskExecutor(_Executor):
         tag = hashlib.sha256(repr(sorted(spec.identity().items())).encode()).hexdigest()[:12]
         keys = [f"formsafe-trial-{tag}-{hashlib.sha256(t.trial_id.encode()).hexdigest()[:20]}" for t in todo]
         self.client, self.tasks = client, dict(zip(keys, todo))
+        warm_dask(client)  # every worker warms up once, before its first trial
         self.futures = client.map(run_trial, todo, key=keys, pure=False)
         self.taken: set[str] = set()
 

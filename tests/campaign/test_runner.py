@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import signal
 
 import pytest
 
-from analysis.campaign import plan_campaign, run, trial_seed
+from analysis.campaign import CampaignAborted, plan_campaign, run, trial_seed
 from analysis.campaign.store import ResultStore
 
 from campaign_helpers import numbers
@@ -46,13 +48,49 @@ def test_process_pool_gives_the_same_numbers(spec, reference, tmp_path):
     assert len(ResultStore(tmp_path).files()) >= 3  # 12 rows in batches of 5
 
 
+def test_the_warm_pool_serves_later_campaigns_and_a_broken_one_is_replaced(spec, reference, tmp_path):
+    first = run(spec, tmp_path / "a", workers=2, summary=False)
+    second = run(spec, tmp_path / "b", workers=2, summary=False)
+    assert numbers(second.rows) == numbers(first.rows) == numbers(reference.rows)
+    workers = {r["worker"] for r in first.rows} | {r["worker"] for r in second.rows}
+    assert workers <= set(_pool_workers())  # the same processes: start-up paid once
+    os.kill(int(next(iter(workers)).rsplit(":", 1)[1]), signal.SIGKILL)
+    for attempt in range(2):  # the dead worker is found at the next submit or during that campaign
+        try:
+            third = run(spec, tmp_path / f"c{attempt}", workers=2, summary=False)
+            break
+        except CampaignAborted:
+            continue
+    assert numbers(third.rows) == numbers(reference.rows)
+    assert not {r["worker"] for r in third.rows} & workers
+
+
+def _pool_workers() -> list[str]:
+    import socket
+
+    from analysis.campaign.workers import pool_pids
+
+    return [f"{socket.gethostname()}:{pid}" for pid in pool_pids(2)]
+
+
+def test_chunks_cover_the_tasks_in_order_large_first(spec):
+    from analysis.campaign.workers import MAX_CHUNK, chunks
+
+    tasks = spec.tasks() * 10  # 120 tasks
+    batches = chunks(tasks, 2)
+    assert [t for b in batches for t in b] == tasks
+    sizes = [len(b) for b in batches]
+    assert max(sizes) == MAX_CHUNK and sizes[-1] == 1 and sizes == sorted(sizes, reverse=True)
+
+
 def test_dask_local_cluster_gives_the_same_numbers(spec, reference, tmp_path):
     from distributed import Client, LocalCluster
 
-    # two workers in this process: their threads share the barrier evaluator's buffers
+    # two workers in this process (threads): the plugin warms them, the trial lock takes turns
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster, \
             Client(cluster) as client:
         on_dask = run(spec, tmp_path, client=client)
+        assert all("formsafe-warm" in w.plugins for w in cluster.workers.values())  # warmed before the trials
     assert numbers(on_dask.rows) == numbers(reference.rows)
     assert on_dask.statistics == reference.statistics
 
