@@ -20,8 +20,8 @@ middle; every step they drift and jitter a little and the law command pulls them
 It measures and prints; it does not gate.  Times are wall-clock per filter call (assembly,
 update, solve, checks), median over the timed steps after two warm-up steps.  It ends with
 PASS/MISS against the issue's targets (the fastest formulation of each mode counts):
-centralized ≥ 20× faster than the dense baseline at N = 64 (same run) and ≤ 10 ms at
-N = 256, decentralized ≤ 1.5 ms at N = 256, and cost linear in N (log-log slope of the
+centralized ≥ 20× faster than the dense baseline at N = 64 (same run) and ≤ 8 ms at
+N = 256 (issue 13; it was 10 ms), decentralized ≤ 1.5 ms at N = 256, and cost linear in N (log-log slope of the
 time over the sizes ≥ 16 at most 1.25; quadratic would be 2).
 """
 
@@ -176,7 +176,7 @@ def verdicts(rows) -> list[str]:
         say(base / t >= 20.0, f"centralized ({b}) vs dense cvxopt at N=64: {base / t:.1f}x (target >= 20x)")
     if 256 in by_n:
         t, b = _best(by_n[256][0], "centralized")
-        say(t <= 10e-3, f"centralized ({b}) at N=256: {1e3 * t:.2f} ms/step (target <= 10 ms)")
+        say(t <= 8e-3, f"centralized ({b}) at N=256: {1e3 * t:.2f} ms/step (target <= 8 ms, issue 13)")
         t, b = _best(by_n[256][0], "decentralized")
         say(t <= 1.5e-3, f"decentralized ({b}) at N=256: {1e3 * t:.3f} ms/step (target <= 1.5 ms)")
     sizes = sorted(N for N in by_n if N >= 16)

@@ -176,14 +176,12 @@ class Rows:
         return val
 
     def residual(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Signed margin in m/s: ≥ 0 when the row holds (min of the two sides; +∞ when relaxed).
-        Decentralised rows (one robot each) in one compiled pass, `residual_numpy` otherwise."""
-        if self.pattern.mode == "decentralized":
-            r = np.empty(len(self.lower))
-            _residual_kernel(self.a_i, self.lower, self.upper, self.enforced, self.pattern.robot,
-                             np.ascontiguousarray(u, dtype=float), r)
-            return r
-        return self.residual_numpy(u)
+        """Signed margin in m/s: ≥ 0 when the row holds (min of the two sides; +∞ when relaxed),
+        in one compiled pass (`residual_numpy` is the reference)."""
+        r = np.empty(len(self.lower))
+        _residual_kernel(self.a_i, self.a_j, self.lower, self.upper, self.enforced, self.pattern.robot,
+                         self.pattern.pair_col, np.ascontiguousarray(u, dtype=float), r)
+        return r
 
     def residual_numpy(self, u: NDArray[np.float64]) -> NDArray[np.float64]:
         """`residual` in NumPy for every layout (the reference of the compiled pass)."""
@@ -194,13 +192,16 @@ class Rows:
 
 
 @njit(cache=True)
-def _residual_kernel(a_i, lower, upper, enforced, robot, u, r):
+def _residual_kernel(a_i, a_j, lower, upper, enforced, robot, pair_col, u, r):
     """Into r (arrays are filled, not returned: see `safety.neighbours` on Ctrl-C)."""
     for k in range(len(lower)):
         if not enforced[k]:
             r[k] = np.inf
             continue
         v = a_i[k, 0] * u[robot[k], 0] + a_i[k, 1] * u[robot[k], 1]
+        j = pair_col[k]
+        if j >= 0:
+            v += a_j[k, 0] * u[j, 0] + a_j[k, 1] * u[j, 1]
         r[k] = min(v - lower[k], upper[k] - v)
 
 

@@ -118,18 +118,26 @@ class OSQPBackend:
     TIGHT = 1e-8
     # ADMM only has to find the active set: polishing then solves the reduced KKT system
     # exactly (status_polish = 1).  The rows are already unit-norm and P = I, so Ruiz
-    # scaling (scaling = 0) only costs time; with rho = 3 and termination checked every 10
-    # iterations the benchmark trajectory (benchmarks/bench_qp.py) took 100 instead of 178
-    # ADMM iterations at N = 64 (125 instead of 158 at N = 256), every step within 2.4e-9 of
-    # a 1e-10-tolerance solve, i.e. about 40 % less time per step than OSQP's own defaults.
+    # scaling (scaling = 0) only costs time.  rho is fixed (adaptive_rho = False): OSQP's
+    # adaptive rho refactors the KKT matrix whenever it changes rho, which cost more than the
+    # iterations it saved (benchmarks/bench_qp.py trajectory, N = 256, interleaved best of 5:
+    # rho = 3 adaptive 9.7 ms and 136 iterations per step, rho = 2 fixed 6.5 ms and 109; at
+    # N = 64 1.61 -> 1.38 ms).  Every step polishes to the same solution (within 2e-8 of a
+    # 1e-9-tolerance solve whatever the rho), so the presets' results do not move.
     DEFAULTS = dict(verbose=False, eps_abs=1e-4, eps_rel=1e-4, polishing=True, polish_refine_iter=5,
-                    warm_starting=True, rho=3.0, check_termination=10, scaling=0, max_iter=10000,
-                    eps_prim_inf=1e-6)
+                    warm_starting=True, rho=2.0, adaptive_rho=False, check_termination=10, scaling=0,
+                    max_iter=10000, eps_prim_inf=1e-6)
 
     FEAS = 1e-6  # m/s: a polished answer violating a row by more than this is re-solved tightly
 
+    # The slack QP mixes weights 1 and w on purpose: it needs OSQP's adaptive rho (with a fixed
+    # rho it ran to max_iter at w = 1e4) and no Ruiz equilibration (which stalls it too), so
+    # scaling stays 0 for it whatever is set.
+    SLACK = dict(rho=3.0, adaptive_rho=True)
+
     def __init__(self, settings: Optional[dict] = None):
         self.settings = {**self.DEFAULTS, **(settings or {})}
+        self.slack_settings = {**self.DEFAULTS, **self.SLACK, **(settings or {}), "scaling": 0}
         self._cache: dict[bool, tuple[int, object, _CSCLayout]] = {}
         self.setups = 0
 
@@ -149,9 +157,7 @@ class OSQPBackend:
         layout = _CSCLayout(*_coo(p, slack), (m, n))
         diag = np.concatenate([np.ones(2 * p.N), np.full(n - 2 * p.N, weight)])
         solver = osqp.OSQP()
-        # The slack QP mixes weights 1 and w on purpose; OSQP's Ruiz equilibration would
-        # stall it (measured: max_iter at w = 1e4), so scaling stays 0 for it whatever is set.
-        settings = {**self.settings, "scaling": 0} if slack else self.settings
+        settings = self.slack_settings if slack else self.settings
         solver.setup(sp.diags(diag, format="csc"), q, layout.matrix(vals), l, u, **settings)
         self._cache[slack] = (p.version, solver, layout)
         self.setups += 1
