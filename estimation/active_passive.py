@@ -157,6 +157,8 @@ RADAU_SUBSTEPS = 4
 BAND_SPLIT = 8
 INTEGRATORS = ("auto", "exact", "chebyshev", "radau", "euler")
 COMPILED = ("exact", "chebyshev")
+VERLET_SKIN = 0.25  # of R_s: the compiled update's reused candidate lists (`_candidates`)
+_NO_LISTS = (np.zeros(0, np.int64), np.zeros(0, np.int64))
 
 
 def _radau_partial_fractions():
@@ -313,6 +315,8 @@ class ActivePassiveEstimator:
         self._Gamma_b, self._dmax_b = (np.ascontiguousarray(np.broadcast_to(v, (self.n, 4))) for v in (self.Gamma, self.dmax))
         # the compiled update's parameters: (dt, R_s, R_k, a, k0, β, ε, tolerance) and gains per column
         self._par = np.array([0.0, cfg.R_s, cfg.R_k, cfg.a, cfg.k0, cfg.beta, PROJ_EPS, _flow.CHEB_TOL])
+        self._verlet: Optional[tuple[NDArray, NDArray, NDArray]] = None  # (anchor, start, cols)
+        self.lists_built = 0
         self._gains = np.stack([self.alpha, self.gamma, self.omega, self.Gamma, self.dmax])
 
     @staticmethod
@@ -410,11 +414,31 @@ class ActivePassiveEstimator:
             arrays.append(a)
         out = [np.empty((self.n, 4)) for _ in range(4)]
         self._par[0] = dt
-        split, sweeps = _flow.update(self.xi, self.p, self.delta_hat, *arrays, self._par, self._gains,
-                                     _flow.EXACT if method == "exact" else _flow.CHEBYSHEV, BAND_SPLIT, *out)
+        split, sweeps = _flow.update(self.xi, self.p, self.delta_hat, *arrays, *self._candidates(arrays[2]), self._par,
+                                     self._gains, _flow.EXACT if method == "exact" else _flow.CHEBYSHEV, BAND_SPLIT,
+                                     *out)
         self.xi, self.p, self.delta_hat, self.k = out
         self.method = method
         self.substeps = split if method == "exact" else sweeps
+
+    def _candidates(self, robots: NDArray) -> tuple[NDArray, NDArray]:
+        """Verlet lists for the compiled update: every pair within R_s + skin when built, reused
+        while no robot moved more than skin/2 (then every pair now within R_s is in them; the
+        update filters them by the current distance, so the graph is exactly the fresh one).
+        Small teams build their graph in the update (empty lists)."""
+        if self.n <= _flow.SMALL_TEAM:
+            return _NO_LISTS
+        skin = VERLET_SKIN * self.config.R_s
+        if self._verlet is not None and _flow.max_displacement2(robots, self._verlet[0]) < (0.5 * skin) ** 2:
+            return self._verlet[1], self._verlet[2]
+        start, cols = np.empty(self.n + 1, np.int64), np.empty(32 * self.n, np.int64)
+        n = _flow.fill_lists(robots, self.config.R_s + skin, start, cols)
+        if n > len(cols):
+            cols = np.empty(n, np.int64)
+            _flow.fill_lists(robots, self.config.R_s + skin, start, cols)
+        self._verlet = (robots.copy(), start, cols[:n])
+        self.lists_built += 1
+        return start, cols[:n]
 
     def _typed(self, x: NDArray) -> NDArray:
         """(N, 4) → (2 types, N, 2 columns): type 0 = (x_h, y_h), type 1 = (v_xh, v_yh)."""

@@ -176,6 +176,46 @@ def sensing_lists(x, R_s):
     return _graph_all_pairs(x, R_s) if x.shape[0] <= SMALL_TEAM else _graph_grid(x, R_s)
 
 
+@njit(cache=True)
+def fill_lists(x, r, start, cols):
+    """`sensing_lists(x, r)` into the caller's start (N + 1) and cols; returns the number of
+    entries (cols is not written when it has less room: the caller retries)."""
+    st, co = sensing_lists(x, r)
+    if len(co) <= len(cols):
+        start[:] = st
+        cols[:len(co)] = co
+    return len(co)
+
+
+@njit(cache=True)
+def max_displacement2(x, anchor):
+    """max_i ‖x_i − anchor_i‖² (inf when a row is not finite: the lists are then rebuilt)."""
+    m = 0.0
+    for i in range(x.shape[0]):
+        d = (x[i, 0] - anchor[i, 0]) ** 2 + (x[i, 1] - anchor[i, 1]) ** 2
+        m = max(m, d) if np.isfinite(d) else np.inf
+    return m
+
+
+@njit(cache=True)
+def _within(x, R_s, cand_start, cand_cols):
+    """The sensing graph (≤ R_s) from candidate lists holding every such pair (Verlet lists):
+    the candidates filtered by the current distance, order kept."""
+    N = x.shape[0]
+    r2 = R_s * R_s
+    start = np.zeros(N + 1, np.int64)
+    cols = np.empty(len(cand_cols), np.int64)
+    n = 0
+    for i in range(N):
+        for e in range(cand_start[i], cand_start[i + 1]):
+            j = cand_cols[e]
+            if (x[i, 0] - x[j, 0]) ** 2 + (x[i, 1] - x[j, 1]) ** 2 <= r2:
+                cols[n] = j
+                n += 1
+        start[i + 1] = n
+    return start, cols[:n]
+
+
 # -- samples: activations, the neighbours' sample ξ̂, who is informed --------------------
 
 @njit(cache=True)
@@ -198,14 +238,17 @@ def _samples(pos, vel, robots, R_s, R_k, start, cols):
             cbar[i, 2 + c] = vel[i, c] if np.isfinite(vel[i, c]) else 0.0
     xi_hat = np.zeros((N, 4))
     informed = np.zeros((N, 4), np.bool_)
-    for i in range(N):
-        for c in range(4):
-            w = 0.0
-            s = 0.0
-            for e in range(start[i], start[i + 1]):
-                j = cols[e]
-                w += k[j, c]
-                s += k[j, c] * cbar[j, c]
+    for i in range(N):  # one pass over the neighbours; x and y (v_x and v_y) share k
+        wp = wv = s0 = s1 = s2 = s3 = 0.0
+        for e in range(start[i], start[i + 1]):
+            j = cols[e]
+            wp += k[j, 0]
+            wv += k[j, 2]
+            s0 += k[j, 0] * cbar[j, 0]
+            s1 += k[j, 1] * cbar[j, 1]
+            s2 += k[j, 2] * cbar[j, 2]
+            s3 += k[j, 3] * cbar[j, 3]
+        for c, w, s in ((0, wp, s0), (1, wp, s1), (2, wv, s2), (3, wv, s3)):
             xi_hat[i, c] = s / w if w > 0.0 else 0.0
             informed[i, c] = k[i, c] > 0.0 and w > 0.0
     return k, cbar, xi_hat, informed
@@ -243,12 +286,15 @@ def delta_hat_path(dh0, b, k, informed, Gamma, dmax, dt, eps):
     Δ̂(t) = T + (Δ̂(0) − T) e^{−λt} per element, Δ̂(dt), and whether the band was entered."""
     N = dh0.shape[0]
     T, lam, dh1 = np.empty((N, 4)), np.empty((N, 4)), np.empty((N, 4))
+    forget = np.empty(4)  # e^{−Γ dt}: the same for every uninformed element of a column
+    for c in range(4):
+        forget[c] = math.exp(-Gamma[c] * dt)
     any_band = False
     for i in range(N):
         for c in range(4):
             rate = Gamma[c] * k[i, c] if informed[i, c] else Gamma[c]
             Tc = b[i, c] if informed[i, c] else 0.0
-            d1 = Tc + (dh0[i, c] - Tc) * math.exp(-rate * dt)
+            d1 = Tc + (dh0[i, c] - Tc) * (math.exp(-rate * dt) if informed[i, c] else forget[c])
             sgn = 1.0 if b[i, c] > 0.0 else (-1.0 if b[i, c] < 0.0 else 0.0)
             u0, bb, u1 = sgn * dh0[i, c], abs(b[i, c]), sgn * d1
             M = dmax[c]
@@ -457,14 +503,16 @@ def bessel_coefficients(c, tol):
 
 
 @njit(cache=True)
-def _cheb_sweep(start, cols, coef, alpha, gamma_, gw, scale, wk, first, prev, cur, acc):
+def _cheb_sweep(start, cols, coef, alpha, gamma_, gw, scale, wk, first, live, prev, cur, acc):
     """One term of the Chebyshev recurrence for all four columns, in one pass over the robots.
 
     State rows (N, 12): ξ (columns 0–3), p (4–7), q (8–11) of the four components; cur = V_k,
     prev = V_{k−1}, overwritten with V_{k+1} = 2XV_k − V_{k−1} (XV_k for the first term),
     which is added times wk to acc.  coef rows (N, 16): the diagonal of M, α k, g, λ per
     component.  X = scale·T + I; the constant state is 1 in every V_k (X maps it to itself).
-    A column whose type has no more terms has wk = 0 (its recurrence runs on, unused)."""
+    Columns whose type has no more terms (live false) are left alone.  Where
+    k = 0 (a passive robot) q and the held input do not reach ξ (their factor α k is 0), so
+    they are not computed: the same numbers, less work in a team that is mostly passive."""
     n = cur.shape[0]
     for i in range(n):
         s0 = s1 = s2 = s3 = 0.0  # Σ_j a_ij ξ_j per component (scalars: no allocation per robot)
@@ -476,19 +524,27 @@ def _cheb_sweep(start, cols, coef, alpha, gamma_, gw, scale, wk, first, prev, cu
             s3 += cur[j, 3]
         deg = float(start[i + 1] - start[i])
         for c in range(4):
+            if not live[c]:
+                continue
             sc = s0 if c == 0 else (s1 if c == 1 else (s2 if c == 2 else s3))
-            x, pp, qq = cur[i, c], cur[i, 4 + c], cur[i, 8 + c]
-            tx = -coef[i, c] * x + alpha[c] * sc + pp - coef[i, 4 + c] * qq + coef[i, 8 + c]  # (17)+(19), (21)
-            tp = -gamma_[c] * (deg * x - sc) - gw[c] * pp                                   # (20), w_i = 0 (22)
+            x, pp = cur[i, c], cur[i, 4 + c]
+            tx = -coef[i, c] * x + alpha[c] * sc + pp                      # (17)+(19)
+            tp = -gamma_[c] * (deg * x - sc) - gw[c] * pp                 # (20), w_i = 0 (22)
             nx = scale[c] * tx + x
             npp = scale[c] * tp + pp
-            nq = qq - scale[c] * coef[i, 12 + c] * qq
             if not first:
-                nx, npp, nq = 2.0 * nx - prev[i, c], 2.0 * npp - prev[i, 4 + c], 2.0 * nq - prev[i, 8 + c]
-            prev[i, c], prev[i, 4 + c], prev[i, 8 + c] = nx, npp, nq
+                nx, npp = 2.0 * nx - prev[i, c], 2.0 * npp - prev[i, 4 + c]
+            if coef[i, 4 + c] != 0.0:  # k > 0: the path q and the held sample (v_i of (21)) enter
+                qq = cur[i, 8 + c]
+                nx += scale[c] * (coef[i, 8 + c] - coef[i, 4 + c] * qq) * (1.0 if first else 2.0)
+                nq = qq - scale[c] * coef[i, 12 + c] * qq
+                if not first:
+                    nq = 2.0 * nq - prev[i, 8 + c]
+                prev[i, 8 + c] = nq
+                acc[i, 8 + c] += wk[c] * nq
+            prev[i, c], prev[i, 4 + c] = nx, npp
             acc[i, c] += wk[c] * nx
             acc[i, 4 + c] += wk[c] * npp
-            acc[i, 8 + c] += wk[c] * nq
 
 
 @njit(cache=True)
@@ -523,6 +579,7 @@ def _flow_cheb(start, cols, k, alpha, gamma_, omega, c0, beta, g, q0, lam, xi, p
     y[:, 0:4], y[:, 4:8], y[:, 8:12] = xi, p, q0
     cur, prev, acc = np.empty((n, 12)), np.empty((n, 12)), np.empty((n, 12))
     wk = np.empty(4)
+    live = np.empty(4, np.bool_)
     sweeps = 0
     for sub in range(n_sub):
         for c in range(4):
@@ -533,8 +590,9 @@ def _flow_cheb(start, cols, k, alpha, gamma_, omega, c0, beta, g, q0, lam, xi, p
         for kk in range(1, terms):
             for c in range(4):
                 cf = coef_p if c < 2 else coef_v
-                wk[c] = 2.0 * cf[kk] if kk < len(cf) else 0.0
-            _cheb_sweep(start, cols, coef, alpha, gamma_, gw, scale, wk, kk == 1, prev, cur, acc)
+                live[c] = kk < len(cf)
+                wk[c] = 2.0 * cf[kk] if live[c] else 0.0
+            _cheb_sweep(start, cols, coef, alpha, gamma_, gw, scale, wk, kk == 1, live, prev, cur, acc)
             sweeps += 1
             cur, prev = prev, cur                              # V_{k+1} becomes V_k
         y[:] = acc
@@ -546,17 +604,22 @@ def _flow_cheb(start, cols, k, alpha, gamma_, omega, c0, beta, g, q0, lam, xi, p
 # -- one update ----------------------------------------------------------------------------
 
 @njit(cache=True)
-def update(xi, p, dh, pos, vel, robots, par, gains, method, band_split, xi_out, p_out, dh_out, k_out):
+def update(xi, p, dh, pos, vel, robots, cand_start, cand_cols, par, gains, method, band_split, xi_out, p_out,
+           dh_out, k_out):
     """(17)–(23) over dt with the samples held, into xi_out, p_out, dh_out (Δ̂) and k_out;
     returns (substeps, sweeps).
 
-    pos, vel, robots: (N, 2) with NaN (or inf) where a sample is missing; par = (dt, R_s,
-    R_k, a, k0, β, projection ε, Chebyshev tolerance); gains (5, 4): α, γ, ω, Γ, Δ̂_max per
-    column (x_h, y_h, v_xh, v_yh); method EXACT or CHEBYSHEV.  A step in which some Δ̂ enters
-    the projection band is split in band_split (the path bends there)."""
+    pos, vel, robots: (N, 2) with NaN (or inf) where a sample is missing; cand_start,
+    cand_cols: candidate lists holding every pair within R_s (empty: the graph is built
+    here); par = (dt, R_s, R_k, a, k0, β, projection ε, Chebyshev tolerance); gains (5, 4):
+    α, γ, ω, Γ, Δ̂_max per column (x_h, y_h, v_xh, v_yh); method EXACT or CHEBYSHEV.  A step
+    in which some Δ̂ enters the projection band is split in band_split (the path bends there)."""
     dt, R_s, R_k, a, k0, beta, eps, tol = par[0], par[1], par[2], par[3], par[4], par[5], par[6], par[7]
     alpha, gamma, omega, Gamma, dmax = gains[0], gains[1], gains[2], gains[3], gains[4]
-    start, cols = sensing_lists(robots, R_s)
+    if len(cand_start) == 0:
+        start, cols = sensing_lists(robots, R_s)
+    else:
+        start, cols = _within(robots, R_s, cand_start, cand_cols)
     k, cbar, xi_hat, informed = _samples(pos, vel, robots, R_s, R_k, start, cols)
     b = cbar - xi_hat
     T, lam, dh1, band = delta_hat_path(dh, b, k, informed, Gamma, dmax, dt, eps)

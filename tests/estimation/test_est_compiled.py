@@ -90,3 +90,24 @@ def test_delta_hat_closed_form_equals_numpy_inside_and_through_the_band():
     assert ref[3] and got[3]
     for r, g in zip(ref[:3], got[:3]):
         np.testing.assert_allclose(g, r, rtol=1e-13, atol=1e-15)
+
+
+def test_reused_candidate_lists_give_the_fresh_graphs_results():
+    """200 robots drifting 0.1 m per step (skin/2 = 0.75 m): the update on Verlet-reused
+    candidate lists equals, bit for bit, the update on lists built afresh every step."""
+    rng = np.random.default_rng(6)
+    side = 15
+    robots = np.array([(3.0 * (i % side), 3.0 * (i // side)) for i in range(200)]) + rng.uniform(-0.5, 0.5, (200, 2))
+    reused, fresh = ActivePassiveEstimator(200), ActivePassiveEstimator(200)
+    xh = robots.mean(axis=0)
+    samples = human_measurements(rng, xh, np.zeros(2), robots, 0.5, 0.1, 6.0)
+    for e in (reused, fresh):
+        e.reset(*samples, robots)
+    for step in range(20):
+        robots = robots + [0.1, 0.0] + rng.uniform(-0.02, 0.02, robots.shape)
+        pos, vel = human_measurements(rng, xh, np.zeros(2), robots, 0.5, 0.1, 6.0)
+        fresh._verlet = None
+        for e in (reused, fresh):
+            e.update(pos, vel, robots, 0.05)
+        assert np.array_equal(reused.xi, fresh.xi) and np.array_equal(reused.p, fresh.p)
+    assert 1 < reused.lists_built < 10 and fresh.lists_built == 20
