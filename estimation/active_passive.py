@@ -51,8 +51,8 @@ advanced per component type (x/y share gains, v_x/v_y share gains; both columns 
     matrix per type (Padé 13 with scaling and squaring), recomputed every step as the graph
     and k_ih change;
   * "chebyshev" (larger teams): the same flow by its Chebyshev expansion on the spectrum's
-    interval, truncated at a relative tail of 1e-10 (about 20–30 sparse sweeps per type and
-    update at Section V's gains; `estimation.active_passive_flow`);
+    interval, truncated at a relative tail of 1e-8 (about 20–30 sparse sweeps per update at
+    Section V's gains; `estimation.active_passive_flow`);
   * "radau": the same flow by RADAU_SUBSTEPS = 4 steps of the (2,3) Padé approximant of e^z
     (Radau IIA's stability function: L-stable, order 5, ≤ 1.6e-5 of a transient's amplitude
     for any real eigenvalue), solved through a symmetric N × N system per pole (dense);
@@ -65,7 +65,8 @@ up to N_RADAU_MAX = 64, euler above): the readable reference the compiled update
 against.  Radau and Euler run in NumPy either way.
 A step in which some Δ̂ enters the band is split in BAND_SPLIT = 8 (the path bends there).
 Against a solve_ivp reference (tests/estimation/test_est_integration.py): exact ≤ 1e-9 m,
-chebyshev ≤ 1e-7 m, radau ≤ 2e-4 m, Euler ≈ 1e-2 m at Section V's gains; in a band-bound run ≤ 2e-3 m.
+chebyshev ≤ 1e-6 m, radau ≤ 2e-4 m, Euler ≈ 1e-2 m at Section V's gains (also on a 100-robot grid,
+where Euler is 5e-4 m off); in a band-bound run ≤ 2e-3 m.
 """
 
 from __future__ import annotations
@@ -282,7 +283,7 @@ class ActivePassiveEstimator:
     rational approximation, RADAU_SUBSTEPS substeps), "euler" (explicit Euler substeps of the
     whole of (17)–(23)), or "auto" (see the module docstring and `method_for`).  compiled:
     exact and chebyshev as one Numba call per update (default), or the NumPy implementation
-    (exact only; the reference of the tests).  ``method`` and ``substeps`` report what the
+    (compiled=False: exact, radau, euler; the reference of the tests).  ``method`` and ``substeps`` report what the
     last update used (for chebyshev, ``substeps`` counts the sparse sweeps of both types)."""
 
     def __init__(self, n_robots: int, config: Optional[ActivePassiveConfig] = None, integrator: str = "auto",
@@ -317,6 +318,7 @@ class ActivePassiveEstimator:
         self._par = np.array([0.0, cfg.R_s, cfg.R_k, cfg.a, cfg.k0, cfg.beta, PROJ_EPS, _flow.CHEB_TOL])
         self._verlet: Optional[tuple[NDArray, NDArray, NDArray]] = None  # (anchor, start, cols)
         self.lists_built = 0
+        self._work: Optional[NDArray] = None  # the Chebyshev flow's workspace
         self._gains = np.stack([self.alpha, self.gamma, self.omega, self.Gamma, self.dmax])
 
     @staticmethod
@@ -412,12 +414,18 @@ class ActivePassiveEstimator:
             if a.shape != (self.n, 2):
                 raise ValueError(f"{name}: shape {a.shape}, expected ({self.n}, 2)")
             arrays.append(a)
-        out = [np.empty((self.n, 4)) for _ in range(4)]
+        # In place, as the Kalman filter updates its mean: fresh state arrays every update cost
+        # cache misses and page faults (0.2 ms at N = 4096), and so would a fresh workspace.
+        for name in ("xi", "p", "delta_hat", "k"):
+            a = getattr(self, name)
+            if not (a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable):
+                setattr(self, name, np.array(a, dtype=float))
         self._par[0] = dt
+        if self._work is None:
+            self._work = np.empty((5, self.n if method == "chebyshev" else 1, 16))
         split, sweeps = _flow.update(self.xi, self.p, self.delta_hat, *arrays, *self._candidates(arrays[2]), self._par,
                                      self._gains, _flow.EXACT if method == "exact" else _flow.CHEBYSHEV, BAND_SPLIT,
-                                     *out)
-        self.xi, self.p, self.delta_hat, self.k = out
+                                     self.xi, self.p, self.delta_hat, self.k, self._work)
         self.method = method
         self.substeps = split if method == "exact" else sweeps
 

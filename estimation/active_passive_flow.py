@@ -27,7 +27,12 @@ over the augmented state [ξ, p, q, 1], q = Δ̂ − T on its exponential path, 
 
 The sensing graph is built here by a copy of `safety.neighbours`' cell grid (≤ R_s instead
 of < R_s): DESIGN.md keeps estimation free of imports from the rest of the project; a test
-requires both to give the same lists.
+requires both to give the same lists.  Large teams pass candidate lists (within R_s + skin,
+reused by `ActivePassiveEstimator` while no robot moved more than skin/2) that `update`
+filters by the current distance: the same graph, without the grid each update.
+The kernels called from Python fill arrays the caller allocated and return numbers only:
+Numba boxes a returned array through a Python call, where a pending Ctrl-C would surface
+as a SystemError instead of KeyboardInterrupt.
 """
 
 from __future__ import annotations
@@ -548,12 +553,14 @@ def _cheb_sweep(start, cols, coef, alpha, gamma_, gw, scale, wk, first, live, pr
 
 
 @njit(cache=True)
-def _flow_cheb(start, cols, k, alpha, gamma_, omega, c0, beta, g, q0, lam, xi, p, h, tol, xi_out, p_out):
+def _flow_cheb(start, cols, k, alpha, gamma_, omega, c0, beta, g, q0, lam, xi, p, h, tol, xi_out, p_out, work):
     """The flow of `_flow_exact_type` for both types by the Chebyshev expansion (module
-    docstring), into xi_out, p_out; returns the number of sweeps over the robots."""
+    docstring), into xi_out, p_out; returns the number of sweeps over the robots.  work
+    (5, N, 16): the caller's workspace (kept between updates: fresh large arrays every update
+    cost page faults, ~0.5 ms at N = 4096)."""
     n = xi.shape[0]
     gw = gamma_ * omega
-    coef = np.empty((n, 16))
+    coef = work[0]
     rho = np.zeros(4)
     for i in range(n):
         deg = start[i + 1] - start[i]
@@ -575,9 +582,9 @@ def _flow_cheb(start, cols, k, alpha, gamma_, omega, c0, beta, g, q0, lam, xi, p
     scale = np.empty(4)
     for c in range(4):
         scale[c] = 2.0 / rho[c]                                # hs/c with c = ρ hs/2
-    y = np.empty((n, 12))
+    y = work[1, :, :12]
     y[:, 0:4], y[:, 4:8], y[:, 8:12] = xi, p, q0
-    cur, prev, acc = np.empty((n, 12)), np.empty((n, 12)), np.empty((n, 12))
+    cur, prev, acc = work[2, :, :12], work[3, :, :12], work[4, :, :12]
     wk = np.empty(4)
     live = np.empty(4, np.bool_)
     sweeps = 0
@@ -605,13 +612,14 @@ def _flow_cheb(start, cols, k, alpha, gamma_, omega, c0, beta, g, q0, lam, xi, p
 
 @njit(cache=True)
 def update(xi, p, dh, pos, vel, robots, cand_start, cand_cols, par, gains, method, band_split, xi_out, p_out,
-           dh_out, k_out):
-    """(17)–(23) over dt with the samples held, into xi_out, p_out, dh_out (Δ̂) and k_out;
-    returns (substeps, sweeps).
+           dh_out, k_out, work):
+    """(17)–(23) over dt with the samples held, into xi_out, p_out, dh_out (Δ̂) and k_out
+    (they may be xi, p, dh themselves: an update in place); returns (substeps, sweeps).
 
     pos, vel, robots: (N, 2) with NaN (or inf) where a sample is missing; cand_start,
     cand_cols: candidate lists holding every pair within R_s (empty: the graph is built
-    here); par = (dt, R_s, R_k, a, k0, β, projection ε, Chebyshev tolerance); gains (5, 4):
+    here); work (5, N, 16): a workspace for the Chebyshev flow (any contents); par = (dt, R_s,
+    R_k, a, k0, β, projection ε, Chebyshev tolerance); gains (5, 4):
     α, γ, ω, Γ, Δ̂_max per column (x_h, y_h, v_xh, v_yh); method EXACT or CHEBYSHEV.  A step
     in which some Δ̂ enters the projection band is split in band_split (the path bends there)."""
     dt, R_s, R_k, a, k0, beta, eps, tol = par[0], par[1], par[2], par[3], par[4], par[5], par[6], par[7]
@@ -636,13 +644,13 @@ def update(xi, p, dh, pos, vel, robots, cand_start, cand_cols, par, gains, metho
             for c in range(4):
                 g[i, c] = alpha[c] * k[i, c] * (cbar[i, c] - T[i, c])   # the held input of (19) with (21)
                 q0[i, c] = dh_out[i, c] - T[i, c]
-        xi_in, p_in = xi_out.copy(), p_out.copy()
-        if method == EXACT:
+        if method == EXACT:  # it writes rows while reading all of them: from a copy
+            xi_in, p_in = xi_out.copy(), p_out.copy()
             for t0 in (0, 2):
                 _flow_exact_type(start, cols, k, alpha[t0], gamma[t0], gamma[t0] * omega[t0], k0 - a, beta, g, q0,
                                  lam, xi_in, p_in, h, t0, xi_out, p_out)
-        else:
-            sweeps += _flow_cheb(start, cols, k, alpha, gamma, omega, k0 - a, beta, g, q0, lam, xi_in, p_in, h, tol,
-                                 xi_out, p_out)
+        else:  # it reads its input into the workspace first
+            sweeps += _flow_cheb(start, cols, k, alpha, gamma, omega, k0 - a, beta, g, q0, lam, xi_out, p_out, h, tol,
+                                 xi_out, p_out, work)
         dh_out[:] = dh1
     return split, sweeps
