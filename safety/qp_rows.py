@@ -215,21 +215,17 @@ def _normalise(a_i, a_j, b):
 def assemble(pattern: Pattern, slots: NDArray[np.int64], x: NDArray[np.float64], xh: NDArray[np.float64],
              vh: NDArray[np.float64], params: BarrierParams, k: ClassK, e_v: float, e_x: float,
              u_max: Optional[NDArray[np.float64]]) -> Rows:
-    """All rows for positions x (N, 2) and per-robot human estimates xh, vh (N, 2): the
-    decentralised layout in one compiled pass (`_decentralized_kernel`), the centralised one
-    by `assemble_numpy`."""
-    if pattern.mode != "decentralized":
-        return assemble_numpy(pattern, slots, x, xh, vh, params, k, e_v, e_x, u_max)
-    N, K = pattern.N, pattern.K
+    """All rows for positions x (N, 2) and per-robot human estimates xh, vh (N, 2), in one
+    compiled pass (`_rows_kernel`; `assemble_numpy` is the reference)."""
     f = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731  one compiled signature
     umax = np.zeros(0) if u_max is None else f(u_max)
     m = pattern.m
     rows = Rows(pattern, np.empty(m, np.int64), np.empty(m), np.empty((m, 2)), np.zeros((m, 2)), np.empty(m),
-                np.empty(m), np.empty(m, np.bool_))  # a_j = 0: every row is one robot's
-    _decentralized_kernel(f(x), f(xh), f(vh), np.ascontiguousarray(slots, dtype=np.int64), K, float(params.x0[0]),
-                          float(params.x0[1]), params.R, params.d_s, params.d_s_h + e_x, params.R_s, k.boundary,
-                          k.human, k.robot, float(k.power), float(e_v), umax, rows.other, rows.h, rows.a_i,
-                          rows.lower, rows.upper, rows.enforced)
+                np.empty(m), np.empty(m, np.bool_))
+    _rows_kernel(pattern.mode == "centralized", pattern.robot, pattern.pair_col, pattern.n_cbf, f(x), f(xh), f(vh),
+                 np.ascontiguousarray(slots, dtype=np.int64), pattern.K, float(params.x0[0]), float(params.x0[1]),
+                 params.R, params.d_s, params.d_s_h + e_x, params.R_s, k.boundary, k.human, k.robot, float(k.power),
+                 float(e_v), umax, rows.other, rows.h, rows.a_i, rows.a_j, rows.lower, rows.upper, rows.enforced)
     return rows
 
 
@@ -241,18 +237,19 @@ def _alpha(h, gain, power):
 
 
 @njit(cache=True)
-def _unit(a0, a1, b):
-    """`_normalise` for one row with a_j = 0."""
-    n = np.sqrt(a0 * a0 + a1 * a1 + 0.0)
+def _unit(a0, a1, b, c0=0.0, c1=0.0):
+    """`_normalise` for one row: a_i = (a0, a1), a_j = (c0, c1), bound b."""
+    n = np.sqrt(a0 * a0 + a1 * a1 + (c0 * c0 + c1 * c1))
     s = 1.0 / max(n, 1e-300) if n > 1e-12 else 1.0
-    return a0 * s, a1 * s, b * s
+    return a0 * s, a1 * s, b * s, c0 * s, c1 * s
 
 
 @njit(cache=True)
-def _decentralized_kernel(x, xh, vh, slots, K, x0x, x0y, R, d_s, d_h, R_s, g_b, g_h, g_r, power, e_v, u_max,
-                          other, h, a_i, lower, upper, enforced):
-    """The rows of `assemble_numpy` for the decentralised layout [boundary N | human N | slots N·K |
-    speed 4N], the same formulas row by row, into other, h, a_i, lower, upper, enforced."""
+def _rows_kernel(central, robot, pair_col, n_cbf, x, xh, vh, slots, K, x0x, x0y, R, d_s, d_h, R_s, g_b, g_h, g_r,
+                 power, e_v, u_max, other, h, a_i, a_j, lower, upper, enforced):
+    """The rows of `assemble_numpy`, the same formulas row by row, into other, h, a_i, a_j (zero
+    on entry), lower, upper, enforced: [boundary N | human N | pairs | speed 4N], the pairs
+    being the centralised pattern's (robot, pair_col) rows or the decentralised N·K slots."""
     N = x.shape[0]
     speed = len(u_max) > 0
     other[:], a_i[:], upper[:], enforced[:] = NONE, 0.0, np.inf, True
@@ -260,14 +257,16 @@ def _decentralized_kernel(x, xh, vh, slots, K, x0x, x0y, R, d_s, d_h, R_s, g_b, 
         d0, d1 = x[i, 0] - x0x, x[i, 1] - x0y                        # boundary (2)
         r0 = np.sqrt(d0 * d0 + d1 * d1 + _NORM_EPS2)
         h[i] = R - r0
-        a_i[i, 0], a_i[i, 1], lower[i] = _unit(-d0 / r0, -d1 / r0, -_alpha(R - r0, g_b, power))
+        a_i[i, 0], a_i[i, 1], lower[i], _, _ = _unit(-d0 / r0, -d1 / r0, -_alpha(R - r0, g_b, power))
         p0, p1 = x[i, 0] - xh[i, 0], x[i, 1] - xh[i, 1]               # human (8), robust over e_v, e_x
         dh = np.sqrt(p0 * p0 + p1 * p1)
         hh = dh ** 2 - d_h ** 2
         k = N + i
         other[k], h[k] = HUMAN_ID, hh
-        a_i[k, 0], a_i[k, 1], lower[k] = _unit(2.0 * p0, 2.0 * p1, -_alpha(hh, g_h, power) +
-                                               2.0 * (p0 * vh[i, 0] + p1 * vh[i, 1]) + 2.0 * e_v * dh)
+        a_i[k, 0], a_i[k, 1], lower[k], _, _ = _unit(2.0 * p0, 2.0 * p1, -_alpha(hh, g_h, power) +
+                                                     2.0 * (p0 * vh[i, 0] + p1 * vh[i, 1]) + 2.0 * e_v * dh)
+        if central:
+            continue
         for s in range(K):                                            # robot pairs (8), robot i's half
             k = 2 * N + i * K + s
             j = slots[i, s] if s < slots.shape[1] else NONE
@@ -279,11 +278,24 @@ def _decentralized_kernel(x, xh, vh, slots, K, x0x, x0y, R, d_s, d_h, R_s, g_b, 
             d2 = q0 * q0 + q1 * q1
             h[k] = d2 - d_s ** 2
             if d2 < R_s ** 2:
-                a_i[k, 0], a_i[k, 1], lower[k] = _unit(2.0 * q0, 2.0 * q1, -0.5 * _alpha(d2 - d_s ** 2, g_r, power))
+                a_i[k, 0], a_i[k, 1], lower[k], _, _ = _unit(2.0 * q0, 2.0 * q1,
+                                                             -0.5 * _alpha(d2 - d_s ** 2, g_r, power))
+            else:                                                     # listed, beyond R_s: relaxed
+                lower[k], enforced[k] = -np.inf, False
+    if central:                                                       # the whole pair rows (8)
+        for k in range(2 * N, n_cbf):
+            i, j = robot[k], pair_col[k]
+            other[k] = j
+            q0, q1 = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1]
+            d2 = q0 * q0 + q1 * q1
+            h[k] = d2 - d_s ** 2
+            if d2 < R_s ** 2:
+                a_i[k, 0], a_i[k, 1], lower[k], a_j[k, 0], a_j[k, 1] = _unit(
+                    2.0 * q0, 2.0 * q1, -_alpha(d2 - d_s ** 2, g_r, power), -(2.0 * q0), -(2.0 * q1))
             else:                                                     # listed, beyond R_s: relaxed
                 lower[k], enforced[k] = -np.inf, False
     if speed:                                                         # the inscribed octagon
-        base = N * (2 + K)
+        base = n_cbf
         for i in range(N):
             c = u_max[i] * np.cos(np.pi / 8)
             for o in range(4):
@@ -295,7 +307,7 @@ def _decentralized_kernel(x, xh, vh, slots, K, x0x, x0y, R, d_s, d_h, R_s, g_b, 
 def assemble_numpy(pattern: Pattern, slots: NDArray[np.int64], x: NDArray[np.float64], xh: NDArray[np.float64],
                    vh: NDArray[np.float64], params: BarrierParams, k: ClassK, e_v: float, e_x: float,
                    u_max: Optional[NDArray[np.float64]]) -> Rows:
-    """`assemble` in NumPy for every layout (the reference of the compiled decentralised pass)."""
+    """`assemble` in NumPy for every layout (the reference of the compiled pass)."""
     N = pattern.N
     # Boundary (2): one row per robot.
     d0 = x - np.asarray(params.x0)
