@@ -11,7 +11,9 @@ worker plugin does the same on a cluster.  So the start-up is measured on its ow
 and warming a pool of k workers) and the campaigns run on warm workers, as every campaign
 after the first in a process, or on a running cluster, does.  The machine's other load
 counts too: on a shared 2-core machine the ratio says as much about the neighbours as about
-formsafe (the load is printed before and after).
+formsafe (the load is printed before and after).  "Σ trial walls" is the sum of the trials'
+own wall times: when two workers take twice as long per trial as one, the second core was
+busy with something else, not waiting for formsafe.
 """
 
 from __future__ import annotations
@@ -36,12 +38,16 @@ def _campaign(trials: int, duration: float, law: str, seed: int):
     return plan_campaign(load_scenario("paper-sim-consistent", {"duration": duration}), trials, [law], seed=seed)
 
 
+BUSY: dict[float, float] = {}  # campaign wall time -> the sum of its trials' wall times
+
+
 def _timed(spec, **where) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         result = run(spec, Path(tmp) / "c", summary=False, **where)
         elapsed = time.perf_counter() - t0
     assert result.complete and result.failed == 0, "benchmark trials failed"
+    BUSY[elapsed] = sum(r["wall_time_s"] for r in result.rows)
     return elapsed
 
 
@@ -49,6 +55,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="only the 20 trials × 20 s campaign")
     ap.add_argument("--law", default="robust", help="law (default robust)")
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs of the short campaign per setting (best counts)")
     args = ap.parse_args()
     sizes = [(20, 20.0)] + ([] if args.quick else [(200, 110.0)])
     print(f"paper-sim-consistent, law {args.law}; {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
@@ -56,6 +63,18 @@ def main() -> None:
     startup = {k: start_pool(k) for k in (1, 2)}
     print("start-up of a warm pool (spawn, imports, kernels from cache, warm-up runs): "
           + ", ".join(f"{k} worker{'s' if k > 1 else ''} {s:.2f} s" for k, s in startup.items()))
+    times: dict[tuple, dict[str, float]] = {}
+    for trials, duration in sizes:  # the local pools first, with no cluster running beside them
+        spec = _campaign(trials, duration, args.law, seed=1)
+        reps = args.repeat if trials <= 20 else 1
+        runs = {1: [], 2: []}
+        for _ in range(reps):  # alternating, so that a busy spell of the machine hits both
+            for k in (1, 2):
+                runs[k].append(_timed(spec, workers=k))
+        best = {k: min(v) for k, v in runs.items()}
+        times[(trials, duration)] = {f"local pool, {k} worker{'s' if k > 1 else ''}": t for k, t in best.items()}
+        times[(trials, duration)]["load"] = os.getloadavg()[0]
+    close_pools()
     from distributed import Client, LocalCluster
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
@@ -63,25 +82,24 @@ def main() -> None:
         t0 = time.perf_counter()
         warm_dask(client)
         print(f"Dask LocalCluster, 2 workers: plugin warm-up {time.perf_counter() - t0:.2f} s")
-        ratios = {}
         for trials, duration in sizes:
             spec = _campaign(trials, duration, args.law, seed=1)
-            rows = [(f"local pool, {k} worker{'s' if k > 1 else ''}", _timed(spec, workers=k)) for k in (1, 2)]
-            rows.append(("Dask LocalCluster, 2 workers", _timed(spec, client=client)))
-            if trials <= 20:
-                rows.insert(0, ("in process (workers=0)", _timed(spec, workers=0)))
-            print(f"\n{trials} trials × {duration:g} s simulated (load {os.getloadavg()[0]:.2f})")
-            print(f"{'where':<30} {'wall s':>8} {'trials/s':>9}")
-            for name, wall in rows:
-                print(f"{name:<30} {wall:8.2f} {trials / wall:9.3f}")
-            times = dict(rows)
-            ratios[(trials, duration)] = times["local pool, 1 worker"] / times["local pool, 2 workers"]
-            print(f"speed-up 1 -> 2 local workers: {ratios[(trials, duration)]:.2f}x; Dask 2 workers vs 1 local "
-                  f"worker: {times['local pool, 1 worker'] / times['Dask LocalCluster, 2 workers']:.2f}x")
-    close_pools()
-    r = ratios[(20, 20.0)]
+            times[(trials, duration)]["Dask LocalCluster, 2 workers"] = _timed(spec, client=client)
+    spec = _campaign(20, 20.0, args.law, seed=1)
+    times[(20, 20.0)]["in process (workers=0)"] = min(_timed(spec, workers=0) for _ in range(args.repeat))
+    for (trials, duration), rows in times.items():
+        load = rows.pop("load")
+        print(f"\n{trials} trials × {duration:g} s simulated (load {load:.2f} after the local pools)")
+        print(f"{'where':<30} {'wall s':>8} {'trials/s':>9} {'Σ trial walls s':>16}")
+        for name, wall in rows.items():
+            print(f"{name:<30} {wall:8.2f} {trials / wall:9.3f} {BUSY[wall]:16.2f}")
+        one, two = rows["local pool, 1 worker"], rows["local pool, 2 workers"]
+        print(f"speed-up 1 -> 2 local workers: {one / two:.2f}x; Dask 2 workers vs 1 local worker: "
+              f"{one / rows['Dask LocalCluster, 2 workers']:.2f}x")
+    short = times[(20, 20.0)]
+    r = short["local pool, 1 worker"] / short["local pool, 2 workers"]
     print(f"\n{'PASS' if r >= TARGET else 'MISS'}: 20 trials × 20 s, 2 warm local workers vs 1: {r:.2f}x "
-          f"(target ≥ {TARGET}x; load {os.getloadavg()[0]:.2f})")
+          f"(target ≥ {TARGET}x; best of {args.repeat}; load now {os.getloadavg()[0]:.2f})")
 
 
 if __name__ == "__main__":
