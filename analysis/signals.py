@@ -42,6 +42,27 @@ def install_termination_handlers() -> None:
         signal.signal(sig, _raise)
 
 
+def is_interruption(exc: BaseException) -> bool:
+    """A Ctrl-C that arrived while compiled (Numba) code handed a value back to Python comes out
+    as a SystemError whose cause is the KeyboardInterrupt: it is an interruption, not a failure."""
+    seen: Optional[BaseException] = exc
+    for _ in range(16):  # a chain, not a cycle: bounded
+        if seen is None:
+            return False
+        if isinstance(seen, KeyboardInterrupt):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
+
+
+def interruption_of(exc: BaseException) -> KeyboardInterrupt:
+    """The KeyboardInterrupt (or Terminated) inside an interruption's chain."""
+    seen: Optional[BaseException] = exc
+    while seen is not None and not isinstance(seen, KeyboardInterrupt):
+        seen = seen.__cause__ or seen.__context__
+    return seen if seen is not None else KeyboardInterrupt()
+
+
 def exit_code_of(exc: BaseException) -> int:
     """130 for Ctrl-C, 128 + signum for a `Terminated`."""
     return int(getattr(exc, "exit_code", 130))

@@ -43,6 +43,7 @@ from .log import LogWriter, MemoryLog, write_json_atomic
 from .metrics import compute_metrics
 from .monitor import RunWatch
 from .scenario import Scenario
+from .signals import interruption_of, is_interruption
 from .stack import ControlStack
 
 
@@ -231,7 +232,10 @@ def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log
                         "goal_true": xh + scenario.offsets, **out.record(), **extras})
             if bar is not None:
                 bar.update(1)
-    except KeyboardInterrupt as exc:
+    except (KeyboardInterrupt, SystemError) as caught:
+        if not is_interruption(caught):
+            raise
+        exc = interruption_of(caught)  # a Ctrl-C inside compiled code arrives wrapped in a SystemError
         return {"completed": False, "stop_reason": "interrupted", "message": f"interrupted ({_signal_name(exc)})",
                 "steps": k, "t_end": k * dt, "exit_code": int(getattr(exc, "exit_code", 130))}
     finally:

@@ -28,7 +28,6 @@ margins of `estimation.margins` grow with it); it never reaches the estimate.
 
 from __future__ import annotations
 
-import control
 import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
@@ -54,6 +53,8 @@ def steady_state_gain(config: KalmanConfig, dt: float) -> tuple[NDArray, NDArray
     Model x[k+1] = x[k] + u[k]·dt + w[k], Cov(w) = Q·dt; y[k] = x[k] + ε, Cov(ε) = Σ_ε.
     dlqe's P is the a-priori covariance; K = P (P + Σ_ε)⁻¹ and P_post = (I − K) P."""
     dt = check_positive("dt", dt)
+    import control  # only here: importing python-control costs 0.7 s of every worker's start-up
+
     eye = np.eye(2)
     K, P, _ = control.dlqe(eye, eye, eye, config.Q * dt, config.sigma_eps)
     K, P = np.asarray(K, float), np.asarray(P, float)
@@ -64,6 +65,8 @@ def continuous_steady_state(config: KalmanConfig, dt: float) -> tuple[NDArray, N
     """(L, P) of ``control.lqe`` for ẋ = u + w (intensity Q), y = x + v (intensity Σ_ε·dt):
     the continuous-time limit of the process-noise variant; P ≈ P_post of dlqe for small dt."""
     dt = check_positive("dt", dt)
+    import control
+
     eye = np.eye(2)
     L, P, _ = control.lqe(np.zeros((2, 2)), eye, eye, config.Q, config.sigma_eps * dt)
     return np.asarray(L, float), np.asarray(P, float)

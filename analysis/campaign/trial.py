@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from ..signals import is_interruption
 from .spec import TrialTask
 
 # Threads of a Dask worker take turns here: the compiled kernels hold the GIL, so two
@@ -52,26 +53,12 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
                               human=task.human_estimator)
         row.update(_reduce(task, result))
     except Exception as exc:  # recorded, the campaign goes on (the issue's rule)
-        if _interrupted(exc):
+        if is_interruption(exc):
             raise KeyboardInterrupt from exc
         row.update({"status": STATUS_ERROR, "error_type": type(exc).__name__, "error": str(exc),
                     "traceback": traceback.format_exc(limit=20)})
     row["wall_time_s"] = time.perf_counter() - t0
     return row
-
-
-def _interrupted(exc: BaseException) -> bool:
-    """A Ctrl-C that arrived while compiled (Numba) code handed a value back to Python comes out
-    as a SystemError whose cause is the KeyboardInterrupt: it is an interruption, not a failed
-    trial."""
-    seen: BaseException | None = exc
-    for _ in range(16):  # a chain, not a cycle: bounded
-        if seen is None:
-            return False
-        if isinstance(seen, KeyboardInterrupt):
-            return True
-        seen = seen.__cause__ or seen.__context__
-    return False
 
 
 def _reduce(task: TrialTask, result: Any) -> dict[str, Any]:

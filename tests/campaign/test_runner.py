@@ -143,7 +143,7 @@ def test_statistics_count_the_rows(reference):
 def test_ctrl_c_surfacing_from_compiled_code_is_an_interruption_not_a_failed_trial():
     """Numba hands arrays back through a Python call; a Ctrl-C pending there comes out as a
     SystemError caused by the KeyboardInterrupt.  The trial runner treats that chain as Ctrl-C."""
-    from analysis.campaign.trial import _interrupted
+    from analysis.signals import is_interruption as _interrupted
 
     def chained():
         try:

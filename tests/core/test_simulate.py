@@ -115,3 +115,38 @@ def test_qp_law_infeasible_at_start_is_reported_before_the_run():
     assert not r.completed and r.outcome["stop_reason"] == "qp_infeasible_at_start"
     assert r.outcome["steps"] == 0 and r.outcome["outside"]
     assert "infeasible" in r.outcome["message"]
+
+
+def test_ctrl_c_wrapped_by_compiled_code_ends_the_run_as_interrupted(tmp_path, monkeypatch):
+    """A Ctrl-C pending while a Numba kernel hands a value back surfaces as a SystemError caused
+    by the KeyboardInterrupt; simulate ends it as Ctrl-C (exit 130, the finished steps kept)."""
+    from analysis.stack import ControlStack
+
+    real_command, calls = ControlStack.command, {"n": 0}
+
+    def command_then_ctrl_c(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 40:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt as ki:
+                raise SystemError("<built-in function> returned a result with an exception set") from ki
+        return real_command(self, *args, **kwargs)
+
+    monkeypatch.setattr(ControlStack, "command", command_then_ctrl_c)
+    s = load_scenario("paper-sim-consistent", {"duration": 20.0})
+    r = simulate(s, law="robust", out_dir=tmp_path)
+    assert r.outcome["stop_reason"] == "interrupted" and r.outcome["exit_code"] == 130
+    _, arrays = read_log(tmp_path / "log")
+    assert 0 < len(arrays["t"]) == r.outcome["steps"]
+
+
+def test_a_real_system_error_is_not_taken_for_ctrl_c(monkeypatch):
+    from analysis.stack import ControlStack
+
+    def broken(self, *args, **kwargs):
+        raise SystemError("a genuine interpreter-level failure")
+
+    monkeypatch.setattr(ControlStack, "command", broken)
+    with pytest.raises(SystemError, match="genuine"):
+        simulate(load_scenario("paper-sim-consistent", {"duration": 2.0}), law="robust")
