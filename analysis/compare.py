@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 
 
 from .log import write_json_atomic, write_text_atomic
+from .metrics import qp_metrics
 from .plots import save_figure
 from .scenario import LAWS, Scenario, load_scenario, parse_set
 
@@ -62,7 +63,7 @@ def run_metrics(arrays: dict[str, NDArray], dt: float) -> dict[str, Any]:
         hit = np.any(iv > 1e-6, axis=1)
         m["intervention_rate"] = float(hit.mean())
         m["mean_intervention"] = float(np.linalg.norm(iv, axis=1)[hit].mean()) if hit.any() else 0.0
-        m["infeasible_steps"] = int(np.any(arrays["qp_fallback"], axis=1).sum())
+        m["infeasible_steps"] = qp_metrics(arrays)["qp_fallback_steps"]
         m["qp_ms_per_call"] = float(1e3 * np.mean(arrays["qp_step_time"]))
     return m
 

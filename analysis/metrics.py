@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from safety.qp_filter import STATUS_CODES
+
 from . import __version__
 from .scenario import Scenario
 
@@ -66,7 +68,20 @@ def compute_metrics(scenario: Scenario, law: str, seed: int, arrays: dict[str, N
     if m["wall_time_s"]:
         m["real_time_factor"] = m["simulated_time_s"] / m["wall_time_s"]
     m.update(estimation_metrics(arrays))
+    m.update(qp_metrics(arrays))
     return m
+
+
+def qp_metrics(arrays: dict[str, NDArray]) -> dict[str, Any]:
+    """How often the QP filter fell back (slack, brake, law replaced, bad input), by status: a
+    solver failure is never silent, it is a counted fallback (safety.qp_filter's docstring)."""
+    if "qp_fallback" not in arrays:
+        return {}
+    names = {code: name for name, code in STATUS_CODES.items()}
+    codes = np.asarray(arrays.get("qp_status_code", np.zeros(len(arrays["qp_fallback"]), np.int64)), np.int64)
+    by_status = {names.get(int(c), f"code {int(c)}"): int(n) for c, n in zip(*np.unique(codes, return_counts=True))
+                 if names.get(int(c)) != "optimal"}
+    return {"qp_fallback_steps": int(np.any(arrays["qp_fallback"], axis=1).sum()), "qp_fallback_by_status": by_status}
 
 
 def safety_summary(outcome: dict[str, Any]) -> dict[str, Any]:

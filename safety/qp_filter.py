@@ -32,7 +32,9 @@ Failure policy (never an exception that ends a run, never an unsafe command repo
 * QP infeasible, failed, or its answer violating a row by more than `feas_tol` m/s:
   fallback="slack" (default) solves the slack QP (minimal weighted violation, speed limits
   kept) and reports the rows it violates; fallback="brake" returns u = 0 and reports the rows
-  u = 0 violates; if the slack QP also fails, u = 0.  `info.fallback` is True in all of these.
+  u = 0 violates; if the slack QP also fails, or its answer breaks a speed row (extreme
+  data), u = 0.  `info.fallback` is True in all of these; a run's metrics count them
+  (`qp_fallback_steps`, `qp_fallback_by_status`).  No solver exception leaves the filter.
 
 Sparsity and fixed patterns: see `safety.qp_rows` (Verlet list, relaxed rows).
 """
@@ -373,15 +375,21 @@ class QPFilter:
         reason = f"QP {res.status}" if res.u is None else f"QP {res.status} answer violates rows by > {self.feas_tol}"
         if self.fallback == "slack":
             slack = self.solver.solve(rows, u_ref, self.slack_weight)
-            if slack.u is not None:
+            if slack.u is not None and not self._breaks_hard_rows(rows, slack.u):
                 info = self._info(rows, law, u_ref, slack.u, slack, "fallback_slack", r_law)
                 info.iterations += res.iterations
                 info.solve_time += res.seconds
                 return self._mark(info, rows, reason + "; slack QP solution returned")
-            reason += f"; slack QP {slack.status}"
+            reason += f"; slack QP {slack.status}" if slack.u is None else "; slack QP answer exceeds the speed limit"
         u0 = np.zeros_like(u_ref)
         info = self._info(rows, law, u_ref, u0, res, "fallback_brake", r_law)
         return self._mark(info, rows, reason + "; braking to u = 0")
+
+    def _breaks_hard_rows(self, rows: Rows, u: NDArray[np.float64]) -> bool:
+        """The slack QP relaxes only the barrier rows; at extreme data (h ~ 1e50) its solver can
+        stop with the speed rows broken too, an answer that must not reach a vehicle."""
+        hard = rows.residual(u)[rows.pattern.n_cbf:]
+        return bool(np.min(hard, initial=np.inf) < -self.feas_tol)
 
     def _mark(self, info: QPInfo, rows: Rows, reason: str) -> QPInfo:
         info.fallback, info.fallback_reason = True, reason

@@ -171,6 +171,8 @@ class OSQPBackend:
 
     def solve(self, rows: Rows, u_ref: NDArray[np.float64], slack_weight: Optional[float] = None) -> SolveResult:
         """Hard QP (slack_weight None) or slack QP; never raises for a numerical failure."""
+        from osqp import OSQPException
+
         t0 = time.perf_counter()
         slack = slack_weight is not None
         N = rows.pattern.N
@@ -189,7 +191,7 @@ class OSQPBackend:
                     res = solver.solve(raise_error=False)
                 iters += int(res.info.iter)
                 solver.update_settings(eps_abs=self.settings["eps_abs"], eps_rel=self.settings["eps_rel"])
-        except (ValueError, RuntimeError) as exc:  # OSQP setup/update refusals (e.g. non-finite data)
+        except (ValueError, RuntimeError, OSQPException) as exc:  # setup/update refusals (huge, non-finite data)
             return SolveResult(None, f"osqp error: {exc}", 0, time.perf_counter() - t0)
         status = res.info.status
         if res.info.status_val in (1, 2) and np.all(np.isfinite(res.x)):
