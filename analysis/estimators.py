@@ -110,7 +110,9 @@ def own_estimator(kind: str, data: Mapping[str, Any], n: int, dt: float):
 def human_estimator(kind: str, data: Mapping[str, Any], n: int):
     """The human-state estimator `kind` for n robots."""
     if kind == "active-passive":
-        return ActivePassiveEstimator(n, active_passive_config(data))
+        # positions relative to the workspace centre, which every robot knows: the leaks of
+        # (19) pull there, and the whole loop stays translation invariant
+        return ActivePassiveEstimator(n, active_passive_config(data), origin=data["workspace"]["x0"])
     if kind == "lowpass":
         return LowPassEstimator(n, lowpass_config(data))
     if kind in ("measurement", "truth"):
@@ -133,4 +135,4 @@ def human_bounds(data: Mapping[str, Any], human_path, offsets, dt: float):
     noise, ws = data["noise"], data["workspace"]
     return human_error_bounds(active_passive_config(data), pts[0] + np.asarray(offsets), pts[0], dt,
                               noise["delta_p"], noise["delta_v"], ws["x0"], ws["R0"], max(speed, 1e-9),
-                              max(float(jumps.max()) / dt, 1e-9))
+                              max(float(jumps.max()) / dt, 1e-9), estimator_origin=ws["x0"])

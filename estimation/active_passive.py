@@ -283,13 +283,18 @@ class ActivePassiveEstimator:
     rational approximation, RADAU_SUBSTEPS substeps), "euler" (explicit Euler substeps of the
     whole of (17)–(23)), or "auto" (see the module docstring and `method_for`).  compiled:
     exact and chebyshev as one Numba call per update (default), or the NumPy implementation
-    (compiled=False: exact, radau, euler; the reference of the tests).  ``method`` and ``substeps`` report what the
+    (compiled=False: exact, radau, euler; the reference of the tests).  origin: the point the
+    position components are estimated relative to (where the leaks k0 − a and β of (19)
+    pull; the stack uses the workspace centre x0).  ``method`` and ``substeps`` report what the
     last update used (for chebyshev, ``substeps`` counts the sparse sweeps of both types)."""
 
     def __init__(self, n_robots: int, config: Optional[ActivePassiveConfig] = None, integrator: str = "auto",
-                 compiled: bool = True):
+                 compiled: bool = True, origin: ArrayLike = (0.0, 0.0)):
         if int(n_robots) < 1:
             raise ConfigError("n_robots", n_robots, "must be ≥ 1")
+        self.origin = np.asarray(origin, dtype=float)
+        if self.origin.shape != (2,) or not np.all(np.isfinite(self.origin)):
+            raise ConfigError("origin", origin, "must be a finite point [x, y]")
         if integrator not in INTEGRATORS:
             raise ConfigError("integrator", integrator, f"must be one of {', '.join(INTEGRATORS)}")
         if integrator == "chebyshev" and not compiled:
@@ -336,7 +341,19 @@ class ActivePassiveEstimator:
 
     @property
     def position(self) -> NDArray[np.float64]:
-        return self.xi[:, :2]
+        return self.xi[:, :2] + self.origin
+
+    def _local(self, pos_meas: ArrayLike, robot_positions: ArrayLike) -> tuple[NDArray, NDArray]:
+        """Positions relative to `origin`: the leaks k0 − a and β of (19) pull ξ toward 0, so
+        the frame's origin is where they pull; a shared point (the workspace centre) keeps the
+        estimator translation invariant, as the rest of the loop is."""
+        out = []
+        for name, v in (("pos_meas", pos_meas), ("robot_positions", robot_positions)):
+            a = np.asarray(v, dtype=float)
+            if a.shape != (self.n, 2):
+                raise ValueError(f"{name}: shape {a.shape}, expected ({self.n}, 2)")
+            out.append(a - self.origin)
+        return out[0], out[1]
 
     @property
     def velocity(self) -> NDArray[np.float64]:
@@ -344,6 +361,7 @@ class ActivePassiveEstimator:
 
     def reset(self, pos_meas: ArrayLike, vel_meas: ArrayLike, robot_positions: ArrayLike) -> None:
         """ξ_i(0) from the first samples, p_i(0) = 0, Δ̂_i(0) = 0."""
+        pos_meas, robot_positions = self._local(pos_meas, robot_positions)
         pos, vel, _ = _check_inputs(self.n, pos_meas, vel_meas, robot_positions)
         self.xi = np.hstack([_initial(pos, "pos_meas"), _initial(vel, "vel_meas")])
         self.p[:] = 0.0
@@ -373,6 +391,7 @@ class ActivePassiveEstimator:
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt = {dt!r}: must be a finite number > 0")
         method = self.method_for(self.n)
+        pos_meas, robot_positions = self._local(pos_meas, robot_positions)
         if self.compiled and method in COMPILED:
             return self._update_compiled(pos_meas, vel_meas, robot_positions, float(dt), method)
         pos, vel, robots = _check_inputs(self.n, pos_meas, vel_meas, robot_positions)

@@ -252,13 +252,15 @@ class HumanErrorBounds:
 
 def human_error_bounds(cfg: ActivePassiveConfig, robot_positions: ArrayLike, human_position: ArrayLike, dt: float,
                        delta_p: float, delta_v: float, workspace_center: ArrayLike, R0: float,
-                       speed_max: float, accel_max: float) -> HumanErrorBounds:
+                       speed_max: float, accel_max: float,
+                       estimator_origin: ArrayLike = (0.0, 0.0)) -> HumanErrorBounds:
     """Certified e_x, e_v for robots frozen at ``robot_positions`` around the human (activations
-    from the true distances).  c_max: |x_h| ≤ |x0| + R0 per coordinate (the human stays in
-    W_c), |v_h| ≤ speed_max; rates: speed_max for positions, accel_max for velocities."""
+    from the true distances).  c_max: |x_h − o| ≤ |x0 − o| + R0 per coordinate, o the
+    estimator's ``origin`` (where its leaks pull; the human stays in W_c), |v_h| ≤ speed_max;
+    rates: speed_max for positions, accel_max for velocities."""
     x = np.asarray(robot_positions, float)
     k = activation(np.linalg.norm(x - np.asarray(human_position, float), axis=1), cfg.R_s, cfg.R_k)
-    x0 = np.asarray(workspace_center, float)
+    x0 = np.asarray(workspace_center, float) - np.asarray(estimator_origin, float)
     comps = {}
     for name, idx in COMPONENTS.items():
         if idx < 2:
