@@ -29,6 +29,7 @@ from . import __version__
 from .campaign.cli import add_campaign_arguments, run_campaign
 from .certify.cli import add_certify_arguments, run_certify
 from .compare import add_compare_arguments, run_compare
+from .progress import add_progress_arguments, wants_progress
 from .scenario import HUMAN_ESTIMATORS, LAWS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set, \
     preset_names, schema_text
 
@@ -57,6 +58,7 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--own-estimator", choices=OWN_ESTIMATORS, help="own-position estimator")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
     p.add_argument("--no-plots", action="store_true", help="write the log and metrics only")
+    add_progress_arguments(p)
 
 
 def run_simulate(args: argparse.Namespace) -> int:
@@ -67,7 +69,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         raise InputError(f"--seed {args.seed}: must be ≥ 0")
     result = simulate(scenario, law=args.law, seed=args.seed, out_dir=args.out, own=args.own_estimator,
-                      human=args.estimator, progress=sys.stderr.isatty())
+                      human=args.estimator, progress=wants_progress(args))
     if not args.no_plots:
         write_run_report(args.out)
     m = result.metrics
@@ -119,12 +121,13 @@ def run_scenarios(args: argparse.Namespace) -> int:
 # --- demo and report ------------------------------------------------------------------
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder (default: demo-out)")
+    add_progress_arguments(p)
 
 
 def run_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo as demo
 
-    index, failed = demo(args.out, progress=sys.stderr.isatty())
+    index, failed = demo(args.out, progress=wants_progress(args))
     print(f"wrote {index}")
     if failed:
         print(f"sections that failed: {', '.join(failed)} (see the page)", file=sys.stderr)

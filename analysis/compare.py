@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from .log import write_json_atomic, write_text_atomic
 from .metrics import qp_metrics
 from .plots import save_figure
+from .progress import add_progress_arguments, progress_bar, wants_progress
 from .scenario import LAWS, Scenario, load_scenario, parse_set
 
 QP_LAWS = ("robust+qp", "qp")
@@ -165,17 +166,24 @@ def compare(scenario: Scenario, laws: Sequence[str], seeds: Sequence[int], out_d
     per_law: dict[str, list[dict[str, Any]]] = {}
     first: dict[str, dict[str, NDArray]] = {}
     law_scenario = scenario.with_overrides({f"qp.{k}": v for k, v in (qp_overrides or {}).items()})
+    bar = progress_bar(progress, len(laws) * len(seeds), f"compare {scenario.name}", "run", leave=True)
     for law in laws:
         per_law[law] = []
         for seed in seeds:
+            if bar is not None:
+                bar.set_postfix_str(f"{law}, seed {seed}")
             res = simulate(law_scenario, law=law, seed=int(seed), out_dir=out / law / f"seed-{seed}",
                            progress=progress)
+            if bar is not None:
+                bar.update(1)
             m = {**res.metrics, **run_metrics(res.arrays, dt)}
             steps = m.get("steps") or 0
             m["ms_per_step"] = 1e3 * m["wall_time_s"] / steps if steps and m.get("wall_time_s") else None
             per_law[law].append(m)
             if seed == seeds[0]:
                 first[law] = res.arrays
+    if bar is not None:
+        bar.close()
     nominal = scenario.nominal_params()
     result = {"scenario": scenario.name, "scenario_sha256": scenario.digest(), "laws": list(laws),
               "seeds": [int(s) for s in seeds],
@@ -197,6 +205,7 @@ def add_compare_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
     p.add_argument("--no-plots", action="store_true", help="tables only")
+    add_progress_arguments(p)
 
 
 def run_compare(args: argparse.Namespace) -> int:
@@ -213,7 +222,7 @@ def run_compare(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, parse_set(args.set or []))
     base = int(scenario.get("seed"))
     result = compare(scenario, laws, list(range(base, base + args.seeds)), args.out, plots=not args.no_plots,
-                     progress=sys.stderr.isatty())
+                     progress=wants_progress(args))
     print(markdown_table(result), end="")
     print(f"wrote {args.out}/compare.json, compare.md" + ("" if args.no_plots else ", compare.png"))
     done = all(row["completed"] == row["runs"] for row in result["table"].values())

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import html
 import os
-import sys
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -16,6 +15,7 @@ from pathlib import Path
 from typing import Callable
 
 from .log import write_text_atomic
+from .progress import progress_bar
 from .report import load_run, page, run_plots, run_section, summary_table
 from .scenario import load_scenario
 from .simulate import simulate
@@ -147,6 +147,7 @@ def run_demo(out_dir: Path | str, progress: bool = True, workers: int | None = N
     workers = workers or min(len(SECTIONS), os.cpu_count() or 1)
     bodies: dict[str, str] = {}
     failed: list[str] = []
+    bar = progress_bar(progress, len(SECTIONS), "demo", "section", leave=True)
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
         futures = {pool.submit(_run_section, name, out_dir): name for name, _ in SECTIONS}
         for future in as_completed(futures):
@@ -155,10 +156,13 @@ def run_demo(out_dir: Path | str, progress: bool = True, workers: int | None = N
             bodies[name] = body
             if not ok:
                 failed.append(name)
-            if progress:
-                print(f"demo: section {name} {'done' if ok else 'FAILED'}", file=sys.stderr)
+            if bar is not None:
+                bar.set_postfix_str(f"{name} {'done' if ok else 'FAILED'}")
+                bar.update(1)
             ordered = "".join(bodies[n] for n, _ in SECTIONS if n in bodies)
             write_text_atomic(out_dir / "index.html", page("formsafe demo", _intro() + ordered))
+    if bar is not None:
+        bar.close()
     return out_dir / "index.html", failed
 
 

@@ -42,6 +42,7 @@ from . import __version__
 from .log import LogWriter, MemoryLog, write_json_atomic
 from .metrics import compute_metrics
 from .monitor import RunWatch
+from .progress import progress_bar
 from .scenario import Scenario
 from .signals import interruption_of, is_interruption
 from .stack import ControlStack
@@ -263,8 +264,4 @@ def _qp_infeasible_at_start(stack: ControlStack) -> Optional[dict]:
 
 
 def _progress(total: int, enabled: bool, name: str):
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=f"simulate {name}", unit="step", leave=False)
+    return progress_bar(enabled, total, f"simulate {name}", "step")

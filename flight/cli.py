@@ -25,6 +25,8 @@ import sys
 import time
 from pathlib import Path
 
+from analysis.progress import add_progress_arguments, wants_progress
+
 EXIT_OK, EXIT_INPUT, EXIT_STOPPED, EXIT_PREFLIGHT, EXIT_NOT_LANDED, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 130
 EXIT_UNSAFE = 6
 LAW_CHOICES = ("nominal", "robust", "robust+qp", "qp")
@@ -52,6 +54,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
                                                                  "(default), or land at once")
     p.add_argument("--seed", type=int, help="seed of the measurement noise (default: the scenario's)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    add_progress_arguments(p)
 
 
 def run_fly(args: argparse.Namespace) -> int:
@@ -71,7 +74,7 @@ def run_fly(args: argparse.Namespace) -> int:
         print(f"formsafe fly: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     result = fly(scenario, args.vehicle, leader, law=args.law, options=opts, out_dir=args.out,
-                 dry_run=args.dry_run, force=args.force, seed=args.seed, progress=sys.stderr.isatty())
+                 dry_run=args.dry_run, force=args.force, seed=args.seed, progress=wants_progress(args))
     out = result.outcome
     if result.exit_code not in (0,):
         print(f"formsafe fly: {STOP_WORDS.get(out.get('stop_reason'), 'stopped')}: {out.get('message', '')}",

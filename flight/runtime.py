@@ -39,6 +39,7 @@ from analysis import __version__
 from analysis.flight_options import FlightOptions, check_origin, options_from_table
 from analysis.log import LogWriter, MemoryLog, read_log, write_json_atomic
 from analysis.monitor import RunWatch
+from analysis.progress import progress_bar
 from analysis.scenario import Scenario
 from analysis.signals import StopFlag
 from analysis.stack import ControlStack
@@ -344,12 +345,8 @@ class _Flight:
         return self._finish(log, out_dir, outcome, pre, plan)
 
     def _run_loop(self, log: Any, loop: "_Loop") -> None:
-        bar = None
-        if getattr(self, "progress", False):
-            from tqdm import tqdm
-
-            bar = tqdm(total=round(self._duration(), 1), unit="s", desc="formation", leave=False,
-                       bar_format="{desc}: {n:.1f}/{total} s |{bar}| {elapsed}")
+        bar = progress_bar(bool(getattr(self, "progress", False)), round(self._duration(), 1), "formation", "s",
+                           bar_format="{desc}: {n:.1f}/{total} s |{bar}| {elapsed}")
         try:
             self._loop_ticks(log, loop, bar)
         finally:

@@ -25,6 +25,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..progress import add_progress_arguments, wants_progress
 from ..scenario import HUMAN_ESTIMATORS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set
 from .runner import DEFAULT_BATCH, CampaignAborted, connect, run
 from .spec import CampaignError, parse_sweep, plan_campaign
@@ -55,7 +56,7 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--estimator", choices=HUMAN_ESTIMATORS, help="human-state estimator for every law")
     p.add_argument("--batch-size", type=int, default=DEFAULT_BATCH, metavar="N",
                    help=f"finished trials per Parquet file (default {DEFAULT_BATCH}; also flushed every 5 s)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_arguments(p)
 
 
 def _laws(values: list[str] | None) -> list[str] | None:
@@ -87,7 +88,7 @@ def run_campaign(args: argparse.Namespace) -> int:
         return EXIT_INPUT
     try:
         result = run(spec, args.out, workers=args.workers, client=client, resume=args.resume,
-                     progress=not args.no_progress and err.isatty(), batch_size=args.batch_size)
+                     progress=wants_progress(args, err), batch_size=args.batch_size)
     except CampaignError as exc:
         print(f"formsafe campaign: error: {exc}", file=err)
         return EXIT_INPUT

@@ -17,6 +17,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from ..progress import progress_bar
 from .bounds import identity_test, rho1_bound, sphere_bounds
 from .checks import ROBUST_LAWS, Check, check_scenario, human_speed_max
 from .vehicle_checks import vehicle_checks
@@ -261,11 +262,7 @@ def measured_in_simulation(scenario, law: str, e_x: float, e_v: float, rho1: flo
 
 
 def _bar(n: int, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=n, desc="certify", unit="region", leave=False)
+    return progress_bar(enabled, n, "certify", "region")
 
 
 def tracking_bounds(scenario) -> dict:

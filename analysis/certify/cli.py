@@ -12,6 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..progress import add_progress_arguments, wants_progress
+
 EXIT_CERTIFIED = 0
 EXIT_BAD_INPUT = 2
 EXIT_NOT_CERTIFIABLE = 4  # formsafe's exit code for "not certifiable" (analysis.cli)
@@ -34,7 +36,7 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
                         help="human position to verify at (repeatable; default: the start)")
     parser.add_argument("--all-tasks", action="store_true", help="verify at the start and every task location")
     parser.add_argument("--seed", type=int, default=0, help="seed of the counterexample search")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_arguments(parser)
     parser.add_argument("--no-simulation", action="store_true",
                         help="skip the closed-loop simulation whose measured values stand beside the claims")
     parser.add_argument("--synthesize", default=None, metavar="{gain,warmup}",
@@ -122,7 +124,7 @@ def run_certify(args: argparse.Namespace) -> int:
         print(f"formsafe certify: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     cert = certify(scenario, law=args.law, resolution=res, e_x=args.e_x, e_v=args.e_v, human_positions=H,
-                   seed=args.seed, bar=not args.no_progress, measure=not args.no_simulation)
+                   seed=args.seed, bar=wants_progress(args), measure=not args.no_simulation)
     if args.synthesize:
         cert["synthesis"] = _synthesis(args, scenario, cert, res, H)
     cpath = write_certificate(cert, args.out)
@@ -144,7 +146,7 @@ def _synthesis(args: argparse.Namespace, scenario, cert: dict, res, H) -> dict:
     law = cert["law"]
     b = cert["bounds"]
     eb = ErrorBounds(b["e_x"], b["e_v"], b["error_source"])
-    say = None if args.no_progress else (lambda m: print(f"  {m}", file=sys.stderr))
+    say = (lambda m: print(f"  {m}", file=sys.stderr)) if wants_progress(args) else None
     if args.synthesize == "gain":
         lo, hi = parse_range(args.range, "gain") if args.range else (1.0, 100.0)
         return synthesize_gain(scenario, law, lo, hi, H, eb, res, seed=args.seed, progress=say)

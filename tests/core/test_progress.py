@@ -1,0 +1,48 @@
+"""Progress bars: on stderr when asked (--progress) or on a terminal, never on stdout, none
+when stderr is a pipe unless asked; the same flags on every long command."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+FORMSAFE = [shutil.which("formsafe", path=str(Path(sys.executable).parent)) or "formsafe"]
+COMMANDS = {
+    "simulate": (["simulate", "paper-sim-consistent", "--set", "duration=3", "--no-plots"], "simulate paper-sim"),
+    "compare": (["compare", "paper-sim-consistent", "--laws", "robust", "--set", "duration=3", "--no-plots"],
+                "compare paper-sim"),
+    "certify": (["certify", "paper-sim-consistent", "--resolution", "4", "--initial-cell", "4", "--max-boxes", "200",
+                 "--no-simulation"], "certify"),
+}
+
+
+def run(args, tmp_path, *extra):
+    env = {**os.environ, "COLUMNS": "100"}
+    return subprocess.run(FORMSAFE + args + ["--out", str(tmp_path / "out"), *extra], capture_output=True, text=True,
+                          env=env, timeout=600)
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_progress_on_stderr_only_when_asked_or_on_a_terminal(command, tmp_path):
+    args, desc = COMMANDS[command]
+    asked = run(args, tmp_path / "asked", "--progress")
+    assert asked.returncode in (0, 4), asked.stderr
+    assert desc in asked.stderr and "%|" in asked.stderr
+    assert "%|" not in asked.stdout
+    piped = run(args, tmp_path / "piped")
+    assert piped.returncode == asked.returncode
+    assert "%|" not in piped.stderr and "%|" not in piped.stdout
+
+
+def test_progress_flags_exclude_each_other(tmp_path):
+    r = run(COMMANDS["simulate"][0], tmp_path, "--progress", "--no-progress")
+    assert r.returncode == 2 and "not allowed with argument --progress" in r.stderr
+
+
+@pytest.mark.parametrize("command", ["simulate", "compare", "certify", "demo", "fly", "campaign"])
+def test_every_long_command_takes_both_flags(command):
+    r = subprocess.run(FORMSAFE + [command, "--help"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "--progress" in r.stdout and "--no-progress" in r.stdout
