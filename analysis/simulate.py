@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from estimation import human_measurements, own_measurements
 from estimation.vehicle import VehicleDynamics
-from safety import BarrierDomainError, barrier_distances
+from safety import BarrierDomainError, barrier_distances, constraint_value
 
 from . import __version__
 from .log import LogWriter, MemoryLog, write_json_atomic
@@ -101,6 +101,7 @@ class _Interval:
         self.h_min = scenario.get("integration.min_substep")
         self.x0 = np.asarray(scenario.get("workspace.x0"), float)
         self.held = not vehicles.model.is_integrator  # a lag vehicle gets one setpoint per sample
+        self.now = 0.0
 
     def run(self, t: float, dt: float) -> tuple[NDArray, Any, dict]:
         """Move the robots over the interval; returns (positions, the step's first output, extras)."""
@@ -111,6 +112,7 @@ class _Interval:
         mins = [np.full(len(x), np.inf), np.full(len(x), np.inf), np.zeros(len(x))]
         while t + tau < t + dt - 1e-12:
             if first is None or not self.held:
+                self.now = t + tau  # when a BarrierDomainError arises, this is its time
                 out = self.stack.command()  # the stack's clock already stands at t + τ (advance below)
                 first = first or out
                 self.vehicles.command(out.u_cmd)
@@ -218,10 +220,15 @@ def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log
             try:
                 x, out, extras = interval.run(t, dt)
             except BarrierDomainError as exc:
+                t = interval.now
+                true, inside = constraint_value(exc, vehicles.x, scenario.human_path.state(t)[0], scenario.offsets,
+                                                scenario.get("workspace.x0"))
+                where = "inside it" if inside else "outside it too"
                 return {"completed": False, "stop_reason": "barrier_domain", "t": t, "robot": exc.robot,
                         "constraint": exc.constraint, "other": exc.other, "value": exc.value, "limit": exc.limit,
-                        "message": f"t = {t:.3f} s: the estimates left the barriers' domain: {exc}", "steps": k,
-                        "t_end": t}
+                        "true_value": true, "true_inside": inside,
+                        "message": f"t = {t:.3f} s: the estimates left the barriers' domain: {exc} (estimated); "
+                                   f"the true positions give {true:.6g}, {where}", "steps": k, "t_end": t}
             except _Stiff as exc:
                 return {"completed": False, "stop_reason": "stiff", "t": exc.t, "robot": exc.robot,
                         "message": str(exc), "steps": k, "t_end": t}

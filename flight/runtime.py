@@ -43,7 +43,7 @@ from analysis.progress import progress_bar
 from analysis.scenario import Scenario
 from analysis.signals import StopFlag
 from analysis.stack import ControlStack
-from safety import BarrierDomainError
+from safety import BarrierDomainError, constraint_value
 
 from .failsafe import Failsafe, PreflightReport, altitude_command, preflight_checks, sanitize_command
 from .frames import FrameError, GeodeticOrigin, OffsetFrame, parse_offsets
@@ -447,6 +447,15 @@ class _Flight:
                             f"R0 = {R0} m (left W_c)")
         return None
 
+    def _domain_message(self, exc: BarrierDomainError, z_own: NDArray, z_hp: NDArray) -> str:
+        """The estimate's number and the measured positions' one: which of the two left."""
+        text = f"estimates left the barriers' domain: {exc} (estimated)"
+        seen = np.all(np.isfinite(z_hp), axis=1)
+        if not (np.all(np.isfinite(z_own)) and seen.any()):
+            return text
+        value, inside = constraint_value(exc, z_own, z_hp[seen].mean(axis=0), self.s.offsets, self.x0)
+        return text + f"; the measured positions give {value:.6g}, {'inside it' if inside else 'outside it too'}"
+
     def _control(self, phase: int, initialised: bool, z_own: NDArray, z_hp: NDArray, z_hv: NDArray,
                  period: float) -> tuple[Optional[Any], NDArray, Optional[Any]]:
         """One ControlStack step (formation phase) → (step output, sanitized command, error)."""
@@ -460,7 +469,7 @@ class _Flight:
                 self.stack.measure(z_own, z_hp, z_hv, period)
             out = self.stack.command()
         except BarrierDomainError as exc:
-            return None, np.zeros((n, 2)), ("barrier_domain", exc.robot, f"estimates left the barriers' domain: {exc}")
+            return None, np.zeros((n, 2)), ("barrier_domain", exc.robot, self._domain_message(exc, z_own, z_hp))
         except Exception as exc:  # noqa: BLE001 - any failure of the step (a solver's, a bug) brakes, never flies on
             return None, np.zeros((n, 2)), ("control_error", None, f"control step failed: {type(exc).__name__}: {exc}")
         u, replaced = sanitize_command(out.u_cmd, self.max_speed)

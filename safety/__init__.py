@@ -6,6 +6,7 @@ from .barriers import (
     barrier_distances,
     barrier_function,
     bump,
+    constraint_value,
     domain_violations,
     neighbour_lists,
     symbolic_barrier,
@@ -15,7 +16,8 @@ from .qp_filter import FeasibilityReport, QPFilter, QPInfo, goal_tracking_law
 
 __all__ = [
     "BarrierParams", "ParameterError", "robust_params", "rho1_from_sigma",
-    "BarrierDomainError", "barrier_distances", "barrier_function", "bump", "domain_violations", "neighbour_lists",
+    "BarrierDomainError", "barrier_distances", "barrier_function", "bump", "constraint_value", "domain_violations",
+    "neighbour_lists",
     "symbolic_barrier", "value_and_gradient",
     "QPFilter", "QPInfo", "FeasibilityReport", "goal_tracking_law",
 ]

@@ -351,6 +351,20 @@ def _as_per_robot(a: ArrayLike, N: int, name: str) -> NDArray[np.float64]:
     return arr
 
 
+def constraint_value(err: BarrierDomainError, positions: ArrayLike, human: ArrayLike, offsets: ArrayLike,
+                     x0: ArrayLike) -> tuple[float, bool]:
+    """The quantity ``err`` compared, evaluated at other positions (the true or the measured
+    ones, where ``err`` came from the estimates), and whether it is inside the domain there."""
+    x, xh = np.asarray(positions, float), np.asarray(human, float)
+    i, c = err.robot, err.constraint
+    goal = xh + np.asarray(offsets, float)[i]
+    other = x[err.other] if isinstance(err.other, (int, np.integer)) else xh
+    point = goal if "goal" in c.split(":")[0] else x[i]
+    centre = np.asarray(x0, float) if c.startswith("connectivity") else other
+    value = float(np.linalg.norm(point - centre))
+    return value, (value < err.limit) if c.startswith("connectivity") else (value > err.limit)
+
+
 def domain_violations(positions, human, offsets, p: BarrierParams, nb: Neighbours | None = None):
     """Every violated domain condition, as a list of `BarrierDomainError` (empty when inside)."""
     x = np.asarray(positions, dtype=float)

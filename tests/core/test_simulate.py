@@ -70,6 +70,14 @@ def test_leaving_the_domain_stops_with_report_and_keeps_the_log(tmp_path):
     assert len(arrays["t"]) == out["steps"] > 0 and arrays["t"][-1] < out["t"]
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["completed"] is False and "human collision" in metrics["stop_message"]
+    # the message tells the estimate's distance from the true one, both in numbers
+    assert out["value"] <= out["limit"] and f"{out['value']:.6g} vs limit" in out["message"]
+    i = out["robot"]
+    last = np.linalg.norm(arrays["x_true"][-1, i] - arrays["human_true"][-1])  # one sample before the stop
+    moved = (np.linalg.norm(arrays["u_cmd"][-1, i]) + np.linalg.norm(arrays["human_vel_true"][-1])) * s.get("dt")
+    assert abs(out["true_value"] - last) <= moved + 1e-9 and out["true_value"] >= arrays["min_dist_human"][-1, i] - 1e-9
+    assert f"the true positions give {out['true_value']:.6g}" in out["message"]
+    assert ("inside it" in out["message"]) == out["true_inside"] == (out["true_value"] > out["limit"])
 
 
 def test_robust_law_fails_when_assumption_3_is_violated():
