@@ -40,7 +40,7 @@ def _finite_or_none(v: float) -> Any:
 
 def compute_metrics(scenario: Scenario, law: str, seed: int, arrays: dict[str, NDArray],
                     outcome: dict[str, Any]) -> dict[str, Any]:
-    """The metrics of the core issue, plus estimation errors when the log has them."""
+    """The metrics of a run (safety, distances, goal error), plus estimation errors when the log has them."""
     nominal = scenario.nominal_params()
     d_s_law = scenario.law_params(law).d_s
     m: dict[str, Any] = {"scenario": scenario.name, "scenario_sha256": scenario.digest(), "law": law, "seed": seed,

@@ -1,4 +1,4 @@
-"""Failsafes and pre-flight checks of `formsafe fly` (what a pilot expects, item 5 of the issue).
+"""Failsafes and pre-flight checks of `formsafe fly` (what a pilot expects).
 
 * `sanitize_command`: a command is never NaN or inf (a non-finite row becomes a brake,
   zero velocity, and is flagged) and is saturated to the flight's speed limit.
@@ -101,7 +101,7 @@ def _connected(x: NDArray, R_s: float) -> bool:
 
 def preflight_checks(scenario: Scenario, law: str, x_start: NDArray, leader: Optional[HumanPath],
                      qp_filter: Optional[object] = None) -> PreflightReport:
-    """Before arming: the certification issue's assumption and consistency checks on the
+    """Before arming: the certification's assumption and consistency checks on the
     scenario's numbers for `law` (`analysis.certify.checks.check_scenario`: Assumptions
     1–4, Problem 1's conditions, goals and barriers along the path), the vehicle's
     (`analysis.certify.vehicle_checks`: the scenario models a PX4 vehicle, the own filter

@@ -1,6 +1,6 @@
 """The MAVSDK side of a flight: one `Mavsdk` instance, one connection per vehicle.
 
-Facts of MAVSDK-Python 4.1 and PX4 respected here (item 2 of the issue):
+Facts of MAVSDK-Python 4.1 and PX4 respected here:
 
 * more than 16 `Mavsdk` instances in one process corrupt memory in 4.1.0, so the whole
   team shares one instance with one ``add_any_connection`` per vehicle; a vehicle is

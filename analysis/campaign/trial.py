@@ -52,7 +52,7 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
             result = simulate(task.scenario, law=task.law, seed=task.seed, own=task.own_estimator,
                               human=task.human_estimator)
         row.update(_reduce(task, result))
-    except Exception as exc:  # recorded, the campaign goes on (the rule)
+    except Exception as exc:  # recorded, the campaign goes on (a failed trial is a counted error)
         if is_interruption(exc):
             raise KeyboardInterrupt from exc
         row.update({"status": STATUS_ERROR, "error_type": type(exc).__name__, "error": str(exc),

@@ -1,4 +1,4 @@
-"""Offline certification (issue 5): assumption checks, the paper's bounds, and sound
+"""Offline certification: assumption checks, the paper's bounds, and sound
 verification of the Lyapunov decrease regions of Theorems 1 and 4.
 
 Modules: `intervals` (outward-rounded interval arithmetic over CasADi SX Functions),
