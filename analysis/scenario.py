@@ -376,7 +376,7 @@ class Scenario:
         An error in a replaced key names it as ``--set KEY=VALUE``, not the file."""
         data = copy.deepcopy(self.data)
         for key, value in overrides.items():
-            _set_dotted(data, key, value, self.source)
+            _set_dotted(data, key, value, f"--set {key}={_toml_value(value)}")
         try:
             return validate(data, self.source, self._base_dir())
         except ScenarioError as err:

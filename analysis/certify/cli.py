@@ -36,6 +36,7 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
                         help="human position to verify at (repeatable; default: the start)")
     parser.add_argument("--all-tasks", action="store_true", help="verify at the start and every task location")
     parser.add_argument("--seed", type=int, default=0, help="seed of the counterexample search")
+    parser.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
     add_progress_arguments(parser)
     parser.add_argument("--no-simulation", action="store_true",
                         help="skip the closed-loop simulation whose measured values stand beside the claims")
@@ -103,7 +104,7 @@ def parse_range(text: str, mode: str) -> tuple[float, float]:
 def run_certify(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from analysis.scenario import ScenarioError, load_scenario
+    from analysis.scenario import ScenarioError, load_scenario, parse_set
 
     from .certify import certify, default_human_positions
     from .report import write_certificate, write_report
@@ -111,7 +112,7 @@ def run_certify(args: argparse.Namespace) -> int:
 
     try:
         check_options(args)
-        scenario = load_scenario(args.scenario)
+        scenario = load_scenario(args.scenario, parse_set(args.set or []))
         res = Resolution(cell=args.resolution, error=args.error_resolution, initial=args.initial_cell,
                          max_boxes=args.max_boxes)
         H = None if args.all_tasks else default_human_positions(scenario)[:1]

@@ -14,7 +14,9 @@ COMMANDS = {
     "simulate": (["simulate", "paper-sim-consistent", "--set", "duration=3", "--no-plots"], "simulate paper-sim"),
     "compare": (["compare", "paper-sim-consistent", "--laws", "robust", "--set", "duration=3", "--no-plots"],
                 "compare paper-sim"),
-    "certify": (["certify", "paper-sim-consistent", "--resolution", "4", "--initial-cell", "4", "--max-boxes", "200",
+    # the lone robot of tests/certify/test_critical.py: a certification of a few seconds
+    "certify": (["certify", "paper-sim", "--set", "robots.initial=[[0, 5]]", "--set", "robots.offsets=[[0, 3]]",
+                 "--set", "human.waypoints=[]", "--resolution", "4", "--initial-cell", "4", "--max-boxes", "200",
                  "--no-simulation"], "certify"),
 }
 
@@ -44,5 +46,16 @@ def test_progress_flags_exclude_each_other(tmp_path):
 
 @pytest.mark.parametrize("command", ["simulate", "compare", "certify", "demo", "fly", "campaign"])
 def test_every_long_command_takes_both_flags(command):
-    r = subprocess.run(FORMSAFE + [command, "--help"], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0 and "--progress" in r.stdout and "--no-progress" in r.stdout
+    from analysis.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(_minimal(command) + ["--progress"]).progress is True
+    assert parser.parse_args(_minimal(command) + ["--no-progress"]).progress is False
+    assert parser.parse_args(_minimal(command)).progress is None  # decided by the terminal
+
+
+def _minimal(command):
+    """The shortest argument list the command's parser accepts."""
+    return {"simulate": ["simulate", "s", "--out", "o"], "compare": ["compare", "s", "--out", "o"],
+            "certify": ["certify", "s", "--out", "o"], "demo": ["demo"],
+            "fly": ["fly", "s", "--vehicle", "udpin://127.0.0.1:1"], "campaign": ["campaign", "s", "--out", "o", "--trials", "1"]}[command]

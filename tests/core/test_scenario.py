@@ -97,8 +97,8 @@ def test_robot_too_close_to_human(tmp_path):
 def test_set_overrides_and_unknown_key(tmp_path):
     s = load_scenario(write(tmp_path, BASE), parse_set(["noise.sigma_x2=0.2", "control.gain=2"]))
     assert s.get("noise.sigma_x2") == 0.2 and s.get("control.gain") == 2.0
-    with pytest.raises(ScenarioError, match="unknown key"):
-        s.with_overrides(parse_set(["noise.sigma=0.2"]))
+    with pytest.raises(ScenarioError, match=r"^--set noise\.sigma=0\.2: noise\.sigma = 0\.2: unknown key"):
+        s.with_overrides(parse_set(["noise.sigma=0.2"]))  # the --set is named, not the file
     with pytest.raises(ScenarioError, match="d_s > 2 r_a"):
         s.with_overrides({"barrier.d_s": 1.5})
 
