@@ -28,7 +28,7 @@ own-position filter must absorb: PX4's velocity-estimate error and the model's e
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Optional, Sequence
 
 import numpy as np
@@ -178,6 +178,7 @@ def _stack_residuals(recs: Sequence[Recording], axis: int, params: Sequence[floa
 
 
 # --- the fit -------------------------------------------------------------------------------
+COARSE = 5  # telemetry thinning of the multi-start search
 _LOWER = np.array([0.2, 0.0, 0.01, 0.0, 0.05])  # K, θ, τ_f, (τ_s − τ_f), α
 _UPPER = np.array([3.0, 1.0, 5.0, 100.0, 1.0])
 
@@ -194,16 +195,25 @@ def fit_axis(recs: Sequence[Recording], axis: int, first_order: bool = False) ->
         p = _unpack(np.append(z, 1.0) if first_order else z)
         return _stack_residuals(recs, axis, p)
 
+    def coarse_resid(z: NDArray) -> NDArray:
+        p = _unpack(np.append(z, 1.0) if first_order else z)
+        return _stack_residuals(coarse, axis, p)
+
     lo, hi = (_LOWER[:4], _UPPER[:4]) if first_order else (_LOWER, _UPPER)
+    # The starts search on every COARSE-th telemetry sample (the commands are all kept: the
+    # basin of the optimum is the same), the best is then polished on every sample.
+    coarse = [replace(r, t_tel=r.t_tel[::COARSE], pos=r.pos[::COARSE], vel=r.vel[::COARSE]) for r in recs]
     # a few starts: PX4's dead time is 0.1–0.3 s; a one-mode (α ≈ 1) and a two-mode (α ≈ 2/3) vehicle
     starts = [[1.0, 0.18, 0.4, 5.0, 0.65], [1.0, 0.05, 0.4, 5.0, 0.95], [1.0, 0.3, 0.3, 5.0, 0.65]]
     best = None
     for s in starts:
         z0 = np.clip(np.array(s[:4] if first_order else s), lo + 1e-6, hi - 1e-6)
-        sol = optimize.least_squares(resid, z0, bounds=(lo, hi), x_scale="jac", max_nfev=400)
+        sol = optimize.least_squares(coarse_resid, z0, bounds=(lo, hi), x_scale="jac", max_nfev=400)
         if best is None or sol.cost < best.cost:
             best = sol
     assert best is not None
+    best = optimize.least_squares(resid, np.clip(best.x, lo + 1e-9, hi - 1e-9), bounds=(lo, hi), x_scale="jac",
+                                  max_nfev=400)
     params = _unpack(np.append(best.x, 1.0) if first_order else best.x)
     return _summarise(recs, axis, params)
 
