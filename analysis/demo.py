@@ -99,7 +99,7 @@ def _table(rows: list[list[str]]) -> str:
     head = "".join(f"<th>{html.escape(c)}</th>" for c in rows[0])
     body = "".join("<tr>" + "".join(f"<td>{html.escape(c.replace('**', ''))}</td>" for c in r) + "</tr>"
                    for r in rows[1:])
-    return f"<div class='wide'><table><tr>{head}</tr>{body}</table></div>"
+    return f"<table><tr>{head}</tr>{body}</table>"
 
 
 def certify_section(out_dir: Path, progress: bool) -> str:

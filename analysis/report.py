@@ -21,12 +21,12 @@ from .metrics import compute_metrics
 from .scenario import Scenario, validate
 
 HEAD = """<!doctype html><html lang="en"><head><meta charset="utf-8"><title>{title}</title>
-<style>body{{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}}
-table{{border-collapse:collapse;margin:.5em 0}}td,th{{border:1px solid #ccc;padding:.2em .6em;text-align:left;
-font-size:90%}}th{{background:#f3f3f3}}img{{max-width:100%;border:1px solid #ddd;margin:.4em 0}}
+<style>body{{font-family:system-ui,sans-serif;max-width:1320px;margin:2em auto;padding:0 1em;color:#222}}
+table{{border-collapse:collapse;margin:.5em 0;display:block;max-width:100%;overflow-x:auto}}
+td,th{{border:1px solid #ccc;padding:.2em .4em;text-align:left;font-size:85%;vertical-align:top}}
+th{{background:#f3f3f3;font-weight:600}}img{{max-width:100%;border:1px solid #ddd;margin:.4em 0}}
 .bad{{color:#b00;font-weight:bold}}.ok{{color:#070;font-weight:bold}}code{{background:#f5f5f5;padding:0 .2em}}
 section{{margin-bottom:2.5em}}.grid{{display:grid;grid-template-columns:1fr 1fr;gap:.5em}}
-.wide{{overflow-x:auto;max-width:100%}}
 .grid img{{margin:0}}</style></head><body>
 """
 
@@ -189,24 +189,30 @@ def events_table(events: list) -> str:
             + "</table>")
 
 
-SUMMARY_KEYS = ("completed", "min_interrobot_distance", "min_human_distance", "max_critical_ratio", "max_radius",
-                "mean_goal_error_last_20pct", "safety_violations", "max_own_estimation_error",
-                "max_human_position_error", "max_human_velocity_error", "margin_held_fraction", "real_time_factor")
+# The headline metrics of a run (metrics.json keys) with the column titles a reader sees.
+SUMMARY_COLUMNS = (
+    ("completed", "completed"), ("min_interrobot_distance", "min d robot–robot [m]"),
+    ("min_human_distance", "min d robot–human [m]"), ("max_critical_ratio", "max critical ratio"),
+    ("max_radius", "max ‖x_i − x0‖ [m]"), ("mean_goal_error_last_20pct", "goal error, last 20 % [m]"),
+    ("safety_violations", "violation steps"), ("max_own_estimation_error", "max own-position error [m]"),
+    ("max_human_position_error", "max e_x [m]"), ("max_human_velocity_error", "max e_v [m/s]"),
+    ("margin_held_fraction", "margin held (share of steps)"), ("real_time_factor", "× real time"))
+SUMMARY_KEYS = tuple(key for key, _ in SUMMARY_COLUMNS)
 
 
 def summary_table(runs: list[tuple[str, RunFiles]]) -> str:
     """One row per run with the headline metrics."""
-    head = "".join(f"<th>{html.escape(k)}</th>" for k in ("run",) + SUMMARY_KEYS)
+    head = "".join(f"<th>{html.escape(label)}</th>" for label in ("run",) + tuple(t for _, t in SUMMARY_COLUMNS))
     rows = []
     for title, run in runs:
         cells = []
         for k in SUMMARY_KEYS:
             v = run.metrics.get(k)
-            text = f"{v:.4g}" if isinstance(v, float) else str(v)
+            text = f"{v:.4g}" if isinstance(v, float) else ("—" if v is None else str(v))
             bad = (k == "safety_violations" and v) or (k == "completed" and not v)
             cells.append(f"<td{' class=bad' if bad else ''}>{html.escape(text)}</td>")
         rows.append(f"<tr><td>{html.escape(title)}</td>{''.join(cells)}</tr>")
-    return f"<div class='wide'><table><tr>{head}</tr>{''.join(rows)}</table></div>"
+    return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
 
 
 def page(title: str, body: str) -> str:
