@@ -54,7 +54,7 @@ def human_error_bounds(scenario) -> ErrorBounds:
         b = human_bounds(scenario.data, scenario.human_path, scenario.offsets, float(scenario.get("dt")))
         if b is None:
             raise ValueError("the human path has a single point")
-        return ErrorBounds(float(b.e_x), float(b.e_v), "estimation.bounds.human_error_bounds (worst case, "
+        return ErrorBounds(float(b.e_x), float(b.e_v), "the active–passive estimator's certified worst-case error ("
                            "robots at the formation, the path's corners as accelerations over one sample)")
     except Exception as exc:  # noqa: BLE001 - reported, with the measurement bound used instead
         return ErrorBounds(math.sqrt(2) * dp, math.sqrt(2) * dv,
