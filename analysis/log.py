@@ -22,6 +22,7 @@ import json
 import os
 import tempfile
 import time
+import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -222,7 +223,7 @@ def read_log(folder: Path | str) -> tuple[dict[str, Any], dict[str, np.ndarray]]
         try:
             with np.load(c) as z:
                 loaded.append({k: z[k] for k in z.files})
-        except (OSError, ValueError, EOFError) as exc:  # a truncated or foreign file: named, not a traceback
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # truncated or foreign: named
             raise LogError(f"{c}: not a readable log chunk ({exc})") from None
     examples: dict[str, np.ndarray] = {}
     for part in loaded:
