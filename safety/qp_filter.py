@@ -236,11 +236,12 @@ class QPFilter:
                  cvxpy_solver: str = "CLARABEL"):
         if not isinstance(params, BarrierParams):
             raise TypeError(f"params: expected BarrierParams, got {type(params).__name__}")
+        if not isinstance(mode, str) or mode not in MODES:
+            raise ValueError(f"mode = {mode!r}: must be one of {', '.join(MODES)}")
         if backend is None:
             backend = DEFAULT_BACKEND.get(mode, "osqp")
-        for name, value, allowed in (("mode", mode, MODES), ("backend", backend, BACKENDS),
-                                     ("fallback", fallback, FALLBACKS)):
-            if value not in allowed:
+        for name, value, allowed in (("backend", backend, BACKENDS), ("fallback", fallback, FALLBACKS)):
+            if not isinstance(value, str) or value not in allowed:
                 raise ValueError(f"{name} = {value!r}: must be one of {', '.join(allowed)}")
         if backend == "exact" and mode != "decentralized":
             raise ValueError(f"backend = 'exact' with mode = {mode!r}: the exact planar solver needs "
