@@ -11,28 +11,57 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 import estimation.active_passive as ap
-from estimation import (ActivePassiveConfig, ActivePassiveEstimator, ConfigError, activation, human_measurements,
-                        projection, sensing_graph, worst_case_bound)
-from estimation.bounds import _gains, _reduced_generator, forcing_bound
+from estimation import ActivePassiveConfig, ActivePassiveEstimator, ConfigError, human_measurements, worst_case_bound
 
 D_SIM = np.array([[0.0, 3.0], [-3.0, 0.0], [0.0, -3.0], [3.0, 0.0]]) * 0.999
 D_EXP = np.array([[0.0, 4.0], [0.0, -4.0], [4.0, 0.0], [-4.0, 0.0]])
 
 
+# The reference's own pieces, typed from estimation.active_passive's docstring (the reading of
+# (17)–(23) under test), not imported from it: the sensing graph, the activation k_ih and the
+# smooth projection of (23).
+
+def ref_graph(x, R_s):
+    """a_ij = 1 iff ‖x_i − x_j‖ ≤ R_s, i ≠ j."""
+    n = len(x)
+    return np.array([[1.0 if i != j and math.dist(x[i], x[j]) <= R_s else 0.0 for j in range(n)]
+                     for i in range(n)])
+
+
+def ref_activation(d, R_s, R_k):
+    """1 for d ≤ R_k, 1 − 3s² + 2s³ with s = (d − R_k)/(R_s − R_k), 0 for d ≥ R_s; no sample (NaN) → 0."""
+    out = []
+    for di in d:
+        if not math.isfinite(di) or di >= R_s:
+            out.append(0.0)
+        elif di <= R_k:
+            out.append(1.0)
+        else:
+            s = (di - R_k) / (R_s - R_k)
+            out.append(1.0 - 3.0 * s * s + 2.0 * s ** 3)
+    return np.array(out)
+
+
+def ref_projection(theta, y, theta_max, eps=0.1):
+    """Proj(θ, y) = y(1 − f(θ)) when f(θ) > 0 and θy > 0, else y; f = ((1+ε)θ² − θ_max²)/(ε θ_max²),
+    the factor 1 − f floored at 0 (θ beyond θ_max: no outward motion at all)."""
+    f = ((1.0 + eps) * theta ** 2 - theta_max ** 2) / (eps * theta_max ** 2)
+    return np.where((f > 0) & (theta * y > 0), y * np.maximum(1.0 - f, 0.0), y)
+
+
 def reference_step(cfg, xi, p, dh, pos, vel, robots, dt):
     """(17)–(23) as written in the module docstring, samples held over dt, by solve_ivp."""
     n = len(robots)
-    A = sensing_graph(robots, cfg.R_s)
+    A = ref_graph(robots, cfg.R_s)
     L = np.diag(A.sum(1)) - A
-    kp = activation(np.linalg.norm(pos - robots, axis=1), cfg.R_s, cfg.R_k)
+    kp = ref_activation(np.linalg.norm(pos - robots, axis=1), cfg.R_s, cfg.R_k)
     kv = np.where(np.all(np.isfinite(vel), axis=1), kp, 0.0)
     k = np.column_stack([kp, kp, kv, kv])
     cbar = np.nan_to_num(np.hstack([pos, vel]))
     w = A @ k
     xi_hat = np.divide(A @ (k * cbar), w, out=np.zeros_like(w), where=w > 0)
     informed = (k > 0) & (w > 0)
-    gp, gv = cfg.position_gains(), cfg.velocity_gains()
-    al, ga, om, Ga, dm = (np.array([getattr(gp, f)] * 2 + [getattr(gv, f)] * 2)
+    al, ga, om, Ga, dm = (np.array([getattr(cfg, f + "_p")] * 2 + [getattr(cfg, f + "_v")] * 2)
                           for f in ("alpha", "gamma", "omega", "Gamma", "delta_hat_max"))
 
     def rhs(_t, y):
@@ -40,7 +69,7 @@ def reference_step(cfg, xi, p, dh, pos, vel, robots, dt):
         lx = L @ x
         x_dot = cfg.a * x - cfg.k0 * x - al * (lx + cfg.beta * x) + q - al * k * (x - cbar) - al * k * d
         q_dot = -ga * (lx + om * q)
-        d_dot = Ga * projection(d, np.where(informed, k * (cbar - xi_hat - d), -d), dm)
+        d_dot = Ga * ref_projection(d, np.where(informed, k * (cbar - xi_hat - d), -d), dm)
         return np.concatenate([x_dot.ravel(), q_dot.ravel(), d_dot.ravel()])
 
     sol = solve_ivp(rhs, (0.0, dt), np.concatenate([xi.ravel(), p.ravel(), dh.ravel()]),
@@ -118,7 +147,7 @@ def test_projection_band_is_followed_within_stated_tolerance():
 def test_delta_hat_closed_form_through_band_matches_scalar_ode(u0, bb, M):
     """(23) for one element driven outward, k = 1, Γ = 8, over dt = 0.05 s."""
     Gamma, dt = 8.0, 0.05
-    sol = solve_ivp(lambda _t, y: Gamma * projection(y, bb - y, np.array(M)), (0, dt), [u0],
+    sol = solve_ivp(lambda _t, y: Gamma * ref_projection(y, bb - y, np.array(M)), (0, dt), [u0],
                     method="DOP853", rtol=1e-12, atol=1e-14)
     T, lam, dh1, band = ap._delta_hat_path(np.array([u0]), np.array([bb]), np.array([1.0]), np.array([True]),
                                            np.array([Gamma]), np.array([M]), dt)
@@ -172,12 +201,19 @@ def test_integrator_choice_and_bad_name():
 
 def test_flow_bound_dominates_the_true_impulse_response_and_is_tight():
     """The exact-flow bound's ∫|e^{A_c r}| is above a fine quadrature of the true integral and
-    within 5 % of it (Section V's position gains, the experiment's cycle graph)."""
+    within 5 % of it (Section V's position gains, the experiment's cycle graph).  The reference
+    generator is the full (e, p) system of estimation.bounds' docstring, ė = −M e + p + u,
+    ṗ = −γ(L e + ω p), M = (k0 − a)I + α(L + βI + K), built here (the code drops p's mean, which
+    an impulse in e never excites since L is symmetric: the e-block is the same)."""
     cfg = ActivePassiveConfig()
     k = np.full(4, 0.7)
     b = worst_case_bound(cfg, D_EXP, k, "x", 0.05, 1.0, 0.0, 0.0, e0_max=0.0)
     assert b.integrator == "exact"
-    Ac = _reduced_generator(cfg, _gains(cfg, "x"), sensing_graph(D_EXP, cfg.R_s), k)
+    A = ref_graph(D_EXP, cfg.R_s)   # the cycle 0–2–1–3–0: neighbours 5.66 m apart, opposite ones 8 m
+    assert A.sum() == 8
+    L, I = np.diag(A.sum(1)) - A, np.eye(4)
+    M = (cfg.k0 - cfg.a) * I + cfg.alpha_p * (L + cfg.beta * I + np.diag(k))
+    Ac = np.block([[-M, I], [-cfg.gamma_p * L, -cfg.gamma_p * cfg.omega_p * I]])
     h = 1e-3
     E, P = expm(Ac * h), np.eye(len(Ac))
     acc = np.zeros((4, 4))
@@ -187,7 +223,8 @@ def test_flow_bound_dominates_the_true_impulse_response_and_is_tight():
         cur = np.abs(P[:4, :4])
         acc += 0.5 * h * (prev + cur)
         prev = cur
-    ubar = forcing_bound(cfg, "x", k, 1.0, 0.0, 0.0, 0.05)
+    # ū_j = α k_j (Δ̄ + Δ̂_max + ċ_max dt) + (k0 − a + αβ) c_max + ċ_max with Δ̄ = 1, c_max = ċ_max = 0
+    ubar = cfg.alpha_p * k * (1.0 + cfg.delta_hat_max_p)
     true_steady = acc @ ubar
     assert np.all(b.steady >= true_steady)
     assert np.all(b.steady <= 1.05 * true_steady)
