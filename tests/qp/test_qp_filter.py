@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from safety import BarrierParams, QPFilter, goal_tracking_law
+from safety import BarrierDomainError, BarrierParams, QPFilter, goal_tracking_law
 from safety.qp_filter import HUMAN, ROBOT, SPEED
 
 GAMMA = 1.3
@@ -143,8 +143,11 @@ def _simulate_single_robot(params, law, qp: QPFilter | None, steps=160, dt=0.05)
     for _ in range(steps):
         try:
             u = law.step(x, xh, v_hat).u
-        except ValueError:  # the law is outside its domain: the robust disc is already breached
-            return 0.0, True
+        except BarrierDomainError as err:  # the law is outside its domain: the robust disc is already breached
+            # only the human's disc can be breached here (one robot, far from W_c's edge)
+            assert err.other == "human" and err.constraint.startswith("human collision (8)"), err
+            assert err.value <= params.d_s_h
+            return float(np.linalg.norm(x[0] - xh)), True
         if qp is not None:
             u, info = qp.filter(x, xh, v_hat, u)
             assert not info.fallback
@@ -175,8 +178,14 @@ def test_infeasible_qp_falls_back_to_least_violation_with_rows_reported(params, 
     u, info = f.filter(x, xh, vh, np.array([[-1.0, 0.0]]))
     assert info.fallback and info.status == "fallback_slack"
     assert np.all(np.isfinite(u)) and np.linalg.norm(u[0]) <= 0.5 + 1e-7
+    # The human row asks 2pᵀ(u − v̂_h) ≥ −γh with p = (2.7, 0), h = 2.7² − 2.5² = 1.04:
+    # u_x ≥ 2 − 1.3·1.04/5.4 = 1.75, beyond the speed limit.  The slack QP keeps the speed rows
+    # and flees as fast as they allow along +x: the octagon's face with normal (1, 0) lies at
+    # u_max·cos(π/8) (vertices at (2k+1)π/8 on the circle ‖u‖ = u_max, half-angle π/8).
     assert u[0, 0] == pytest.approx(0.5 * np.cos(np.pi / 8), abs=1e-4)  # flee at the top speed
-    assert [int(k) for k in info.violated] == [1]  # row 1: the human row of robot 0
+    # Centralised row layout [boundary N | human N | pairs | speed 4N] with N = 1: row 0 is the
+    # boundary, row 1 the human's.
+    assert [int(k) for k in info.violated] == [1]
     assert "human" in info.describe(info.violated)[0]
     rep = f.check_feasible(x, xh, vh)
     assert not rep.feasible and any("human" in c for c in rep.conflicts)
