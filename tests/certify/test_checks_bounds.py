@@ -43,7 +43,8 @@ def test_goal_inside_the_human_disc_fails(consistent):
 
 def test_full_avoidance_zone_must_contain_the_robust_distance(consistent):
     c = _by_name(check_scenario(consistent.with_overrides({"barrier.R_z": 4.0})), "full avoidance")
-    assert not c.passed and c.rhs == 4.0 and c.lhs == pytest.approx(4.7833, abs=1e-4)
+    # d_s,robust = d_s + 2ρ₁ = 2.1 + 2·3·sqrt(0.1 + 0.1) = 4.7833 (Assumption 3) must be ≤ R_z = 4
+    assert not c.passed and c.rhs == 4.0 and c.lhs == pytest.approx(2.1 + 6 * math.sqrt(0.2), rel=1e-12)
 
 
 def test_unloadable_violations_are_failed_checks_not_crashes(consistent):

@@ -162,8 +162,12 @@ def test_paper_sim_printed_lists_the_failing_checks_with_their_numbers():
     goal = _by_name(checks, "every goal outside the human's safety disc")
     spacing = _by_name(checks, "goals pairwise farther")
     zone = _by_name(checks, "full avoidance zone")
-    assert not goal.passed and goal.lhs == 3.0 and goal.rhs == pytest.approx(4.7833, abs=1e-4)
-    assert not spacing.passed and spacing.lhs == pytest.approx(3 * math.sqrt(2)) and spacing.rhs == pytest.approx(4.7833, abs=1e-4)
+    # Assumption 3's d_s,robust = d_s + 2ρ₁ = 2.1 + 6·sqrt(0.1 + 0.1) = 2.1 + 2.6833 = 4.7833
+    ds_rob = 2.1 + 2 * rho1
+    assert ds_rob == pytest.approx(4.7833, abs=1e-4)
+    assert not goal.passed and goal.lhs == 3.0 and goal.rhs == pytest.approx(ds_rob, rel=1e-12)
+    # neighbouring goals (0, 3) and (−3, 0) are 3·√2 = 4.243 m apart
+    assert not spacing.passed and spacing.lhs == pytest.approx(3 * math.sqrt(2)) and spacing.rhs == pytest.approx(ds_rob, rel=1e-12)
     assert not zone.passed and zone.rhs == 3.0
     assert _by_name(checks, "robust safety distance covers").passed
 

@@ -109,7 +109,12 @@ def test_log_chunks_are_whole_files(tmp_path):
     s = load_scenario("paper-sim-consistent", {"duration": 25.0})
     simulate(s, law="robust", out_dir=tmp_path)
     chunks = sorted((tmp_path / "log" / "steps").glob("chunk-*.npz"))
-    assert len(chunks) == 3 and not list((tmp_path / "log" / "steps").glob(".tmp-*"))
+    # 25 s at dt = 0.05 s is 500 steps.  LogWriter (analysis.log) flushes after chunk_steps = 200
+    # steps or after flush_seconds = 1 s of wall clock, whichever comes first: at least
+    # ceil(500/200) = 3 chunks (200, 200, 100), more on a slow machine, never one above 200.
+    sizes = [len(np.load(c)["x_true"]) for c in chunks]
+    assert sum(sizes) == 500 and max(sizes) <= 200 and min(sizes) >= 1, sizes
+    assert len(chunks) >= 3 and not list((tmp_path / "log" / "steps").glob(".tmp-*"))
     meta, arrays = read_log(tmp_path / "log")
     assert arrays["x_true"].shape == (500, 4, 2) and meta["seed"] == s.get("seed")
     assert meta["formsafe_version"] and meta["scenario_sha256"] == s.digest()
