@@ -81,12 +81,84 @@ def test_rho1_probability_by_sampling():
     assert abs(box - b.p_box) < 5e-4
 
 
-def test_sphere_bounds_and_identity(consistent):
+RADII = np.array([0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
+
+
+@pytest.fixture(scope="module")
+def sphere_reference(consistent):
+    """min V_i and min ‖∇V_i‖/V_i over each sphere ‖x − x_id‖ = ρ by the paper transcription
+    (tests/paper_reference.py): 120 angles, then a bounded scalar search around the best three
+    local minima."""
+    from scipy.optimize import minimize_scalar
+
+    import paper_reference as ref
+
+    p, d = consistent.nominal_params(), consistent.offsets
+    others = [d[j] for j in range(1, 4)]
+    args = ([0.0, 0.0], d[0], others, p.R, p.x0, p.d_s, p.R_z, p.R_s, p.delta, p.d_s_h)
+
+    def point(rho, th):
+        return d[0] + rho * np.array([math.cos(th), math.sin(th)])
+
+    def V(rho, th):
+        return float(ref.V_i(point(rho, th), *args))
+
+    def ratio(rho, th):
+        g = ref.grad_V_i(point(rho, th), *args)
+        return math.hypot(float(g[0]), float(g[1])) / V(rho, th)
+
+    def sphere_min(f, rho, n=120):
+        th = np.linspace(0, 2 * math.pi, n, endpoint=False)
+        vals = np.array([f(rho, t) for t in th])
+        # every local minimum of the samples (circularly), the best three refined: two basins
+        # of nearly equal depth exist on some spheres
+        local = np.flatnonzero((vals <= np.roll(vals, 1)) & (vals <= np.roll(vals, -1)))
+        best = float(vals.min())
+        for k in local[np.argsort(vals[local])][:3]:
+            h = 2 * math.pi / n
+            res = minimize_scalar(lambda t: f(rho, t), bounds=(th[k] - h, th[k] + h), method="bounded",
+                                  options={"xatol": 1e-9})
+            best = min(best, float(res.fun))
+        return best
+
+    return [sphere_min(V, r) for r in RADII], [sphere_min(ratio, r) for r in RADII]
+
+
+def test_sphere_bounds_lambda_and_rho2_against_the_paper_transcription(consistent, sphere_reference):
+    """(30)–(32) on paper-sim-consistent's robot 0 (human at 0, the others at their goals):
+    λ = min over the spheres of min ‖∇V‖/V, ρ₂ = the smallest radius from which min V ≥ e_v/λ on
+    every larger sphere, ρ_max = max(ρ₁ + e_x, ρ₂), each recomputed from the reference."""
+    p, d = consistent.nominal_params(), consistent.offsets
+    ref_V, ref_ratio = sphere_reference
+    lam = min(ref_ratio)
+    assert np.all(np.diff(ref_V) > 0)   # min V grows with the radius here: ρ₂ is where it crosses e_v/λ
+    rho1 = 3 * math.sqrt(0.2)
+    level = 0.5 * (ref_V[2] + ref_V[3])  # between the spheres 1.5 and 2.0
+    for e_x, rho_max in ((0.0, 2.0), (1.5, rho1 + 1.5)):
+        sb = sphere_bounds(p, d[0], [0, 0], [d[j] for j in range(1, 4)], rho1, e_x, lam * level, radii=RADII)
+        assert sb.min_V == pytest.approx(ref_V, rel=1e-6)
+        assert sb.min_ratio == pytest.approx(ref_ratio, rel=1e-6)
+        assert sb.lam == pytest.approx(lam, rel=1e-6)
+        assert sb.rho2 == 2.0
+        assert sb.rho_max == pytest.approx(rho_max, rel=1e-12)
+
+
+def test_sphere_bounds_say_when_30_has_no_solution(consistent, sphere_reference):
+    """V_i < 1 everywhere (14), so e_v ≥ λ puts e_v/λ ≥ 1 above every min V: (30) has no solution,
+    ρ₂ and ρ_max are undefined (the README's case on the presets)."""
+    p, d = consistent.nominal_params(), consistent.offsets
+    lam = min(sphere_reference[1])
+    sb = sphere_bounds(p, d[0], [0, 0], [d[j] for j in range(1, 4)], 1.342, 0.0, 1.01 * lam, radii=RADII)
+    assert sb.rho2 is None and sb.rho_max is None
+    assert any("(30) has no solution" in n for n in sb.notes)
+    # just below the largest sphere's min V, (30) is solved on that sphere alone
+    sb = sphere_bounds(p, d[0], [0, 0], [d[j] for j in range(1, 4)], 1.342, 0.0,
+                       0.999 * lam * sphere_reference[0][-1], radii=RADII)
+    assert sb.rho2 == 3.0 and sb.rho_max == 3.0
+
+
+def test_identity_fails_for_the_connectivity_term(consistent):
     p = consistent.nominal_params()
     d = consistent.offsets
-    sb = sphere_bounds(p, d[0], [0, 0], [d[j] for j in range(1, 4)], 1.342, 0.0, 0.0, radii=np.linspace(0.5, 3, 6))
-    assert sb.lam > 0 and sb.rho2 == 0.5 and sb.rho_max == pytest.approx(1.342)
-    # λ really bounds ‖∇V‖/V on the spheres examined (dense check on one sphere)
-    assert all(r >= sb.lam - 1e-12 for r in sb.min_ratio)
     it = identity_test(p, d[0], [0, 0], [d[j] for j in range(1, 4)], np.random.default_rng(0), n=200)
     assert not it.holds[0] and it.median_rel[0] > 1e-3  # the connectivity term breaks (16)'s identity
