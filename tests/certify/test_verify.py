@@ -11,6 +11,17 @@ P = BarrierParams(R=12.0, x0=(0.0, 0.0), d_s=2.1)
 RES = Resolution(cell=0.25, initial=2.0, max_boxes=20_000)
 
 
+def _critical_point_behind_the_human() -> float:
+    """The zero of ∂V_i/∂y on the axis x = 0 between the human's disc and W_c's edge, for the
+    setting below, by the mpmath transcription of (2)–(14) (tests/paper_reference.py)."""
+    import mpmath as mp
+
+    import paper_reference as ref
+
+    args = ([0.0, 0.0], [0.0, 4.0], [], P.R, P.x0, P.d_s, P.R_z, P.R_s, P.delta)
+    return float(mp.findroot(lambda y: ref.grad_V_i((0.0, y), *args)[1], (-3.4, -3.1), solver="anderson"))
+
+
 def test_proves_decrease_for_one_robot_without_noise_or_motion():
     """One robot, no neighbours, static human, exact knowledge: V̇ = −‖∇V_i‖² < 0 off the goal."""
     st = Setting(params_V=P, params_law=P, offset=(0.0, 4.0), human=(0.0, 0.0))
@@ -26,7 +37,14 @@ def test_proves_decrease_for_one_robot_without_noise_or_motion():
     near_human = np.linalg.norm(centre - np.asarray(st.human), axis=1) < P.R_s + 2 * half_diag
     near_goal = np.linalg.norm(centre - st.goal, axis=1) < 3.2
     assert np.all(near_human | near_goal)
-    assert r.rho_certified < 8.0
+    # Two-sided, from the paper transcription: V_i has a critical point on the goal ray behind
+    # the human, at (0, y_c) with y_c ≈ −3.26 (∂V/∂y = 0 there; ∂V/∂x = 0 on the axis by
+    # symmetry), where V̇ = −‖∇V‖² = 0 cannot be proved negative: the certified radius is at
+    # least ‖(0, y_c) − x_id‖ = 4 − y_c ≈ 7.26.  At 0.25 m cells it is within two cells'
+    # width (0.5 m) of it.
+    y_c = _critical_point_behind_the_human()
+    assert -3.3 < y_c < -3.2
+    assert 4.0 - y_c <= r.rho_certified <= 4.0 - y_c + 0.5, (r.rho_certified, y_c)
     # dense sampling of the proved cells: plain evaluation agrees, and W = −‖∇V‖² there
     ev = _Evaluator(st)
     rng = np.random.default_rng(0)
