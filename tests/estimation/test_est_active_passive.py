@@ -106,6 +106,43 @@ def test_moving_human_errors_within_certified_bound_at_paper_parameters():
     assert worst2[0] >= 0.9 * dp   # a common bias is not removable: the bound cannot be tiny
     for i, name in enumerate(("x", "y", "vx", "vy")):
         assert worst2[i] <= b.components[name].bound
+    # Not vacuous: a bang-bang adversary on the x samples (each robot's Δ_j = ±Δ̄ with the sign
+    # of the impulse response from robot j's sample to robot 0's error, played backwards) gets
+    # within a factor 4 of the bound (measured 1.08 m against 3.86 m; the common bias gives
+    # 1.04 m and 0.20 m/s against 0.77 m/s).  The factor is what the bound adds on purpose:
+    # Δ̂ anywhere in ±Δ̂_max (= Δ̄ here, twice κ₂), the leak at c_max = 30.1 m, ċ_max·dt.
+    err3 = _bang_bang_x_error(cfg, dt, dp, dv)
+    assert err3 <= b.components["x"].bound
+    assert b.components["x"].bound <= 4.0 * max(err3, worst2[0]), (b.components["x"].bound, err3)
+    assert b.components["vx"].bound <= 4.0 * worst2[2], (b.components["vx"].bound, worst2[2])
+
+
+def _bang_bang_x_error(cfg, dt, dp, dv, T=20.0):
+    """Robot 0's largest x error under Δ_j(t) = Δ̄·sign(h_0j(T − t)), h the impulse response of
+    the error system of estimation.bounds' docstring (ė = −M e + p + αKΔ, ṗ = −γ(L e + ω p),
+    M = (k0 − a)I + α(L + βI + K)), built here from the experiment's cycle graph, k = 1."""
+    from scipy.linalg import expm
+
+    n = round(T / dt)
+    A = np.array([[1.0 if i != j and np.linalg.norm(D_EXP[i] - D_EXP[j]) <= cfg.R_s else 0.0 for j in range(4)]
+                  for i in range(4)])
+    L, I4 = np.diag(A.sum(1)) - A, np.eye(4)
+    M = (cfg.k0 - cfg.a) * I4 + cfg.alpha_p * (L + cfg.beta * I4 + I4)
+    E = expm(np.block([[-M, I4], [-cfg.gamma_p * L, -cfg.gamma_p * cfg.omega_p * I4]]) * dt)
+    h, P = [], np.eye(8)
+    for _ in range(n):
+        h.append(P[0, :4].copy())
+        P = E @ P
+    signs = np.sign(np.array(h)[::-1])
+    step = [0]
+
+    def hold(xh, vh):
+        s = signs[min(step[0], n - 1)]
+        step[0] += 1
+        return np.column_stack([xh[0] + s * dp, np.full(4, xh[1])]), np.tile(vh, (4, 1))
+
+    (err,) = drive([ActivePassiveEstimator(4, cfg)], D_EXP, dt, T + 1.0, dp, dv, hold=hold)
+    return float(err[..., 0].max())
 
 
 def test_beats_lowpass_of_equal_bandwidth_on_paper_scenario():
