@@ -18,6 +18,41 @@ def short():
     return load_scenario("paper-sim-consistent", {"duration": 2.0})
 
 
+# compare.md's columns after "law", in order, and how compare aggregates each over the seeds
+COLUMNS = ["completed", "min_interrobot_distance", "min_human_distance", "max_critical_ratio", "safety_violations",
+           "mean_goal_error_last_20pct", "control_effort", "smoothness", "intervention_rate", "mean_intervention",
+           "infeasible_steps", "qp_ms_per_call", "ms_per_step"]
+HOW = {"min_interrobot_distance": min, "min_human_distance": min, "max_critical_ratio": max, "safety_violations": sum}
+
+
+def _check_table_against_runs(out, data):
+    """compare.json's rows are the aggregates of the runs' own metrics.json (min of minima, max of
+    maxima, sum of counts): recomputed here from the files of each law/seed."""
+    for law in data["laws"]:
+        runs = [json.loads((out / law / f"seed-{s}" / "metrics.json").read_text()) for s in data["seeds"]]
+        row = data["table"][law]
+        assert row["runs"] == len(runs) and row["completed"] == sum(bool(r["completed"]) for r in runs)
+        for key, how in HOW.items():
+            assert row[key] == pytest.approx(how(r[key] for r in runs), rel=1e-12), (law, key)
+        assert row["mean_goal_error_last_20pct"] == pytest.approx(
+            np.mean([r["mean_goal_error_last_20pct"] for r in runs]), rel=1e-12)
+
+
+def _check_markdown_against_json(md, data):
+    """Every cell of compare.md is the JSON value at 4 significant digits ('–' for None)."""
+    for law in data["laws"]:
+        line = next(ln for ln in md.splitlines() if ln.startswith(f"| {law} |"))
+        cells = [c.strip() for c in line.strip("|").split("|")][1:]
+        assert len(cells) == len(COLUMNS)
+        row = data["table"][law]
+        assert cells[0] == f"{row['completed']}/{row['runs']}"
+        for key, cell in zip(COLUMNS[1:], cells[1:]):
+            if row[key] is None:
+                assert cell == "–", (law, key, cell)
+            else:
+                assert float(cell) == pytest.approx(row[key], rel=5e-4, abs=0), (law, key, cell, row[key])
+
+
 def test_compare_writes_table_json_and_plot_for_each_law(short, tmp_path):
     # 0.8 m/s leaves room to keep clear of a human walking at 0.5 m/s plus the e_v ball;
     # at 0.5 m/s the robust rows can be infeasible (seed 2, step 32) and the filter falls back.
@@ -29,6 +64,8 @@ def test_compare_writes_table_json_and_plot_for_each_law(short, tmp_path):
     md = (tmp_path / "compare.md").read_text()
     assert all(f"| {law} |" in md for law in data["laws"])
     table = data["table"]
+    _check_table_against_runs(tmp_path, data)
+    _check_markdown_against_json(md, data)
     assert table["robust"]["intervention_rate"] is None  # no filter in the gradient law
     assert table["qp"]["intervention_rate"] > 0 and table["qp"]["infeasible_steps"] == 0
     # the speed limit of the filter holds on every command it sent

@@ -43,9 +43,33 @@ def test_simulate_writes_metrics_plots_and_report(tmp_path):
     assert m["seed"] == 3 and m["steps"] == 240 and m["law"] == "nominal"
     for png in ("snapshots.png", "goal_distance.png", "critical_ratio.png", "estimation_errors.png"):
         assert (out / png).stat().st_size > 10_000
-    assert "<img" in (out / "report.html").read_text()
+    page = (out / "report.html").read_text()
+    assert "<img" in page
+    _check_report_metrics(page, m)
     again = run("report", str(out))
     assert again.returncode == 0 and "report.html" in again.stdout
+    _check_report_metrics((out / "report.html").read_text(), json.loads((out / "metrics.json").read_text()))
+
+
+def _check_report_metrics(page: str, metrics: dict) -> None:
+    """Every number of metrics.json is in report.html's metrics table, at the 6 significant digits
+    the report prints (parsed from its <tr><th>key</th><td>value</td></tr> rows)."""
+    import html
+    import re
+
+    cells = {html.unescape(k): html.unescape(v)
+             for k, v in re.findall(r"<tr><th>([^<]+)</th><td[^>]*>([^<]*)</td></tr>", page)}
+    checked = 0
+    for key, value in metrics.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        assert key in cells, key
+        if value != value:   # NaN (e.g. a figure undefined for this run) is printed as nan
+            assert cells[key] == "nan", (key, cells[key])
+            continue
+        assert float(cells[key]) == pytest.approx(value, rel=5e-6, abs=0), (key, cells[key], value)
+        checked += 1
+    assert checked >= 10
 
 
 def test_stopped_run_exit_code_3(tmp_path):
