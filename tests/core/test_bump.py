@@ -31,14 +31,21 @@ def test_continuously_differentiable(R_z, R_s):
 
 
 def test_printed_coefficient_is_a_typo():
-    """With the seed's B = 3(R_z+R_s)³ the cubic is not 1 at R_z: the formula must be B = 3(R_z+R_s)/(R_z−R_s)³."""
+    """bump() is the cubic with B = 3(R_z+R_s)/(R_z−R_s)³, not the seed's B = 3(R_z+R_s)³.
+
+    With s = (d − R_z)/(R_s − R_z) the corrected cubic is the smoothstep 1 − 3s² + 2s³ (expand
+    A d³ + B d² + C d + D with d = R_z + s(R_s − R_z)): σ = 1/2 at the midpoint, 27/32 at s = 1/4,
+    5/32 at s = 3/4, whatever the radii.  The printed B adds (3(R_z+R_s)³ − 3(R_z+R_s)/(R_z−R_s)³)·d²,
+    which at R_z = 3, R_s = 6 and d = R_z is (2187 + 1)·9 = 19692 too much."""
+    for R_z, R_s in CASES:
+        for s, expected in ((0.25, 27 / 32), (0.5, 0.5), (0.75, 5 / 32)):
+            d = R_z + s * (R_s - R_z)
+            assert float(bump(d, R_z, R_s)) == pytest.approx(expected, rel=1e-12, abs=1e-14), (R_z, R_s, s)
     R_z, R_s = 3.0, 6.0
     den = (R_z - R_s) ** 3
-    A, C, D = -2 / den, -6 * R_z * R_s / den, R_s**2 * (3 * R_z - R_s) / den
-    printed = A * R_z**3 + 3 * (R_z + R_s) ** 3 * R_z**2 + C * R_z + D
-    assert abs(printed - 1.0) > 1.0
-    fixed = A * R_z**3 + 3 * (R_z + R_s) / den * R_z**2 + C * R_z + D
-    assert fixed == pytest.approx(1.0)
+    printed_excess = (3 * (R_z + R_s) ** 3 - 3 * (R_z + R_s) / den) * R_z**2
+    assert printed_excess == pytest.approx(19692.0)
+    assert float(bump(R_z + 1e-12, R_z, R_s)) == pytest.approx(1.0, abs=1e-9)   # not 1 + 19692
 
 
 def test_bump_refuses_inverted_radii():
