@@ -294,6 +294,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"formsafe {args.command}: interrupted ({getattr(exc, 'signal_name', 'Ctrl-C')}); finished results "
               "are on disk", file=sys.stderr)
         return exit_code_of(exc)
+    except Exception as exc:  # noqa: BLE001 - a bug: exit 1 as documented, with what a report needs
+        import traceback
+
+        traceback.print_exc(file=sys.stderr)
+        print(f"formsafe {args.command}: internal error: {type(exc).__name__}: {exc} (a bug: please report it "
+              "with the command and the lines above)", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":
