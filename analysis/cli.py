@@ -121,13 +121,17 @@ def run_scenarios(args: argparse.Namespace) -> int:
 # --- demo and report ------------------------------------------------------------------
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder (default: demo-out)")
+    p.add_argument("--quick", action="store_true",
+                   help="the same sections on short runs (6 s each, one comparison seed, 2 campaign trials, "
+                        "paper-sim-consistent alone certified on 1-m cells): a smoke test of the page, "
+                        "not the paper's numbers")
     add_progress_arguments(p)
 
 
 def run_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo as demo
 
-    index, failed = demo(args.out, progress=wants_progress(args))
+    index, failed = demo(args.out, progress=wants_progress(args), quick=args.quick)
     print(f"wrote {index}")
     if failed:
         print(f"sections that failed: {', '.join(failed)} (see the page)", file=sys.stderr)

@@ -1,7 +1,12 @@
 """`formsafe demo`: the paper's scenario and the consistent variant, their plots and an
 index.html that shows them with their metrics.  Other parts of formsafe add sections
-(see `SECTIONS`): each is a function (out_dir, progress) -> HTML fragment, and a section
+(see `SECTIONS`): each is a function (out_dir, progress, quick) -> HTML fragment, and a section
 that fails is shown as failed instead of hiding the rest of the page.
+
+``quick`` (`formsafe demo --quick`) runs the same sections, the same code paths, on shorter
+runs: QUICK_DURATION seconds of simulated time per run, one comparison seed, QUICK_TRIALS
+campaign trials, and the certification of paper-sim-consistent alone on 1-m cells.  A smoke test of the whole
+page (the tests run it once per session); its numbers are not the paper's.
 """
 
 from __future__ import annotations
@@ -21,14 +26,21 @@ from .scenario import load_scenario
 from .simulate import simulate
 
 DEMO_SCENARIOS = ("paper-sim", "paper-sim-consistent", "paper-experiment")
-Section = Callable[[Path, bool], str]
+Section = Callable[[Path, bool, bool], str]
+QUICK_DURATION = 6.0   # s of simulated time per run with --quick
+QUICK_TRIALS = 2       # campaign trials per estimator choice with --quick
 
 
-def simulation_section(out_dir: Path, progress: bool) -> str:
+def _short(quick: bool) -> dict:
+    """Scenario overrides of the quick mode (none otherwise)."""
+    return {"duration": QUICK_DURATION} if quick else {}
+
+
+def simulation_section(out_dir: Path, progress: bool, quick: bool = False) -> str:
     """Both scenarios under the nominal law (15) (perfect knowledge) and the robust law (27)."""
     parts, runs = [], []
     for name in DEMO_SCENARIOS:
-        scenario = load_scenario(name)
+        scenario = load_scenario(name, _short(quick))
         for law in ("nominal", scenario.get("law")):
             run_dir = out_dir / name / law
             simulate(scenario, law=law, out_dir=run_dir, progress=progress)
@@ -38,7 +50,7 @@ def simulation_section(out_dir: Path, progress: bool) -> str:
     return "<h2>Closed-loop simulations</h2>" + summary_table(runs) + "".join(parts)
 
 
-def vehicle_section(out_dir: Path, progress: bool) -> str:
+def vehicle_section(out_dir: Path, progress: bool, quick: bool = False) -> str:
     """PX4 vehicles (the model identified from PX4 SIH data): the paper's filter (26) against
     the vehicle-model filter on paper-sim-consistent, and paper-sim-px4 built for that vehicle."""
     px4 = {"vehicle.file": "vehicles/px4-sih.toml"}
@@ -49,7 +61,7 @@ def vehicle_section(out_dir: Path, progress: bool) -> str:
     runs, parts = [], []
     for k, (title, name, over) in enumerate(cases):
         run_dir = out_dir / "px4" / f"case{k}"
-        simulate(load_scenario(name, over), out_dir=run_dir, progress=progress)
+        simulate(load_scenario(name, {**over, **_short(quick)}), out_dir=run_dir, progress=progress)
         run = load_run(run_dir)
         runs.append((title, run))
         if k == len(cases) - 1:
@@ -61,16 +73,18 @@ def vehicle_section(out_dir: Path, progress: bool) -> str:
             + "".join(parts))
 
 
-def compare_section(out_dir: Path, progress: bool) -> str:
+def compare_section(out_dir: Path, progress: bool, quick: bool = False) -> str:
     """The robust gradient law against the QP-filtered laws on the same seeds (formsafe compare)."""
     from .compare import compare, markdown_table
 
-    scenario = load_scenario("paper-sim-consistent")
+    scenario = load_scenario("paper-sim-consistent", _short(quick))
     base = int(scenario.get("seed"))
     folder = out_dir / "compare"
-    result = compare(scenario, ["robust", "robust+qp", "qp"], [base, base + 1], folder, progress=progress)
+    seeds = [base] if quick else [base, base + 1]
+    result = compare(scenario, ["robust", "robust+qp", "qp"], seeds, folder, progress=progress)
     rows = markdown_table(result)
-    return ("<section><h2>QP safety filter against the gradient law (paper-sim-consistent, 2 seeds)</h2>"
+    return (f"<section><h2>QP safety filter against the gradient law (paper-sim-consistent, {len(seeds)} "
+            f"seed{'s' if len(seeds) > 1 else ''})</h2>"
             f"{markdown_to_html(rows)}<img src='compare/compare.png' alt='compare'>"
             "<p><a href='compare/compare.json'>compare.json</a> · <a href='compare/compare.md'>compare.md</a></p>"
             "</section>")
@@ -102,17 +116,24 @@ def _table(rows: list[list[str]]) -> str:
     return f"<div class='wide'><table><tr>{head}</tr>{body}</table></div>"
 
 
-def certify_section(out_dir: Path, progress: bool) -> str:
+def certify_section(out_dir: Path, progress: bool, quick: bool = False) -> str:
     """`formsafe certify` of the paper scenario and the consistent variant."""
     from .certify.certify import certify, default_human_positions
     from .certify.report import write_certificate, write_report
+    from .certify.verify import Resolution
+
+    # quick: 1-m cells and a small budget (the certificate's grid is coarse, its logic the same)
+    resolution = Resolution(cell=1.0, initial=2.0, max_boxes=2000) if quick else Resolution()
 
     parts = ["<section><h2>Offline certification</h2><table><tr><th>scenario</th><th>verdict</th>"
              "<th>reasons</th><th>files</th></tr>"]
-    for name in DEMO_SCENARIOS:
-        scenario = load_scenario(name)
+    # quick: the consistent variant alone (each certification costs ~15 s even on the coarse grid,
+    # most of it the critical-point search from the unproved cells)
+    for name in ("paper-sim-consistent",) if quick else DEMO_SCENARIOS:
+        scenario = load_scenario(name, _short(quick))
         # as `formsafe certify` without --all-tasks: the human at its start
-        cert = certify(scenario, human_positions=default_human_positions(scenario)[:1], bar=progress)
+        cert = certify(scenario, resolution=resolution, human_positions=default_human_positions(scenario)[:1],
+                       bar=progress)
         folder = out_dir / "certify" / name
         write_certificate(cert, folder)
         write_report(cert, folder)
@@ -125,10 +146,12 @@ def certify_section(out_dir: Path, progress: bool) -> str:
     return "".join(parts) + "</table></section>"
 
 
-def campaign_section(out_dir: Path, progress: bool) -> str:
+def campaign_section(out_dir: Path, progress: bool, quick: bool = False) -> str:
     """A small Monte Carlo campaign (formsafe campaign) with its summary page."""
     from .campaign import demo_section
 
+    if quick:
+        return demo_section(out_dir, progress, trials=QUICK_TRIALS, duration=QUICK_DURATION)
     return demo_section(out_dir, progress)
 
 
@@ -137,11 +160,12 @@ SECTIONS: list[tuple[str, Section]] = [("simulation", simulation_section), ("veh
                                        ("campaign", campaign_section)]
 
 
-def run_demo(out_dir: Path | str, progress: bool = True, workers: int | None = None) -> tuple[Path, list[str]]:
+def run_demo(out_dir: Path | str, progress: bool = True, workers: int | None = None,
+             quick: bool = False) -> tuple[Path, list[str]]:
     """Run every section and write out_dir/index.html, rewritten as each section finishes (so
     finished sections survive an interruption).  Sections run in parallel processes (one
-    per core by default); a failed section is shown as failed.  Returns the page and the
-    names of the failed sections."""
+    per core by default); a failed section is shown as failed.  ``quick``: the short runs of
+    the module docstring.  Returns the page and the names of the failed sections."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     workers = workers or min(len(SECTIONS), os.cpu_count() or 1)
@@ -149,7 +173,7 @@ def run_demo(out_dir: Path | str, progress: bool = True, workers: int | None = N
     failed: list[str] = []
     bar = progress_bar(progress, len(SECTIONS), "demo", "section", leave=True)
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_run_section, name, out_dir): name for name, _ in SECTIONS}
+        futures = {pool.submit(_run_section, name, out_dir, quick): name for name, _ in SECTIONS}
         for future in as_completed(futures):
             name = futures[future]
             ok, body = future.result()
@@ -166,10 +190,10 @@ def run_demo(out_dir: Path | str, progress: bool = True, workers: int | None = N
     return out_dir / "index.html", failed
 
 
-def _run_section(name: str, out_dir: Path) -> tuple[bool, str]:
+def _run_section(name: str, out_dir: Path, quick: bool = False) -> tuple[bool, str]:
     section = dict(SECTIONS)[name]
     try:
-        return True, section(out_dir, False)
+        return True, section(out_dir, False, quick)
     except Exception as exc:  # a failed section is reported on the page, the rest still runs
         return False, (f"<section><h2>{html.escape(name)}</h2><p class='bad'>failed: {html.escape(str(exc))}</p>"
                        f"<pre>{html.escape(traceback.format_exc())}</pre></section>")

@@ -8,9 +8,24 @@ root goes on sys.path too, so the real (regular) packages win whether pytest is 
 
 from __future__ import annotations
 
+import shutil
+import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 _ROOT = str(Path(__file__).resolve().parent.parent)
 if _ROOT not in sys.path:
     sys.path.insert(0, _ROOT)
+
+
+@pytest.fixture(scope="session")
+def quick_demo(tmp_path_factory):
+    """`formsafe demo --quick` run once per session (about a minute on a busy machine): the
+    completed process and its output folder."""
+    out = tmp_path_factory.mktemp("demo") / "out"
+    exe = shutil.which("formsafe", path=str(Path(sys.executable).parent)) or "formsafe"
+    proc = subprocess.run([exe, "demo", "--quick", "--out", str(out), "--no-progress"], capture_output=True,
+                          text=True, timeout=900)
+    return proc, out

@@ -18,11 +18,12 @@ DEMO_CAMPAIGNS = (("paper-estimators", "Kalman filter (26) + active–passive es
                   ("raw-measurements", "raw measurements as estimates", "measurement", "measurement"))
 
 
-def demo_section(out_dir: Path, progress: bool) -> str:
+def demo_section(out_dir: Path, progress: bool, trials: int = DEMO_TRIALS, duration: float = DEMO_DURATION) -> str:
     """Two small campaigns of the robust law (27) into out_dir/campaign/<name>: with the
-    scenario's estimators and with raw measurements; returns the HTML fragment."""
-    parts = [f"<section><h2>Monte Carlo campaign</h2><p>{DEMO_TRIALS} trials of the robust law on {DEMO_SCENARIO} "
-             f"(duration shortened to {DEMO_DURATION:.0f} s) per estimator choice. Safe = completed with no true "
+    scenario's estimators and with raw measurements; returns the HTML fragment.  ``trials`` and
+    ``duration`` shrink it further for `formsafe demo --quick`."""
+    parts = [f"<section><h2>Monte Carlo campaign</h2><p>{trials} trials of the robust law on {DEMO_SCENARIO} "
+             f"(duration shortened to {duration:.0f} s) per estimator choice. Safe = completed with no true "
              "violation of d_s or of W_c; a run that left the barriers' domain counts as not safe. "
              "Clopper–Pearson 95 % intervals, beside the paper's 99.73 %.</p><table><tr><th>estimators</th>"
              "<th>safe</th><th>95 % CI</th><th>stopped early</th><th>margin held every step</th><th>errors</th>"
@@ -31,8 +32,8 @@ def demo_section(out_dir: Path, progress: bool) -> str:
         folder = Path(out_dir) / "campaign" / name
         if folder.exists():
             shutil.rmtree(folder)  # the demo is rebuilt from scratch each time
-        short = {"duration": DEMO_DURATION}
-        spec = plan_campaign(load_scenario(DEMO_SCENARIO, short), DEMO_TRIALS, ["robust"], seed=DEMO_SEED,
+        short = {"duration": duration}
+        spec = plan_campaign(load_scenario(DEMO_SCENARIO, short), trials, ["robust"], seed=DEMO_SEED,
                              own_estimator=own, human_estimator=human, set_overrides=short)
         result = run(spec, folder, workers=0, progress=progress)
         link = result.files["html"].relative_to(Path(out_dir)).as_posix()
