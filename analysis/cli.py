@@ -121,13 +121,17 @@ def run_scenarios(args: argparse.Namespace) -> int:
 # --- demo and report ------------------------------------------------------------------
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder (default: demo-out)")
+    p.add_argument("--quick", action="store_true",
+                   help="the same sections on short runs (6 s each, one comparison seed, 2 campaign trials, "
+                        "paper-sim-consistent alone certified on 1-m cells): a smoke test of the page, "
+                        "not the paper's numbers")
     add_progress_arguments(p)
 
 
 def run_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo as demo
 
-    index, failed = demo(args.out, progress=wants_progress(args))
+    index, failed = demo(args.out, progress=wants_progress(args), quick=args.quick)
     print(f"wrote {index}")
     if failed:
         print(f"sections that failed: {', '.join(failed)} (see the page)", file=sys.stderr)
@@ -294,6 +298,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"formsafe {args.command}: interrupted ({getattr(exc, 'signal_name', 'Ctrl-C')}); finished results "
               "are on disk", file=sys.stderr)
         return exit_code_of(exc)
+    except Exception as exc:  # noqa: BLE001 - a bug: exit 1 as documented, with what a report needs
+        import traceback
+
+        traceback.print_exc(file=sys.stderr)
+        print(f"formsafe {args.command}: internal error: {type(exc).__name__}: {exc} (a bug: please report it "
+              "with the command and the lines above)", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":
