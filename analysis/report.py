@@ -202,7 +202,8 @@ SUMMARY_KEYS = tuple(key for key, _ in SUMMARY_COLUMNS)
 
 def summary_table(runs: list[tuple[str, RunFiles]]) -> str:
     """One row per run with the headline metrics."""
-    head = "".join(f"<th>{html.escape(label)}</th>" for label in ("run",) + tuple(t for _, t in SUMMARY_COLUMNS))
+    # data-key: the metrics.json key behind each column, for tools that read the page
+    head = "<th>run</th>" + "".join(f'<th data-key="{k}">{html.escape(label)}</th>' for k, label in SUMMARY_COLUMNS)
     rows = []
     for title, run in runs:
         cells = []

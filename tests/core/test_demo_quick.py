@@ -7,6 +7,8 @@ from __future__ import annotations
 import html
 import json
 import re
+import shutil
+import subprocess
 
 import pytest
 
@@ -42,8 +44,9 @@ def test_simulation_summary_equals_the_runs_metrics(quick_demo):
     page = (out / "index.html").read_text()
     table = page[page.index("<h2>Closed-loop simulations</h2>"):]
     table = table[:table.index("</table>")]
-    head = re.findall(r"<th>([^<]*)</th>", table)
-    assert head[0] == "run"
+    assert re.search(r"<tr><th>run</th>", table)
+    keys = re.findall(r'<th data-key="([^"]*)">[^<]+</th>', table)     # the title a reader sees, the key behind it
+    assert len(keys) >= 10 and "min_interrobot_distance" in keys and "safety_violations" in keys
     rows = re.findall(r"<tr><td>([^<]*)</td>(.*?)</tr>", table)
     assert len(rows) == 6                       # three scenarios × (nominal, the scenario's law)
     for title, cells_html in rows:
@@ -51,14 +54,51 @@ def test_simulation_summary_equals_the_runs_metrics(quick_demo):
         metrics = json.loads((out / name / law / "metrics.json").read_text())
         assert metrics["steps"] == 120          # 6 s at dt = 0.05 s: the quick duration
         cells = [html.unescape(c) for c in re.findall(r"<td[^>]*>([^<]*)</td>", cells_html)]
-        for key, cell in zip(head[1:], cells):
+        assert len(cells) == len(keys)
+        for key, cell in zip(keys, cells):
             v = metrics.get(key)
             if isinstance(v, float) and v == v:
                 assert float(cell) == pytest.approx(v, rel=5e-4), (title, key, cell, v)
             elif isinstance(v, float):
                 assert cell == "nan", (title, key, cell)
             else:
-                assert cell == str(v), (title, key, cell, v)
+                assert cell == ("—" if v is None else str(v)), (title, key, cell, v)
 
 
 
+
+# Measures the laid-out page in the browser: the document's width, and every table's
+# scrollable width against its box (a table that scrolls hides columns from the reader).
+_WIDTH_PROBE = """<script>window.addEventListener('load', () => {
+  const wide = [...document.querySelectorAll('table')].filter(t => t.scrollWidth > t.clientWidth + 1)
+    .map(t => t.textContent.slice(0, 40).replace(/\\s+/g, ' ') + ': ' + t.scrollWidth + ' > ' + t.clientWidth);
+  document.body.setAttribute('data-probe', document.documentElement.scrollWidth + '|' + innerWidth + '|' + wide.join(' ;; '));
+});</script>"""
+
+
+def _laid_out_width(page, tmp_path) -> tuple[int, int, str]:
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert chromium, "headless Chromium is needed: apt-get install -y chromium"
+    probe = page.with_name("_probe_" + page.name)       # beside the page: its images and links resolve
+    probe.write_text(page.read_text().replace("</body>", _WIDTH_PROBE + "</body>"))
+    try:
+        res = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                              f"--user-data-dir={tmp_path / 'ud'}", "--window-size=1400,900",
+                              "--hide-scrollbars", "--virtual-time-budget=5000", "--dump-dom", probe.as_uri()],
+                             capture_output=True, text=True, timeout=180)
+    finally:
+        probe.unlink()
+    m = re.search(r'data-probe="(\d+)\|(\d+)\|([^"]*)"', res.stdout)
+    assert m, res.stderr[-2000:]
+    return int(m.group(1)), int(m.group(2)), html.unescape(m.group(3))
+
+
+def test_every_page_fits_a_1400_px_window(quick_demo, tmp_path):
+    _, out = quick_demo
+    pages = sorted(out.rglob("*.html"))
+    assert len(pages) >= 4            # index, certification reports, campaign summaries
+    for page in pages:
+        width, window, wide_tables = _laid_out_width(page, tmp_path)
+        assert window == 1400, page
+        assert width <= window, (page, width)
+        assert not wide_tables, (page, wide_tables)
