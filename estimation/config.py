@@ -34,6 +34,10 @@ def _number(key: str, value: Any) -> float:
     return value
 
 
+# Largest gain or rate of the active–passive estimator (17)–(23): above it its update is too stiff.
+GAIN_LIMIT = 1e4
+
+
 def check_positive(key: str, value: Any) -> float:
     v = _number(key, value)
     if v <= 0.0:
@@ -147,8 +151,8 @@ class ComponentGains:
     def check(self, suffix: str) -> None:
         for name in ("alpha", "gamma", "omega", "Gamma", "delta_hat_max"):
             v = check_positive(f"{name}_{suffix}", getattr(self, name))
-            if v > 1e4:  # beyond it the update's stiffness overflows its substeps (and no design needs it)
-                raise ConfigError(f"{name}_{suffix}", getattr(self, name), "must be ≤ 1e4")
+            if v > GAIN_LIMIT:  # beyond it the update's stiffness overflows its substeps (no design needs it)
+                raise ConfigError(f"{name}_{suffix}", getattr(self, name), f"must be ≤ {GAIN_LIMIT:g}")
 
 
 @dataclass(frozen=True)
@@ -193,6 +197,9 @@ class ActivePassiveConfig:
             raise ConfigError("k0", self.k0, f"must be ≥ a = {a} (else the sensor state diverges when passive)")
         check_nonnegative("beta", self.beta)
         check_positive("mu", self.mu)
+        for name in ("a", "k0", "beta", "mu"):  # the same stiffness limit as the gains (ComponentGains.check)
+            if abs(getattr(self, name)) > GAIN_LIMIT:
+                raise ConfigError(name, getattr(self, name), f"must be within ±{GAIN_LIMIT:g}")
         R_s = check_positive("R_s", self.R_s)
         if not 0.0 <= check_nonnegative("R_k", self.R_k) < R_s:
             raise ConfigError("R_k", self.R_k, f"must be < R_s = {R_s}")

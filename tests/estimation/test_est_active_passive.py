@@ -197,6 +197,11 @@ def test_dropped_samples_never_reach_the_estimate():
     ({"R_s": -6.0}, "R_s", "> 0"),
     ({"R_k": 6.0}, "R_k", "< R_s"),
     ({"R_k": -1.0}, "R_k", "≥ 0"),
+    ({"beta": 1e308}, "beta", "within ±10000"),       # passed once, then made the estimate NaN
+    ({"mu": 1e5}, "mu", "within ±10000"),
+    ({"k0": 2e4}, "k0", "within ±10000"),
+    ({"a": -2e4}, "a", "within ±10000"),
+    ({"alpha_p": 2e4}, "alpha_p", "≤ 10000"),
     ({"alpha_x": 20.0}, "alpha_x", "unknown key"),
     ({"alpha_p": "20"}, "alpha_p", "number"),
 ])
