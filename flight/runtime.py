@@ -369,6 +369,9 @@ class _Flight:
             if loop.failsafe is None:
                 self._raise_failsafe(loop, t, self._check_links(now, stamps, t) or self._check_workspace(x, t))
                 if loop.failsafe is not None and o.failsafe_action == "land":
+                    # no step follows: the positions that ended the flight are still checked against
+                    # d_s and W_c (leaving W_c is a violation, exit 6, with "land" as with "hold")
+                    self._observe(loop, t, x, self._leader_truth(t)[0], None)
                     return
             if loop.hold_until is not None and t >= loop.hold_until:
                 return
@@ -406,11 +409,16 @@ class _Flight:
 
     def _monitor(self, loop: "_Loop", t: float, x: NDArray, xh: NDArray, rec: Any, u: NDArray) -> None:
         """Measured distances against d_s (analysis.monitor) and the configured reaction."""
+        self._observe(loop, t, x, xh, rec)
+        vh_hat = np.zeros_like(u) if rec is None else rec.human_vel_hat
+        self.watch.sample(t, t, u, vh_hat, np.linalg.norm(x - (xh + self.s.offsets), axis=1))
+
+    def _observe(self, loop: "_Loop", t: float, x: NDArray, xh: NDArray, rec: Any) -> None:
+        """The runtime monitor on measured positions: each new violation is echoed and, unless
+        on_violation is "continue", raises the failsafe."""
         x_hat = None if rec is None else rec.x_hat
         human_hat = None if rec is None else rec.human_hat
         new = self.watch.monitor.observe(t, x, xh, x_hat, human_hat)
-        vh_hat = np.zeros_like(u) if rec is None else rec.human_vel_hat
-        self.watch.sample(t, t, u, vh_hat, np.linalg.norm(x - (xh + self.s.offsets), axis=1))
         for v in new:
             self.echo(f"SAFETY DISTANCE VIOLATED: {v.describe()}")
             if self.o.on_violation != "continue" and loop.failsafe is None:
@@ -474,6 +482,9 @@ class _Flight:
             return None, np.zeros((n, 2)), ("control_error", None, f"control step failed: {type(exc).__name__}: {exc}")
         u, replaced = sanitize_command(out.u_cmd, self.max_speed)
         out.extras["command_replaced"] = replaced
+        # a finite row the runtime scaled to the speed limit was saturated here, not by the stack
+        scaled = ~replaced & np.any(u != np.asarray(out.u_cmd, float), axis=1)
+        out.extras["saturated"] = np.asarray(out.extras.get("saturated", np.zeros(n, bool)), bool) | scaled
         return out, u, None
 
     def _send(self, u: NDArray, vz: NDArray, failsafe: Optional[Failsafe], stamps: NDArray) -> tuple[NDArray, NDArray]:

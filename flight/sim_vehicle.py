@@ -12,8 +12,9 @@ a PX4 SITL instance does: it *sends* to a port on which MAVSDK listens
 * COMMAND_ACK for arm/disarm, takeoff, land, set-mode and message requests, and a small
   parameter table (MAVSDK sets MIS_TAKEOFF_ALT for ``set_takeoff_altitude``);
 * PX4's offboard rules: switching to offboard is refused unless velocity setpoints are
-  streaming (one within `OFFBOARD_LOSS_S`), and in offboard a gap of `OFFBOARD_LOSS_S`
-  (0.5 s) in the setpoints drops the vehicle to hold (AUTO.LOITER) at its position.
+  streaming (one within the vehicle's `offboard_loss`, PX4's COM_OF_LOSS_T, default
+  `OFFBOARD_LOSS_S` = 0.5 s), and in offboard a gap of `offboard_loss` in the setpoints
+  drops the vehicle to hold (AUTO.LOITER) at its position.
 
 Dynamics are not an integrator: the horizontal velocity follows the velocity target
 through the one vehicle model of the project (`estimation.vehicle`, by default the model
@@ -112,6 +113,9 @@ class VehicleConfig:
     accept_offboard: False answers a switch to offboard with DENIED even with setpoints.
     drive_velocity: (north, east) m/s: a ground rover driving its own plan at this constant
     velocity whatever it is told (the paper's rover leader); None: a multicopter.
+    offboard_loss: PX4's COM_OF_LOSS_T, s: the setpoint gap after which offboard falls
+    back to hold (tests of a flight on a busy machine give it room; the rule's own tests
+    keep PX4's 0.5 s).
     """
 
     port: int
@@ -131,6 +135,7 @@ class VehicleConfig:
     accept_arm: bool = True
     accept_offboard: bool = True
     drive_velocity: Optional[tuple[float, float]] = None
+    offboard_loss: float = OFFBOARD_LOSS_S
     rates: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES))
 
     def __post_init__(self) -> None:
@@ -141,7 +146,7 @@ class VehicleConfig:
         lat, lon, _alt = self.home
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
             raise ValueError(f"home = {self.home}: latitude must be in [-90, 90], longitude in [-180, 180]")
-        for name in ("max_speed", "max_climb", "takeoff_altitude", "land_speed"):
+        for name in ("max_speed", "max_climb", "takeoff_altitude", "land_speed", "offboard_loss"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value}: must be a positive finite number")
@@ -185,7 +190,7 @@ class SimVehicle:
         self.link_up = True
         self.intervals = {name: 1.0 / hz for name, hz in config.rates.items() if hz > 0}
         self.next_send = {name: 0.0 for name in self.intervals}
-        self.params = {"MIS_TAKEOFF_ALT": config.takeoff_altitude, "COM_OF_LOSS_T": OFFBOARD_LOSS_S,
+        self.params = {"MIS_TAKEOFF_ALT": config.takeoff_altitude, "COM_OF_LOSS_T": config.offboard_loss,
                        "MPC_XY_VEL_MAX": config.max_speed}
         self.received: dict[str, int] = {}  # message counts, for tests and debugging
         self.commands: list[int] = []  # MAV_CMD ids received, in order
@@ -240,7 +245,7 @@ class SimVehicle:
         self.hold_pos = self.pos.copy()
 
     def _setpoints_streaming(self, now: float) -> bool:
-        return now - self.last_setpoint < OFFBOARD_LOSS_S
+        return now - self.last_setpoint < self.params["COM_OF_LOSS_T"]  # set at start, writable like PX4's
 
     # ---- message handling -------------------------------------------------------------------------
     def _handle(self, msg: mav.MAVLink_message, now: float) -> None:
