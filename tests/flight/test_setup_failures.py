@@ -1,5 +1,10 @@
 """Bad input and failing vehicles: a clear error naming the vehicle and the reason, within
-the configured bounds, and every other vehicle landed (or never armed)."""
+the configured bounds, and every other vehicle landed (or never armed).
+
+The failing vehicle is vehicle 0 where a stage waits for everyone: the stages report the
+first vehicle still failing in robot order, so on a busy machine a healthy vehicle 0 that is
+merely slow would be named instead; with vehicle 0 the failing one, the short timeout under
+test is the only wait, and the others get the ROOMY bounds of flight_options."""
 
 from __future__ import annotations
 
@@ -7,7 +12,7 @@ import argparse
 
 import numpy as np
 import pytest
-from flight_helpers import fast_configs, flight_options, free_ports, homes_at
+from flight_helpers import fast_configs, flight_options, fly_args, free_ports, homes_at, urls, wait_for
 from pymavlink.dialects.v20 import common as mav
 
 from analysis.scenario import load_scenario
@@ -17,22 +22,18 @@ from flight.leader import LeaderSpecError, parse_leader
 from flight.runtime import fly
 
 
-def _urls(base: int, n: int) -> list[str]:
-    return [f"udpin://127.0.0.1:{base + k}" for k in range(n)]
-
-
 def _quiet(_s: str) -> None:
     pass
 
 
 def test_unreachable_url_names_the_vehicle(scenario, fleet_factory):
     base = free_ports(4)
-    fleet = fleet_factory(fast_configs(3, base, homes_at(scenario)[:3]))  # nothing sends to base+3
-    res = fly(scenario, _urls(base, 4), parse_leader(None, scenario),
+    fleet = fleet_factory(fast_configs(3, base + 1, homes_at(scenario)[1:]))  # nothing sends to base
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario),
               options=flight_options(scenario, connect_timeout=1.5), echo=_quiet)
     assert res.exit_code == 3
     msg = res.outcome["message"]
-    assert msg.startswith(f"vehicle 3 (udpin://127.0.0.1:{base + 3}): connect:") and "heartbeat within 1.5 s" in msg
+    assert msg.startswith(f"vehicle 0 (udpin://127.0.0.1:{base}): connect:") and "heartbeat within 1.5 s" in msg
     assert not any(v.armed for v in fleet.vehicles)
 
 
@@ -47,37 +48,38 @@ def test_malformed_url_is_refused_before_connecting(scenario, url, rule):
 def test_never_healthy_vehicle_names_the_missing_flags(scenario, fleet_factory):
     base = free_ports(4)
     configs = fast_configs(4, base, homes_at(scenario))
-    configs[2].healthy = False
+    configs[0].healthy = False
     fleet = fleet_factory(configs)
-    res = fly(scenario, _urls(base, 4), parse_leader(None, scenario),
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario),
               options=flight_options(scenario, health_timeout=2.0), echo=_quiet)
     assert res.exit_code == 3
     msg = res.outcome["message"]
-    assert msg.startswith(f"vehicle 2 (udpin://127.0.0.1:{base + 2}): health: not healthy:") and "is_armable" in msg
+    assert msg.startswith(f"vehicle 0 (udpin://127.0.0.1:{base}): health: not healthy:") and "is_armable" in msg
     assert not any(v.armed for v in fleet.vehicles)
 
 
 def test_rejected_arm_disarms_the_others(scenario, fleet_factory):
     base = free_ports(4)
     configs = fast_configs(4, base, homes_at(scenario))
-    configs[1].accept_arm = False
+    configs[0].accept_arm = False
     fleet = fleet_factory(configs)
-    res = fly(scenario, _urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario), echo=_quiet)
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario), echo=_quiet)
     assert res.exit_code == 3
-    assert res.outcome["message"].startswith(f"vehicle 1 (udpin://127.0.0.1:{base + 1}): arm rejected: COMMAND_DENIED")
+    assert res.outcome["message"].startswith(f"vehicle 0 (udpin://127.0.0.1:{base}): arm rejected: COMMAND_DENIED")
     assert all(v["landed"] for v in res.outcome["landing"].values())
-    assert not any(v.armed for v in fleet.vehicles)
-    assert mav.MAV_CMD_NAV_TAKEOFF not in fleet[0].commands
+    # the armed ones are disarmed (by the runtime, else by PX4's own disarm on the ground): wait for that
+    wait_for(lambda: not any(v.armed for v in fleet.vehicles), "every vehicle disarmed")
+    assert all(mav.MAV_CMD_NAV_TAKEOFF not in v.commands for v in fleet.vehicles)
 
 
 def test_rejected_offboard_lands_the_others(scenario, fleet_factory):
     base = free_ports(4)
     configs = fast_configs(4, base, homes_at(scenario))
-    configs[3].accept_offboard = False
+    configs[0].accept_offboard = False
     fleet = fleet_factory(configs)
-    res = fly(scenario, _urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario), echo=_quiet)
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario), echo=_quiet)
     assert res.exit_code == 3
-    assert res.outcome["message"].startswith(f"vehicle 3 (udpin://127.0.0.1:{base + 3}): offboard start rejected")
+    assert res.outcome["message"].startswith(f"vehicle 0 (udpin://127.0.0.1:{base}): offboard start rejected")
     assert all(v["landed"] for v in res.outcome["landing"].values())
     assert all(v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND and v.pos[2] > -0.05 for v in fleet.vehicles)
 
@@ -86,22 +88,18 @@ def test_preflight_refuses_a_scenario_failing_assumption_3(fleet_factory):
     s = load_scenario("paper-experiment")  # d_s_robust = 2.5 < d_s + 2ρ₁ = 4.78
     base = free_ports(4)
     fleet = fleet_factory(fast_configs(4, base, homes_at(s)))
-    res = fly(s, _urls(base, 4), parse_leader(None, s), options=flight_options(s), echo=_quiet)
+    res = fly(s, urls(base, 4), parse_leader(None, s), options=flight_options(s), echo=_quiet)
     assert res.exit_code == 4 and res.outcome["stop_reason"] == "preflight"
     assert "Assumption 3" in res.outcome["message"] and "--force" in res.outcome["message"]
     assert not any(v.armed for v in fleet.vehicles)
-    dry = fly(s, _urls(base, 4), parse_leader(None, s), options=flight_options(s), dry_run=True, echo=_quiet)
+    dry = fly(s, urls(base, 4), parse_leader(None, s), options=flight_options(s), dry_run=True, echo=_quiet)
     assert dry.exit_code == 4 and "[FAIL] scenario: robust safety distance covers the own-position error" in dry.plan
 
 
 def test_dry_run_prints_the_plan_without_arming(scenario, fleet_factory, capsys):
     base = free_ports(4)
     fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
-    parser = argparse.ArgumentParser()
-    add_fly_arguments(parser)
-    args = parser.parse_args([str(scenario.source), "--dry-run", "--origin", "42.2936,-83.7101,270"]
-                             + sum((["--vehicle", u] for u in _urls(base, 4)), []))
-    assert run_fly(args) == 0
+    assert run_fly(fly_args(scenario, base, 4, "--dry-run")) == 0
     out = capsys.readouterr().out
     assert "pre-flight checks:" in out and "FAIL" not in out and f"udpin://127.0.0.1:{base + 2}" in out
     assert not any(v.armed for v in fleet.vehicles) and not any(v.commands.count(400) for v in fleet.vehicles)
@@ -142,9 +140,9 @@ def test_different_homes_map_into_one_world_frame(scenario, fleet_factory):
     # ideal vehicles: the identified model's reported-position error (σ_b ≈ 0.2 m) is not what this is about
     fleet = fleet_factory(fast_configs(4, base, homes_at(scenario), model=VehicleModel()))
     assert all(np.allclose(v.pos, 0.0) for v in fleet.vehicles)  # every local frame says (0, 0)
-    geo = fly(scenario, _urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario),
+    geo = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario),
               dry_run=True, echo=_quiet)
     np.testing.assert_allclose(geo.x_start, world, atol=0.03)  # GLOBAL_POSITION_INT carries 1e-7 deg
-    off = fly(scenario, _urls(base, 4), parse_leader(None, scenario),
+    off = fly(scenario, urls(base, 4), parse_leader(None, scenario),
               options=flight_options(scenario, frame="offsets", offsets=world.tolist()), dry_run=True, echo=_quiet)
     np.testing.assert_allclose(off.x_start, geo.x_start, atol=0.03)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from flight_helpers import free_ports
+from flight_helpers import ROOMY, WAIT, free_ports, wait_for
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
@@ -70,10 +70,10 @@ def test_wander_moves_a_vehicle_under_a_zero_command():
     drifts = []
     for seed in range(12):
         v = _offboard_vehicle(seed=seed)
-        try:
-            for k in range(1, 1501):
-                v.last_setpoint, v.v_cmd_offboard = k * 0.01, np.zeros(3)
-                v.step(k * 0.01, 0.01)
+        try:  # 0.1 s steps: the wander and its integral are stepped exactly (OUProcess), whatever the step
+            for k in range(1, 151):
+                v.last_setpoint, v.v_cmd_offboard = k * 0.1, np.zeros(3)
+                v.step(k * 0.1, 0.1)
             drifts.append(v.pos[1])  # east
             assert np.abs(v.reported()[1][:2]).max() < 0.05  # it says it stands still
         finally:
@@ -111,14 +111,18 @@ def test_px4_offboard_rules_over_mavlink():
     when the stream stops (seen through HEARTBEAT custom modes by a plain pymavlink client)."""
     port = free_ports(1)
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=250)
-    with SimFleet(fleet_configs(1, port)) as fleet:
+    # PX4's rule with room for a busy machine: the stream counts as lost after ROOMY s without a
+    # setpoint (the 0.5 s value itself: test_setpoint_loss_drops_offboard_to_hold, on its own clock)
+    with SimFleet(fleet_configs(1, port, offboard_loss=ROOMY)) as fleet:
         try:
-            gcs.wait_heartbeat(timeout=5)
+            assert gcs.wait_heartbeat(timeout=WAIT) is not None
             offboard = (mav.MAV_CMD_DO_SET_MODE, 0, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAIN_OFFBOARD, 0, 0, 0, 0, 0)
 
             def command(*c):
                 gcs.mav.command_long_send(1, 1, c[0], c[1], *c[2:])
-                return gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=3).result
+                ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=WAIT)
+                assert ack is not None and ack.command == c[0]
+                return ack.result
 
             assert command(*offboard) == mav.MAV_RESULT_DENIED
             assert command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0) == mav.MAV_RESULT_ACCEPTED
@@ -127,7 +131,7 @@ def test_px4_offboard_rules_over_mavlink():
                                                            0, 0, 0, 0.0, 0.0, -0.5, 0, 0, 0, 0, 0)
 
             def main_mode_becomes(want: int, streaming: bool) -> int:
-                deadline = time.monotonic() + 5.0  # a bound on the wait, not a speed requirement
+                deadline = time.monotonic() + WAIT  # a bound on the wait, not a speed requirement
                 while time.monotonic() < deadline:
                     if streaming:
                         setpoint()
@@ -136,12 +140,19 @@ def test_px4_offboard_rules_over_mavlink():
                         return hb.custom_mode
                 return -1
 
-            for _ in range(5):
-                setpoint()
-                time.sleep(0.05)
+            def received_setpoints() -> int:
+                with fleet[0].lock:
+                    return fleet[0].received.get("SET_POSITION_TARGET_LOCAL_NED", 0)
+
+            # a stream the vehicle has seen, however slowly it reads
+            wait_for(lambda: (setpoint(), received_setpoints() >= 5)[1], "five setpoints received")
             assert command(*offboard) == mav.MAV_RESULT_ACCEPTED
             assert main_mode_becomes(MAIN_OFFBOARD, streaming=True) > 0
-            mode = main_mode_becomes(MAIN_AUTO, streaming=False)  # the stream stops here
+            # PX4's own 0.5 s from here, written as its parameter (the stream has stopped already)
+            gcs.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 0.5, mav.MAV_PARAM_TYPE_REAL32)
+            echo = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=WAIT)
+            assert echo is not None and echo.param_id == "COM_OF_LOSS_T" and echo.param_value == 0.5
+            mode = main_mode_becomes(MAIN_AUTO, streaming=False)
             assert mode > 0 and (mode >> 24) == SUB_AUTO_LOITER
             assert fleet[0].offboard_exits == 1
         finally:
