@@ -8,10 +8,9 @@ import os
 import socket
 from pathlib import Path
 
-from analysis.scenario import load_scenario
 from flight.frames import GeodeticOrigin, homes_for_positions
 from flight.runtime import FlightOptions, options_from_scenario
-from flight.sim_vehicle import SimFleet, fleet_configs
+from flight.sim_vehicle import fleet_configs
 
 HERE = Path(__file__).resolve().parent
 ORIGIN = GeodeticOrigin(42.2936, -83.7101, 270.0)

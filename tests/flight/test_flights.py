@@ -2,27 +2,17 @@
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 
 from analysis.log import read_log
-from flight.cli import add_fly_arguments, run_fly
+from flight.cli import run_fly
 from flight.leader import parse_leader
 from flight.runtime import PHASE_FORMATION, PHASE_HOLD, fly
 from flight.sim_vehicle import MAIN_AUTO, SUB_AUTO_LOITER
 from pymavlink.dialects.v20 import common as mav
 
-from flight_helpers import ORIGIN, fast_configs, flight_options, free_ports, homes_at
-
-
-def _urls(base: int, n: int) -> list[str]:
-    return [f"udpin://127.0.0.1:{base + k}" for k in range(n)]
-
-
-def _all_on_ground(fleet, skip=()) -> bool:
-    return all(v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND and v.pos[2] > -0.05
-               for i, v in enumerate(fleet.vehicles) if i not in skip)
+from flight_helpers import (ORIGIN, all_on_ground, fast_configs, flight_options, fly_args, free_ports, homes_at, urls,
+                            wait_for)
 
 
 def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, fleet_factory, tmp_path):
@@ -32,12 +22,8 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
     fleet = fleet_factory(fast_configs(4, base, homes_at(scenario), position_noise=noise))
     traj = tmp_path / "leader.csv"
     traj.write_text("t,x,y\n0,-10,0\n6,-7,0\n8,-7,0\n")
-    parser = argparse.ArgumentParser()
-    add_fly_arguments(parser)
-    args = parser.parse_args([str(scenario.source), "--leader", f"trajectory:{traj}", "--out", str(tmp_path / "out"),
-                              "--duration", "9", "--altitude", "1.5",
-                              "--origin", f"{ORIGIN.lat},{ORIGIN.lon},{ORIGIN.alt}"]
-                             + sum((["--vehicle", u] for u in _urls(base, 4)), []))
+    args = fly_args(scenario, base, 4, "--leader", f"trajectory:{traj}", "--out", str(tmp_path / "out"),
+                    "--duration", "9")
     assert run_fly(args) == 0
     meta, a = read_log(tmp_path / "out" / "log")
     assert meta["outcome"]["completed"] and meta["outcome"]["all_landed"] and meta["outcome"]["safe"]
@@ -59,7 +45,7 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
     assert np.abs(err.mean()) < 0.2 and err.std() < 0.3
     for v in meta["outcome"]["landing"].values():
         assert v["landed"] and v["final_altitude"] < 0.3
-    assert _all_on_ground(fleet)
+    assert all_on_ground(fleet)
     metrics = (tmp_path / "out" / "metrics.json").read_text()
     assert "max_critical_ratio" in metrics
     from analysis.report import write_run_report  # `formsafe report` works on a flight folder
@@ -69,7 +55,9 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
 
 def test_link_cut_mid_flight_holds_and_lands_the_others(scenario, fleet_factory):
     base = free_ports(4)
-    fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
+    configs = fast_configs(4, base, homes_at(scenario))
+    configs[2].offboard_loss = 0.5  # PX4's COM_OF_LOSS_T on the vehicle whose link is cut
+    fleet = fleet_factory(configs)
     cut = {}
 
     def cut_link(t, z_own, z_hp, z_hv):
@@ -78,7 +66,8 @@ def test_link_cut_mid_flight_holds_and_lands_the_others(scenario, fleet_factory)
             cut["t"] = t
         return z_own, z_hp, z_hv
 
-    res = fly(scenario, _urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario, duration=8.0),
+    # the failsafe ends the flight (the ROOMY telemetry timeout, or MAVSDK's own link loss); 60 s bounds it
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario, duration=60.0),
               measurement_hook=cut_link, echo=lambda s: None)
     assert res.exit_code == 3
     fs = res.outcome["failsafe"]
@@ -89,10 +78,11 @@ def test_link_cut_mid_flight_holds_and_lands_the_others(scenario, fleet_factory)
     assert not a["setpoint_sent"][hold][:, 2].any() and a["setpoint_sent"][hold][:, [0, 1, 3]].all()
     for name in ("vehicle 0", "vehicle 1", "vehicle 3"):
         assert res.outcome["landing"][name]["landed"]
-    assert _all_on_ground(fleet, skip=(2,))
+    assert all_on_ground(fleet, skip=(2,))
     # The cut vehicle never heard the land command: PX4's own offboard-loss rule holds it.
     v2 = fleet[2]
-    assert (v2.main_mode, v2.sub_mode) == (MAIN_AUTO, SUB_AUTO_LOITER) and v2.offboard_exits >= 1
+    wait_for(lambda: v2.offboard_exits >= 1, "PX4's offboard-loss hold on the cut vehicle")
+    assert (v2.main_mode, v2.sub_mode) == (MAIN_AUTO, SUB_AUTO_LOITER)
     assert v2.landed_state != mav.MAV_LANDED_STATE_ON_GROUND
 
 
@@ -114,7 +104,7 @@ def test_nan_in_measurements_never_reaches_a_setpoint(scenario, fleet_factory):
             z_own[3, 0] = np.nan  # even the very first sample
         return z_own, z_hp, z_hv
 
-    res = fly(scenario, _urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario, duration=3.0),
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario, duration=3.0),
               measurement_hook=poison, echo=lambda s: None)
     assert res.exit_code == 0, res.outcome
     a = res.arrays
@@ -122,7 +112,7 @@ def test_nan_in_measurements_never_reaches_a_setpoint(scenario, fleet_factory):
     assert np.all(np.isfinite(a["u_cmd"])) and np.all(a["setpoint_sent"])
     for v in fleet.vehicles:
         assert v.nonfinite_setpoints == 0 and v.offboard_exits == 0
-    assert _all_on_ground(fleet)
+    assert all_on_ground(fleet)
 
 
 def test_vehicle_leader_rover(scenario, fleet_factory, tmp_path):
@@ -135,7 +125,7 @@ def test_vehicle_leader_rover(scenario, fleet_factory, tmp_path):
         return z_own, z_hp, z_hv
 
     leader = parse_leader(f"vehicle:udpin://127.0.0.1:{base + 4}", scenario)
-    res = fly(scenario, _urls(base, 4), leader, options=flight_options(scenario, duration=5.0),
+    res = fly(scenario, urls(base, 4), leader, options=flight_options(scenario, duration=5.0),
               measurement_hook=start_rover, echo=lambda s: None, out_dir=tmp_path / "out")
     assert res.exit_code == 0, res.outcome
     a = res.arrays
@@ -146,17 +136,17 @@ def test_vehicle_leader_rover(scenario, fleet_factory, tmp_path):
 
     prediction = predict_flight(tmp_path / "out", seeds=8)
     assert prediction["predicted"], {k: r for k, r in prediction["rows"].items() if r.get("predicted") is False}
-    assert _all_on_ground(fleet, skip=(4,))
+    assert all_on_ground(fleet, skip=(4,))
 
 
 def test_qp_law_flies_with_its_filter_logged(scenario, fleet_factory):
     base = free_ports(4)
     fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
-    res = fly(scenario, _urls(base, 4), parse_leader(None, scenario), law="robust+qp",
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario), law="robust+qp",
               options=flight_options(scenario, duration=3.0), echo=lambda s: None)
     assert res.exit_code == 0, res.outcome
     a = res.arrays
     assert a["qp_fallback"].shape == a["u_cmd"].shape[:2] and not a["qp_fallback"].any()
     assert np.all(np.isfinite(a["u_cmd"])) and res.metrics["law"] == "robust+qp"
     assert res.outcome["safe"] and res.metrics["safety_violations"] == 0  # measured distances above d_s
-    assert _all_on_ground(fleet)
+    assert all_on_ground(fleet)

@@ -14,18 +14,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from flight_helpers import ORIGIN, fast_configs, free_ports, homes_at
-from pymavlink.dialects.v20 import common as mav
+from flight_helpers import ORIGIN, ROOMY_FLAGS, WAIT, all_on_ground, fast_configs, free_ports, homes_at
 
 from analysis.log import read_events, read_log
 from analysis.report import write_run_report
 
-WAIT = 120.0  # a bound on every wait below (a hung process fails the test), never a speed requirement
-
-
 def _fly(scenario, base: int, out: Path, *extra: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "analysis.cli", "fly", str(scenario.source), "--out", str(out),
-           "--origin", f"{ORIGIN.lat},{ORIGIN.lon},{ORIGIN.alt}", "--altitude", "1.5", *extra]
+           "--origin", f"{ORIGIN.lat},{ORIGIN.lon},{ORIGIN.alt}", "--altitude", "1.5", *ROOMY_FLAGS, *extra]
     cmd += sum((["--vehicle", f"udpin://127.0.0.1:{base + k}"] for k in range(4)), [])
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             cwd=Path(__file__).resolve().parents[2])
@@ -45,10 +41,6 @@ def _wait_for(predicate, proc: subprocess.Popen, what: str) -> None:
 def _flying_steps(out: Path) -> int:
     """Steps of the formation on disk (the log flushes at least every second)."""
     return len(list((out / "log" / "steps").glob("chunk-*.npz"))) if (out / "log" / "steps").is_dir() else 0
-
-
-def _on_ground(fleet) -> bool:
-    return all(v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND and v.pos[2] > -0.05 for v in fleet.vehicles)
 
 
 def test_sigint_sigterm_and_sighup_reach_the_flight_loop_alike():
@@ -75,7 +67,7 @@ def test_a_signal_mid_flight_lands_every_vehicle_and_keeps_the_log(scenario, fle
     assert proc.wait(timeout=WAIT) == code
     text = proc.stdout.read()
     assert f"interrupted ({signal.Signals(sig).name})" in text
-    assert _on_ground(fleet)
+    assert all_on_ground(fleet)
     meta, a = read_log(out / "log")
     assert meta["outcome"]["stop_reason"] == "interrupted" and meta["outcome"]["all_landed"]
     assert len(a["t"]) >= 20  # at least the two seconds flushed before the signal
@@ -143,4 +135,4 @@ def test_a_leader_walking_into_a_robot_exits_6_with_the_event(scenario, fleet_fa
     assert v["kind"] == "robot-human" and v["worst"] < scenario.get("barrier.d_s")
     meta, _ = read_log(out / "log")
     assert meta["outcome"]["safe"] is False and meta["outcome"]["all_landed"]
-    assert _on_ground(fleet)
+    assert all_on_ground(fleet)
