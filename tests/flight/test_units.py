@@ -259,3 +259,26 @@ def test_flight_table_is_validated():
         s.with_overrides({"flight.on_violation": "panic"})
     o = options_from_scenario(s.with_overrides({"flight.origin": [42.0, -83.0, 10.0]}), rate=10.0, altitude=None)
     assert o.rate == 10.0 and o.altitude == 2.5 and (o.origin.lat, o.origin.alt) == (42.0, 10.0)
+
+def test_xdist_workers_get_disjoint_port_bands(monkeypatch):
+    """Under pytest-xdist every worker (PYTEST_XDIST_WORKER = gwN) probes its own band of
+    ports: no two workers can hand out the same vehicle port, none reaches PX4 SITL's
+    14540–14549 or the kernel's ephemeral ports (32768 and up) the vehicles bind."""
+    import flight_helpers
+
+    bands = []
+    for n in range(10):
+        monkeypatch.setenv("PYTEST_XDIST_WORKER", f"gw{n}")
+        cycle = flight_helpers._band_bases()
+        bases = [next(cycle) for _ in range(flight_helpers.PORT_BAND // flight_helpers.PORT_STRIDE + 1)]
+        ports = {b + k for b in bases for k in range(flight_helpers.PORT_STRIDE)}
+        assert min(ports) > 14549 and max(ports) < 32768
+        bands.append(ports)
+    for i in range(10):
+        for j in range(i):
+            assert not bands[i] & bands[j], (i, j)
+    monkeypatch.setenv("PYTEST_XDIST_WORKER", "gw10")
+    with pytest.raises(RuntimeError, match="more xdist workers than port bands"):
+        flight_helpers._band_bases()
+    monkeypatch.delenv("PYTEST_XDIST_WORKER")  # a run without xdist: the first band
+    assert next(flight_helpers._band_bases()) == flight_helpers.PORT_LOW
