@@ -395,7 +395,12 @@ class _Flight:
         if self.hook is not None:
             z_own, z_hp, z_hv = self.hook(t, z_own, z_hp, z_hv)
         phase = PHASE_FORMATION if loop.failsafe is None else PHASE_HOLD
-        rec, u, err = self._control(phase, loop.initialised, z_own, z_hp, z_hv, period)
+        # the time since the last control step, not the nominal period: a busy loop drops ticks,
+        # and the estimators must be propagated over the time that really passed
+        h = period if loop.t_control is None else t - loop.t_control
+        if loop.u_prev is not None:
+            self.stack.advance(loop.u_prev, h)
+        rec, u, err = self._control(phase, loop.initialised, z_own, z_hp, z_hv, h)
         loop.initialised = loop.initialised or rec is not None
         if err is not None and loop.failsafe is None:
             self._raise_failsafe(loop, t, Failsafe(err[0], err[1], t, err[2]))
@@ -404,8 +409,7 @@ class _Flight:
         vz = altitude_command(o.altitude, alt, o.altitude_gain, o.max_climb)
         sent, latency = self._send(u, vz, loop.failsafe, stamps)
         log.append(self._record(t, phase, x, z_own, xh, vh, rec, u, alt, stamps, now, latency, sent, samples))
-        if rec is not None:
-            self.stack.advance(u, period)
+        loop.u_prev, loop.t_control = (u if rec is not None else None), t
 
     def _monitor(self, loop: "_Loop", t: float, x: NDArray, xh: NDArray, rec: Any, u: NDArray) -> None:
         """Measured distances against d_s (analysis.monitor) and the configured reaction."""
@@ -663,3 +667,5 @@ class _Loop:
     stop_reason: Optional[str] = None
     hold_until: Optional[float] = None
     initialised: bool = False
+    u_prev: Optional[NDArray] = None  # the command in force since t_control (None: no estimate to propagate)
+    t_control: Optional[float] = None

@@ -150,3 +150,38 @@ def test_qp_law_flies_with_its_filter_logged(scenario, fleet_factory):
     assert np.all(np.isfinite(a["u_cmd"])) and res.metrics["law"] == "robust+qp"
     assert res.outcome["safe"] and res.metrics["safety_violations"] == 0  # measured distances above d_s
     assert all_on_ground(fleet)
+
+
+def test_a_stalled_loop_propagates_the_estimates_over_the_time_that_passed(scenario, fleet_factory, monkeypatch):
+    """A busy machine stalls the control loop (injected: 0.3 s, six periods, inside step 10's
+    measurement): the loop drops the missed ticks, and the filter is propagated from one control
+    step to the next over the time really elapsed (the log's t), not over the nominal 1/rate."""
+    import time
+
+    from analysis.stack import ControlStack
+
+    base = free_ports(4)
+    fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
+    calls = {"advance": [], "measure": []}
+    real_advance, real_measure = ControlStack.advance, ControlStack.measure
+    monkeypatch.setattr(ControlStack, "advance", lambda self, u, h: (calls["advance"].append(h),
+                                                                      real_advance(self, u, h))[1])
+    monkeypatch.setattr(ControlStack, "measure", lambda self, zo, zp, zv, dt: (calls["measure"].append(dt),
+                                                                               real_measure(self, zo, zp, zv, dt))[1])
+    steps = []
+
+    def stall(t, z_own, z_hp, z_hv):
+        steps.append(t)
+        if len(steps) == 10:
+            time.sleep(0.3)  # the fault: a loop held up by the machine, not a wait of the test
+        return z_own, z_hp, z_hv
+
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario, duration=2.0),
+              measurement_hook=stall, echo=lambda s: None)
+    assert res.exit_code == 0, res.outcome
+    t = res.arrays["t"]
+    gaps = np.diff(t)
+    assert gaps[9] >= 0.3 > 3 * (1.0 / 20.0)  # the stall is in the log: ticks were dropped
+    np.testing.assert_array_equal(calls["advance"], gaps)  # step k+1 propagates over t[k+1] − t[k]
+    np.testing.assert_array_equal(calls["measure"], gaps)
+    assert all_on_ground(fleet)
