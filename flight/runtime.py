@@ -274,11 +274,15 @@ class _Flight:
         o = self.o
         raise_first(parallel(self.links, lambda lk: retry_on_timeout(lambda: lk.action.set_takeoff_altitude(o.altitude))),
                     "takeoff altitude")
+        for lk in self.links:
+            lk.arm_requested = True
         results = parallel(self.links, lambda lk: lk.action.arm())
         for lk, res in results:
             lk.arm_accepted = not isinstance(res, BaseException)
         raise_first(results, "arm rejected")
         wait_until(self.links, lambda lk: lk.sample().armed, o.arm_timeout, "arm", lambda lk: "not armed")
+        for lk in self.links:
+            lk.takeoff_requested = True
         results = parallel(self.links, lambda lk: lk.action.takeoff())
         for lk, res in results:
             lk.takeoff_accepted = not isinstance(res, BaseException)
@@ -567,16 +571,21 @@ class _Flight:
             except Exception as exc:
                 info["offboard_stop_error"] = str(exc)
         s = lk.sample()
-        armed = s.armed or lk.arm_accepted  # telemetry's armed flag lags the ACK by up to a heartbeat
+        # telemetry's armed and landed states lag the ACKs by up to a heartbeat, and a request cut short
+        # by a signal may have reached the vehicle: what was asked for counts as done
+        armed = s.armed or lk.arm_accepted or lk.arm_requested
         if not armed and s.landed == LandedState.ON_GROUND and lk.index not in lost:
             info.update(landed=True, time_to_land=0.0, final_altitude=float(self.world_altitude(s)), disarmed=True)
-            return info  # never took off: nothing to land
+            return info  # never armed: nothing to land
         try:
-            if armed and s.landed == LandedState.ON_GROUND and not lk.takeoff_accepted and lk.index not in lost:
+            if s.landed == LandedState.ON_GROUND and not lk.takeoff_requested and lk.index not in lost:
                 lk.action.disarm()
-            else:
-                lk.action.land()
-                info["commanded"] = True
+                return info
+        except Exception as exc:  # refused (PX4 will not disarm a vehicle in the air): land it instead
+            info["disarm_error"] = str(exc)
+        try:
+            lk.action.land()
+            info["commanded"] = True
         except Exception as exc:
             info["land_error"] = str(exc)
         return info

@@ -113,6 +113,8 @@ class VehicleConfig:
     accept_offboard: False answers a switch to offboard with DENIED even with setpoints.
     drive_velocity: (north, east) m/s: a ground rover driving its own plan at this constant
     velocity whatever it is told (the paper's rover leader); None: a multicopter.
+    ack_delay: seconds between acting on a command and its COMMAND_ACK (a slow autopilot or
+    link; MAVSDK resends a command after 0.5 s without an ACK, so keep it below that).
     offboard_loss: PX4's COM_OF_LOSS_T, s: the setpoint gap after which offboard falls
     back to hold (tests of a flight on a busy machine give it room; the rule's own tests
     keep PX4's 0.5 s).
@@ -136,6 +138,7 @@ class VehicleConfig:
     accept_offboard: bool = True
     drive_velocity: Optional[tuple[float, float]] = None
     offboard_loss: float = OFFBOARD_LOSS_S
+    ack_delay: float = 0.0
     rates: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES))
 
     def __post_init__(self) -> None:
@@ -150,6 +153,8 @@ class VehicleConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value}: must be a positive finite number")
+        if not (math.isfinite(self.ack_delay) and 0.0 <= self.ack_delay < 0.5):
+            raise ValueError(f"ack_delay = {self.ack_delay}: must be in [0, 0.5) s (MAVSDK resends after 0.5 s)")
         if not math.isfinite(self.sink_rate):
             raise ValueError(f"sink_rate = {self.sink_rate}: must be finite")
         if not (math.isfinite(self.position_noise) and self.position_noise >= 0):
@@ -196,6 +201,7 @@ class SimVehicle:
         self.commands: list[int] = []  # MAV_CMD ids received, in order
         self.nonfinite_setpoints = 0  # setpoints with a NaN/inf velocity received (ignored)
         self.offboard_exits = 0  # times PX4's setpoint-loss rule dropped offboard
+        self.pending_acks: list[tuple[float, mav.MAVLink_message]] = []  # (due, ACK) with ack_delay
 
     # ---- link ---------------------------------------------------------------------------------
     def drop_link(self) -> None:
@@ -275,7 +281,11 @@ class SimVehicle:
                                                     mav.MAV_PARAM_TYPE_REAL32, len(names), names.index(name)))
 
     def _ack(self, command: int, result: int) -> None:
-        self._send(mav.MAVLink_command_ack_message(command, result, 0, 0, 0, 0))
+        ack = mav.MAVLink_command_ack_message(command, result, 0, 0, 0, 0)
+        if self.cfg.ack_delay > 0.0:  # acted on now, answered later (sent by send_due)
+            self.pending_acks.append((time.monotonic() + self.cfg.ack_delay, ack))
+        else:
+            self._send(ack)
 
     def _command(self, msg: mav.MAVLink_message, now: float) -> None:
         cmd = msg.command
@@ -539,7 +549,9 @@ class SimVehicle:
         return self._tel
 
     def send_due(self, now: float) -> None:
-        """Send every stream whose interval has elapsed."""
+        """Send every stream whose interval has elapsed, and the delayed ACKs now due."""
+        while self.pending_acks and self.pending_acks[0][0] <= now:
+            self._send(self.pending_acks.pop(0)[1])
         for name, interval in list(self.intervals.items()):
             if now >= self.next_send.get(name, 0.0):
                 self.next_send[name] = max(self.next_send.get(name, 0.0) + interval, now)

@@ -73,6 +73,9 @@ class VehicleLink:
         self.offboard_started = False
         self.arm_accepted = False  # set by the runtime from the ACKs, ahead of the armed telemetry
         self.takeoff_accepted = False
+        # set before the command is sent: a call cut short (Ctrl-C) may have reached the vehicle
+        self.arm_requested = False
+        self.takeoff_requested = False
         tel = self.telemetry
         tel.subscribe_position(self._on_position)
         tel.subscribe_position_velocity_ned(self._on_ned)

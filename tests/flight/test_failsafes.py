@@ -260,13 +260,20 @@ def test_ctrl_c_mid_flight_lands_every_vehicle_and_exits_130(scenario, fleet_fac
 
 
 def test_ctrl_c_during_take_off_lands_every_vehicle_and_exits_130(scenario, fleet_factory):
-    """Before the formation a signal cuts the stage short: every vehicle is told to land."""
+    """Before the formation a signal cuts the stage short: every vehicle is told to land.  The
+    signal comes as the first take-off command arrives, while the take-off requests are still
+    under way (the vehicles climb at once but answer 0.3 s later) and telemetry still says "on
+    the ground" (the landed state every 5 s, as a loaded link delivers it late): a vehicle
+    asked to take off is landed, not disarmed (PX4 refuses to disarm a vehicle in the air,
+    which would then hover at the take-off altitude)."""
     base = free_ports(4)
-    configs = fast_configs(4, base, homes_at(scenario), max_climb=0.3)  # a slow climb to interrupt
+    configs = fast_configs(4, base, homes_at(scenario), max_climb=0.3, ack_delay=0.3)  # a slow climb to interrupt
+    for c in configs:
+        c.rates["EXTENDED_SYS_STATE"] = 0.2
     fleet = fleet_factory(configs)
 
     def interrupt() -> None:
-        wait_for(lambda: all(v.landed_state == mav.MAV_LANDED_STATE_TAKEOFF for v in fleet.vehicles), "take-off")
+        wait_for(lambda: any(mav.MAV_CMD_NAV_TAKEOFF in v.commands for v in fleet.vehicles), "a take-off command")
         os.kill(os.getpid(), signal.SIGINT)
 
     threading.Thread(target=interrupt, daemon=True).start()
@@ -274,7 +281,7 @@ def test_ctrl_c_during_take_off_lands_every_vehicle_and_exits_130(scenario, flee
               options=flight_options(scenario, duration=60.0))
     assert res.exit_code == 130, res.outcome
     assert res.outcome["message"] == "interrupted (Ctrl-C) during arming/take-off"
-    assert all(v["commanded"] and v["landed"] for v in res.outcome["landing"].values())
+    assert all(v["commanded"] and v["landed"] for v in res.outcome["landing"].values()), res.outcome["landing"]
     assert not any(v.in_offboard for v in fleet.vehicles)
     _landed_and_disarmed(fleet)
 
