@@ -39,8 +39,14 @@ def _wait_for(predicate, proc: subprocess.Popen, what: str) -> None:
 
 
 def _flying_steps(out: Path) -> int:
-    """Steps of the formation on disk (the log flushes at least every second)."""
+    """Chunks of the formation on disk (the log flushes at least every second)."""
     return len(list((out / "log" / "steps").glob("chunk-*.npz"))) if (out / "log" / "steps").is_dir() else 0
+
+
+def _flushed_rows(out: Path) -> int:
+    """Rows in the chunks on disk now (published whole: a chunk appears complete or not at all);
+    how many a second holds depends on how busy the machine is, so the tests compare with this."""
+    return sum(len(np.load(p)["t"]) for p in (out / "log" / "steps").glob("chunk-*.npz"))
 
 
 def test_sigint_sigterm_and_sighup_reach_the_flight_loop_alike():
@@ -62,7 +68,8 @@ def test_a_signal_mid_flight_lands_every_vehicle_and_keeps_the_log(scenario, fle
     fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
     out = tmp_path / "out"
     proc = _fly(scenario, base, out, "--duration", "60")
-    _wait_for(lambda: _flying_steps(out) >= 2, proc, "two flushed chunks of the formation")
+    _wait_for(lambda: _flying_steps(out) >= 1, proc, "a flushed chunk of the formation")
+    flushed = _flushed_rows(out)
     proc.send_signal(sig)
     assert proc.wait(timeout=WAIT) == code
     text = proc.stdout.read()
@@ -70,7 +77,7 @@ def test_a_signal_mid_flight_lands_every_vehicle_and_keeps_the_log(scenario, fle
     assert all_on_ground(fleet)
     meta, a = read_log(out / "log")
     assert meta["outcome"]["stop_reason"] == "interrupted" and meta["outcome"]["all_landed"]
-    assert len(a["t"]) >= 20  # at least the two seconds flushed before the signal
+    assert len(a["t"]) >= flushed > 0  # at least what was flushed before the signal
     assert write_run_report(out).is_file()
 
 
@@ -80,11 +87,12 @@ def test_a_killed_fly_leaves_a_log_report_reads(scenario, fleet_factory, tmp_pat
     fleet_factory(fast_configs(4, base, homes_at(scenario)))
     out = tmp_path / "out"
     proc = _fly(scenario, base, out, "--duration", "60")
-    _wait_for(lambda: _flying_steps(out) >= 2, proc, "two flushed chunks")
+    _wait_for(lambda: _flying_steps(out) >= 2, proc, "two flushed chunks")  # read_log joins chunks
+    flushed = _flushed_rows(out)
     proc.kill()
     proc.wait(timeout=WAIT)
     meta, a = read_log(out / "log")
-    assert "outcome" not in meta and len(a["t"]) >= 20
+    assert "outcome" not in meta and len(a["t"]) >= flushed
     html = write_run_report(out).read_text()
     assert "without writing its outcome" in html
 
@@ -94,7 +102,8 @@ def test_a_second_ctrl_c_during_the_landing_keeps_the_log(scenario, fleet_factor
     fleet_factory(fast_configs(4, base, homes_at(scenario), land_speed=0.3))  # a slow landing to interrupt
     out = tmp_path / "out"
     proc = _fly(scenario, base, out, "--duration", "60")
-    _wait_for(lambda: _flying_steps(out) >= 2, proc, "two flushed chunks")
+    _wait_for(lambda: _flying_steps(out) >= 1, proc, "a flushed chunk")
+    flushed = _flushed_rows(out)
     proc.send_signal(signal.SIGINT)
 
     def landing_started() -> bool:
@@ -110,7 +119,7 @@ def test_a_second_ctrl_c_during_the_landing_keeps_the_log(scenario, fleet_factor
     landing = meta["outcome"]["landing"]
     assert all(v["commanded"] for v in landing.values())  # everyone was told to land before the wait
     assert any(v.get("wait_interrupted") for v in landing.values())
-    assert len(a["t"]) >= 20 and write_run_report(out).is_file()
+    assert len(a["t"]) >= flushed > 0 and write_run_report(out).is_file()
 
 
 def test_a_leader_walking_into_a_robot_exits_6_with_the_event(scenario, fleet_factory, tmp_path):
@@ -118,15 +127,22 @@ def test_a_leader_walking_into_a_robot_exits_6_with_the_event(scenario, fleet_fa
     while the vehicles may do 1.5 m/s and lag: the measured distance drops below d_s (whatever
     failsafe the estimates trigger on the way: a hold only leaves the robot in the way), the
     event is logged, every vehicle lands and the flight exits 6 (--force: the path takes the
-    goals out of the law's disc, which the pre-flight refuses)."""
+    goals out of the law's disc, which the pre-flight refuses).  Vehicle 0 cannot get out of the
+    way (PX4's speed limit 0.05 m/s, no wander): where the others would have dodged depends on
+    how fast a busy machine runs the loop, and the hold (4 s) outlasts the leader's passage."""
+    from estimation.vehicle import VehicleModel
+
     base = free_ports(4)
-    fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
+    configs = fast_configs(4, base, homes_at(scenario))
+    configs[0].max_speed, configs[0].model = 0.05, VehicleModel()
+    fleet = fleet_factory(configs)
     traj = tmp_path / "run.csv"
     x0, robot0 = np.array([-10.0, 0.0]), scenario.initial_positions[0]
     far = x0 + 2.5 * (robot0 - x0)  # through robot 0's start and beyond, 21 m in 7 s
     traj.write_text(f"t,x,y\n0,{x0[0]},{x0[1]}\n1,{x0[0]},{x0[1]}\n8,{far[0]:.3f},{far[1]:.3f}\n")
     out = tmp_path / "out"
-    proc = _fly(scenario, base, out, "--duration", "9", "--leader", f"trajectory:{traj}", "--force")
+    proc = _fly(scenario, base, out, "--duration", "9", "--leader", f"trajectory:{traj}", "--force",
+                "--set", "flight.hold_time=4")
     code, text = proc.wait(timeout=WAIT), proc.stdout.read()
     assert code == 6, text
     assert "SAFETY DISTANCE VIOLATED" in text
