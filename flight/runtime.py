@@ -274,11 +274,15 @@ class _Flight:
         o = self.o
         raise_first(parallel(self.links, lambda lk: retry_on_timeout(lambda: lk.action.set_takeoff_altitude(o.altitude))),
                     "takeoff altitude")
+        for lk in self.links:
+            lk.arm_requested = True
         results = parallel(self.links, lambda lk: lk.action.arm())
         for lk, res in results:
             lk.arm_accepted = not isinstance(res, BaseException)
         raise_first(results, "arm rejected")
         wait_until(self.links, lambda lk: lk.sample().armed, o.arm_timeout, "arm", lambda lk: "not armed")
+        for lk in self.links:
+            lk.takeoff_requested = True
         results = parallel(self.links, lambda lk: lk.action.takeoff())
         for lk, res in results:
             lk.takeoff_accepted = not isinstance(res, BaseException)
@@ -369,6 +373,9 @@ class _Flight:
             if loop.failsafe is None:
                 self._raise_failsafe(loop, t, self._check_links(now, stamps, t) or self._check_workspace(x, t))
                 if loop.failsafe is not None and o.failsafe_action == "land":
+                    # no step follows: the positions that ended the flight are still checked against
+                    # d_s and W_c (leaving W_c is a violation, exit 6, with "land" as with "hold")
+                    self._observe(loop, t, x, self._leader_truth(t)[0], None)
                     return
             if loop.hold_until is not None and t >= loop.hold_until:
                 return
@@ -392,7 +399,12 @@ class _Flight:
         if self.hook is not None:
             z_own, z_hp, z_hv = self.hook(t, z_own, z_hp, z_hv)
         phase = PHASE_FORMATION if loop.failsafe is None else PHASE_HOLD
-        rec, u, err = self._control(phase, loop.initialised, z_own, z_hp, z_hv, period)
+        # the time since the last control step, not the nominal period: a busy loop drops ticks,
+        # and the estimators must be propagated over the time that really passed
+        h = period if loop.t_control is None else t - loop.t_control
+        if loop.u_prev is not None:
+            self.stack.advance(loop.u_prev, h)
+        rec, u, err = self._control(phase, loop.initialised, z_own, z_hp, z_hv, h)
         loop.initialised = loop.initialised or rec is not None
         if err is not None and loop.failsafe is None:
             self._raise_failsafe(loop, t, Failsafe(err[0], err[1], t, err[2]))
@@ -401,16 +413,20 @@ class _Flight:
         vz = altitude_command(o.altitude, alt, o.altitude_gain, o.max_climb)
         sent, latency = self._send(u, vz, loop.failsafe, stamps)
         log.append(self._record(t, phase, x, z_own, xh, vh, rec, u, alt, stamps, now, latency, sent, samples))
-        if rec is not None:
-            self.stack.advance(u, period)
+        loop.u_prev, loop.t_control = (u if rec is not None else None), t
 
     def _monitor(self, loop: "_Loop", t: float, x: NDArray, xh: NDArray, rec: Any, u: NDArray) -> None:
         """Measured distances against d_s (analysis.monitor) and the configured reaction."""
+        self._observe(loop, t, x, xh, rec)
+        vh_hat = np.zeros_like(u) if rec is None else rec.human_vel_hat
+        self.watch.sample(t, t, u, vh_hat, np.linalg.norm(x - (xh + self.s.offsets), axis=1))
+
+    def _observe(self, loop: "_Loop", t: float, x: NDArray, xh: NDArray, rec: Any) -> None:
+        """The runtime monitor on measured positions: each new violation is echoed and, unless
+        on_violation is "continue", raises the failsafe."""
         x_hat = None if rec is None else rec.x_hat
         human_hat = None if rec is None else rec.human_hat
         new = self.watch.monitor.observe(t, x, xh, x_hat, human_hat)
-        vh_hat = np.zeros_like(u) if rec is None else rec.human_vel_hat
-        self.watch.sample(t, t, u, vh_hat, np.linalg.norm(x - (xh + self.s.offsets), axis=1))
         for v in new:
             self.echo(f"SAFETY DISTANCE VIOLATED: {v.describe()}")
             if self.o.on_violation != "continue" and loop.failsafe is None:
@@ -474,6 +490,9 @@ class _Flight:
             return None, np.zeros((n, 2)), ("control_error", None, f"control step failed: {type(exc).__name__}: {exc}")
         u, replaced = sanitize_command(out.u_cmd, self.max_speed)
         out.extras["command_replaced"] = replaced
+        # a finite row the runtime scaled to the speed limit was saturated here, not by the stack
+        scaled = ~replaced & np.any(u != np.asarray(out.u_cmd, float), axis=1)
+        out.extras["saturated"] = np.asarray(out.extras.get("saturated", np.zeros(n, bool)), bool) | scaled
         return out, u, None
 
     def _send(self, u: NDArray, vz: NDArray, failsafe: Optional[Failsafe], stamps: NDArray) -> tuple[NDArray, NDArray]:
@@ -552,16 +571,21 @@ class _Flight:
             except Exception as exc:
                 info["offboard_stop_error"] = str(exc)
         s = lk.sample()
-        armed = s.armed or lk.arm_accepted  # telemetry's armed flag lags the ACK by up to a heartbeat
+        # telemetry's armed and landed states lag the ACKs by up to a heartbeat, and a request cut short
+        # by a signal may have reached the vehicle: what was asked for counts as done
+        armed = s.armed or lk.arm_accepted or lk.arm_requested
         if not armed and s.landed == LandedState.ON_GROUND and lk.index not in lost:
             info.update(landed=True, time_to_land=0.0, final_altitude=float(self.world_altitude(s)), disarmed=True)
-            return info  # never took off: nothing to land
+            return info  # never armed: nothing to land
         try:
-            if armed and s.landed == LandedState.ON_GROUND and not lk.takeoff_accepted and lk.index not in lost:
+            if s.landed == LandedState.ON_GROUND and not lk.takeoff_requested and lk.index not in lost:
                 lk.action.disarm()
-            else:
-                lk.action.land()
-                info["commanded"] = True
+                return info
+        except Exception as exc:  # refused (PX4 will not disarm a vehicle in the air): land it instead
+            info["disarm_error"] = str(exc)
+        try:
+            lk.action.land()
+            info["commanded"] = True
         except Exception as exc:
             info["land_error"] = str(exc)
         return info
@@ -652,3 +676,5 @@ class _Loop:
     stop_reason: Optional[str] = None
     hold_until: Optional[float] = None
     initialised: bool = False
+    u_prev: Optional[NDArray] = None  # the command in force since t_control (None: no estimate to propagate)
+    t_control: Optional[float] = None
