@@ -5,6 +5,8 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.formsafe-installed
 OUT    ?= demo-out
+# pytest-xdist workers for make test (auto: one per core)
+JOBS   ?= auto
 
 .PHONY: demo test bench install clean chromium
 
@@ -31,7 +33,7 @@ chromium:
 	  else echo "make test needs Chromium for the report test: run  sudo apt-get install -y chromium"; exit 1; fi; }
 
 test: $(STAMP) chromium
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadscope
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

@@ -35,7 +35,6 @@ from numpy.typing import NDArray
 
 from .log import write_json_atomic, write_text_atomic
 from .metrics import qp_metrics
-from .plots import save_figure
 from .progress import add_progress_arguments, progress_bar, wants_progress
 from .scenario import LAWS, Scenario, load_scenario, parse_set
 
@@ -119,10 +118,12 @@ STYLES = {"nominal": ("tab:gray", "-"), "robust": ("tab:blue", "-"), "robust+qp"
 def plot_overlay(runs: dict[str, dict[str, NDArray]], d_s: float, d_s_robust: float, path: Path,
                  seed: Optional[int] = None) -> Path:
     """Nearest distance, goal error and command norm over time, one line per law (one seed)."""
-    import matplotlib
+    import matplotlib  # here, not at the top: every CLI command imports this module
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from .plots import save_figure
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     for law, a in runs.items():
