@@ -22,6 +22,7 @@ worker process died (finished trials are stored: run again with --resume);
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
@@ -59,16 +60,21 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
     add_progress_arguments(p)
 
 
-def _laws(values: list[str] | None) -> list[str] | None:
+def parse_laws(values: list[str] | None) -> list[str] | None:
+    """--laws as given: separate words, commas, or both (``nominal robust``, ``nominal,robust``,
+    ``"nominal, robust"``), the forms `formsafe compare` takes; None when not given."""
     if not values:
         return None
-    return [law.strip() for v in values for law in v.split(",") if law.strip()]
+    laws = [law for v in values for law in re.split(r"[,\s]+", v) if law]
+    if not laws:
+        raise CampaignError(f"--laws {' '.join(map(repr, values))}: no law named")
+    return laws
 
 
 def _plan(args: argparse.Namespace):
     overrides = parse_set(args.set or [])
     scenario = load_scenario(args.scenario, overrides)
-    spec = plan_campaign(scenario, args.trials, _laws(args.laws), parse_sweep(args.sweep or []), args.seed,
+    spec = plan_campaign(scenario, args.trials, parse_laws(args.laws), parse_sweep(args.sweep or []), args.seed,
                          args.paired, args.own_estimator, args.estimator, overrides)
     if args.scheduler and args.workers is not None:
         raise CampaignError("--workers and --scheduler exclude each other (the cluster has its own workers)")
@@ -114,11 +120,13 @@ def _print(result) -> None:
     for g in result.statistics:
         s, m = g["safety"], g["margin_every_step"]
         where = "" if g["label"] == "(base)" else f" @ {g['label']}"
-        if not s["n"]:
+        if not g["runs"]:
             print(f"  {g['law']}{where}: no completed runs ({g['errors']} errors)")
             continue
-        print(f"  {g['law']}{where}: P(safe) = {s['k']}/{s['n']} = {s['p']:.4f} "
-              f"[{s['ci95'][0]:.4f}, {s['ci95'][1]:.4f}] ({s['verdict']} vs paper {s['paper']}); "
+        lo, hi = s["ci95"]
+        p = (f"{s['k']}/{s['n']} = {s['p']:.4f}" if s["p"] is not None
+             else f"not claimed ({s['k']} safe of {s['n']}, {s['errors']} errors)")
+        print(f"  {g['law']}{where}: P(safe) = {p} [{lo:.4f}, {hi:.4f}] ({s['verdict']} vs paper {s['paper']}); "
               f"margin held every step {m['k']}/{m['n']}; stopped early {sum(g['stopped_early'].values())}")
     print(f"wrote {result.files['html']}, {result.files['md'].name}, {result.files['json'].name}")
 

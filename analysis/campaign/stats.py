@@ -1,8 +1,12 @@
 """Statistics of a campaign: per law and sweep point.
 
-* Probability of safety (Theorem 4 (ii)–(iii)): k safe runs out of n runs, where a run
-  that stopped early counts as not safe (see `analysis.campaign.trial`).  Trials that
-  raised an error are not runs of the law: they are left out of n and counted apart.
+* Probability of safety (Theorem 4 (ii)–(iii)): k safe runs out of n trials, where a run
+  that stopped early counts as not safe (see `analysis.campaign.trial`).  A trial that
+  raised an error (e errors) has no outcome, and leaving it out would claim P(safe) over a
+  biased sample (a crash may well go with the hard cases).  So n counts it, the point
+  estimate k/n is given only when e = 0, and the interval covers every way the errors
+  could have gone: its lower end is Clopper–Pearson's with every error unsafe (k of n),
+  its upper end with every error safe (k + e of n); with e = 0 it is the plain interval.
   The interval is Clopper–Pearson ("exact"): with k successes out of n,
   lower = Beta⁻¹(α/2; k, n−k+1) and upper = Beta⁻¹(1−α/2; k+1, n−k), taking 0 and 1 at
   k = 0 and k = n.  It is set beside the paper's 99.73 % (Theorem 4 for the robust law):
@@ -62,11 +66,14 @@ def verdict(lo: float, hi: float, claim: float = PAPER_PROBABILITY) -> str:
     return "below" if hi < claim else "above" if lo > claim else "consistent"
 
 
-def _proportion(k: int, n: int) -> dict[str, Any]:
+def _proportion(k: int, runs: int, errors: int = 0) -> dict[str, Any]:
+    """k of `runs` completed trials, plus `errors` trials without an outcome (see the module
+    docstring: the interval spans every outcome of the errors, no point estimate then)."""
+    n = runs + errors
     if n == 0:
-        return {"k": 0, "n": 0, "p": None, "ci95": [None, None]}
-    lo, hi = clopper_pearson(k, n)
-    return {"k": k, "n": n, "p": k / n, "ci95": [lo, hi]}
+        return {"k": 0, "n": 0, "errors": 0, "p": None, "ci95": [None, None]}
+    lo, hi = clopper_pearson(k, n)[0], clopper_pearson(k + errors, n)[1]
+    return {"k": k, "n": n, "errors": errors, "p": k / n if errors == 0 else None, "ci95": [lo, hi]}
 
 
 def _quantiles(values: list[float]) -> dict[str, Any]:
@@ -75,6 +82,20 @@ def _quantiles(values: list[float]) -> dict[str, Any]:
         return {"n": 0}
     return {"n": int(v.size), "mean": float(v.mean()),
             **{f"q{int(round(q * 100)):02d}": float(np.quantile(v, q)) for q in QUANTILES}}
+
+
+# The vehicle model's own random processes (estimation.vehicle): wander and velocity noise
+# move the true robots; the reported position's error is left out of truth estimates, but
+# counted here too so that "deterministic" is never claimed for a random run.
+VEHICLE_NOISE = ("sigma_w", "sigma_v", "sigma_b")
+
+
+def deterministic(scenario: Any, own: str, human: str) -> bool:
+    """No random draw reaches the law: exact estimates (truth/truth: no measurement noise,
+    no dropout) and a vehicle without wander, velocity noise or position error.  Then every
+    trial of the group is the same run, whatever its seed."""
+    axes = scenario.vehicle.axes()
+    return own == "truth" and human == "truth" and not any(np.any(getattr(axes, k) > 0) for k in VEHICLE_NOISE)
 
 
 def group_statistics(spec: CampaignSpec, rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -90,9 +111,10 @@ def group_statistics(spec: CampaignSpec, rows: Iterable[dict[str, Any]]) -> list
 
 def _group(spec: CampaignSpec, law: str, point: Any, g: list[dict[str, Any]]) -> dict[str, Any]:
     runs = [r for r in g if r["status"] == STATUS_OK]
+    errors = sum(r["status"] == STATUS_ERROR for r in g)
     s = point.scenario
     own, human = estimator_kinds(s, law, spec.own_estimator, spec.human_estimator)
-    safe = _proportion(sum(bool(r["safe"]) for r in runs), len(runs))
+    safe = _proportion(sum(bool(r["safe"]) for r in runs), len(runs), errors)
     stops: dict[str, int] = {}
     for r in runs:
         if not r["completed"]:
@@ -101,14 +123,13 @@ def _group(spec: CampaignSpec, law: str, point: Any, g: list[dict[str, Any]]) ->
     return {
         "law": law, "point": point.index, "overrides": point.overrides, "label": point.label,
         "estimators": {"own": own, "human": human},
-        "deterministic": own == "truth" and human == "truth",
-        "planned": spec.trials, "recorded": len(g), "runs": len(runs),
-        "errors": sum(r["status"] == STATUS_ERROR for r in g),
+        "deterministic": deterministic(s, own, human),
+        "planned": spec.trials, "recorded": len(g), "runs": len(runs), "errors": errors,
         "stopped_early": stops,
         "violations": {k: sum(bool(r.get(f"violation_{k}")) for r in runs) for k in ("robot", "human", "region")},
         "safety": {**safe, "paper": PAPER_PROBABILITY,
                    "verdict": verdict(*safe["ci95"]) if safe["n"] else None},
-        "margin_every_step": _proportion(sum(bool(r["margin_held_all"]) for r in runs), len(runs)),
+        "margin_every_step": _proportion(sum(bool(r["margin_held_all"]) for r in runs), len(runs), errors),
         "margin_per_step_mean": float(np.mean(fractions)) if fractions else None,
         "margin_per_sample_measurement": margin_probability(s.get("noise.sigma_x2"), s.get("noise.sigma_y2"),
                                                             s.rho1),

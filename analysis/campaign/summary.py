@@ -18,6 +18,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from .. import __version__  # noqa: E402
 from ..log import write_json_atomic  # noqa: E402
@@ -27,9 +28,10 @@ from .spec import CampaignSpec  # noqa: E402
 from .stats import PAPER_PROBABILITY, group_statistics  # noqa: E402
 from .trial import STATUS_ERROR  # noqa: E402
 
-HIST_METRICS = (("min_distance", "min true distance to a robot or the human [m]"),
-                ("max_critical_ratio", "max critical ratio d_s(law) / d (Fig. 3)"),
-                ("goal_error", "mean goal error over the last 20 % [m]"))
+# (row column, x-axis label, plot title)
+HIST_METRICS = (("min_distance", "min true distance to a robot or the human [m]", "minimum distance per trial"),
+                ("max_critical_ratio", "max critical ratio d_s(law) / d (Fig. 3)", "maximum critical ratio per trial"),
+                ("goal_error", "mean goal error over the last 20 % [m]", "goal error per trial"))
 MAX_LISTED = 50
 
 
@@ -91,7 +93,18 @@ def _ci(p: dict[str, Any]) -> str:
     if not p["n"]:
         return "—"
     lo, hi = p["ci95"]
+    if p["errors"]:  # no point estimate over a sample the errors may have biased (see stats)
+        return f"not claimed: {p['errors']} error(s); [{lo:.4f}, {hi:.4f}] over their outcomes"
     return f"{p['p']:.4f} [{lo:.4f}, {hi:.4f}]"
+
+
+def _cell(text: str) -> str:
+    """A Markdown table cell: a trial id (law|point|index) holds the column separator."""
+    return text.replace("|", "\\|")
+
+
+def _count(p: dict[str, Any]) -> str:
+    return f"{p['k']}/{p['n']}" + (f" ({p['errors']} error(s) among the {p['n']})" if p["errors"] else "")
 
 
 def _row_cells(g: dict[str, Any]) -> list[str]:
@@ -99,7 +112,7 @@ def _row_cells(g: dict[str, Any]) -> list[str]:
     stops = ", ".join(f"{k} {v}" for k, v in g["stopped_early"].items()) or "0"
     return [g["law"], g["label"], f"{g['estimators']['own']}/{g['estimators']['human']}",
             f"{g['runs']}/{g['planned']}", str(g["errors"]), stops,
-            f"{g['safety']['k']}/{g['safety']['n']}", _ci(g["safety"]), g["safety"]["verdict"] or "—",
+            _count(g["safety"]), _ci(g["safety"]), g["safety"]["verdict"] or "—",
             _ci(g["margin_every_step"]),
             f"{_fmt(g['margin_per_step_mean'], 6)} (raw {_fmt(g['margin_per_sample_measurement'], 6)})",
             _fmt(d["min_distance"].get("q01")), _fmt(d["min_distance"].get("q00")),
@@ -116,13 +129,30 @@ NOTES = [
     "Safe: the run completed and no step had a true robot-robot or robot-human distance below d_s, "
     "or a robot at ‖x_i − x0‖ ≥ R0 − r_a (metrics.safety_violations = 0). A run that stopped early "
     "(its estimates left the barriers' domain, or it became stiff) counts as NOT safe.",
-    "Trials that raised an error are not runs of the law: they are left out of n and listed below.",
     "Intervals: Clopper-Pearson (exact) 95 %. The paper's 99.73 % (Theorem 4, robust law under "
     "Assumptions 1-4): 'below' = the whole interval lies under it, 'above' = over it, else 'consistent'.",
     "Margin: ‖x_i − x̂_i‖ ≤ ρ₁ at every logged step of the run (Lemma 3 along a run). The raw-measurement "
     "probability is P(‖ε‖ ≤ ρ₁) for one sample ε ~ N(0, Σ_ε) in 2-D; Lemma 3's 99.73 % is per coordinate.",
-    "Estimators truth/truth (the nominal law's default): no noise reaches the law, every trial is the same run.",
 ]
+ERROR_NOTE = ("{e} trial(s) raised an error (listed below): they have no outcome, so no P(safe) is claimed over "
+              "the completed trials alone. n counts them; the interval's lower end counts every error as unsafe, "
+              "its upper end every error as safe, and the verdict holds whatever they would have been. "
+              "The distributions are over the completed trials only.")
+DETERMINISTIC_NOTE = ("{groups}: estimators truth/truth and a vehicle without wander or noise, so no random draw "
+                      "reaches the law: every trial of it is the same run (the count says nothing about noise).")
+
+
+def notes(doc: dict[str, Any]) -> list[str]:
+    """The notes under the table: the fixed ones, and those that hold for this campaign only."""
+    out = list(NOTES)
+    errors = sum(g["errors"] for g in doc["groups"])
+    if errors:
+        out.append(ERROR_NOTE.format(e=errors))
+    same = [g["law"] + ("" if g["label"] == "(base)" else f" @ {g['label']}") for g in doc["groups"]
+            if g["deterministic"]]
+    if same:
+        out.append(DETERMINISTIC_NOTE.format(groups="Law " + "; ".join(same)))
+    return out
 
 
 def markdown(spec: CampaignSpec, doc: dict[str, Any]) -> str:
@@ -136,10 +166,11 @@ def markdown(spec: CampaignSpec, doc: dict[str, Any]) -> str:
              f"failed {doc['failed_trials']}", "",
              "| " + " | ".join(HEADERS) + " |", "|" + "---|" * len(HEADERS)]
     lines += ["| " + " | ".join(_row_cells(g)) + " |" for g in doc["groups"]]
-    lines += ["", "## Notes", ""] + [f"- {n}" for n in NOTES]
+    lines += ["", "## Notes", ""] + [f"- {n}" for n in notes(doc)]
     if doc["failures"]:
         lines += ["", f"## Failed trials ({len(doc['failures'])})", "", "| trial | seed | error |", "|---|---|---|"]
-        lines += [f"| {f['trial_id']} | {f['seed']} | {f['error_type']}: {(f['error'] or '').splitlines()[0][:200]} |"
+        lines += [f"| {_cell(f['trial_id'])} | {f['seed']} | {f['error_type']}: "
+                  f"{_cell((f['error'] or '').splitlines()[0][:200])} |"
                   for f in doc["failures"][:MAX_LISTED]]
     lines += ["", "Reproduce a trial: `" + doc["reproduce"] + "` (seed and law from the results store; add the "
               "sweep point's keys with --set)", ""]
@@ -152,7 +183,7 @@ def html_body(spec: CampaignSpec, doc: dict[str, Any], plots: dict[str, Path]) -
     head = "".join(f"<th>{html.escape(h)}</th>" for h in HEADERS)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in _row_cells(g)) + "</tr>"
                    for g in doc["groups"])
-    notes = "".join(f"<li>{html.escape(n)}</li>" for n in NOTES)
+    items = "".join(f"<li>{html.escape(n)}</li>" for n in notes(doc))
     imgs = "".join(f'<img src="{html.escape(p.name)}" alt="{html.escape(k)}">' for k, p in plots.items())
     fails = ""
     if doc["failures"]:
@@ -161,7 +192,7 @@ def html_body(spec: CampaignSpec, doc: dict[str, Any], plots: dict[str, Path]) -
                         for f in doc["failures"][:MAX_LISTED])
         fails = (f"<h2 class='bad'>Failed trials ({len(doc['failures'])})</h2><table><tr><th>trial</th>"
                  f"<th>seed</th><th>error</th></tr>{frows}</table>")
-    return (f"<ul>{intro}</ul><table><tr>{head}</tr>{body}</table><ul>{notes}</ul>{imgs}{fails}"
+    return (f"<ul>{intro}</ul><table><tr>{head}</tr>{body}</table><ul>{items}</ul>{imgs}{fails}"
             f"<p>Reproduce a trial: <code>{html.escape(doc['reproduce'])}</code>; results: "
             f"<code>results/*.parquet</code>, <a href='summary.json'>summary.json</a>, "
             f"<a href='summary.md'>summary.md</a>.</p>")
@@ -177,10 +208,21 @@ def _save(fig: Any, path: Path) -> Path:
 
 
 def write_plots(spec: CampaignSpec, groups: list[dict], rows: list[dict], out_dir: Path) -> dict[str, Path]:
-    out = {"p_safe": _plot_p_safe(spec, groups, out_dir / "p_safe.png")}
-    for name, label in HIST_METRICS:
-        out[name] = _plot_hist(spec, rows, name, label, out_dir / f"{name}.png")
+    setup = estimator_setup(groups)
+    out = {"p_safe": _plot_p_safe(spec, groups, setup, out_dir / "p_safe.png")}
+    for name, label, title in HIST_METRICS:
+        out[name] = _plot_hist(spec, rows, name, label, f"{spec.scenario.name}: {title}\n{setup}",
+                               out_dir / f"{name}.png")
     return out
+
+
+def estimator_setup(groups: list[dict]) -> str:
+    """Which estimators each law ran with, e.g. "estimators (own/human): nominal truth/truth,
+    robust kalman/active_passive" (two campaigns of one law differ here, so their plots do)."""
+    per_law: dict[str, set[str]] = {}
+    for g in groups:
+        per_law.setdefault(g["law"], set()).add(f"{g['estimators']['own']}/{g['estimators']['human']}")
+    return "estimators (own/human): " + ", ".join(f"{law} {' | '.join(sorted(v))}" for law, v in per_law.items())
 
 
 def _numeric_sweep(spec: CampaignSpec) -> bool:
@@ -188,19 +230,34 @@ def _numeric_sweep(spec: CampaignSpec) -> bool:
                                         for v in spec.sweep[0][1])
 
 
-def _plot_p_safe(spec: CampaignSpec, groups: list[dict], path: Path) -> Path:
+def _span(spec: CampaignSpec) -> float:
+    values = [float(v) for v in spec.sweep[0][1]]
+    return (max(values) - min(values)) or 1.0
+
+
+def _plot_p_safe(spec: CampaignSpec, groups: list[dict], setup: str, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7, 3.8))
     numeric = _numeric_sweep(spec)
     for j, law in enumerate(spec.laws):
         gs = [g for g in groups if g["law"] == law and g["safety"]["n"]]
         if not gs:
             continue
-        x = (np.array([g["overrides"][spec.sweep[0][0]] for g in gs], float) if numeric
-             else np.array([g["point"] for g in gs], float) + 0.12 * (j - (len(spec.laws) - 1) / 2))
-        p = np.array([g["safety"]["p"] for g in gs])
-        lo = p - np.array([g["safety"]["ci95"][0] for g in gs])
-        hi = np.array([g["safety"]["ci95"][1] for g in gs]) - p
-        ax.errorbar(x, p, yerr=[lo, hi], fmt="o-" if numeric else "o", capsize=4, label=law)
+        # laws side by side, not on top of each other (equal probabilities would hide one)
+        shift = j - (len(spec.laws) - 1) / 2
+        x = (np.array([g["overrides"][spec.sweep[0][0]] for g in gs], float) + 0.015 * _span(spec) * shift
+             if numeric else np.array([g["point"] for g in gs], float) + 0.12 * shift)
+        lo = np.array([g["safety"]["ci95"][0] for g in gs])
+        hi = np.array([g["safety"]["ci95"][1] for g in gs])
+        p = np.array([np.nan if g["safety"]["p"] is None else g["safety"]["p"] for g in gs])
+        color, claimed = f"C{j}", ~np.isnan(p)
+        if numeric:
+            ax.plot(x, np.where(claimed, p, (lo + hi) / 2), "-", color=color, lw=1)
+        if claimed.any():
+            ax.errorbar(x[claimed], p[claimed], yerr=[(p - lo)[claimed], (hi - p)[claimed]], fmt="o", capsize=4,
+                        color=color, label=law)
+        if (~claimed).any():  # errors: only the interval over their outcomes, no point (see stats)
+            ax.vlines(x[~claimed], lo[~claimed], hi[~claimed], colors=color, linestyles=":", lw=2,
+                      label=f"{law}: interval only (trials with errors)")
     ax.axhline(PAPER_PROBABILITY, color="k", ls="--", lw=1, label="paper 99.73 %")
     if numeric:
         ax.set_xlabel(spec.sweep[0][0])
@@ -210,11 +267,11 @@ def _plot_p_safe(spec: CampaignSpec, groups: list[dict], path: Path) -> Path:
     ax.set_ylabel("P(safe), Clopper-Pearson 95 %")
     ax.set_ylim(-0.02, 1.02)
     ax.legend(fontsize=8)
-    ax.set_title(f"{spec.scenario.name}: probability of safety")
+    ax.set_title(f"{spec.scenario.name}: probability of safety\n{setup}", fontsize=10)
     return _save(fig, path)
 
 
-def _plot_hist(spec: CampaignSpec, rows: list[dict], name: str, label: str, path: Path) -> Path:
+def _plot_hist(spec: CampaignSpec, rows: list[dict], name: str, label: str, title: str, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for law in spec.laws:
         for p in spec.points:
@@ -230,6 +287,8 @@ def _plot_hist(spec: CampaignSpec, rows: list[dict], name: str, label: str, path
         ax.axvline(1.0, color="r", ls="--", lw=1, label="ratio 1")
     ax.set_xlabel(label)
     ax.set_ylabel("trials")
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # a count: whole trials only
+    ax.set_title(title, fontsize=10)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
     return _save(fig, path)

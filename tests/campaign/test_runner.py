@@ -108,7 +108,9 @@ def test_a_trial_that_raises_is_recorded_and_the_others_complete(spec, tmp_path)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["failed_trials"] == 4 and {f["trial_id"] for f in summary["failures"]} == {r["trial_id"] for r in bad}
     group = next(g for g in summary["groups"] if g["law"] == "no-such-law")
-    assert group["errors"] == 2 and group["runs"] == 0 and group["safety"]["n"] == 0
+    # the two errors are counted in n; with no outcome known, the interval is all of [0, 1]
+    assert group["errors"] == 2 and group["runs"] == 0 and group["safety"]["n"] == 2
+    assert group["safety"]["p"] is None and group["safety"]["ci95"] == [0.0, 1.0]
     assert "no-such-law" in (tmp_path / "summary.md").read_text()
 
 
