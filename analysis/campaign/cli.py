@@ -8,10 +8,14 @@ sweep point (with the scenario's own validation), the laws, the output folder (a
 existing campaign needs --resume, and must be the same campaign) and the scheduler
 (no answer within --scheduler-timeout seconds is an error, not a hang).
 
---resume needs the same scenario, --set, --seed, --paired and estimators (checked against
-DIR/campaign.json); --trials, --laws and --sweep may grow: trials are stored by identity
-(law, sweep point, index), so only the new ones run, and the summary covers the
-campaign as given now.
+--resume: nothing stored may be replaced or dropped.  The same scenario, --set, --seed,
+--paired and estimators are needed, and at least the stored --trials, every stored law and
+the same --sweep keys with every stored value (checked against DIR/campaign.json; a
+difference is refused, exit 2, naming the stored and the given value).  --trials, --laws
+and the sweep values may grow: trials are stored by identity (law, sweep point, index)
+with a seed that depends only on it, so only the new ones run.  An unreadable results
+file is named, moved to results/corrupt/ and its trials run again; an unreadable
+campaign.json is written again when the results files say they belong to this campaign.
 
 Exit codes: 0 every trial ran (whatever its safety outcome); 2 bad input; 3 the campaign
 finished but some trials raised (each is recorded with its error and seed); 1 a local
@@ -50,7 +54,12 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address, e.g. tcp://HOST:8786")
     p.add_argument("--scheduler-timeout", type=float, default=5.0, metavar="S",
                    help="seconds to wait for the scheduler to answer (default 5)")
-    p.add_argument("--resume", action="store_true", help="finish the campaign in --out: compute only what is missing")
+    p.add_argument("--resume", action="store_true",
+                   help="finish the campaign in --out: compute only what is missing. --trials, --laws and --sweep "
+                        "values may grow; anything that would replace or drop stored results (another scenario, "
+                        "--set, --seed, --paired, estimator, fewer trials, a stored law or sweep value left out) "
+                        "is refused naming the stored and the given value. Unreadable results files are moved to "
+                        "results/corrupt/ and their trials run again")
     p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0); each trial's seed derives from it")
     p.add_argument("--paired", action="store_true", help="every law sees the same noise draws (common random numbers)")
     p.add_argument("--own-estimator", choices=OWN_ESTIMATORS, help="own-position estimator for every law")

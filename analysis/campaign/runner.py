@@ -31,7 +31,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Optional
+from typing import Any, Callable, Iterator, Optional
 
 from .spec import CampaignError, CampaignSpec, TrialTask
 from .store import ResultStore, rows_for
@@ -79,8 +79,12 @@ def connect(address: str, timeout: float = 5.0):
 
 def run(spec: CampaignSpec, out_dir: Path | str, *, workers: Optional[int] = None, client: Any = None,
         resume: bool = False, progress: bool = False, batch_size: int = DEFAULT_BATCH,
-        flush_seconds: float = DEFAULT_FLUSH_SECONDS, summary: bool = True) -> CampaignRun:
+        flush_seconds: float = DEFAULT_FLUSH_SECONDS, summary: bool = True,
+        notice: Optional[Callable[[str], None]] = None) -> CampaignRun:
     """Run (or finish, with resume=True) a campaign in out_dir; see the module docstring.
+
+    notice: where resuming reports what it repaired (an unreadable results file moved aside,
+    campaign.json written again); default: a line on stderr.
 
     Ctrl-C: finished trials are stored, then KeyboardInterrupt is raised again.
     """
@@ -91,7 +95,7 @@ def run(spec: CampaignSpec, out_dir: Path | str, *, workers: Optional[int] = Non
     if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
         raise CampaignError(f"batch size = {batch_size!r}: must be an integer ≥ 1")
     store = ResultStore(out_dir)
-    store.open(spec, resume)
+    store.open(spec, resume, notice)
     tasks = spec.tasks()
     stored = rows_for(spec, store.read_rows())
     done = {r["trial_id"] for r in stored}
