@@ -13,6 +13,15 @@ more than a whole short trial costs.  Here it is paid once per worker and proces
   client, that runs `warm_up()` on every worker, those that join later included;
 * `chunks(tasks, workers)` batches trials per task, large first and small last (guided
   scheduling: few round trips, and no worker left idle long at the end).
+
+A local worker never outlives the campaign process, even one killed with SIGKILL (which
+runs no clean-up): on Linux it asks the kernel for SIGKILL when its parent dies
+(prctl PR_SET_PDEATHSIG), and everywhere a watchdog thread ends it once its parent
+process id changes (it was re-parented: the parent is gone).  The kernel sends that
+signal when the *thread* that started the worker ends, so every pool is started from
+one daemon thread that lives as long as the process (`_Spawner`).  The workers leave
+SIGINT, SIGTERM and SIGHUP to the parent (a terminal sends them to the whole process
+group), which stores what finished and ends them.
 """
 
 from __future__ import annotations
@@ -20,12 +29,14 @@ from __future__ import annotations
 import atexit
 import concurrent.futures as cf
 import contextlib
+import ctypes
 import multiprocessing
 import os
+import queue
 import signal
 import threading
 import time
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence, TypeVar
 
 from .spec import TrialTask
 from .trial import run_trial
@@ -52,9 +63,32 @@ def warm_up() -> None:
         simulate(s.with_overrides({"duration": 2 * s.get("dt")}), law=law)
 
 
-def _init_worker() -> None:
-    # Ctrl-C reaches only the parent, which stores what finished (see analysis.campaign.runner)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+WATCH_SECONDS = 1.0  # how often the watchdog looks at the parent process id
+
+
+def die_with_parent(parent: int, interval: float = WATCH_SECONDS) -> None:
+    """End this process when process `parent` dies: the kernel's parent-death signal where
+    there is one (Linux), and a watchdog thread on os.getppid() everywhere."""
+    with contextlib.suppress(OSError, AttributeError):  # no libc prctl: not Linux
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent:  # it died before the request was made: nobody will signal
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent, interval), daemon=True, name="formsafe-parent-watch").start()
+
+
+def _watch_parent(parent: int, interval: float) -> None:
+    while os.getppid() == parent:
+        time.sleep(interval)
+    os._exit(1)  # re-parented: the campaign is gone, and with it whoever would read our results
+
+
+def _init_worker(parent: int) -> None:
+    # Ctrl-C (and a terminal's SIGTERM/SIGHUP) reach only the parent, which stores what
+    # finished (see analysis.campaign.runner); the parent's death ends this worker
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
+    die_with_parent(parent)
     warm_up()
 
 
@@ -93,20 +127,57 @@ _POOLS: dict[int, cf.ProcessPoolExecutor] = {}
 _POOLS_LOCK = threading.Lock()
 
 
+T = TypeVar("T")
+
+
+class _Spawner:
+    """Runs calls on one daemon thread that lives as long as the process: the workers'
+    parent-death signal comes when the thread that started them ends (see the module
+    docstring), so a pool started from a campaign's own thread would die with it."""
+
+    def __init__(self) -> None:
+        self._calls: queue.Queue = queue.Queue()
+        threading.Thread(target=self._serve, daemon=True, name="formsafe-pool-spawner").start()
+
+    def _serve(self) -> None:
+        while True:
+            fn, future = self._calls.get()
+            try:
+                future.set_result(fn())
+            except BaseException as exc:  # handed to the caller, whatever it is
+                future.set_exception(exc)
+
+    def call(self, fn: Callable[[], T]) -> T:
+        future: cf.Future = cf.Future()
+        self._calls.put((fn, future))
+        return future.result()
+
+
+_SPAWNER: list[_Spawner] = []  # started with the first pool (workers import this module too)
+
+
 def local_pool(workers: int) -> cf.ProcessPoolExecutor:
     """The pool of `workers` warm worker processes, started (and warmed) on first use."""
     with _POOLS_LOCK:
         pool = _POOLS.get(workers)
         if pool is not None and not getattr(pool, "_broken", False):
             return pool
-        # spawn: fresh interpreters (no forked CasADi/BLAS thread state), the same on every OS
-        pool = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                      initializer=_init_worker)
-        with _single_threaded_blas_for_children():  # one task per worker now: all of them start and warm
-            pids = [pool.submit(_pid) for _ in range(workers)]
-            cf.wait(pids)
+        if not _SPAWNER:
+            _SPAWNER.append(_Spawner())
+        pool = _SPAWNER[0].call(lambda: _start_pool(workers))
         _POOLS[workers] = pool
         return pool
+
+
+def _start_pool(workers: int) -> cf.ProcessPoolExecutor:
+    # spawn: fresh interpreters (no forked CasADi/BLAS thread state), the same on every OS
+    pool = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                  initializer=_init_worker, initargs=(os.getpid(),))
+    with _single_threaded_blas_for_children():  # one task per worker now: all of them start and warm
+        # each submit starts one more process (none is idle yet), here, in the spawner's thread
+        pids = [pool.submit(_pid) for _ in range(workers)]
+        cf.wait(pids)
+    return pool
 
 
 def start_pool(workers: int) -> float:
