@@ -20,7 +20,8 @@ campaign.json is written again when the results files say they belong to this ca
 Exit codes: 0 every trial ran (whatever its safety outcome); 2 bad input; 3 the campaign
 finished but some trials raised (each is recorded with its error and seed); 1 a local
 worker process died (finished trials are stored: run again with --resume);
-130 interrupted (Ctrl-C): finished trials are stored, --resume computes the rest.
+130 interrupted by Ctrl-C (143 SIGTERM, 129 SIGHUP): finished trials are stored and
+summarised (summary.* marked interrupted), --resume computes the rest.
 """
 
 from __future__ import annotations
@@ -32,10 +33,11 @@ from pathlib import Path
 
 from ..progress import add_progress_arguments, wants_progress
 from ..scenario import HUMAN_ESTIMATORS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set
+from ..signals import exit_code_of, install_termination_handlers
 from .runner import DEFAULT_BATCH, CampaignAborted, connect, run
 from .spec import CampaignError, parse_sweep, plan_campaign
 
-EXIT_OK, EXIT_ABORTED, EXIT_INPUT, EXIT_FAILED_TRIALS, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_OK, EXIT_ABORTED, EXIT_INPUT, EXIT_FAILED_TRIALS = 0, 1, 2, 3
 
 
 def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
@@ -110,10 +112,11 @@ def run_campaign(args: argparse.Namespace) -> int:
     except CampaignAborted as exc:
         print(f"formsafe campaign: {exc}", file=err)
         return EXIT_ABORTED
-    except KeyboardInterrupt:
-        print(f"formsafe campaign: interrupted; finished trials are stored in {args.out}/results "
-              "(run again with --resume)", file=err)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        print(f"formsafe campaign: interrupted ({getattr(exc, 'signal_name', 'Ctrl-C')}); finished trials are "
+              f"stored in {args.out}/results and summarised in {args.out}/summary.md (partial: run again with "
+              "--resume to finish)", file=err)
+        return exit_code_of(exc)
     finally:
         if client is not None:
             client.close()
@@ -145,4 +148,6 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m analysis.campaign", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_campaign_arguments(parser)
-    return run_campaign(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    install_termination_handlers()  # SIGTERM and SIGHUP end a campaign the way Ctrl-C does
+    return run_campaign(args)

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional
 
+from ..signals import Terminated
 from .spec import CampaignError, CampaignSpec, TrialTask
 from .store import ResultStore, rows_for
 from .trial import STATUS_ERROR, STATUS_INTERRUPTED, run_trial
@@ -86,7 +87,9 @@ def run(spec: CampaignSpec, out_dir: Path | str, *, workers: Optional[int] = Non
     notice: where resuming reports what it repaired (an unreadable results file moved aside,
     campaign.json written again); default: a line on stderr.
 
-    Ctrl-C: finished trials are stored, then KeyboardInterrupt is raised again.
+    Ctrl-C (or SIGTERM/SIGHUP, which the CLI turns into the same `Terminated`): finished
+    trials are stored, the summary of those is written, marked interrupted, and the
+    KeyboardInterrupt is raised again; ``resume=True`` later computes the rest.
     """
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 0):
         raise CampaignError(f"workers = {workers!r}: must be an integer ≥ 0 (0 = in this process)")
@@ -101,17 +104,23 @@ def run(spec: CampaignSpec, out_dir: Path | str, *, workers: Optional[int] = Non
     done = {r["trial_id"] for r in stored}
     todo = [t for t in tasks if t.trial_id not in done]
     bar = _bar(progress, len(tasks), stored, spec)
-    computed = 0
+    computed, interrupted = 0, None
     if todo:
         executor = _executor(todo, workers, client, spec)
-        computed = _drain(executor, store, bar, batch_size, flush_seconds)
+        try:
+            computed = _drain(executor, store, bar, batch_size, flush_seconds)
+        except KeyboardInterrupt as exc:  # stored by _drain; summarised below, then raised again
+            interrupted = exc
     if bar is not None:
         bar.close()
     result = CampaignRun(spec, Path(out_dir), rows_for(spec, store.read_rows()), computed)
     if summary:
         from .summary import write_summary
 
-        result.statistics, result.files = write_summary(spec, result.rows, Path(out_dir))
+        how = None if interrupted is None else getattr(interrupted, "signal_name", "Ctrl-C")
+        result.statistics, result.files = write_summary(spec, result.rows, Path(out_dir), interrupted=how)
+    if interrupted is not None:
+        raise interrupted
     return result
 
 
@@ -121,8 +130,8 @@ def _drain(executor: "_Executor", store: ResultStore, bar: Any, batch_size: int,
     computed, last = 0, time.monotonic()
     try:
         for row in executor.completed():
-            if row["status"] == STATUS_INTERRUPTED:
-                raise KeyboardInterrupt
+            if row["status"] == STATUS_INTERRUPTED:  # the signal reached a trial in this process
+                raise Terminated(int(row.get("exit_code") or 130) - 128)
             buffer.append(row)
             computed += 1
             _tick(bar, row)

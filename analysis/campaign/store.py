@@ -169,8 +169,12 @@ class ResultStore:
         self._count += 1
         name = f"batch-{time.time_ns():020d}-{os.getpid()}-{self._count:05d}.parquet"
         tmp = self.results / f".tmp-{name}"
-        pq.write_table(table, tmp)
-        os.replace(tmp, self.results / name)
+        try:
+            pq.write_table(table, tmp)
+            os.replace(tmp, self.results / name)
+        except BaseException:  # a signal (Terminated) mid-write: the caller writes the rows again
+            tmp.unlink(missing_ok=True)
+            raise
         return self.results / name
 
     def read_rows(self) -> list[dict[str, Any]]:

@@ -35,8 +35,11 @@ HIST_METRICS = (("min_distance", "min true distance to a robot or the human [m]"
 MAX_LISTED = 50
 
 
-def write_summary(spec: CampaignSpec, rows: list[dict[str, Any]], out_dir: Path) -> tuple[list[dict], dict[str, Path]]:
-    """Compute the statistics and write every summary file; returns (statistics, files)."""
+def write_summary(spec: CampaignSpec, rows: list[dict[str, Any]], out_dir: Path,
+                  interrupted: str | None = None) -> tuple[list[dict], dict[str, Path]]:
+    """Compute the statistics and write every summary file; returns (statistics, files).
+    interrupted: what stopped the campaign ("Ctrl-C", "SIGTERM", ...): the summary then
+    covers the finished trials only and says so."""
     out_dir = Path(out_dir)
     groups = group_statistics(spec, rows)
     files = {"json": out_dir / "summary.json", "md": out_dir / "summary.md", "html": out_dir / "summary.html"}
@@ -46,6 +49,7 @@ def write_summary(spec: CampaignSpec, rows: list[dict[str, Any]], out_dir: Path)
     doc = {"formsafe_version": __version__, "campaign": {k: v for k, v in spec.to_json().items()
                                                          if k != "scenario_data"},
            "planned_trials": total, "stored_trials": len(rows), "complete": len(rows) == total,
+           "interrupted": interrupted,
            "failed_trials": len(failed), "groups": groups, "failures": failed,
            "reproduce": reproduce_command(spec, "<law>", "<seed>", {}),
            "plots": {k: str(p.name) for k, p in plots.items()}}
@@ -163,7 +167,9 @@ def markdown(spec: CampaignSpec, doc: dict[str, Any]) -> str:
              f"- sweep: {', '.join(f'{k} = {list(v)}' for k, v in spec.sweep) or 'none'}",
              f"- stored {doc['stored_trials']} of {doc['planned_trials']} trials"
              f"{'' if doc['complete'] else ' (INCOMPLETE: run again with --resume)'}, "
-             f"failed {doc['failed_trials']}", "",
+             f"failed {doc['failed_trials']}"
+             + (f"; INTERRUPTED ({doc['interrupted']}): a partial summary of the finished trials"
+                if doc.get("interrupted") else ""), "",
              "| " + " | ".join(HEADERS) + " |", "|" + "---|" * len(HEADERS)]
     lines += ["| " + " | ".join(_row_cells(g)) + " |" for g in doc["groups"]]
     lines += ["", "## Notes", ""] + [f"- {n}" for n in notes(doc)]

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ..signals import is_interruption
+from ..signals import interruption_of, is_interruption
 from .spec import TrialTask
 
 # Threads of a Dask worker take turns here: the compiled kernels hold the GIL, so two
@@ -54,7 +54,7 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
         row.update(_reduce(task, result))
     except Exception as exc:  # recorded, the campaign goes on (a failed trial is a counted error)
         if is_interruption(exc):
-            raise KeyboardInterrupt from exc
+            raise interruption_of(exc) from exc  # Ctrl-C, or the SIGTERM/SIGHUP the CLI turned into one
         row.update({"status": STATUS_ERROR, "error_type": type(exc).__name__, "error": str(exc),
                     "traceback": traceback.format_exc(limit=20)})
     row["wall_time_s"] = time.perf_counter() - t0
@@ -64,7 +64,8 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
 def _reduce(task: TrialTask, result: Any) -> dict[str, Any]:
     m, a, s = result.metrics, result.arrays, task.scenario
     if result.outcome.get("stop_reason") == "interrupted":
-        return {"status": STATUS_INTERRUPTED}  # Ctrl-C reached the simulation: not a result
+        # Ctrl-C (SIGTERM, SIGHUP) reached the simulation: not a result; the exit code says which
+        return {"status": STATUS_INTERRUPTED, "exit_code": result.outcome.get("exit_code", 130)}
     out: dict[str, Any] = {"status": STATUS_OK, "completed": bool(m["completed"]),
                            "stop_reason": m.get("stop_reason"), "stop_message": m.get("stop_message"),
                            "steps": int(m["steps"]), "simulated_time_s": m.get("simulated_time_s")}

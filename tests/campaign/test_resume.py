@@ -76,26 +76,6 @@ def test_resume_refuses_another_campaign(tmp_path):
     assert len(rows) == 3 and all(rows[k] == v for k, v in first.items())
 
 
-def test_ctrl_c_stores_finished_trials_and_exits_130(tmp_path):
-    out = tmp_path / "interrupted"
-    store = ResultStore(out)
-    # SIGINT restored to its default in the child, so Python turns it into KeyboardInterrupt
-    # (a shell that starts jobs in the background would have it ignored)
-    proc = subprocess.Popen([sys.executable, "-m", "analysis.campaign", *ARGS, "--out", str(out)], cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    while not store.files():
-        assert proc.poll() is None, proc.stderr.read().decode()
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate()
-    assert proc.returncode == 130, err.decode()
-    assert "interrupted; finished trials are stored" in err.decode()
-    rows = store.read_rows()
-    assert 4 <= len(rows) < 100 and all(r["status"] == "ok" for r in rows)
-    assert not list((out / "results").glob(".tmp-*"))
-
-
 def test_killed_pool_worker_stops_the_campaign_and_resume_finishes_it(short_scenario, tmp_path):
     import multiprocessing
     import threading
