@@ -20,8 +20,9 @@ runs no clean-up): on Linux it asks the kernel for SIGKILL when its parent dies
 process id changes (it was re-parented: the parent is gone).  The kernel sends that
 signal when the *thread* that started the worker ends, so every pool is started from
 one daemon thread that lives as long as the process (`_Spawner`).  The workers leave
-SIGINT, SIGTERM and SIGHUP to the parent (a terminal sends them to the whole process
-group), which stores what finished and ends them.
+SIGINT and SIGHUP to the parent (a terminal sends them to the whole process group),
+which stores what finished and ends them; SIGTERM ends a worker (ProcessPoolExecutor
+stops the rest of a broken pool with it).
 """
 
 from __future__ import annotations
@@ -84,9 +85,10 @@ def _watch_parent(parent: int, interval: float) -> None:
 
 
 def _init_worker(parent: int) -> None:
-    # Ctrl-C (and a terminal's SIGTERM/SIGHUP) reach only the parent, which stores what
-    # finished (see analysis.campaign.runner); the parent's death ends this worker
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+    # A terminal's Ctrl-C and hang-up (sent to the whole process group) are for the parent,
+    # which stores what finished (see analysis.campaign.runner); the parent's death ends this
+    # worker.  SIGTERM keeps its default: the pool ends its workers with it when one broke.
+    for sig in (signal.SIGINT, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)
     die_with_parent(parent)
     warm_up()
