@@ -9,7 +9,6 @@ import json
 import signal
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import pytest
@@ -18,14 +17,13 @@ from analysis.campaign import plan_campaign, run
 from analysis.campaign.cli import main
 from analysis.campaign.store import ResultStore
 
-from campaign_helpers import numbers
+from campaign_helpers import numbers, wait_for
 
 REPO = Path(__file__).resolve().parents[2]
 ARGS = ["paper-sim-consistent", "--trials", "20", "--laws", "nominal", "robust", "--set", "duration=5",
         "--own-estimator", "measurement", "--estimator", "measurement", "--seed", "2", "--batch-size", "2",
         "--no-progress"]
 NAMES = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
-GENEROUS = 300.0  # [s] turns a hang into a failure; never reached when all is well
 
 
 @pytest.fixture(scope="module")
@@ -33,18 +31,6 @@ def reference(short_scenario, tmp_path_factory):
     spec = plan_campaign(short_scenario, 20, ["nominal", "robust"], seed=2, own_estimator="measurement",
                          human_estimator="measurement")
     return numbers(run(spec, tmp_path_factory.mktemp("reference"), workers=0, summary=False).rows)
-
-
-def _wait_for_first_results(proc: subprocess.Popen, store: ResultStore) -> None:
-    timeout = threading.Event()
-    timer = threading.Timer(GENEROUS, timeout.set)
-    timer.start()
-    try:
-        while not store.files():
-            assert proc.poll() is None, f"the campaign ended before the signal: {proc.stderr.read().decode()}"
-            assert not timeout.wait(0.01), "no results file"
-    finally:
-        timer.cancel()
 
 
 @pytest.mark.parametrize("sig, workers", [(signal.SIGINT, "0"), (signal.SIGTERM, "0"), (signal.SIGHUP, "0"),
@@ -57,7 +43,7 @@ def test_a_signal_stores_and_summarises_the_finished_trials_and_resume_finishes(
     proc = subprocess.Popen([sys.executable, "-m", "analysis.cli", "campaign", *ARGS, "--workers", workers,
                              "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    _wait_for_first_results(proc, store)
+    wait_for(store.files, "the first results file", proc)
     proc.send_signal(sig)
     _, err = proc.communicate()
     err = err.decode()

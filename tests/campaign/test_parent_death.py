@@ -13,13 +13,13 @@ import threading
 from pathlib import Path
 
 import psutil
-import pytest
 
 from analysis.campaign import plan_campaign, run
 from analysis.campaign.store import ResultStore
 
+from campaign_helpers import wait_for
+
 REPO = Path(__file__).resolve().parents[2]
-GENEROUS = 300.0  # [s] an upper bound for the waits below on a very busy machine, never reached when all is well
 
 
 def _gone(pid: int) -> bool:
@@ -29,20 +29,6 @@ def _gone(pid: int) -> bool:
         return True
 
 
-def _wait_until(condition, what: str, proc: subprocess.Popen | None = None) -> None:
-    """Poll for an event (a file, a process gone); the bound only turns a hang into a failure."""
-    done = threading.Event()
-    deadline = threading.Timer(GENEROUS, done.set)
-    deadline.start()
-    try:
-        while not condition():
-            if proc is not None and proc.poll() is not None:
-                pytest.fail(f"the campaign ended before {what}: {proc.stderr.read().decode()}")
-            assert not done.wait(0.02), f"not within {GENEROUS:.0f} s: {what}"
-    finally:
-        deadline.cancel()
-
-
 def test_sigkill_of_the_campaign_ends_its_pool_workers(tmp_path):
     out = tmp_path / "c"
     proc = subprocess.Popen([sys.executable, "-m", "analysis.campaign", "paper-sim-consistent", "--trials", "500",
@@ -50,7 +36,7 @@ def test_sigkill_of_the_campaign_ends_its_pool_workers(tmp_path):
                              "--workers", "2", "--batch-size", "2", "--no-progress", "--out", str(out)],
                             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     store = ResultStore(out)
-    _wait_until(lambda: store.files(), "the first results file", proc)  # the workers are running trials
+    wait_for(lambda: store.files(), "the first results file", proc)  # the workers are running trials
     parent = psutil.Process(proc.pid)
     workers = [c for c in parent.children() if "multiprocessing" in " ".join(c.cmdline())]
     spawned = [c for c in workers if "spawn_main" in " ".join(c.cmdline())]
@@ -59,7 +45,7 @@ def test_sigkill_of_the_campaign_ends_its_pool_workers(tmp_path):
     proc.wait()
     assert proc.returncode == -signal.SIGKILL
     # every child (the two workers, multiprocessing's resource tracker) ends with its parent
-    _wait_until(lambda: all(_gone(c.pid) for c in workers), f"the end of the workers {[c.pid for c in workers]}")
+    wait_for(lambda: all(_gone(c.pid) for c in workers), f"the end of the workers {[c.pid for c in workers]}")
 
 
 WATCHED = """
@@ -85,7 +71,7 @@ def test_the_watchdog_alone_ends_a_worker_whose_parent_died():
     assert not _gone(child)
     os.kill(parent.pid, signal.SIGKILL)
     parent.wait()
-    _wait_until(lambda: _gone(child), f"the end of the watched process {child}")
+    wait_for(lambda: _gone(child), f"the end of the watched process {child}")
 
 
 def test_a_pool_started_in_a_thread_outlives_the_thread(short_scenario, tmp_path):

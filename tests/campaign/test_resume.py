@@ -1,20 +1,21 @@
-"""A campaign killed mid-way (SIGKILL, no chance to clean up) resumes with --resume and
-ends with exactly the trials and numbers of an uninterrupted run."""
+"""A campaign killed mid-way (SIGKILL, no chance to clean up; a pool worker killed) resumes
+with --resume and ends with exactly the trials and numbers of an uninterrupted run.
+Every wait is for an event (a results file), never for a duration."""
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from analysis.campaign import plan_campaign, run
 from analysis.campaign.cli import main
 from analysis.campaign.store import ResultStore
 
-from campaign_helpers import numbers
+from campaign_helpers import numbers, wait_for
 
 REPO = Path(__file__).resolve().parents[2]
 # measurement estimators: a few hundredths of a second per trial, noise reaching both laws
@@ -28,22 +29,25 @@ def _start(out: Path) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
 
-def _kill_after_batches(proc: subprocess.Popen, store: ResultStore, batches: int) -> None:
-    while len(store.files()) < batches:
-        assert proc.poll() is None, f"the campaign ended before it was killed: {proc.stderr.read().decode()}"
-        time.sleep(0.01)
+def _kill_after_batches(proc: subprocess.Popen, store: ResultStore, batches: int) -> int:
+    """SIGKILL the campaign once `batches` files are stored; the rows they held then."""
+    wait_for(lambda: len(store.files()) >= batches, f"{batches} results files", proc)
+    seen = len(store.read_rows())
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    return seen
 
 
 def test_killed_campaign_resumes_to_the_uninterrupted_result(short_scenario, tmp_path):
     out = tmp_path / "killed"
     store = ResultStore(out)
     proc = _start(out)
-    _kill_after_batches(proc, store, batches=3)
+    seen = _kill_after_batches(proc, store, batches=3)
     assert proc.returncode == -signal.SIGKILL
     stored = store.read_rows()
-    assert 12 <= len(stored) < 100  # killed mid-way: some batches on disk, not all
+    # killed mid-way: what was stored before the kill is on disk (batches of ≤ 4: the 5-s flush
+    # may write fewer on a busy machine), not all of it
+    assert 3 <= seen <= len(stored) < 100
 
     # without --resume the folder is refused; with it, only the missing trials run
     assert main([*ARGS, "--out", str(out)]) == 2
@@ -77,7 +81,6 @@ def test_resume_refuses_another_campaign(tmp_path):
 
 
 def test_killed_pool_worker_stops_the_campaign_and_resume_finishes_it(short_scenario, tmp_path):
-    import multiprocessing
     import threading
 
     from analysis.campaign import CampaignAborted
@@ -88,20 +91,21 @@ def test_killed_pool_worker_stops_the_campaign_and_resume_finishes_it(short_scen
 
     def campaign() -> None:
         try:
-            run(spec, out, workers=2, batch_size=2, summary=False)
+            run(spec, out, workers=2, batch_size=2, flush_seconds=math.inf, summary=False)
         except CampaignAborted as exc:
             outcome["aborted"] = str(exc)
 
     worker = threading.Thread(target=campaign)
     worker.start()
-    while not store.files():
-        assert worker.is_alive(), "the campaign ended before a worker was killed"
-        time.sleep(0.01)
-    victim = multiprocessing.active_children()[0]  # a process of the campaign's pool
-    os.kill(victim.pid, signal.SIGKILL)
+    wait_for(lambda: store.files() or not worker.is_alive(), "the first results file")
+    assert worker.is_alive(), "the campaign ended before a worker was killed"
+    seen = store.read_rows()
+    victim = int(seen[0]["worker"].rsplit(":", 1)[1])  # a process of this campaign's pool
+    os.kill(victim, signal.SIGKILL)
     worker.join()
     assert "the local process pool failed" in outcome["aborted"]
-    assert 2 <= len(store.read_rows()) < 30
+    # flush_seconds=inf: each file holds batch_size rows, whatever the machine's speed
+    assert 2 <= len(seen) <= len(store.read_rows()) < 30
     resumed = run(spec, out, workers=0, resume=True, summary=False)
     reference = run(spec, tmp_path / "reference", workers=0, summary=False)
     assert resumed.complete and numbers(resumed.rows) == numbers(reference.rows)

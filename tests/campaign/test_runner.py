@@ -6,15 +6,18 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import signal
 
+import pyarrow.parquet as pq
 import pytest
 
-from analysis.campaign import CampaignAborted, plan_campaign, run, trial_seed
+from analysis.campaign import plan_campaign, run, trial_seed
 from analysis.campaign.store import ResultStore
+from analysis.campaign.workers import local_pool
 
-from campaign_helpers import numbers
+from campaign_helpers import numbers, wait_for
 
 LAWS = ["nominal", "robust"]
 SWEEP = [("noise.delta_p", [0.1, 0.3])]
@@ -42,10 +45,14 @@ def test_reference_has_every_trial_with_its_seed(spec, reference):
 
 
 def test_process_pool_gives_the_same_numbers(spec, reference, tmp_path):
-    pooled = run(spec, tmp_path, workers=2, batch_size=5)
+    pooled = run(spec, tmp_path, workers=2, batch_size=5, flush_seconds=math.inf)
     assert numbers(pooled.rows) == numbers(reference.rows)
-    assert len({r["worker"] for r in pooled.rows}) >= 1
-    assert len(ResultStore(tmp_path).files()) >= 3  # 12 rows in batches of 5
+    # 12 trials in 6 pool tasks of 2 (workers.chunks): both warm workers, both idle at the
+    # start, take one each; none of the trials ran in this process
+    assert {r["worker"] for r in pooled.rows} == set(_pool_workers())
+    assert len(_pool_workers()) == 2 and not any(r["worker"].endswith(f":{os.getpid()}") for r in pooled.rows)
+    # 12 rows in batches of 5 (no time-based flush): 5, 5 and the last 2
+    assert sorted(len(pq.read_table(f)) for f in ResultStore(tmp_path).files()) == [2, 5, 5]
 
 
 def test_the_warm_pool_serves_later_campaigns_and_a_broken_one_is_replaced(spec, reference, tmp_path):
@@ -54,13 +61,11 @@ def test_the_warm_pool_serves_later_campaigns_and_a_broken_one_is_replaced(spec,
     assert numbers(second.rows) == numbers(first.rows) == numbers(reference.rows)
     workers = {r["worker"] for r in first.rows} | {r["worker"] for r in second.rows}
     assert workers <= set(_pool_workers())  # the same processes: start-up paid once
+    pool = local_pool(2)
     os.kill(int(next(iter(workers)).rsplit(":", 1)[1]), signal.SIGKILL)
-    for attempt in range(2):  # the dead worker is found at the next submit or during that campaign
-        try:
-            third = run(spec, tmp_path / f"c{attempt}", workers=2, summary=False)
-            break
-        except CampaignAborted:
-            continue
+    # the event: the pool's manager has seen the dead worker and marked the pool broken
+    wait_for(lambda: getattr(pool, "_broken", False), "the pool marked broken")
+    third = run(spec, tmp_path / "c", workers=2, summary=False)  # on a new pool, not the broken one
     assert numbers(third.rows) == numbers(reference.rows)
     assert not {r["worker"] for r in third.rows} & workers
 
@@ -137,9 +142,26 @@ def test_statistics_count_the_rows(reference):
         assert g["distributions"]["min_distance"]["q00"] == min(r["min_distance"] for r in rows)
         lo, hi = g["safety"]["ci95"]
         assert lo <= g["safety"]["p"] <= hi
-    for name in ("summary.json", "summary.md", "summary.html", "p_safe.png", "min_distance.png",
-                 "max_critical_ratio.png", "goal_error.png"):
-        assert (reference.out_dir / name).stat().st_size > 0
+
+    # the files say what the statistics say: summary.json holds them, and every table row of
+    # summary.md and summary.html shows the counts the rows give
+    doc = json.loads((reference.out_dir / "summary.json").read_text())
+    assert doc["groups"] == json.loads(json.dumps(reference.statistics))
+    assert doc["stored_trials"] == len(reference.rows) == 12 and doc["complete"] and doc["failed_trials"] == 0
+    md = (reference.out_dir / "summary.md").read_text()
+    page = (reference.out_dir / "summary.html").read_text()
+    for g in reference.statistics:
+        rows = [r for r in reference.rows if r["law"] == g["law"] and r["point"] == g["point"]]
+        safe = sum(r["safe"] for r in rows)
+        lo, hi = g["safety"]["ci95"]
+        cells = [g["law"], g["label"], f"{len(rows)}/3", f"{safe}/3", f"{safe / 3:.4f} [{lo:.4f}, {hi:.4f}]"]
+        line = next(x for x in md.splitlines() if x.startswith(f"| {g['law']} | {g['label']} |"))
+        assert all(f"| {c} |" in line for c in cells), (cells, line)
+        assert "".join(f"<td>{c}</td>" for c in cells[:2]) in page
+        assert f"<td>{safe}/3</td><td>{safe / 3:.4f} [{lo:.4f}, {hi:.4f}]</td>" in page
+    for name in ("p_safe.png", "min_distance.png", "max_critical_ratio.png", "goal_error.png"):
+        assert (reference.out_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert f'src="{name}"' in page
 
 
 def test_ctrl_c_surfacing_from_compiled_code_is_an_interruption_not_a_failed_trial():
