@@ -4,7 +4,7 @@
     spec = plan_campaign(load_scenario("paper-sim-consistent"), trials=1000, laws=["nominal", "robust"],
                          sweep=[("noise.delta_p", [0.1, 0.3])], seed=0)
     result = run(spec, "out/campaign", workers=2)        # or client=distributed.Client(...)
-    result.statistics[0]["safety"]                       # {"k", "n", "p", "ci95", "paper", "verdict"}
+    result.statistics[0]["safety"]               # {"k", "n", "errors", "p", "ci95", "paper", "verdict"}
 
 Modules: `spec` (the plan and the seeds), `trial` (one trial → one row), `store` (Parquet
 batches, resume), `runner` (in-process, process pool, Dask), `stats` (Clopper–Pearson,
