@@ -8,29 +8,36 @@ sweep point (with the scenario's own validation), the laws, the output folder (a
 existing campaign needs --resume, and must be the same campaign) and the scheduler
 (no answer within --scheduler-timeout seconds is an error, not a hang).
 
---resume needs the same scenario, --set, --seed, --paired and estimators (checked against
-DIR/campaign.json); --trials, --laws and --sweep may grow: trials are stored by identity
-(law, sweep point, index), so only the new ones run, and the summary covers the
-campaign as given now.
+--resume: nothing stored may be replaced or dropped.  The same scenario, --set, --seed,
+--paired and estimators are needed, and at least the stored --trials, every stored law and
+the same --sweep keys with every stored value (checked against DIR/campaign.json; a
+difference is refused, exit 2, naming the stored and the given value).  --trials, --laws
+and the sweep values may grow: trials are stored by identity (law, sweep point, index)
+with a seed that depends only on it, so only the new ones run.  An unreadable results
+file is named, moved to results/corrupt/ and its trials run again; an unreadable
+campaign.json is written again when the results files say they belong to this campaign.
 
 Exit codes: 0 every trial ran (whatever its safety outcome); 2 bad input; 3 the campaign
 finished but some trials raised (each is recorded with its error and seed); 1 a local
 worker process died (finished trials are stored: run again with --resume);
-130 interrupted (Ctrl-C): finished trials are stored, --resume computes the rest.
+130 interrupted by Ctrl-C (143 SIGTERM, 129 SIGHUP): finished trials are stored and
+summarised (summary.* marked interrupted), --resume computes the rest.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
 from ..progress import add_progress_arguments, wants_progress
 from ..scenario import HUMAN_ESTIMATORS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set
+from ..signals import exit_code_of, install_termination_handlers
 from .runner import DEFAULT_BATCH, CampaignAborted, connect, run
 from .spec import CampaignError, parse_sweep, plan_campaign
 
-EXIT_OK, EXIT_ABORTED, EXIT_INPUT, EXIT_FAILED_TRIALS, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_OK, EXIT_ABORTED, EXIT_INPUT, EXIT_FAILED_TRIALS = 0, 1, 2, 3
 
 
 def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
@@ -49,7 +56,12 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address, e.g. tcp://HOST:8786")
     p.add_argument("--scheduler-timeout", type=float, default=5.0, metavar="S",
                    help="seconds to wait for the scheduler to answer (default 5)")
-    p.add_argument("--resume", action="store_true", help="finish the campaign in --out: compute only what is missing")
+    p.add_argument("--resume", action="store_true",
+                   help="finish the campaign in --out: compute only what is missing. --trials, --laws and --sweep "
+                        "values may grow; anything that would replace or drop stored results (another scenario, "
+                        "--set, --seed, --paired, estimator, fewer trials, a stored law or sweep value left out) "
+                        "is refused naming the stored and the given value. Unreadable results files are moved to "
+                        "results/corrupt/ and their trials run again")
     p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0); each trial's seed derives from it")
     p.add_argument("--paired", action="store_true", help="every law sees the same noise draws (common random numbers)")
     p.add_argument("--own-estimator", choices=OWN_ESTIMATORS, help="own-position estimator for every law")
@@ -59,16 +71,21 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
     add_progress_arguments(p)
 
 
-def _laws(values: list[str] | None) -> list[str] | None:
+def parse_laws(values: list[str] | None) -> list[str] | None:
+    """--laws as given: separate words, commas, or both (``nominal robust``, ``nominal,robust``,
+    ``"nominal, robust"``), the forms `formsafe compare` takes; None when not given."""
     if not values:
         return None
-    return [law.strip() for v in values for law in v.split(",") if law.strip()]
+    laws = [law for v in values for law in re.split(r"[,\s]+", v) if law]
+    if not laws:
+        raise CampaignError(f"--laws {' '.join(map(repr, values))}: no law named")
+    return laws
 
 
 def _plan(args: argparse.Namespace):
     overrides = parse_set(args.set or [])
     scenario = load_scenario(args.scenario, overrides)
-    spec = plan_campaign(scenario, args.trials, _laws(args.laws), parse_sweep(args.sweep or []), args.seed,
+    spec = plan_campaign(scenario, args.trials, parse_laws(args.laws), parse_sweep(args.sweep or []), args.seed,
                          args.paired, args.own_estimator, args.estimator, overrides)
     if args.scheduler and args.workers is not None:
         raise CampaignError("--workers and --scheduler exclude each other (the cluster has its own workers)")
@@ -95,10 +112,11 @@ def run_campaign(args: argparse.Namespace) -> int:
     except CampaignAborted as exc:
         print(f"formsafe campaign: {exc}", file=err)
         return EXIT_ABORTED
-    except KeyboardInterrupt:
-        print(f"formsafe campaign: interrupted; finished trials are stored in {args.out}/results "
-              "(run again with --resume)", file=err)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        print(f"formsafe campaign: interrupted ({getattr(exc, 'signal_name', 'Ctrl-C')}); finished trials are "
+              f"stored in {args.out}/results and summarised in {args.out}/summary.md (partial: run again with "
+              "--resume to finish)", file=err)
+        return exit_code_of(exc)
     finally:
         if client is not None:
             client.close()
@@ -114,11 +132,13 @@ def _print(result) -> None:
     for g in result.statistics:
         s, m = g["safety"], g["margin_every_step"]
         where = "" if g["label"] == "(base)" else f" @ {g['label']}"
-        if not s["n"]:
+        if not g["runs"]:
             print(f"  {g['law']}{where}: no completed runs ({g['errors']} errors)")
             continue
-        print(f"  {g['law']}{where}: P(safe) = {s['k']}/{s['n']} = {s['p']:.4f} "
-              f"[{s['ci95'][0]:.4f}, {s['ci95'][1]:.4f}] ({s['verdict']} vs paper {s['paper']}); "
+        lo, hi = s["ci95"]
+        p = (f"{s['k']}/{s['n']} = {s['p']:.4f}" if s["p"] is not None
+             else f"not claimed ({s['k']} safe of {s['n']}, {s['errors']} errors)")
+        print(f"  {g['law']}{where}: P(safe) = {p} [{lo:.4f}, {hi:.4f}] ({s['verdict']} vs paper {s['paper']}); "
               f"margin held every step {m['k']}/{m['n']}; stopped early {sum(g['stopped_early'].values())}")
     print(f"wrote {result.files['html']}, {result.files['md'].name}, {result.files['json'].name}")
 
@@ -128,4 +148,6 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m analysis.campaign", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_campaign_arguments(parser)
-    return run_campaign(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    install_termination_handlers()  # SIGTERM and SIGHUP end a campaign the way Ctrl-C does
+    return run_campaign(args)
