@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from .log import write_json_atomic, write_text_atomic
 from .metrics import qp_metrics
 from .progress import add_progress_arguments, progress_bar, wants_progress
-from .scenario import LAWS, Scenario, load_scenario, parse_set
+from .scenario import LAWS, Scenario, load_scenario, parse_set, split_laws
 
 QP_LAWS = ("robust+qp", "qp")
 COLUMNS = [
@@ -211,7 +211,7 @@ def add_compare_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_compare(args: argparse.Namespace) -> int:
     """`formsafe compare`: exit 0 when every run completed, 3 when some stopped early, 2 on bad input."""
-    laws = [s.strip() for item in args.laws for s in item.split(",") if s.strip()]
+    laws = split_laws(args.laws)
     bad = [law for law in laws if law not in LAWS]
     if bad or not laws:
         print(f"formsafe compare: error: --laws {' '.join(args.laws)!r}: each must be one of {', '.join(LAWS)}",

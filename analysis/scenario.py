@@ -16,10 +16,11 @@ import csv
 import hashlib
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Optional
+from typing import TYPE_CHECKING, Any, Callable, Optional, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,6 +32,12 @@ if TYPE_CHECKING:
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 LAWS = ("nominal", "robust", "robust+qp", "qp")
+
+
+def split_laws(values: Sequence[str]) -> list[str]:
+    """The laws of a --laws option as given: separate words, commas, or both (``nominal robust``,
+    ``nominal,robust``, ``"nominal, robust"``); `compare` and `campaign` read it the same way."""
+    return [law for v in values for law in re.split(r"[,\s]+", v) if law]
 OWN_ESTIMATORS = ("kalman", "kalman-q", "measurement", "truth")
 HUMAN_ESTIMATORS = ("active-passive", "lowpass", "measurement", "truth")
 

@@ -27,12 +27,11 @@ summarised (summary.* marked interrupted), --resume computes the rest.
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
 
 from ..progress import add_progress_arguments, wants_progress
-from ..scenario import HUMAN_ESTIMATORS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set
+from ..scenario import HUMAN_ESTIMATORS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set, split_laws
 from ..signals import exit_code_of, install_termination_handlers
 from .runner import DEFAULT_BATCH, CampaignAborted, connect, run
 from .spec import CampaignError, parse_sweep, plan_campaign
@@ -76,7 +75,7 @@ def parse_laws(values: list[str] | None) -> list[str] | None:
     ``"nominal, robust"``), the forms `formsafe compare` takes; None when not given."""
     if not values:
         return None
-    laws = [law for v in values for law in re.split(r"[,\s]+", v) if law]
+    laws = split_laws(values)
     if not laws:
         raise CampaignError(f"--laws {' '.join(map(repr, values))}: no law named")
     return laws

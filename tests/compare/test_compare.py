@@ -85,3 +85,13 @@ def test_compare_refuses_bad_laws_and_seeds(short, tmp_path, capsys):
     assert run_compare(p.parse_args(["paper-sim-consistent", "--laws", "robust,lqr", "--out", str(tmp_path)])) == 2
     assert "lqr" in capsys.readouterr().err
     assert run_compare(p.parse_args(["paper-sim-consistent", "--seeds", "0", "--out", str(tmp_path)])) == 2
+
+
+@pytest.mark.parametrize("given", [["nominal", "robust"], ["nominal,robust"], ["nominal robust"], ["nominal, robust"]])
+def test_compare_takes_the_laws_in_every_form_campaign_takes(tmp_path, given):
+    p = argparse.ArgumentParser()
+    add_compare_arguments(p)
+    args = p.parse_args(["paper-sim-consistent", "--laws", *given, "--set", "duration=0.5", "--no-plots",
+                         "--no-progress", "--out", str(tmp_path / "c")])
+    assert run_compare(args) == 0
+    assert json.loads((tmp_path / "c" / "compare.json").read_text())["laws"] == ["nominal", "robust"]
