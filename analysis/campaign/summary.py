@@ -131,7 +131,7 @@ HEADERS = ["law", "sweep point", "estimators own/human", "runs", "errors", "stop
 
 NOTES = [
     "Safe: the run completed and no step had a true robot-robot or robot-human distance below d_s, "
-    "or a robot at ‖x_i − x0‖ ≥ R0 − r_a (metrics.safety_violations = 0). A run that stopped early "
+    "or a robot at ‖x_i − x0‖ ≥ R0 − r_a (no violation step). A run that stopped early "
     "(its estimates left the barriers' domain, or it became stiff) counts as NOT safe.",
     "Intervals: Clopper-Pearson (exact) 95 %. The paper's 99.73 % (Theorem 4, robust law under "
     "Assumptions 1-4): 'below' = the whole interval lies under it, 'above' = over it, else 'consistent'.",
