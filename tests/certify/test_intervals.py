@@ -33,7 +33,8 @@ bound = st.floats(-50, 50, allow_nan=False)
 def test_operations_enclose_point_values(name, a, b, c, d, s, t):
     xlo, xhi = min(a, b), max(a, b)
     ylo, yhi = min(c, d), max(c, d)
-    px, py = xlo + s * (xhi - xlo), ylo + t * (yhi - ylo)
+    # lo + s·(hi − lo) can round out of the box (lo = −1, hi = −3e-43, s = 1 gives 0): clip it in
+    px, py = np.clip(xlo + s * (xhi - xlo), xlo, xhi), np.clip(ylo + t * (yhi - ylo), ylo, yhi)
     with np.errstate(all="ignore"):
         val = float(F[name](px, py))
     out = IF[name]([(np.array([[xlo]]), np.array([[xhi]])), (np.array([[ylo]]), np.array([[yhi]]))])[0]
@@ -81,7 +82,7 @@ def test_closed_loop_enclosures_contain_sampled_values(seed, half, err):
            (P[:, None], P[:, None]), (PL[:, None], PL[:, None]), (np.ones((1, 1)), np.ones((1, 1)))]
     enc = IFc(ins)
     for _ in range(4):
-        px = lo_x + rng.random((2, B)) * (hi_x - lo_x)
+        px = np.clip(lo_x + rng.random((2, B)) * (hi_x - lo_x), lo_x, hi_x)   # rounding kept in the box
         pe = np.clip(px + rng.uniform(-err, err, (2, B)), lo_e, hi_e)
         ph = rng.uniform(-err, err, (2, 1))
         pY = Y + rng.uniform(-err, err, Y.shape)
