@@ -8,12 +8,20 @@ root goes on sys.path too, so the real (regular) packages win whether pytest is 
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# The property tests draw the same examples on every run (a CI failure reproduces); set
+# FORMSAFE_HYPOTHESIS=explore to draw new ones when hunting for bugs.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+settings.register_profile("explore", derandomize=False, print_blob=True)
+settings.load_profile(os.environ.get("FORMSAFE_HYPOTHESIS", "ci"))
 
 _ROOT = str(Path(__file__).resolve().parent.parent)
 if _ROOT not in sys.path:
