@@ -33,7 +33,7 @@ chromium:
 	  else echo "make test needs Chromium for the report test: run  sudo apt-get install -y chromium"; exit 1; fi; }
 
 test: $(STAMP) chromium
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadscope
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

@@ -15,12 +15,12 @@ def run(*args, cwd=None):
     return subprocess.run([EXE, *args], capture_output=True, text=True, cwd=cwd, timeout=300)
 
 
-def test_help_everywhere():
+def test_help_of_the_installed_command():
+    """The console script itself (each subcommand's --help is tested in-process: test_cli_paths)."""
     top = run("--help")
     assert top.returncode == 0 and "simulate" in top.stdout and "Exit codes" in top.stdout
-    for cmd in ("simulate", "scenarios", "demo", "report"):
-        r = run(cmd, "--help")
-        assert r.returncode == 0 and "usage: formsafe " + cmd in r.stdout
+    r = run("simulate", "--help")
+    assert r.returncode == 0 and "usage: formsafe simulate" in r.stdout
 
 
 def test_scenarios_lists_presets_and_schema():
