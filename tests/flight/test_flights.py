@@ -33,10 +33,7 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
     # as SIH's east wander of 0.29 m/s does in simulate too)
     from analysis.predict import predict_flight
 
-    # distance_tol 1 m, not predict's 0.5 m: these vehicles run on the machine's clock beside the test, and
-    # on a busy machine the setpoints reach them late by a varying amount that simulate does not model
-    # (a quiet xdist run once measured 6.17 m against a simulated 6.84-6.97 m)
-    prediction = predict_flight(tmp_path / "out", seeds=8, distance_tol=1.0)
+    prediction = predict_flight(tmp_path / "out", seeds=8)
     assert prediction["predicted"], {k: r for k, r in prediction["rows"].items() if r.get("predicted") is False}
     d_s = scenario.get("barrier.d_s")
     assert a["min_dist_robot"].min() > d_s and a["min_dist_human"].min() > d_s  # Problem 1 (iii)
@@ -137,10 +134,7 @@ def test_vehicle_leader_rover(scenario, fleet_factory, tmp_path):
     # the formation follows the moving rover as the simulator predicts from its recorded path
     from analysis.predict import predict_flight
 
-    # distance_tol 1 m, not predict's 0.5 m: these vehicles run on the machine's clock beside the test, and
-    # on a busy machine the setpoints reach them late by a varying amount that simulate does not model
-    # (a quiet xdist run once measured 6.17 m against a simulated 6.84-6.97 m)
-    prediction = predict_flight(tmp_path / "out", seeds=8, distance_tol=1.0)
+    prediction = predict_flight(tmp_path / "out", seeds=8)
     assert prediction["predicted"], {k: r for k, r in prediction["rows"].items() if r.get("predicted") is False}
     assert all_on_ground(fleet, skip=(4,))
 
