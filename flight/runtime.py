@@ -277,15 +277,11 @@ class _Flight:
         for lk in self.links:
             lk.arm_requested = True
         results = parallel(self.links, lambda lk: lk.action.arm())
-        for lk, res in results:
-            lk.arm_accepted = not isinstance(res, BaseException)
         raise_first(results, "arm rejected")
         wait_until(self.links, lambda lk: lk.sample().armed, o.arm_timeout, "arm", lambda lk: "not armed")
         for lk in self.links:
             lk.takeoff_requested = True
         results = parallel(self.links, lambda lk: lk.action.takeoff())
-        for lk, res in results:
-            lk.takeoff_accepted = not isinstance(res, BaseException)
         raise_first(results, "takeoff rejected")
         wait_until(self.links, lambda lk: self.world.altitude(lk.sample()) >= o.altitude - 0.3, o.takeoff_timeout,
                    "takeoff", lambda lk: f"altitude {self.world.altitude(lk.sample()):.2f} m below z_h = {o.altitude}")
@@ -573,7 +569,7 @@ class _Flight:
         s = lk.sample()
         # telemetry's armed and landed states lag the ACKs by up to a heartbeat, and a request cut short
         # by a signal may have reached the vehicle: what was asked for counts as done
-        armed = s.armed or lk.arm_accepted or lk.arm_requested
+        armed = s.armed or lk.arm_requested
         if not armed and s.landed == LandedState.ON_GROUND and lk.index not in lost:
             info.update(landed=True, time_to_land=0.0, final_altitude=float(self.world_altitude(s)), disarmed=True)
             return info  # never armed: nothing to land

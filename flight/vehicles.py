@@ -71,8 +71,6 @@ class VehicleLink:
         self._lock = threading.Lock()
         self._s = Sample()
         self.offboard_started = False
-        self.arm_accepted = False  # set by the runtime from the ACKs, ahead of the armed telemetry
-        self.takeoff_accepted = False
         # set before the command is sent: a call cut short (Ctrl-C) may have reached the vehicle
         self.arm_requested = False
         self.takeoff_requested = False
