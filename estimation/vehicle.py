@@ -36,6 +36,7 @@ Parameters are numbers or [x, y] pairs (east, north).
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass, fields
 from typing import Any, Mapping, Optional
 
@@ -281,6 +282,8 @@ class LagResponse:
 
     def command(self, u: ArrayLike) -> None:
         u = np.broadcast_to(np.asarray(u, float), (self.n, self.dim)).copy()
+        if np.array_equal(u, self._pipe[-1][1]):
+            return  # the command in force already: a new entry would only split later steps
         if self._pipe[-1][0] == self.t:
             self._pipe[-1] = (self.t, u)
         else:
@@ -411,19 +414,20 @@ class VehicleDynamics:
         self.position_error = OUProcess(self.params.sigma_b, self.params.tau_b, n, dim, rng)
         self._u = np.zeros((n, dim)) if velocity is None else np.broadcast_to(np.asarray(velocity, float),
                                                                               (n, dim)).copy()
+        self._direct = self.params.instantaneous and not np.any(self.params.theta > 0)  # x ← x + u h
 
     def command(self, u: ArrayLike) -> None:
         u = np.asarray(u, float)
         if not np.all(np.isfinite(u)):
             raise ValueError("a velocity command must be finite")
         self._u = np.broadcast_to(u, self.x.shape).copy()
-        if not self.params.instantaneous or np.any(self.params.theta > 0):
+        if not self._direct:
             self.response.command(self._u)
 
     def advance(self, h: float) -> NDArray[np.float64]:
         """Move the vehicles on by h seconds; returns the new positions."""
         self.position_error.advance(h)
-        if self.params.instantaneous and not np.any(self.params.theta > 0):
+        if self._direct:
             self.x = self.x + self._u * h - self.wander.advance(h)
             return self.x
         self.x = self.x + self.response.advance(h) - self.wander.advance(h)
@@ -444,7 +448,7 @@ class VehicleDynamics:
     @property
     def reported_velocity(self) -> NDArray[np.float64]:
         """v_r: what PX4 reports (its estimate), without the white velocity noise."""
-        if self.params.instantaneous and not np.any(self.params.theta > 0):
+        if self._direct:
             return self._u.copy()
         return self.response.velocity
 
@@ -490,6 +494,21 @@ def tracking_margin(model: VehicleModel, speed: Optional[float], dt: float, step
     when K·U > w̄ (`dominates`): otherwise the reversed command cannot outrun a 3σ wander
     at all.  The integrator has ρ_track = 0 (the paper's case: the law acts continuously
     and v = u at once); a lag model with no speed limit has none (ρ = inf)."""
+    # a pure function of its arguments, asked for by every scenario build, pre-flight check and
+    # certification: each computation steps the response in `step`s (about 0.1 s of CPU per axis)
+    key = (repr(model), speed, float(dt), float(step))
+    if key not in _TRACKING_MARGINS:
+        if len(_TRACKING_MARGINS) >= 256:
+            _TRACKING_MARGINS.clear()
+        _TRACKING_MARGINS[key] = _tracking_margin(model, speed, dt, step)
+    found = _TRACKING_MARGINS[key]
+    return dataclasses.replace(found, parts=dict(found.parts))
+
+
+_TRACKING_MARGINS: dict[tuple, TrackingMargin] = {}
+
+
+def _tracking_margin(model: VehicleModel, speed: Optional[float], dt: float, step: float) -> TrackingMargin:
     if model.is_integrator:
         return TrackingMargin(0.0, 0.0, float(speed or 0.0), 0.0, True,
                               {"sampling": 0.0, "response": 0.0, "wander": 0.0})

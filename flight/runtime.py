@@ -83,6 +83,8 @@ class FlightResult:
     x_start: Optional[NDArray] = None  # measured world positions (N, 2) before arming
 
 
+LANDED_RATE = 5.0  # Hz asked for the landed state (EXTENDED_SYS_STATE), which confirms each touchdown
+
 EXIT_CODES = {
     0: "flight completed and every vehicle landed (or the dry run connected and passed the checks)",
     2: "bad input, nothing armed: scenario, leader file, vehicle count, options or frame",
@@ -161,6 +163,15 @@ def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Option
             return flight.run(out_dir, dry_run, force)
         finally:
             mavsdk.destroy()
+
+
+def _ask(set_rate: Callable[[float], Any], rate: float) -> Optional[BaseException]:
+    """One telemetry rate request; a refusal is returned, not raised (see `_connect_and_check`)."""
+    try:
+        set_rate(rate)
+    except Exception as exc:  # noqa: BLE001 - MAVSDK's TelemetryError: the stream keeps its own rate
+        return exc
+    return None
 
 
 def retry_on_timeout(call: Callable[[], Any], attempts: int = 3) -> Any:
@@ -242,8 +253,10 @@ class _Flight:
         everyone = self.links + ([self.leader] if self.leader else [])
         rate = o.telemetry_rate or min(50.0, 2.0 * o.rate)
         # A refused rate request is not fatal: PX4 may already stream faster (telemetry is checked below).
-        parallel(everyone, lambda lk: (lk.telemetry.set_rate_position(rate),
-                                       lk.telemetry.set_rate_position_velocity_ned(rate)))
+        # MAVSDK asks for the landed state at 1 Hz, which confirms a touchdown up to a second late.
+        parallel(everyone, lambda lk: [_ask(call, r) for call, r in ((lk.telemetry.set_rate_position, rate),
+                                                                     (lk.telemetry.set_rate_position_velocity_ned, rate),
+                                                                     (lk.telemetry.set_rate_landed_state, LANDED_RATE))])
         wait_until(self.links, lambda lk: not lk.health_missing(), o.health_timeout, "health",
                    lambda lk: "not healthy: " + ", ".join(lk.health_missing()) + " still false")
         needs = (lambda s: np.isfinite(s.lat)) if o.frame == "geodetic" else (lambda s: np.isfinite(s.ned[0]))

@@ -47,9 +47,10 @@ def test_reference_has_every_trial_with_its_seed(spec, reference):
 def test_process_pool_gives_the_same_numbers(spec, reference, tmp_path):
     pooled = run(spec, tmp_path, workers=2, batch_size=5, flush_seconds=math.inf)
     assert numbers(pooled.rows) == numbers(reference.rows)
-    # 12 trials in 6 pool tasks of 2 (workers.chunks): both warm workers, both idle at the
-    # start, take one each; none of the trials ran in this process
-    assert {r["worker"] for r in pooled.rows} == set(_pool_workers())
+    # 12 trials in 6 pool tasks of 2 (workers.chunks), all run by the warm pool's workers and none
+    # in this process (which worker takes which task is the scheduler's: on a busy machine one
+    # worker may take them all)
+    assert {r["worker"] for r in pooled.rows} <= set(_pool_workers())
     assert len(_pool_workers()) == 2 and not any(r["worker"].endswith(f":{os.getpid()}") for r in pooled.rows)
     # 12 rows in batches of 5 (no time-based flush): 5, 5 and the last 2
     assert sorted(len(pq.read_table(f)) for f in ResultStore(tmp_path).files()) == [2, 5, 5]
