@@ -15,7 +15,6 @@ import numpy as np
 from pathlib import Path
 from typing import Any, Iterable
 
-from . import plots
 from .log import read_events, read_log, write_json_atomic, write_text_atomic
 from .metrics import compute_metrics
 from .scenario import Scenario, validate
@@ -107,6 +106,8 @@ def run_plots(run: RunFiles) -> list[Path]:
     status and velocities); returns the PNG paths (none for a log without steps)."""
     if not len(run.arrays.get("t", [])):
         return []
+    from . import plots  # matplotlib only where a plot is drawn (1.2 s of every start otherwise)
+
     s = run.scenario
     law_params = s.law_params(run.meta["law"])
     f, a, ev = run.folder, run.arrays, run.events

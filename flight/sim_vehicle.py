@@ -42,7 +42,6 @@ from typing import Iterable, Optional, Sequence
 
 os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
-import pymap3d
 from pymavlink.dialects.v20 import common as mav
 
 from analysis.scenario import PRESET_DIR
@@ -490,9 +489,7 @@ class SimVehicle:
     def geodetic(self, ned: Optional[np.ndarray] = None) -> tuple[float, float, float]:
         """Geodetic coordinates of a NED point (default: the true position)."""
         p = self.pos if ned is None else ned
-        lat0, lon0, alt0 = self.cfg.home
-        lat, lon, alt = pymap3d.ned2geodetic(p[0], p[1], p[2], lat0, lon0, alt0)
-        return float(lat), float(lon), float(alt)
+        return ned_to_geodetic(self.cfg.home, float(p[0]), float(p[1]), float(p[2]))
 
     def _build(self, name: str, now: float) -> mav.MAVLink_message:
         t_ms = int((now - self.t0) * 1000) & 0xFFFFFFFF
@@ -556,6 +553,43 @@ class SimVehicle:
             if now >= self.next_send.get(name, 0.0):
                 self.next_send[name] = max(self.next_send.get(name, 0.0) + interval, now)
                 self._send(self._build(name, now))
+
+
+# WGS 84
+_A = 6378137.0
+_F = 1.0 / 298.257223563
+_E2 = _F * (2.0 - _F)
+_B = _A * math.sqrt(1.0 - _E2)
+
+
+def ned_to_geodetic(home: tuple[float, float, float], north: float, east: float, down: float
+                    ) -> tuple[float, float, float]:
+    """(lat °, lon °, alt m) of a point north/east/down metres from `home` on WGS 84: the
+    NED offset rotated into ECEF, then Heikkinen's closed-form ECEF → geodetic (exact, as
+    pymap3d.ned2geodetic, in scalar arithmetic: a vehicle sends a position 50 times a second)."""
+    lat0, lon0 = math.radians(home[0]), math.radians(home[1])
+    sp, cp, sl, cl = math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)
+    n0 = _A / math.sqrt(1.0 - _E2 * sp * sp)
+    x = (n0 + home[2]) * cp * cl - sp * cl * north - sl * east - cp * cl * down
+    y = (n0 + home[2]) * cp * sl - sp * sl * north + cl * east - cp * sl * down
+    z = (n0 * (1.0 - _E2) + home[2]) * sp + cp * north - sp * down
+    a2, b2 = _A * _A, _B * _B
+    p2 = x * x + y * y
+    p = math.sqrt(p2)
+    f = 54.0 * b2 * z * z
+    g = p2 + (1.0 - _E2) * z * z - _E2 * (a2 - b2)
+    c = _E2 * _E2 * f * p2 / (g * g * g)
+    s = (1.0 + c + math.sqrt(c * c + 2.0 * c)) ** (1.0 / 3.0)
+    k = s + 1.0 + 1.0 / s
+    pp = f / (3.0 * k * k * g * g)
+    q = math.sqrt(1.0 + 2.0 * _E2 * _E2 * pp)
+    r0 = -pp * _E2 * p / (1.0 + q) + math.sqrt(max(0.5 * a2 * (1.0 + 1.0 / q) - pp * (1.0 - _E2) * z * z / (q * (1.0 + q))
+                                                   - 0.5 * pp * p2, 0.0))
+    u = math.sqrt((p - _E2 * r0) ** 2 + z * z)
+    v = math.sqrt((p - _E2 * r0) ** 2 + (1.0 - _E2) * z * z)
+    z0 = b2 * z / (_A * v)
+    lat = math.atan2(z + (a2 - b2) / b2 * z0, p)
+    return math.degrees(lat), math.degrees(math.atan2(y, x)), u * (1.0 - b2 / (_A * v))
 
 
 class SimFleet:

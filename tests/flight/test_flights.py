@@ -29,11 +29,12 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
     assert meta["outcome"]["completed"] and meta["outcome"]["all_landed"] and meta["outcome"]["safe"]
     assert np.all(a["phase"] == PHASE_FORMATION)
     # the formation closes on the moving leader as the simulator predicts (the same start, leader path and
-    # vehicle model, 8 seeds of the wander: a single 9 s flight of this vehicle may end a robot metres off,
-    # as SIH's east wander of 0.29 m/s does in simulate too)
+    # vehicle model, 16 seeds of the wander: a single 9 s flight of this vehicle may end a robot metres off,
+    # as SIH's east wander of 0.29 m/s does in simulate too; the flight is one more draw, below all 16
+    # simulations with chance 1/17 and 0.5 m below them far more rarely: 8 seeds missed it once in ~20 runs)
     from analysis.predict import predict_flight
 
-    prediction = predict_flight(tmp_path / "out", seeds=8)
+    prediction = predict_flight(tmp_path / "out", seeds=16)
     assert prediction["predicted"], {k: r for k, r in prediction["rows"].items() if r.get("predicted") is False}
     d_s = scenario.get("barrier.d_s")
     assert a["min_dist_robot"].min() > d_s and a["min_dist_human"].min() > d_s  # Problem 1 (iii)
@@ -134,7 +135,7 @@ def test_vehicle_leader_rover(scenario, fleet_factory, tmp_path):
     # the formation follows the moving rover as the simulator predicts from its recorded path
     from analysis.predict import predict_flight
 
-    prediction = predict_flight(tmp_path / "out", seeds=8)
+    prediction = predict_flight(tmp_path / "out", seeds=16)
     assert prediction["predicted"], {k: r for k, r in prediction["rows"].items() if r.get("predicted") is False}
     assert all_on_ground(fleet, skip=(4,))
 

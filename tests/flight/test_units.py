@@ -282,3 +282,21 @@ def test_xdist_workers_get_disjoint_port_bands(monkeypatch):
         flight_helpers._band_bases()
     monkeypatch.delenv("PYTEST_XDIST_WORKER")  # a run without xdist: the first band
     assert next(flight_helpers._band_bases()) == flight_helpers.PORT_LOW
+
+
+def test_the_test_vehicles_geodetic_positions_agree_with_pymap3d():
+    """The vehicles' closed-form NED → geodetic against pymap3d's (the library the runtime maps
+    telemetry back with), from the poles to the date line, up to 10 km from home."""
+    import pymap3d
+
+    from flight.sim_vehicle import ned_to_geodetic
+
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        home = (rng.uniform(-89.5, 89.5), rng.uniform(-180.0, 180.0), rng.uniform(-100.0, 3000.0))
+        n, e, d = rng.uniform(-10_000.0, 10_000.0, 3) * rng.choice([1e-3, 1.0], 3)
+        lat, lon, alt = ned_to_geodetic(home, n, e, d)
+        ref = pymap3d.ned2geodetic(n, e, d, *home)
+        assert abs(lat - ref[0]) < 1e-10 and abs((lon - ref[1] + 180.0) % 360.0 - 180.0) < 1e-10 / max(
+            math.cos(math.radians(ref[0])), 1e-3)
+        assert abs(alt - ref[2]) < 1e-5  # 1e-10° is 11 µm: far below MAVLink's 1e-7° steps
