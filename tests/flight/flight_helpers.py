@@ -61,7 +61,7 @@ def free_ports(n: int) -> int:
 
 
 def fast_configs(n: int, base: int, homes, **kw):
-    """Vehicles that climb and land quickly and send heartbeats at 5 Hz instead of PX4's 1 Hz
+    """Vehicles that climb and land quickly and send heartbeats at 10 Hz instead of PX4's 1 Hz
     (so discovery, health and flight-mode changes are seen sooner); speed is not what the tests are about.
     Their offboard-loss time is ROOMY: a stalled test process must not drop them to hold."""
     kw.setdefault("land_speed", 1.5)
@@ -70,7 +70,7 @@ def fast_configs(n: int, base: int, homes, **kw):
     configs = fleet_configs(n, base, homes, **kw)
     for c in configs:
         # PX4 streams these at 1-5 Hz; health (home, GPS fix, armable) and the landed state are seen sooner
-        c.rates.update(HEARTBEAT=5.0, SYS_STATUS=10.0, GPS_RAW_INT=10.0, HOME_POSITION=5.0, EXTENDED_SYS_STATE=10.0)
+        c.rates.update(HEARTBEAT=10.0, SYS_STATUS=10.0, GPS_RAW_INT=10.0, HOME_POSITION=5.0, EXTENDED_SYS_STATE=10.0)
     return configs
 
 
