@@ -5,8 +5,9 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.formsafe-installed
 OUT    ?= demo-out
-# pytest-xdist workers for make test (auto: one per core)
-JOBS   ?= auto
+# pytest-xdist workers for make test: one per core plus one, because the flight tests wait about half
+# their time on vehicles flying in real time (2 quiet cores: 151 s with 3 workers, 185-197 s with 2)
+JOBS   ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
 
 .PHONY: demo test bench install clean chromium
 
