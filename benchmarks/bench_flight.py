@@ -34,13 +34,15 @@ ORIGIN = GeodeticOrigin(42.2936, -83.7101, 270.0)
 
 
 def ring_scenario(n: int):
-    """n robots on a ring of radius r around a human walking east at 0.3 m/s; the spacing
-    2πr/n stays above d_s_robust = 2.5 m, starting at their goals."""
-    r = max(4.0, 3.2 * n / (2 * np.pi))
+    """n robots on a ring of radius r around a human walking east at 0.3 m/s, starting at
+    their goals; the spacing 2πr/n and r keep 30 % above the robust law's d_s_robust
+    (which covers the vehicle's tracking lag, Assumption 3′)."""
+    base = load_scenario(ROOT / "tests" / "flight" / "formation4.toml")
+    clearance = 1.3 * base.robust_params().d_s
+    r = max(clearance, clearance * n / (2 * np.pi))
     ang = 2 * np.pi * np.arange(n) / n
     offsets = np.c_[r * np.cos(ang), r * np.sin(ang)]
     start = np.array([-6.0, 0.0])
-    base = load_scenario(ROOT / "tests" / "flight" / "formation4.toml")
     return base.with_overrides({"name": f"bench-ring{n}", "robots.initial": (start + offsets).round(3).tolist(),
                                 "robots.offsets": offsets.round(3).tolist(), "human.start": start.tolist(),
                                 "human.waypoints": [{"position": [6.0, 0.0], "speed": 0.3}],
@@ -94,6 +96,9 @@ def run(n: int, rate: float, duration: float) -> dict:
         sim.terminate()
         sim.wait(timeout=10)
     a = res.arrays
+    if "phase" not in a:
+        raise SystemExit(f"bench_flight: the {n}-vehicle flight did not fly (exit {res.exit_code}): "
+                         f"{res.outcome.get('message', res.outcome)}")
     form = a["phase"] == 0
     t = a["t"][form]
     periods = np.diff(t)
