@@ -9,7 +9,7 @@ OUT    ?= demo-out
 # their time on vehicles flying in real time (2 quiet cores: 151 s with 3 workers, 185-197 s with 2)
 JOBS   ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
 
-.PHONY: demo test bench install clean chromium
+.PHONY: demo test bench install clean chromium kernels
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "formsafe needs Python >= 3.11 (set PYTHON=...)")'
@@ -20,7 +20,12 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-demo: $(STAMP)
+# Numba compiles the kernels at first use into its cache beside the sources: once here, in one
+# process, and not in every pytest worker at once (a fresh clone: ~40 s of CPU once, not three times).
+kernels: $(STAMP)
+	@$(BIN)/python -m analysis.kernels
+
+demo: $(STAMP) kernels
 	$(BIN)/formsafe demo --out $(OUT) --overwrite
 	@echo "open $(OUT)/index.html"
 
@@ -33,10 +38,10 @@ chromium:
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
 	  else echo "make test needs Chromium for the report test: run  sudo apt-get install -y chromium"; exit 1; fi; }
 
-test: $(STAMP) chromium
+test: $(STAMP) chromium kernels
 	$(BIN)/python -m pytest -q -n $(JOBS) --dist worksteal
 
-bench: $(STAMP)
+bench: $(STAMP) kernels
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 clean:

@@ -319,8 +319,9 @@ class ActivePassiveEstimator:
         self._idx_big, self._idx_aug = self._exact_layout(self.n)
         self._diag = np.arange(self.n)
         self._Gamma_b, self._dmax_b = (np.ascontiguousarray(np.broadcast_to(v, (self.n, 4))) for v in (self.Gamma, self.dmax))
-        # the compiled update's parameters: (dt, R_s, R_k, a, k0, β, ε, tolerance) and gains per column
-        self._par = np.array([0.0, cfg.R_s, cfg.R_k, cfg.a, cfg.k0, cfg.beta, PROJ_EPS, _flow.CHEB_TOL])
+        # the compiled update's parameters: (dt, R_s, R_k, a, k0, β, ε, tolerance, origin) and gains per column
+        self._par = np.array([0.0, cfg.R_s, cfg.R_k, cfg.a, cfg.k0, cfg.beta, PROJ_EPS, _flow.CHEB_TOL, *self.origin])
+        self._checked_state: Optional[tuple] = None  # the state arrays `_own_state` last checked
         self._verlet: Optional[tuple[NDArray, NDArray, NDArray]] = None  # (anchor, start, cols)
         self.lists_built = 0
         self._work: Optional[NDArray] = None  # the Chebyshev flow's workspace
@@ -391,9 +392,9 @@ class ActivePassiveEstimator:
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt = {dt!r}: must be a finite number > 0")
         method = self.method_for(self.n)
-        pos_meas, robot_positions = self._local(pos_meas, robot_positions)
         if self.compiled and method in COMPILED:
             return self._update_compiled(pos_meas, vel_meas, robot_positions, float(dt), method)
+        pos_meas, robot_positions = self._local(pos_meas, robot_positions)
         pos, vel, robots = _check_inputs(self.n, pos_meas, vel_meas, robot_positions)
         A, deg = _graph_operator(robots, self.config.R_s)
         k = self._activation(pos, vel, robots)
@@ -425,8 +426,9 @@ class ActivePassiveEstimator:
         self.k, self.method = k, method
 
     def _update_compiled(self, pos_meas, vel_meas, robot_positions, dt: float, method: str) -> None:
-        """The whole update in one compiled call (`estimation.active_passive_flow.update`);
-        missing or non-finite samples are handled there (k = 0), as NaN rows are here."""
+        """The whole update in one compiled call (`estimation.active_passive_flow.update`), which
+        also takes the samples to the `origin` frame; missing or non-finite samples are handled
+        there (k = 0), as NaN rows are here."""
         arrays = []
         for name, v in (("pos_meas", pos_meas), ("vel_meas", vel_meas), ("robot_positions", robot_positions)):
             a = np.ascontiguousarray(v, dtype=float)
@@ -435,10 +437,9 @@ class ActivePassiveEstimator:
             arrays.append(a)
         # In place, as the Kalman filter updates its mean: fresh state arrays every update cost
         # cache misses and page faults (0.2 ms at N = 4096), and so would a fresh workspace.
-        for name in ("xi", "p", "delta_hat", "k"):
-            a = getattr(self, name)
-            if not (a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable):
-                setattr(self, name, np.array(a, dtype=float))
+        state = (self.xi, self.p, self.delta_hat, self.k)
+        if self._checked_state is None or any(a is not b for a, b in zip(state, self._checked_state)):
+            self._own_state()
         self._par[0] = dt
         if self._work is None:
             self._work = np.empty((5, self.n if method == "chebyshev" else 1, 16))
@@ -447,6 +448,16 @@ class ActivePassiveEstimator:
                                      self.xi, self.p, self.delta_hat, self.k, self._work)
         self.method = method
         self.substeps = split if method == "exact" else sweeps
+
+    def _own_state(self) -> None:
+        """Make the state arrays float64, C-contiguous and writeable (the compiled update writes
+        them in place), copying those that are not; remembered, so that an update checks only
+        that they are still the same objects (the flag lookups cost 4 µs per update at N = 4)."""
+        for name in ("xi", "p", "delta_hat", "k"):
+            a = getattr(self, name)
+            if not (a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable):
+                setattr(self, name, np.array(a, dtype=float))
+        self._checked_state = (self.xi, self.p, self.delta_hat, self.k)
 
     def _candidates(self, robots: NDArray) -> tuple[NDArray, NDArray]:
         """Verlet lists for the compiled update: every pair within R_s + skin when built, reused

@@ -508,16 +508,19 @@ def bessel_coefficients(c, tol):
 
 
 @njit(cache=True)
-def _cheb_sweep(start, cols, coef, alpha, gamma_, gw, scale, wk, first, live, prev, cur, acc):
+def _cheb_sweep(start, cols, M, slot, AK, G, LAM, alpha, gamma_, gw, scale, wk, first, live, prev, cur, acc,
+                qprev, qcur, qacc):
     """One term of the Chebyshev recurrence for all four columns, in one pass over the robots.
 
-    State rows (N, 12): ξ (columns 0–3), p (4–7), q (8–11) of the four components; cur = V_k,
-    prev = V_{k−1}, overwritten with V_{k+1} = 2XV_k − V_{k−1} (XV_k for the first term),
-    which is added times wk to acc.  coef rows (N, 16): the diagonal of M, α k, g, λ per
-    component.  X = scale·T + I; the constant state is 1 in every V_k (X maps it to itself).
-    Columns whose type has no more terms (live false) are left alone.  Where
-    k = 0 (a passive robot) q and the held input do not reach ξ (their factor α k is 0), so
-    they are not computed: the same numbers, less work in a team that is mostly passive."""
+    State rows (N, 8): ξ (columns 0–3) and p (4–7) of the four components; cur = V_k, prev =
+    V_{k−1}, overwritten with V_{k+1} = 2XV_k − V_{k−1} (XV_k for the first term), which is
+    added times wk to acc.  M (N, 4): the diagonal of M.  The path q and the held input (v_i
+    of (21)) reach ξ only where k > 0: those robots have a row slot[i] ≥ 0 in the compact
+    (A, 4) arrays AK = α k, G = g, LAM = λ and q's qprev, qcur, qacc (slot −1: a passive
+    robot, whose factor α k is 0).  X = scale·T + I; the constant state is 1 in every V_k (X
+    maps it to itself).  Columns whose type has no more terms (live false) are left alone.
+    Compact rows keep what a sweep streams in the cache (64 B of state per robot and array;
+    rows of 16 with the path columns of every robot were 2 MB per sweep at N = 4096)."""
     n = cur.shape[0]
     for i in range(n):
         s0 = s1 = s2 = s3 = 0.0  # Σ_j a_ij ξ_j per component (scalars: no allocation per robot)
@@ -528,49 +531,72 @@ def _cheb_sweep(start, cols, coef, alpha, gamma_, gw, scale, wk, first, live, pr
             s2 += cur[j, 2]
             s3 += cur[j, 3]
         deg = float(start[i + 1] - start[i])
+        a = slot[i]
         for c in range(4):
             if not live[c]:
                 continue
             sc = s0 if c == 0 else (s1 if c == 1 else (s2 if c == 2 else s3))
             x, pp = cur[i, c], cur[i, 4 + c]
-            tx = -coef[i, c] * x + alpha[c] * sc + pp                      # (17)+(19)
+            tx = -M[i, c] * x + alpha[c] * sc + pp                         # (17)+(19)
             tp = -gamma_[c] * (deg * x - sc) - gw[c] * pp                 # (20), w_i = 0 (22)
             nx = scale[c] * tx + x
             npp = scale[c] * tp + pp
             if not first:
                 nx, npp = 2.0 * nx - prev[i, c], 2.0 * npp - prev[i, 4 + c]
-            if coef[i, 4 + c] != 0.0:  # k > 0: the path q and the held sample (v_i of (21)) enter
-                qq = cur[i, 8 + c]
-                nx += scale[c] * (coef[i, 8 + c] - coef[i, 4 + c] * qq) * (1.0 if first else 2.0)
-                nq = qq - scale[c] * coef[i, 12 + c] * qq
+            if a >= 0 and AK[a, c] != 0.0:  # k > 0: the path q and the held sample enter
+                qq = qcur[a, c]
+                nx += scale[c] * (G[a, c] - AK[a, c] * qq) * (1.0 if first else 2.0)
+                nq = qq - scale[c] * LAM[a, c] * qq
                 if not first:
-                    nq = 2.0 * nq - prev[i, 8 + c]
-                prev[i, 8 + c] = nq
-                acc[i, 8 + c] += wk[c] * nq
+                    nq = 2.0 * nq - qprev[a, c]
+                qprev[a, c] = nq
+                qacc[a, c] += wk[c] * nq
             prev[i, c], prev[i, 4 + c] = nx, npp
             acc[i, c] += wk[c] * nx
             acc[i, 4 + c] += wk[c] * npp
 
 
 @njit(cache=True)
+def _rows8(flat, at, n):
+    return flat[at:at + 8 * n].reshape((n, 8))
+
+
+@njit(cache=True)
+def _rows4(flat, at, n):
+    return flat[at:at + 4 * n].reshape((n, 4))
+
+
+@njit(cache=True)
 def _flow_cheb(start, cols, k, alpha, gamma_, omega, c0, beta, g, q0, lam, xi, p, h, tol, xi_out, p_out, work):
     """The flow of `_flow_exact_type` for both types by the Chebyshev expansion (module
     docstring), into xi_out, p_out; returns the number of sweeps over the robots.  work
-    (5, N, 16): the caller's workspace (kept between updates: fresh large arrays every update
-    cost page faults, ~0.5 ms at N = 4096)."""
+    (5, N, 16), C-contiguous: the caller's workspace, carved here into compact arrays (kept
+    between updates: fresh large arrays every update cost page faults, ~0.5 ms at N = 4096)."""
     n = xi.shape[0]
     gw = gamma_ * omega
-    coef = work[0]
+    flat = work.reshape(-1)
+    M = flat[0:4 * n].reshape((n, 4))
+    y, cur, prev, acc = _rows8(flat, 4 * n, n), _rows8(flat, 12 * n, n), _rows8(flat, 20 * n, n), _rows8(flat, 28 * n, n)
+    slot = np.empty(n, np.int64)
     rho = np.zeros(4)
+    na = 0
     for i in range(n):
         deg = start[i + 1] - start[i]
+        slot[i] = -1
         for c in range(4):
-            coef[i, c] = alpha[c] * deg + (c0 + alpha[c] * (beta + k[i, c]))   # M_ii
-            coef[i, 4 + c] = alpha[c] * k[i, c]
-            coef[i, 8 + c] = g[i, c]
-            coef[i, 12 + c] = lam[i, c]
-            rho[c] = max(rho[c], coef[i, c] + alpha[c] * deg)  # Gershgorin: λ_max(M) ≤ max_i M_ii + Σ_j |M_ij|
+            M[i, c] = alpha[c] * deg + (c0 + alpha[c] * (beta + k[i, c]))      # M_ii
+            rho[c] = max(rho[c], M[i, c] + alpha[c] * deg)   # Gershgorin: λ_max(M) ≤ max_i M_ii + Σ_j |M_ij|
             rho[c] = max(rho[c], lam[i, c] - gw[c])            # the path channels' rates
+            if alpha[c] * k[i, c] != 0.0 and slot[i] < 0:
+                slot[i] = na
+                na += 1
+    AK, G, LAM, qy = _rows4(flat, 36 * n, na), _rows4(flat, 40 * n, na), _rows4(flat, 44 * n, na), _rows4(flat, 48 * n, na)
+    qcur, qprev, qacc = _rows4(flat, 52 * n, na), _rows4(flat, 56 * n, na), _rows4(flat, 60 * n, na)
+    for i in range(n):
+        a = slot[i]
+        if a >= 0:
+            for c in range(4):
+                AK[a, c], G[a, c], LAM[a, c], qy[a, c] = alpha[c] * k[i, c], g[i, c], lam[i, c], q0[i, c]
     for t0 in (0, 2):                                          # the two columns of a type share X
         r = max(rho[t0], rho[t0 + 1])
         rho[t0] = rho[t0 + 1] = max(r + gw[t0], 2e-3 / h)      # raising a bound keeps c ≥ 1e-3 (Miller)
@@ -582,9 +608,7 @@ def _flow_cheb(start, cols, k, alpha, gamma_, omega, c0, beta, g, q0, lam, xi, p
     scale = np.empty(4)
     for c in range(4):
         scale[c] = 2.0 / rho[c]                                # hs/c with c = ρ hs/2
-    y = work[1, :, :12]
-    y[:, 0:4], y[:, 4:8], y[:, 8:12] = xi, p, q0
-    cur, prev, acc = work[2, :, :12], work[3, :, :12], work[4, :, :12]
+    y[:, 0:4], y[:, 4:8] = xi, p
     wk = np.empty(4)
     live = np.empty(4, np.bool_)
     sweeps = 0
@@ -592,20 +616,36 @@ def _flow_cheb(start, cols, k, alpha, gamma_, omega, c0, beta, g, q0, lam, xi, p
         for c in range(4):
             a0 = coef_p[0] if c < 2 else coef_v[0]
             for i in range(n):
-                acc[i, c], acc[i, 4 + c], acc[i, 8 + c] = a0 * y[i, c], a0 * y[i, 4 + c], a0 * y[i, 8 + c]
+                acc[i, c], acc[i, 4 + c] = a0 * y[i, c], a0 * y[i, 4 + c]
+            for a in range(na):
+                qacc[a, c] = a0 * qy[a, c]
         cur[:] = y
+        qcur[:] = qy
         for kk in range(1, terms):
             for c in range(4):
                 cf = coef_p if c < 2 else coef_v
                 live[c] = kk < len(cf)
                 wk[c] = 2.0 * cf[kk] if live[c] else 0.0
-            _cheb_sweep(start, cols, coef, alpha, gamma_, gw, scale, wk, kk == 1, live, prev, cur, acc)
+            _cheb_sweep(start, cols, M, slot, AK, G, LAM, alpha, gamma_, gw, scale, wk, kk == 1, live, prev, cur, acc,
+                        qprev, qcur, qacc)
             sweeps += 1
             cur, prev = prev, cur                              # V_{k+1} becomes V_k
+            qcur, qprev = qprev, qcur
         y[:] = acc
+        qy[:] = qacc
     xi_out[:] = y[:, 0:4]
     p_out[:] = y[:, 4:8]
     return sweeps
+
+
+@njit(cache=True)
+def _shifted(x, ox, oy):
+    """x − origin, row by row (the same numbers as NumPy's broadcast subtraction)."""
+    out = np.empty_like(x)
+    for i in range(x.shape[0]):
+        out[i, 0] = x[i, 0] - ox
+        out[i, 1] = x[i, 1] - oy
+    return out
 
 
 # -- one update ----------------------------------------------------------------------------
@@ -619,10 +659,12 @@ def update(xi, p, dh, pos, vel, robots, cand_start, cand_cols, par, gains, metho
     pos, vel, robots: (N, 2) with NaN (or inf) where a sample is missing; cand_start,
     cand_cols: candidate lists holding every pair within R_s (empty: the graph is built
     here); work (5, N, 16): a workspace for the Chebyshev flow (any contents); par = (dt, R_s,
-    R_k, a, k0, β, projection ε, Chebyshev tolerance); gains (5, 4):
+    R_k, a, k0, β, projection ε, Chebyshev tolerance, origin x, origin y: pos and robots are
+    taken relative to the origin first, where the leaks pull); gains (5, 4):
     α, γ, ω, Γ, Δ̂_max per column (x_h, y_h, v_xh, v_yh); method EXACT or CHEBYSHEV.  A step
     in which some Δ̂ enters the projection band is split in band_split (the path bends there)."""
     dt, R_s, R_k, a, k0, beta, eps, tol = par[0], par[1], par[2], par[3], par[4], par[5], par[6], par[7]
+    pos, robots = _shifted(pos, par[8], par[9]), _shifted(robots, par[8], par[9])
     alpha, gamma, omega, Gamma, dmax = gains[0], gains[1], gains[2], gains[3], gains[4]
     if len(cand_start) == 0:
         start, cols = sensing_lists(robots, R_s)
