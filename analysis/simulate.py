@@ -32,9 +32,11 @@ from pathlib import Path
 from typing import Any, Optional
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from estimation import human_measurements, own_measurements
+from estimation.measurements import noise_factor
 from estimation.vehicle import VehicleDynamics
 from safety import BarrierDomainError, barrier_distances, constraint_value
 
@@ -62,31 +64,42 @@ class SimResult:
         return bool(self.outcome.get("completed"))
 
 
-def measure(rng: np.random.Generator, scenario: Scenario, x: NDArray, xh: NDArray, vh: NDArray,
-            noise_free: tuple[bool, bool], x_reported: Optional[NDArray] = None) -> tuple[NDArray, NDArray, NDArray]:
-    """Measurements of Assumption 1 (estimation.measurements): own position + N(0, Σ_ε); the human's
-    position and velocity + uniform ±Δ_p, ±Δ_v per coordinate for the robots within R_s of
-    the human (NaN rows for the others: they are passive).  Each sample is dropped (NaN)
-    with probability `noise.dropout`.  A 'truth' estimator gets exact, complete samples.
-    x_reported: what the vehicle's autopilot reports as its position (the true x plus its
-    own error, `VehicleDynamics.reported_position`); the own measurement is that plus Σ_ε."""
-    n = len(x)
-    own_free, human_free = noise_free
-    sigma = scenario.sigma_eps
-    base = x if x_reported is None else x_reported
-    z_own = x.copy() if own_free else (base.copy() if not sigma.any() else own_measurements(rng, base, sigma))
-    if human_free:
-        z_hp, z_hv = np.tile(xh, (n, 1)), np.tile(vh, (n, 1))
-    else:
-        z_hp, z_hv = human_measurements(rng, xh, vh, x, scenario.get("noise.delta_p"),
-                                        scenario.get("noise.delta_v"), scenario.get("barrier.R_s"))
-    drop = scenario.get("noise.dropout")
-    if drop > 0:
-        lost = rng.random((3, n)) < drop
-        z_own[lost[0] & ~np.bool_(own_free)] = np.nan
-        z_hp[lost[1] & ~np.bool_(human_free)] = np.nan
-        z_hv[lost[2] & ~np.bool_(human_free)] = np.nan
-    return z_own, z_hp, z_hv
+class Sensors:
+    """Measurements of Assumption 1 (estimation.measurements) for one run: own position +
+    N(0, Σ_ε); the human's position and velocity + uniform ±Δ_p, ±Δ_v per coordinate for the
+    robots within R_s of the human (NaN rows for the others: they are passive).  Each sample
+    is dropped (NaN) with probability `noise.dropout`.  A 'truth' estimator gets exact,
+    complete samples.  The scenario's numbers are read once per run."""
+
+    def __init__(self, scenario: Scenario, noise_free: tuple[bool, bool]):
+        self.own_free, self.human_free = noise_free
+        sigma = scenario.sigma_eps
+        self.factor = noise_factor(sigma) if sigma.any() else None
+        self.delta_p, self.delta_v = scenario.get("noise.delta_p"), scenario.get("noise.delta_v")
+        self.R_s, self.dropout = scenario.get("barrier.R_s"), scenario.get("noise.dropout")
+
+    def __call__(self, rng: np.random.Generator, x: NDArray, xh: NDArray, vh: NDArray,
+                 x_reported: Optional[NDArray] = None) -> tuple[NDArray, NDArray, NDArray]:
+        """(z_own, z_hpos, z_hvel) at true positions x.  x_reported: what the vehicle's
+        autopilot reports as its position (the true x plus its own error,
+        `VehicleDynamics.reported_position`); the own measurement is that plus Σ_ε."""
+        n = len(x)
+        base = x if x_reported is None else x_reported
+        if self.own_free:
+            z_own = x.copy()
+        else:
+            z_own = base.copy() if self.factor is None else own_measurements(rng, base, None, self.factor)
+        if self.human_free:
+            z_hp, z_hv = np.empty((n, 2)), np.empty((n, 2))
+            z_hp[:], z_hv[:] = xh, vh
+        else:
+            z_hp, z_hv = human_measurements(rng, xh, vh, x, self.delta_p, self.delta_v, self.R_s)
+        if self.dropout > 0:
+            lost = rng.random((3, n)) < self.dropout
+            z_own[lost[0] & ~np.bool_(self.own_free)] = np.nan
+            z_hp[lost[1] & ~np.bool_(self.human_free)] = np.nan
+            z_hv[lost[2] & ~np.bool_(self.human_free)] = np.nan
+        return z_own, z_hp, z_hv
 
 
 ZOH_SUBSTEP = 0.01  # [s] largest substep of a lag vehicle's interval (true-distance minima)
@@ -137,13 +150,27 @@ class _Interval:
             if not self.stack.started:
                 return next(b for b in breaks if b > t + tau + 1e-12) - (t + tau)
             return min(left, dt / math.ceil(dt / ZOH_SUBSTEP - 1e-9))
-        speed = np.linalg.norm(out.u_cmd, axis=1) + 1e-12
-        h_bar = float(np.min(self.kappa * np.maximum(self.stack.margins(), 0.0) / speed))
+        h_bar = _substep_bound(np.ascontiguousarray(out.u_cmd, dtype=float), self.stack.margins(), self.kappa)
         t_next = next(b for b in breaks if b > t + tau + 1e-12)
         h = min(h_bar, t_next - (t + tau))
         if h < self.h_min:
             raise _Stiff(t + tau, h, int(np.argmin(self.stack.margins())))
         return h
+
+
+@njit(cache=True)
+def _substep_bound(u, margins, kappa):
+    """min_i κ·max(margin_i, 0)/(‖u_i‖ + 1e-12): the longest substep in which no robot covers more
+    than κ of its distance to the nearest barrier (NaN when a margin is NaN, as in NumPy)."""
+    best = np.inf
+    for i in range(u.shape[0]):
+        m = margins[i]
+        step = kappa * (m if (m > 0.0 or m != m) else 0.0) / (np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1]) + 1e-12)
+        if step < best or step != step:
+            best = step
+            if step != step:
+                break
+    return best
 
 
 class _Stiff(Exception):
@@ -202,13 +229,14 @@ def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log
     vehicles = VehicleDynamics(scenario.vehicle, scenario.initial_positions, vehicle_rng(seed))
     interval = _Interval(scenario, stack, vehicles, watch)
     bar = _progress(n_steps, progress, scenario.name)
+    sensors = Sensors(scenario, stack.noise_free)
     k = 0
     try:
         for k in range(n_steps):
             t = k * dt
             xh, vh = scenario.human_path.state(t)
             x = vehicles.x
-            z_own, z_hp, z_hv = measure(rng, scenario, x, xh, vh, stack.noise_free, vehicles.reported_position)
+            z_own, z_hp, z_hv = sensors(rng, x, xh, vh, vehicles.reported_position)
             if k == 0:
                 stack.reset(z_own, z_hp, z_hv)
                 infeasible = _qp_infeasible_at_start(stack)

@@ -36,7 +36,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 from numpy.typing import NDArray
 
-from safety import BarrierDomainError, BarrierParams, QPFilter, barrier_distances, domain_violations, goal_tracking_law
+from safety import BarrierDomainError, BarrierParams, QPFilter, barrier_margins, domain_violations, goal_tracking_law
 from safety.barriers import compile_kernels as _compile_barrier_kernels
 from safety.laws import FormationController, LawOutput, saturate
 from safety.qp_exact import compile_kernels as _compile_qp_kernels
@@ -264,5 +264,4 @@ class ControlStack:
         ‖x̂_i − x̂_h‖ − d_s_h.  Used to size integration substeps."""
         p = self.params
         x, xh, _ = self.estimates()
-        nearest, human, radius = barrier_distances(x, xh, p.x0)
-        return np.minimum(np.minimum(p.R - radius, human - p.d_s_h), 0.5 * (nearest - p.d_s))
+        return barrier_margins(x, xh, p.x0, p.R, p.d_s, p.d_s_h)

@@ -28,6 +28,8 @@ margins of `estimation.margins` grow with it); it never reaches the estimate.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
@@ -37,7 +39,7 @@ from .margins import rho1_filter, rho1_paper
 
 
 def _rows_finite(z: NDArray[np.float64]) -> NDArray[np.bool_]:
-    return np.all(np.isfinite(z), axis=1)
+    return np.isfinite(z).all(axis=1)
 
 
 def _as_rows(name: str, value: ArrayLike, n: int) -> NDArray[np.float64]:
@@ -141,10 +143,10 @@ class KalmanFilter:
 
     def predict(self, u: ArrayLike, h: float) -> None:
         """Propagate over h seconds with the held velocity command u (N,2): x̂ += u h, Σ += Q h."""
-        if not (h >= 0.0 and np.isfinite(h)):
+        if not (h >= 0.0 and math.isfinite(h)):
             raise ValueError(f"h = {h!r}: must be a finite number ≥ 0")
         u = _as_rows("u", u, self.n)
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             raise ValueError("u: the velocity command must be finite (it is the robot's own command)")
         self.mean = self.mean + u * h
         if h > 0.0 and self.Q.any():
@@ -290,7 +292,7 @@ class VehicleKalmanFilter:
 
     def predict(self, u: ArrayLike, h: float) -> None:
         """Propagate over h seconds with the command u (N, 2) sent now and held."""
-        if not (h >= 0.0 and np.isfinite(h)):
+        if not (h >= 0.0 and math.isfinite(h)):
             raise ValueError(f"h = {h!r}: must be a finite number ≥ 0")
         u = _as_rows("u", u, self.n)
         if not np.all(np.isfinite(u)):

@@ -22,15 +22,22 @@ def _cholesky(entries: tuple[float, ...]) -> NDArray[np.float64]:
     return np.linalg.cholesky(check_covariance("sigma_eps", np.reshape(entries, (2, 2))))
 
 
-def own_measurements(rng: np.random.Generator, x: ArrayLike, sigma_eps: ArrayLike) -> NDArray[np.float64]:
-    """x̄_i = x_i + ε with ε ~ N(0, Σ_ε), rows independent."""
-    x = np.asarray(x, dtype=float)
+def noise_factor(sigma_eps: ArrayLike) -> NDArray[np.float64]:
+    """Lᵀ for the lower Cholesky factor L of a checked Σ_ε: ε = z Lᵀ for z ~ N(0, I) rows."""
     try:
         entries = tuple(float(v) for v in np.asarray(sigma_eps, dtype=float).reshape(4))
     except (TypeError, ValueError):
         entries = ()
     L = _cholesky(entries) if len(entries) == 4 else np.linalg.cholesky(check_covariance("sigma_eps", sigma_eps))
-    return x + rng.standard_normal(x.shape) @ L.T
+    return L.T
+
+
+def own_measurements(rng: np.random.Generator, x: ArrayLike, sigma_eps: ArrayLike,
+                     factor: NDArray | None = None) -> NDArray[np.float64]:
+    """x̄_i = x_i + ε with ε ~ N(0, Σ_ε), rows independent; factor: `noise_factor(sigma_eps)`
+    when the caller keeps it (a simulation draws with one Σ_ε every step)."""
+    x = np.asarray(x, dtype=float)
+    return x + rng.standard_normal(x.shape) @ (noise_factor(sigma_eps) if factor is None else factor)
 
 
 def human_measurements(rng: np.random.Generator, x_h: ArrayLike, v_h: ArrayLike, robots: ArrayLike,
@@ -42,7 +49,8 @@ def human_measurements(rng: np.random.Generator, x_h: ArrayLike, v_h: ArrayLike,
     x_h, v_h = np.asarray(x_h, float), np.asarray(v_h, float)
     pos = x_h + rng.uniform(-dp, dp, (n, 2))
     vel = v_h + rng.uniform(-dv, dv, (n, 2))
-    far = np.linalg.norm(robots - x_h, axis=1) > R_s
+    d = robots - x_h
+    far = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) > R_s  # np.linalg.norm's sum, without its overhead
     pos[far] = np.nan
     vel[far] = np.nan
     return pos, vel

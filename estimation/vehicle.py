@@ -368,12 +368,13 @@ class OUProcess:
         self.sigma, self.tau = axis_slice(sigma, dim), axis_slice(tau, dim)
         self.rng = rng
         self.value = np.zeros((n, dim))
+        self._active = bool(np.any(self.sigma > 0))  # σ is fixed: asked every substep
         if rng is not None and self.active:
             self.value = rng.standard_normal((n, dim)) * self.sigma
 
     @property
     def active(self) -> bool:
-        return bool(np.any(self.sigma > 0))
+        return self._active
 
     def advance(self, h: float) -> NDArray[np.float64]:
         """Move on by h; returns the process's integral over the step (N, D)."""
@@ -418,17 +419,18 @@ class VehicleDynamics:
 
     def command(self, u: ArrayLike) -> None:
         u = np.asarray(u, float)
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             raise ValueError("a velocity command must be finite")
-        self._u = np.broadcast_to(u, self.x.shape).copy()
+        self._u = u.copy() if u.shape == self.x.shape else np.broadcast_to(u, self.x.shape).copy()
         if not self._direct:
             self.response.command(self._u)
 
     def advance(self, h: float) -> NDArray[np.float64]:
         """Move the vehicles on by h seconds; returns the new positions."""
-        self.position_error.advance(h)
+        if self.position_error.active:
+            self.position_error.advance(h)
         if self._direct:
-            self.x = self.x + self._u * h - self.wander.advance(h)
+            self.x = self.x + self._u * h - self.wander.advance(h) if self.wander.active else self.x + self._u * h
             return self.x
         self.x = self.x + self.response.advance(h) - self.wander.advance(h)
         return self.x
@@ -436,7 +438,7 @@ class VehicleDynamics:
     @property
     def reported_position(self) -> NDArray[np.float64]:
         """x + b: the autopilot's position estimate."""
-        return self.x + self.position_error.value
+        return self.x + self.position_error.value if self.position_error.active else self.x.copy()
 
     def sample_telemetry(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(position, velocity) as the autopilot reports them now (velocity with its white noise)."""

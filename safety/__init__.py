@@ -4,6 +4,7 @@ from .params import BarrierParams, ParameterError, robust_params, rho1_from_sigm
 from .barriers import (
     BarrierDomainError,
     barrier_distances,
+    barrier_margins,
     barrier_function,
     bump,
     constraint_value,
@@ -16,8 +17,8 @@ from .qp_filter import FeasibilityReport, QPFilter, QPInfo, goal_tracking_law
 
 __all__ = [
     "BarrierParams", "ParameterError", "robust_params", "rho1_from_sigma",
-    "BarrierDomainError", "barrier_distances", "barrier_function", "bump", "constraint_value", "domain_violations",
-    "neighbour_lists",
+    "BarrierDomainError", "barrier_distances", "barrier_margins", "barrier_function", "bump", "constraint_value",
+    "domain_violations", "neighbour_lists",
     "symbolic_barrier", "value_and_gradient",
     "QPFilter", "QPInfo", "FeasibilityReport", "goal_tracking_law",
 ]

@@ -329,6 +329,35 @@ def _distances(x, xh, x0, nearest, human, radius):
         radius[i] = np.sqrt((x[i, 0] - x0[0]) ** 2 + (x[i, 1] - x0[1]) ** 2)
 
 
+def barrier_margins(positions: NDArray, human: NDArray, x0: ArrayLike, R: float, d_s: float, d_s_h: float
+                    ) -> NDArray[np.float64]:
+    """Per robot, its distance to the nearest barrier: min(R − ‖x_i − x0‖, ‖x_i − x_h‖ − d_s_h,
+    (‖x_i − x_j‖ − d_s)/2 for its nearest neighbour j: both move); from `barrier_distances`'
+    numbers in one compiled call (NaN where a distance is NaN, as NumPy's minimum)."""
+    x = np.ascontiguousarray(positions, dtype=float)
+    xh = np.ascontiguousarray(human, dtype=float).reshape(-1, 2)
+    if len(xh) not in (1, len(x)):
+        raise ValueError(f"human: expected shape (2,) or ({len(x)}, 2), got {np.shape(human)}")
+    out = np.empty(len(x))
+    _margins(x, xh, np.ascontiguousarray(x0, dtype=float), float(R), float(d_s), float(d_s_h), out)
+    return out
+
+
+@njit(cache=True, inline="always")
+def _nan_min(a, b):
+    """np.minimum for two floats: NaN when either is NaN."""
+    return a if (a < b or a != a) else b
+
+
+@njit(cache=True)
+def _margins(x, xh, x0, R, d_s, d_s_h, out):
+    n = x.shape[0]
+    nearest, human, radius = np.empty(n), np.empty(n), np.empty(n)
+    _distances(x, xh, x0, nearest, human, radius)
+    for i in range(n):
+        out[i] = _nan_min(_nan_min(R - radius[i], human[i] - d_s_h), 0.5 * (nearest[i] - d_s))
+
+
 def compile_kernels() -> None:
     """Compile (or load from Numba's cache) the compiled helpers now, so that a real-time loop
     (flight) does not pay the first call's compilation inside a control period."""
@@ -337,6 +366,7 @@ def compile_kernels() -> None:
         x = np.column_stack([np.zeros(n), 4.0 * np.arange(n)])  # a line of robots 4 m apart, at their goals
         value_and_gradient(x, [3.0, 0.0], x - [3.0, 0.0], p)
         barrier_distances(x, [3.0, 0.0], np.zeros(2))
+        barrier_margins(x, np.array([3.0, 0.0]), np.zeros(2), p.R, p.d_s, p.d_s_h)
 
 
 def _as_per_robot(a: ArrayLike, N: int, name: str) -> NDArray[np.float64]:

@@ -73,8 +73,10 @@ class FormationController:
         velocity ((2,) shared or (N, 2) one estimate per robot).  Raises
         `BarrierDomainError` outside the barriers' domain, never returns NaN."""
         V, grad = value_and_gradient(positions, human, self.offsets, self.params)
-        vh = np.broadcast_to(np.asarray(human_velocity, dtype=float), (self.n_robots, 2))
-        if not np.all(np.isfinite(vh)):
+        vh = np.asarray(human_velocity, dtype=float)
+        if vh.shape != (self.n_robots, 2):  # np.broadcast_to costs 6 µs: only where it broadcasts
+            vh = np.broadcast_to(vh, (self.n_robots, 2))
+        if not np.isfinite(vh).all():
             raise ValueError("human_velocity is not finite")
         u, sat = saturate(vh - self.gain * grad, self.max_speed)
         return LawOutput(u=u, V=V, grad=grad, saturated=sat)
