@@ -182,6 +182,12 @@ class StuckDetector:
                 self.sink(ev)
 
 
+def row_norms(a: NDArray) -> NDArray[np.float64]:
+    """‖a_i‖ of each row of an (N, 2) array: np.linalg.norm(a, axis=1)'s numbers (the same sum
+    of squares) without its 4 µs of overhead, paid on every step."""
+    return np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1])
+
+
 class RunWatch:
     """The `SafetyMonitor` and `StuckDetector` of one run (simulation or flight), built
     from its scenario: Problem 1's true d_s, d_s_h and R0 − r_a, the law's robust
@@ -204,7 +210,7 @@ class RunWatch:
     def sample(self, t_end: float, t: float, u_cmd: NDArray, vh_hat: NDArray, goal_distance: NDArray) -> None:
         """After each sample's interval: episodes not seen in it end; deadlocks are counted."""
         self.monitor.end_step(t_end)
-        self.stuck.step(t, np.linalg.norm(np.asarray(u_cmd) - np.asarray(vh_hat), axis=1), goal_distance)
+        self.stuck.step(t, row_norms(np.asarray(u_cmd) - np.asarray(vh_hat)), goal_distance)
 
     def finish(self, t: float) -> dict:
         """The outcome's safety part: safe, violations (count, first time), deadlocks."""

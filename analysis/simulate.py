@@ -43,7 +43,7 @@ from safety import BarrierDomainError, barrier_distances, constraint_value
 from . import __version__
 from .log import LogWriter, MemoryLog, write_json_atomic
 from .metrics import compute_metrics
-from .monitor import RunWatch
+from .monitor import RunWatch, row_norms
 from .progress import progress_bar
 from .scenario import Scenario
 from .signals import interruption_of, is_interruption
@@ -122,7 +122,7 @@ class _Interval:
         breaks = list(path.knot_times_after(t, t + dt)) + [t + dt]
         tau, first, n_sub = 0.0, None, 0
         x = self.vehicles.x
-        mins = [np.full(len(x), np.inf), np.full(len(x), np.inf), np.zeros(len(x))]
+        mins = None
         while t + tau < t + dt - 1e-12:
             if first is None or not self.held:
                 self.now = t + tau  # when a BarrierDomainError arises, this is its time
@@ -138,7 +138,9 @@ class _Interval:
             xh, _ = path.state(t + tau)
             dr, dh, rad = barrier_distances(x, xh, self.x0)
             self.watch.substep(t + tau, x, xh, dr, dh, rad, lambda: self.stack.estimates()[:2])
-            mins = [np.minimum(mins[0], dr), np.minimum(mins[1], dh), np.maximum(mins[2], rad)]
+            # the first substep's distances are the minima so far (min(∞, d) = d, max(0, r) = r ≥ 0)
+            mins = [dr, dh, rad] if mins is None else [np.minimum(mins[0], dr), np.minimum(mins[1], dh),
+                                                        np.maximum(mins[2], rad)]
         if self.held:  # one prediction over the sample: the filter's own steps are exact for a held setpoint
             self.stack.advance(first.u_cmd, dt)
         extras = {"min_dist_robot": mins[0], "min_dist_human": mins[1], "max_radius": mins[2], "substeps": n_sub}
@@ -230,6 +232,7 @@ def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log
     interval = _Interval(scenario, stack, vehicles, watch)
     bar = _progress(n_steps, progress, scenario.name)
     sensors = Sensors(scenario, stack.noise_free)
+    offsets = scenario.offsets
     k = 0
     try:
         for k in range(n_steps):
@@ -260,12 +263,12 @@ def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log
             except _Stiff as exc:
                 return {"completed": False, "stop_reason": "stiff", "t": exc.t, "robot": exc.robot,
                         "message": str(exc), "steps": k, "t_end": t}
-            watch.sample(t + dt, t, out.u_cmd, out.human_vel_hat, np.linalg.norm(x_start - (xh + scenario.offsets),
-                                                                                  axis=1))
+            goal = xh + offsets
+            watch.sample(t + dt, t, out.u_cmd, out.human_vel_hat, row_norms(x_start - goal))
             log.append({"t": t, "x_true": x_start, "x_meas": z_own, "x_hat": out.x_hat, "x_cov": cov,
                         "rho1": np.full(len(x), stack.rho1), "human_true": xh, "human_vel_true": vh,
                         "human_hat": out.human_hat, "human_vel_hat": out.human_vel_hat,
-                        "goal_true": xh + scenario.offsets, **out.record(), **extras})
+                        "goal_true": goal, **out.record(), **extras})
             if bar is not None:
                 bar.update(1)
     except (KeyboardInterrupt, SystemError) as caught:
