@@ -576,7 +576,8 @@ def _flow_cheb(start, cols, k, alpha, gamma_, omega, c0, beta, g, q0, lam, xi, p
     gw = gamma_ * omega
     flat = work.reshape(-1)
     M = flat[0:4 * n].reshape((n, 4))
-    y, cur, prev, acc = _rows8(flat, 4 * n, n), _rows8(flat, 12 * n, n), _rows8(flat, 20 * n, n), _rows8(flat, 28 * n, n)
+    y, cur = _rows8(flat, 4 * n, n), _rows8(flat, 12 * n, n)
+    prev, acc = _rows8(flat, 20 * n, n), _rows8(flat, 28 * n, n)
     slot = np.empty(n, np.int64)
     rho = np.zeros(4)
     na = 0
@@ -590,7 +591,8 @@ def _flow_cheb(start, cols, k, alpha, gamma_, omega, c0, beta, g, q0, lam, xi, p
             if alpha[c] * k[i, c] != 0.0 and slot[i] < 0:
                 slot[i] = na
                 na += 1
-    AK, G, LAM, qy = _rows4(flat, 36 * n, na), _rows4(flat, 40 * n, na), _rows4(flat, 44 * n, na), _rows4(flat, 48 * n, na)
+    AK, G = _rows4(flat, 36 * n, na), _rows4(flat, 40 * n, na)
+    LAM, qy = _rows4(flat, 44 * n, na), _rows4(flat, 48 * n, na)
     qcur, qprev, qacc = _rows4(flat, 52 * n, na), _rows4(flat, 56 * n, na), _rows4(flat, 60 * n, na)
     for i in range(n):
         a = slot[i]

@@ -48,3 +48,22 @@ def test_an_internal_error_is_exit_1_with_a_message(monkeypatch, capsys):
 def test_bad_input_is_still_exit_2_not_1(capsys):
     assert cli.main(["simulate", "no-such-preset", "--out", "o"]) == cli.EXIT_INPUT
     assert "no such file and no such preset" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["sim-vehicles", "2", "--duration", "-5"], "--duration -5.0: must be a positive number of seconds"),
+    (["sim-vehicles", "0"], "need at least one vehicle"),
+    (["simulate", "paper-sim", "--set", "qp.mode=centralized", "--set", "qp.mode.x=1", "--out", "{out}"],
+     "--set qp.mode.x=1: qp.mode.x = 1: qp.mode is a value"),
+    (["simulate", "paper-sim", "--set", "flight.bogus=1", "--out", "{out}"],
+     "--set flight.bogus=1: flight.bogus = 1: unknown key"),
+    (["report", "{out}"], "no formsafe log here"),
+    (["compare", "paper-sim", "--laws", "robust,foo", "--out", "{out}"], "each must be one of nominal, robust"),
+    (["campaign", "paper-sim", "--laws", "robust foo", "--trials", "2", "--out", "{out}"], "law 'foo': must be one of"),
+])
+def test_the_command_lines_of_the_hardening_round_are_exit_2_naming_the_argument(argv, words, tmp_path, capsys):
+    out = tmp_path / "o"
+    assert cli.main([a.replace("{out}", str(out)) for a in argv]) == cli.EXIT_INPUT
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err, err
+    assert not out.exists() or not any(out.iterdir())  # refused before anything was written

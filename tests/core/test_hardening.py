@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from analysis.cli import main
+from analysis.scenario import ScenarioError, load_trajectory_csv
 
 EXIT_OK, EXIT_INPUT, EXIT_STOPPED = 0, 2, 3
 
@@ -99,3 +100,16 @@ def test_a_huge_name_is_refused_shortened_in_the_message(tmp_path, capsys):
     assert _simulate(tmp_path / "o", "paper-sim", "--set", f'name="{"x" * 100_000}"') == EXIT_INPUT
     err = capsys.readouterr().err
     assert "100002 characters" in err and len(err) < 2000
+
+
+def test_non_utf8_scenario_and_trajectory_files_name_the_file_and_byte(tmp_path, capsys):
+    scenario = tmp_path / "bad.toml"
+    scenario.write_bytes(b'name = "x\xff"\n')
+    assert _simulate(tmp_path / "o", str(scenario)) == EXIT_INPUT
+    err = capsys.readouterr().err
+    assert f"{scenario}: scenario: not UTF-8 text (byte 9)" in err and "Traceback" not in err
+    walk = tmp_path / "walk.csv"
+    walk.write_bytes(b"t,x,y\n0,0,0\n\xfe1,1,0\n")
+    with pytest.raises(ScenarioError) as err:
+        load_trajectory_csv(walk, "human.trajectory")
+    assert str(walk) in str(err.value) and "not UTF-8 text (byte 12)" in str(err.value), err.value
