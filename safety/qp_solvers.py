@@ -90,6 +90,16 @@ def _bounds(rows: Rows, slack: bool) -> tuple[NDArray[np.float64], NDArray[np.fl
     return (np.concatenate([rows.lower, np.zeros(n)]), np.concatenate([rows.upper, np.full(n, np.inf)]))
 
 
+def _duals_consistent(y: NDArray[np.float64], lower: NDArray[np.float64], upper: NDArray[np.float64],
+                      tol: float = 1e-7) -> bool:
+    """OSQP's multipliers y (y < 0 where a lower bound is active, y > 0 an upper one) fit the
+    bounds: no pull toward a bound that does not exist.  Polishing guesses the active set from
+    ADMM's iterate; a wrong guess can still satisfy every row, and this sign test (the KKT
+    conditions' dual feasibility, which OSQP's polish residuals do not check) rejects it."""
+    scale = tol * max(1.0, float(np.max(np.abs(y), initial=0.0)))
+    return not (np.any((y < -scale) & np.isneginf(lower)) or np.any((y > scale) & np.isposinf(upper)))
+
+
 _DEVNULL: Optional[int] = None
 
 
@@ -123,8 +133,13 @@ class OSQPBackend:
     # iterations it saved (benchmarks/bench_qp.py trajectory, N = 256, interleaved best of 5:
     # rho = 3 adaptive 9.7 ms and 136 iterations per step, rho = 2 fixed 6.5 ms and 109; at
     # N = 64 1.61 -> 1.38 ms).  Every step polishes to the same solution (within 2e-8 of a
-    # 1e-9-tolerance solve whatever the rho), so the presets' results do not move.
-    DEFAULTS = dict(verbose=False, eps_abs=1e-4, eps_rel=1e-4, polishing=True, polish_refine_iter=5,
+    # 1e-9-tolerance solve whatever the rho), so the presets' results do not move.  ADMM stops
+    # at 1e-3: enough to name the active set that polishing solves exactly (the same answers to
+    # the last bit as at 1e-4 on the benchmark's trajectories; N = 256: 8.3 -> 6.0 ms, N = 64:
+    # 1.84 -> 1.43 ms; at 3e-3 polishing picked other active sets, 5e-4 m/s off).  A polished
+    # answer is kept only if it violates no row by more than FEAS and its multipliers have the
+    # signs of its active bounds (`_duals_consistent`), else ADMM finishes at TIGHT.
+    DEFAULTS = dict(verbose=False, eps_abs=1e-3, eps_rel=1e-3, polishing=True, polish_refine_iter=5,
                     warm_starting=True, rho=2.0, adaptive_rho=False, check_termination=10, scaling=0,
                     max_iter=10000, eps_prim_inf=1e-6)
 
@@ -183,9 +198,11 @@ class OSQPBackend:
                 res = solver.solve(raise_error=False)
             iters = int(res.info.iter)
             if res.info.status_val == 1 and (res.info.status_polish != 1 or
+                                             not _duals_consistent(res.y, *_bounds(rows, slack)) or
                                              (not slack and self._violation(rows, res.x, N) > self.FEAS)):
-                # Polishing failed, found no active set, or (hard QP) kept a row violated by
-                # more than FEAS m/s: finish with ADMM at tight tolerances, warm-started.
+                # Polishing failed, found no active set, guessed one whose multipliers have the
+                # wrong sign (a feasible point that is not the optimum), or (hard QP) kept a row
+                # violated by more than FEAS m/s: finish with ADMM at tight tolerances, warm-started.
                 solver.update_settings(eps_abs=self.TIGHT, eps_rel=self.TIGHT)
                 with _quiet_c_stdout():
                     res = solver.solve(raise_error=False)
