@@ -3,16 +3,16 @@
     .venv/bin/python -m analysis.kernels
 
 The kernels are compiled at first use and cached beside their sources (``cache=True``), keyed
-on the source file: a fresh clone compiles them all again (about 40 s of CPU on the 2-core
+on the source file: a fresh clone compiles them all again (about 50 s of CPU on the 2-core
 machine).  `make test` runs this first, so that its pytest workers load the kernels from the
 cache instead of each compiling the same ones at once (three workers on two cores paid that
 three times); `make demo` and `make bench` run it too, so that no figure they print includes
 a compilation.  With a warm cache it only loads them (about 2 s).
 
 What runs: the campaign workers' warm-up (the control step of every law, both estimators, the
-QP filter, the metrics), a lag-vehicle simulation and the vehicle model's exact response (identification), a team
-large enough for the sparse paths (neighbour lists, the Chebyshev flow), and one static
-decrease verification (the interval kernels of certification).
+QP filter, the metrics), a lag-vehicle simulation and the vehicle model's exact response
+(identification), a team large enough for the sparse paths (neighbour lists, the Chebyshev
+flow), and one static decrease verification (the interval kernels of certification).
 """
 
 from __future__ import annotations
@@ -56,11 +56,12 @@ def compile_all() -> None:
     px4 = load_scenario("paper-sim-px4")
     simulate(px4.with_overrides({"duration": 2 * px4.get("dt")}), law="robust")
     _large_team()
-    axis_response([0.0, 1.0], [1.0, 0.0], 1.0, 0.1, 0.2, 1.0, 0.5, [0.0, 2.0])  # identification's exact response
+    axis_response([0.0, 1.0], [1.0, 0.0], 1.0, 0.1, 0.2, 1.0, 0.5, [0.0, 2.0])  # identification's model
     p = load_scenario("paper-sim").nominal_params()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        verify_decrease(Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0)), Resolution(cell=1 / 4))
+        setting = Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0))
+        verify_decrease(setting, Resolution(cell=1 / 4))
 
 
 def main() -> int:

@@ -31,6 +31,8 @@ from typing import Any, Callable, Optional
 import numpy as np
 from numpy.typing import NDArray
 
+from estimation.measurements import row_norms
+
 EventSink = Callable[[dict], None]
 
 MONITOR_DEFAULTS = {"stuck_speed": 0.02, "stuck_time": 5.0, "stuck_distance": 0.5}
@@ -180,12 +182,6 @@ class StuckDetector:
                                  f"t = {start:.1f} s"}
                 self.events.append(ev)
                 self.sink(ev)
-
-
-def row_norms(a: NDArray) -> NDArray[np.float64]:
-    """‖a_i‖ of each row of an (N, 2) array: np.linalg.norm(a, axis=1)'s numbers (the same sum
-    of squares) without its 4 µs of overhead, paid on every step."""
-    return np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1])
 
 
 class RunWatch:

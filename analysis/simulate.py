@@ -36,14 +36,14 @@ from numba import njit
 from numpy.typing import NDArray
 
 from estimation import human_measurements, own_measurements
-from estimation.measurements import noise_factor
+from estimation.measurements import noise_factor, row_norms
 from estimation.vehicle import VehicleDynamics
 from safety import BarrierDomainError, barrier_distances, constraint_value
 
 from . import __version__
 from .log import LogWriter, MemoryLog, write_json_atomic
 from .metrics import compute_metrics
-from .monitor import RunWatch, row_norms
+from .monitor import RunWatch
 from .progress import progress_bar
 from .scenario import Scenario
 from .signals import interruption_of, is_interruption
@@ -73,8 +73,8 @@ class Sensors:
 
     def __init__(self, scenario: Scenario, noise_free: tuple[bool, bool]):
         self.own_free, self.human_free = noise_free
-        sigma = scenario.sigma_eps
-        self.factor = noise_factor(sigma) if sigma.any() else None
+        self.sigma = scenario.sigma_eps
+        self.factor = noise_factor(self.sigma) if self.sigma.any() else None
         self.delta_p, self.delta_v = scenario.get("noise.delta_p"), scenario.get("noise.delta_v")
         self.R_s, self.dropout = scenario.get("barrier.R_s"), scenario.get("noise.dropout")
 
@@ -88,7 +88,7 @@ class Sensors:
         if self.own_free:
             z_own = x.copy()
         else:
-            z_own = base.copy() if self.factor is None else own_measurements(rng, base, None, self.factor)
+            z_own = base.copy() if self.factor is None else own_measurements(rng, base, self.sigma, self.factor)
         if self.human_free:
             z_hp, z_hv = np.empty((n, 2)), np.empty((n, 2))
             z_hp[:], z_hv[:] = xh, vh

@@ -292,8 +292,9 @@ class ActivePassiveEstimator:
                  compiled: bool = True, origin: ArrayLike = (0.0, 0.0)):
         if int(n_robots) < 1:
             raise ConfigError("n_robots", n_robots, "must be ≥ 1")
-        self.origin = np.asarray(origin, dtype=float)
-        if self.origin.shape != (2,) or not np.all(np.isfinite(self.origin)):
+        self._origin = np.array(origin, dtype=float)
+        self._origin.flags.writeable = False  # fixed: the compiled update's parameters hold it too
+        if self._origin.shape != (2,) or not np.all(np.isfinite(self._origin)):
             raise ConfigError("origin", origin, "must be a finite point [x, y]")
         if integrator not in INTEGRATORS:
             raise ConfigError("integrator", integrator, f"must be one of {', '.join(INTEGRATORS)}")
@@ -339,6 +340,11 @@ class ActivePassiveEstimator:
         aug_rows = np.concatenate([i, n + 1 + i, [n, 2 * n + 1]])
         aug_cols = np.concatenate([np.zeros(n, int), np.ones(n, int), [0, 1]])
         return rows * size + cols, aug_rows * 2 + aug_cols
+
+    @property
+    def origin(self) -> NDArray[np.float64]:
+        """The point the position components are estimated relative to (read-only)."""
+        return self._origin
 
     @property
     def position(self) -> NDArray[np.float64]:

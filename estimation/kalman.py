@@ -295,7 +295,7 @@ class VehicleKalmanFilter:
         if not (h >= 0.0 and math.isfinite(h)):
             raise ValueError(f"h = {h!r}: must be a finite number ≥ 0")
         u = _as_rows("u", u, self.n)
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             raise ValueError("u: the velocity command must be finite (it is the robot's own command)")
         self.response.command(u)
         disp = self.response.advance(h)

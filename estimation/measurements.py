@@ -22,6 +22,12 @@ def _cholesky(entries: tuple[float, ...]) -> NDArray[np.float64]:
     return np.linalg.cholesky(check_covariance("sigma_eps", np.reshape(entries, (2, 2))))
 
 
+def row_norms(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """‖a_i‖ of each row of an (N, 2) array: the numbers of np.linalg.norm(a, axis=1) (the same
+    sum of squares) without its overhead (4 µs a call, several calls in every simulated step)."""
+    return np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1])
+
+
 def noise_factor(sigma_eps: ArrayLike) -> NDArray[np.float64]:
     """Lᵀ for the lower Cholesky factor L of a checked Σ_ε: ε = z Lᵀ for z ~ N(0, I) rows."""
     try:
@@ -49,8 +55,7 @@ def human_measurements(rng: np.random.Generator, x_h: ArrayLike, v_h: ArrayLike,
     x_h, v_h = np.asarray(x_h, float), np.asarray(v_h, float)
     pos = x_h + rng.uniform(-dp, dp, (n, 2))
     vel = v_h + rng.uniform(-dv, dv, (n, 2))
-    d = robots - x_h
-    far = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) > R_s  # np.linalg.norm's sum, without its overhead
+    far = row_norms(robots - x_h) > R_s
     pos[far] = np.nan
     vel[far] = np.nan
     return pos, vel

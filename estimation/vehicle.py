@@ -369,6 +369,8 @@ class OUProcess:
         self.rng = rng
         self.value = np.zeros((n, dim))
         self._active = bool(np.any(self.sigma > 0))  # σ is fixed: asked every substep
+        self._still = np.zeros((n, dim))              # an inactive process's integral, every step
+        self._still.flags.writeable = False
         if rng is not None and self.active:
             self.value = rng.standard_normal((n, dim)) * self.sigma
 
@@ -377,9 +379,10 @@ class OUProcess:
         return self._active
 
     def advance(self, h: float) -> NDArray[np.float64]:
-        """Move on by h; returns the process's integral over the step (N, D)."""
+        """Move on by h; returns the process's integral over the step (N, D), a shared read-only
+        zero array when the process does not move (σ = 0 or h ≤ 0: no allocation per substep)."""
         if not self.active or h <= 0.0:
-            return np.zeros_like(self.value)
+            return self._still
         a, b, var_w, var_i, cov = ou_step(self.sigma, self.tau, h)
         mean_w, mean_i = a * self.value, b * self.value
         if self.rng is None:
@@ -427,10 +430,9 @@ class VehicleDynamics:
 
     def advance(self, h: float) -> NDArray[np.float64]:
         """Move the vehicles on by h seconds; returns the new positions."""
-        if self.position_error.active:
-            self.position_error.advance(h)
+        self.position_error.advance(h)
         if self._direct:
-            self.x = self.x + self._u * h - self.wander.advance(h) if self.wander.active else self.x + self._u * h
+            self.x = self.x + self._u * h - self.wander.advance(h)
             return self.x
         self.x = self.x + self.response.advance(h) - self.wander.advance(h)
         return self.x
@@ -438,7 +440,7 @@ class VehicleDynamics:
     @property
     def reported_position(self) -> NDArray[np.float64]:
         """x + b: the autopilot's position estimate."""
-        return self.x + self.position_error.value if self.position_error.active else self.x.copy()
+        return self.x + self.position_error.value
 
     def sample_telemetry(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(position, velocity) as the autopilot reports them now (velocity with its white noise)."""

@@ -135,8 +135,9 @@ class OSQPBackend:
     # N = 64 1.61 -> 1.38 ms).  Every step polishes to the same solution (within 2e-8 of a
     # 1e-9-tolerance solve whatever the rho), so the presets' results do not move.  ADMM stops
     # at 1e-3: enough to name the active set that polishing solves exactly (the same answers to
-    # the last bit as at 1e-4 on the benchmark's trajectories; N = 256: 8.3 -> 6.0 ms, N = 64:
-    # 1.84 -> 1.43 ms; at 3e-3 polishing picked other active sets, 5e-4 m/s off).  A polished
+    # the last bit as at 1e-4 on the benchmark's trajectories; interleaved best of 5, N = 256:
+    # 9.9 -> 7.0 ms, N = 64: 1.93 -> 1.52 ms; at 3e-3 polishing picked other active sets, 5e-4
+    # m/s off).  A polished
     # answer is kept only if it violates no row by more than FEAS and its multipliers have the
     # signs of its active bounds (`_duals_consistent`), else ADMM finishes at TIGHT.
     DEFAULTS = dict(verbose=False, eps_abs=1e-3, eps_rel=1e-3, polishing=True, polish_refine_iter=5,
@@ -156,11 +157,11 @@ class OSQPBackend:
         self._cache: dict[bool, tuple[int, object, _CSCLayout]] = {}
         self.setups = 0
 
-    def _solver(self, rows: Rows, q: NDArray[np.float64], slack: bool, weight: float):
+    def _solver(self, rows: Rows, q: NDArray[np.float64], l: NDArray[np.float64], u: NDArray[np.float64],
+                slack: bool, weight: float):
         import osqp
 
         p = rows.pattern
-        l, u = _bounds(rows, slack)
         vals = _values(rows, slack)
         cached = self._cache.get(slack)
         if cached is not None and cached[0] == p.version:
@@ -193,12 +194,13 @@ class OSQPBackend:
         N = rows.pattern.N
         q = np.concatenate([-u_ref.ravel(), np.zeros(rows.pattern.n_cbf if slack else 0)])
         try:
-            solver = self._solver(rows, q, slack, slack_weight or 1.0)
+            lower, upper = _bounds(rows, slack)
+            solver = self._solver(rows, q, lower, upper, slack, slack_weight or 1.0)
             with _quiet_c_stdout():
                 res = solver.solve(raise_error=False)
             iters = int(res.info.iter)
             if res.info.status_val == 1 and (res.info.status_polish != 1 or
-                                             not _duals_consistent(res.y, *_bounds(rows, slack)) or
+                                             not _duals_consistent(res.y, lower, upper) or
                                              (not slack and self._violation(rows, res.x, N) > self.FEAS)):
                 # Polishing failed, found no active set, guessed one whose multipliers have the
                 # wrong sign (a feasible point that is not the optimum), or (hard QP) kept a row
