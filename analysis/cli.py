@@ -35,6 +35,7 @@ from .scenario import HUMAN_ESTIMATORS, LAWS, OWN_ESTIMATORS, ScenarioError, loa
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_STOPPED, EXIT_NOT_CERTIFIED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 EXIT_UNSAFE = 6
+EXIT_ASSUMPTION = 7  # a guarantee's assumption or bound failed while it ran
 EPILOG = __doc__.split("\n\n", 1)[1]
 
 
@@ -82,16 +83,23 @@ def run_simulate(args: argparse.Namespace) -> int:
     if not result.outcome.get("safe", True):
         print(f"UNSAFE: {result.outcome.get('violations')} safety-distance violation(s); first: "
               f"{result.outcome.get('first_violation')} (events in {args.out}/log/events.jsonl)", file=sys.stderr)
+    if result.outcome.get("assumption_breaches"):
+        print(f"GUARANTEE VOID: {result.outcome['assumption_breaches']} breach(es) of an assumption or bound the "
+              f"guarantee rests on; first: {result.outcome.get('first_assumption_breach')} (events in "
+              f"{args.out}/log/events.jsonl)", file=sys.stderr)
     if not result.completed:
         print(f"stopped early: {result.outcome.get('message')}", file=sys.stderr)
     return run_exit_code(result.outcome)
 
 
 def run_exit_code(outcome: dict) -> int:
-    """6 for any violation of Problem 1 (whatever else happened), then 130/143/129 for a
+    """6 for any violation of Problem 1 (whatever else happened), then 7 for a breach of an
+    assumption a guarantee rests on (`analysis.monitor.AssumptionWatch`), then 130/143/129 for a
     signal, 3 for a run that stopped early, 0 for a safe, complete run."""
     if not outcome.get("safe", True):
         return EXIT_UNSAFE
+    if outcome.get("assumption_breaches"):
+        return EXIT_ASSUMPTION
     if outcome.get("stop_reason") == "interrupted":
         return int(outcome.get("exit_code", EXIT_INTERRUPTED))
     return EXIT_OK if outcome.get("completed") else EXIT_STOPPED
@@ -217,6 +225,40 @@ def run_predict(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --- margins -------------------------------------------------------------------------------
+def add_margins_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario file or preset name")
+    p.add_argument("--law", choices=LAWS, help="override the scenario's law")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    p.add_argument("--measure", type=int, metavar="N", default=0,
+                   help="simulate N seeds (1..N) and put the largest value measured beside each bound")
+    p.add_argument("--json", type=Path, metavar="FILE", help="also write the budget as JSON")
+    add_progress_arguments(p)
+
+
+MAX_MEASURE_SEEDS = 1000
+
+
+def run_margins(args: argparse.Namespace) -> int:
+    from .budget import margin_budget
+    from .log import write_json_atomic
+
+    if not 0 <= args.measure <= MAX_MEASURE_SEEDS:
+        raise InputError(f"--measure {args.measure}: must be in 0..{MAX_MEASURE_SEEDS}")
+    scenario = _scenario_from_args(args)
+    budget = margin_budget(scenario, args.law)
+    breaches = 0
+    if args.measure:
+        from .margins_measure import measure_budget
+
+        breaches = measure_budget(budget, scenario, args.law, args.measure, wants_progress(args))
+    print(budget.table())
+    if args.json is not None:
+        write_json_atomic(args.json, budget.to_dict())
+        print(f"wrote {args.json}")
+    return EXIT_ASSUMPTION if breaches else EXIT_OK
+
+
 Command = tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
 
 
@@ -239,6 +281,8 @@ def commands() -> list[Command]:
          add_identify_arguments, run_identify),
         ("predict", "simulate a flight as it was flown and compare: does the simulator predict it?",
          add_predict_arguments, run_predict),
+        ("margins", "the margin budget: every term of the robust margins, its source and (--measure) the largest "
+         "value measured", add_margins_arguments, run_margins),
         ("fly", "fly the formation on PX4 vehicles through MAVSDK offboard velocity control", add_fly_arguments,
          run_fly),
         ("sim-vehicles", "start N simulated MAVLink vehicles (PX4-like) on 127.0.0.1 for dry runs",

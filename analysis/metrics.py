@@ -88,6 +88,9 @@ def safety_summary(outcome: dict[str, Any]) -> dict[str, Any]:
     """The runtime monitor's verdict (analysis.monitor) as it is in the run's outcome."""
     stuck = outcome.get("stuck") or []
     return {"safe": bool(outcome.get("safe", True)), "violation_events": int(outcome.get("violations", 0)),
+            "assumption_breaches": int(outcome.get("assumption_breaches", 0)),
+            "first_assumption_breach": outcome.get("first_assumption_breach"),
+            "bounds": outcome.get("bounds") or {},
             "first_violation_t": outcome.get("first_violation_t"), "first_violation": outcome.get("first_violation"),
             "stuck_robots": len(stuck), "stuck": stuck}
 

@@ -25,6 +25,7 @@ log (`analysis.log`, ``events.jsonl``), counts to the metrics.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable, Optional
 
@@ -195,6 +196,13 @@ class RunWatch:
                                      law_params, sink)
         opts = monitor_options(scenario.data.get("monitor"))
         self.stuck = StuckDetector(opts["stuck_speed"], opts["stuck_time"], opts["stuck_distance"], sink)
+        self.assurance: Optional[AssumptionWatch] = None
+        self._sink = sink
+
+    def attach(self, scenario: Any, stack: Any) -> "AssumptionWatch":
+        """The runtime-assurance watch of this run's control stack (`AssumptionWatch`)."""
+        self.assurance = assumption_watch(scenario, stack, self._sink)
+        return self.assurance
 
     def substep(self, t: float, x: NDArray, xh: NDArray, nearest: NDArray, human: NDArray, radius: NDArray,
                 estimates: Callable[[], tuple[NDArray, NDArray]]) -> None:
@@ -218,4 +226,285 @@ class RunWatch:
             out["first_violation_t"] = v[0].t_start
         if self.stuck.events:
             out["stuck"] = [e["message"] for e in self.stuck.events]
+        if self.assurance is not None:
+            out.update(self.assurance.finish(t))
         return out
+
+
+# --- runtime assurance: the assumptions a guarantee rests on, watched while it runs ---------------
+# A bound of the margin budget (analysis.budget) is either deterministic — a worst case (Theorem 2's
+# e_x, e_v of the active–passive estimator, a set-membership set, the tracking margin, the speed limit,
+# sensing connectivity): one step beyond it is a breach — or probabilistic at a stated per-step
+# probability p (ρ₁ at the filter's margin_probability): it may fail on a share 1 − p of the steps,
+# and it is breached when its failures are too many for p to be true (a one-sided binomial test at
+# BREACH_SIGNIFICANCE, on the number of independent stretches: the steps divided by the error's
+# correlation length in steps, so a slowly varying error is not counted as thousands of trials).
+BREACH_SIGNIFICANCE = 1e-3
+BOUND_TOLERANCE = 1e-9  # relative: a value equal to its bound in floating point holds
+
+
+@dataclass
+class BoundRecord:
+    """One watched bound: how often it held, its largest measured value against its bound."""
+
+    name: str
+    what: str
+    unit: str
+    probability: Optional[float] = None   # None: deterministic
+    correlation_steps: float = 1.0
+    steps: int = 0
+    held: int = 0
+    worst_value: float = 0.0
+    worst_bound: float = math.nan
+    worst_ratio: float = 0.0
+    t_worst: Optional[float] = None
+
+    def observe(self, t: float, values: NDArray, bounds: NDArray) -> NDArray[np.bool_]:
+        """Count one step (values, bounds per robot or pair); returns which exceed their bound."""
+        values, bounds = np.atleast_1d(np.asarray(values, float)), np.atleast_1d(np.asarray(bounds, float))
+        ok = np.isfinite(values) & np.isfinite(bounds)
+        over = ok & (values > bounds * (1.0 + BOUND_TOLERANCE) + 1e-12)
+        if not ok.any():
+            return over
+        self.steps += int(ok.sum())
+        self.held += int((ok & ~over).sum())
+        ratio = np.where(ok, values / np.maximum(bounds, 1e-300), -np.inf)
+        k = int(np.argmax(ratio))
+        if ratio[k] > self.worst_ratio or self.t_worst is None:
+            self.worst_ratio, self.worst_value, self.worst_bound, self.t_worst = (float(ratio[k]), float(values[k]),
+                                                                                 float(bounds[k]), float(t))
+        return over
+
+    @property
+    def held_fraction(self) -> Optional[float]:
+        return None if self.steps == 0 else self.held / self.steps
+
+    def breached(self) -> bool:
+        """Deterministic: any step beyond.  Probabilistic: too many steps beyond for p (see above)."""
+        fails = self.steps - self.held
+        if fails == 0:
+            return False
+        if self.probability is None:
+            return True
+        from scipy.stats import binom
+
+        n_eff = max(1, int(self.steps / max(self.correlation_steps, 1.0)))
+        k_eff = int(math.ceil(fails / max(self.correlation_steps, 1.0)))
+        return bool(binom.sf(k_eff - 1, n_eff, 1.0 - self.probability) < BREACH_SIGNIFICANCE)
+
+    def summary(self) -> dict[str, Any]:
+        return {"what": self.what, "unit": self.unit, "probability": self.probability, "steps": self.steps,
+                "held_fraction": self.held_fraction, "max_measured": self.worst_value if self.steps else None,
+                "bound_at_max": self.worst_bound if self.steps else None,
+                "max_ratio": self.worst_ratio if self.steps else None, "t_max": self.t_worst,
+                "breached": self.breached()}
+
+
+@dataclass
+class AssumptionEpisode:
+    """A stretch of steps in which a deterministic assumption failed (one event when it opens, one
+    when it closes), or the verdict on a probabilistic bound at the end of the run."""
+
+    name: str
+    t_start: float
+    worst: float
+    bound: float
+    t_end: Optional[float] = None
+    detail: str = ""
+
+    def describe(self) -> str:
+        end = "" if self.t_end is None else f" until t = {self.t_end:.2f} s"
+        return f"t = {self.t_start:.2f} s{end}: {self.name}: {self.worst:.4g} against {self.bound:.4g}" + (
+            f" ({self.detail})" if self.detail else "")
+
+
+def sensing_connected(x: NDArray, xh: NDArray, R_s: float) -> tuple[bool, int]:
+    """Assumption 2 at one instant, as the estimators need it: the human within R_s of some
+    robot whose information reaches every robot over the sensing graph (‖x_i − x_j‖ ≤ R_s).
+    Returns (holds, number of robots the human's information reaches)."""
+    x = np.asarray(x, float)
+    seen = row_norms(x - np.asarray(xh, float)) < R_s
+    if not seen.any():
+        return False, 0
+    diff = x[:, None, :] - x[None, :, :]
+    adj = np.einsum("ijk,ijk->ij", diff, diff) <= R_s * R_s
+    reached = seen.copy()
+    frontier = seen.copy()
+    while frontier.any():
+        nxt = adj[frontier].any(axis=0) & ~reached
+        reached |= nxt
+        frontier = nxt
+    return bool(reached.all()), int(reached.sum())
+
+
+class AssumptionWatch:
+    """Runtime assurance beside the `SafetyMonitor`: every assumption the robust guarantee rests
+    on, every sample, in simulation (against the truth) and in flight (against what can be known).
+
+    Watched (each only where it applies): sensing connectivity (Assumption 2), the speed limit
+    the margins assumed, ρ₁(t) against the true own-position error, ρ_track against how deep the
+    estimates went into the robust discs (the overshoot it bounds: half the pair's depth for
+    robot–robot), e_x(t), e_v(t) against the true human-estimate errors, and in flight the own
+    filter's consistency (normalised innovations) and a non-empty human set.  A failed
+    deterministic assumption is an episode (events "assumption", phase start/end); a
+    probabilistic bound is judged at the end.  `finish` gives `assumption_breaches` and the
+    per-bound table for the metrics."""
+
+    def __init__(self, sink: EventSink, R_s: float, speed_limit: Optional[float], rho_track: float,
+                 watch_own: bool, watch_human: bool, rho1_probability: Optional[float],
+                 own_correlation_steps: float = 1.0, watch_sensing: bool = True):
+        self.sink = sink
+        self.R_s, self.U, self.rho_track = float(R_s), speed_limit, float(rho_track)
+        self.watch_own, self.watch_human, self.watch_sensing = watch_own, watch_human, watch_sensing
+        self.bounds: dict[str, BoundRecord] = {}
+        self.open: dict[str, AssumptionEpisode] = {}
+        self.episodes: list[AssumptionEpisode] = []
+        if watch_sensing:
+            self._bound("sensing", "robots the human's information reaches (Assumption 2: all)", "robots")
+        if speed_limit is not None:
+            self._bound("speed", "‖u_i‖ against the speed limit the margins assumed", "m/s")
+        if watch_own:
+            self._bound("rho1", "‖x_i − x̂_i‖ against ρ₁(t)", "m", rho1_probability, own_correlation_steps)
+        if self.rho_track > 0:
+            self._bound("rho_track", "depth of the estimates inside a robust disc against ρ_track", "m")
+        if watch_human:
+            self._bound("e_x", "‖x_h − x̂_h‖ against e_x(t)", "m")
+            self._bound("e_v", "‖v_h − v̂_h‖ against e_v(t)", "m/s")
+
+    def _bound(self, name: str, what: str, unit: str, p: Optional[float] = None, corr: float = 1.0) -> None:
+        self.bounds[name] = BoundRecord(name, what, unit, p, corr)
+
+    def _deterministic(self, t: float, name: str, over: NDArray, values: NDArray, bounds: NDArray,
+                       detail: str = "") -> None:
+        """Open an episode when a deterministic bound first fails, close it when it holds again."""
+        values, bounds = np.atleast_1d(values), np.atleast_1d(bounds)
+        if over.any():
+            k = int(np.flatnonzero(over)[np.argmax((values / np.maximum(bounds, 1e-300))[over])])
+            ep = self.open.get(name)
+            if ep is None:
+                ep = AssumptionEpisode(name, t, float(values[k]), float(bounds[k]), detail=detail)
+                self.open[name] = ep
+                self.sink({"event": "assumption", "phase": "start", "bound": name, "t_start": t,
+                           "value": ep.worst, "limit": ep.bound, "message": ep.describe()})
+            elif values[k] / max(bounds[k], 1e-300) > ep.worst / max(ep.bound, 1e-300):
+                ep.worst, ep.bound = float(values[k]), float(bounds[k])
+        elif name in self.open:
+            self._close(name, t)
+
+    def _close(self, name: str, t: float) -> None:
+        ep = self.open.pop(name)
+        ep.t_end = t
+        self.episodes.append(ep)
+        self.sink({"event": "assumption", "phase": "end", "bound": name, "t_start": ep.t_start, "t_end": t,
+                   "value": ep.worst, "limit": ep.bound, "message": ep.describe()})
+
+    def sample(self, t: float, x: NDArray, xh: NDArray, u_cmd: Optional[NDArray] = None,
+               x_hat: Optional[NDArray] = None, rho1: Optional[NDArray] = None,
+               human_hat: Optional[NDArray] = None, human_vel_hat: Optional[NDArray] = None,
+               vh: Optional[NDArray] = None, e_x: Optional[float] = None, e_v: Optional[float] = None,
+               depth: Optional[tuple[NDArray, NDArray, NDArray]] = None) -> None:
+        """One sample: x the true (simulation) or measured (flight) positions, xh, vh the human's
+        true state where known; the estimates and the bounds in force at this step."""
+        n = len(x)
+        if self.watch_sensing:
+            ok, reached = sensing_connected(x, xh, self.R_s)
+            rec = self.bounds["sensing"]
+            val, bnd = np.array([float(n - reached)]), np.array([0.0])
+            over = rec.observe(t, val, bnd)
+            self._deterministic(t, "sensing", over, np.array([float(n - reached)]), np.array([0.0]),
+                                f"the human's information reaches {reached} of {n} robots (R_s = {self.R_s:g} m)")
+        if self.U is not None and u_cmd is not None:
+            speed = row_norms(np.asarray(u_cmd, float))
+            over = self.bounds["speed"].observe(t, speed, np.full(n, self.U))
+            self._deterministic(t, "speed", over, speed, np.full(n, self.U))
+        if self.watch_own and x_hat is not None and rho1 is not None:
+            err = row_norms(np.asarray(x, float) - np.asarray(x_hat, float))
+            self.bounds["rho1"].observe(t, err, np.broadcast_to(np.asarray(rho1, float), (n,)))
+        if self.rho_track > 0 and depth is not None:
+            pair, human, disc = depth
+            vals = np.concatenate([np.atleast_1d(pair) / 2.0, np.atleast_1d(human), np.atleast_1d(disc)])
+            bnds = np.full(len(vals), self.rho_track)
+            over = self.bounds["rho_track"].observe(t, vals, bnds)
+            self._deterministic(t, "rho_track", over, vals, bnds)
+        if self.watch_human and human_hat is not None and e_x is not None:
+            hh = np.asarray(human_hat, float)
+            have = np.isfinite(hh).all(axis=1)
+            err = row_norms(np.where(have[:, None], hh, 0.0) - np.asarray(xh, float))[have]
+            over = self.bounds["e_x"].observe(t, err, np.full(len(err), e_x))
+            self._deterministic(t, "e_x", over, err, np.full(len(err), e_x))
+            if vh is not None and human_vel_hat is not None and e_v is not None:
+                hv = np.asarray(human_vel_hat, float)
+                have = np.isfinite(hv).all(axis=1)
+                err = row_norms(np.where(have[:, None], hv, 0.0) - np.asarray(vh, float))[have]
+                over = self.bounds["e_v"].observe(t, err, np.full(len(err), e_v))
+                self._deterministic(t, "e_v", over, err, np.full(len(err), e_v))
+
+    def event(self, t: float, name: str, value: float, bound: float, detail: str) -> None:
+        """A breach the caller detected itself (an empty human set, an inconsistent filter)."""
+        ep = AssumptionEpisode(name, t, float(value), float(bound), t, detail)
+        self.episodes.append(ep)
+        self.sink({"event": "assumption", "phase": "point", "bound": name, "t_start": t, "t_end": t,
+                   "value": ep.worst, "limit": ep.bound, "message": ep.describe()})
+
+    def finish(self, t: float) -> dict[str, Any]:
+        """Close what is open, judge the probabilistic bounds; the outcome's assurance part."""
+        for name in list(self.open):
+            self._close(name, t)
+        for rec in self.bounds.values():
+            if rec.probability is not None and rec.breached():
+                ep = AssumptionEpisode(rec.name, 0.0, 1.0 - (rec.held_fraction or 0.0), 1.0 - rec.probability, t,
+                                       f"{rec.steps - rec.held} of {rec.steps} robot-steps beyond the bound: too many "
+                                       f"for P = {rec.probability:g} (binomial test at {BREACH_SIGNIFICANCE:g})")
+                self.episodes.append(ep)
+                self.sink({"event": "assumption", "phase": "verdict", "bound": rec.name, "t_start": 0.0, "t_end": t,
+                           "value": ep.worst, "limit": ep.bound, "message": ep.describe()})
+        eps = sorted(self.episodes, key=lambda e: e.t_start)
+        out: dict[str, Any] = {"assumption_breaches": len(eps),
+                               "bounds": {k: r.summary() for k, r in self.bounds.items()}}
+        if eps:
+            out["first_assumption_breach"] = eps[0].describe()
+        return out
+
+
+def estimate_depths(x_hat: NDArray, human_hat: NDArray, params: Any) -> tuple[NDArray, NDArray, NDArray]:
+    """How deep the estimates are inside the law's robust discs (0 when outside): per pair
+    d_s,robust − ‖x̂_i − x̂_j‖ (pairs within R_s), per robot d_s,h,robust − ‖x̂_i − x̂_h‖ and
+    ‖x̂_i − x0‖ − R_robust.  What ρ_track bounds (the overshoot after the law turns a robot)."""
+    x_hat = np.asarray(x_hat, float)
+    diff = x_hat[:, None, :] - x_hat[None, :, :]
+    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    iu = np.triu_indices(len(x_hat), 1)
+    pair = np.maximum(params.d_s - dist[iu], 0.0)
+    hh = np.asarray(human_hat, float)
+    dh = row_norms(np.where(np.isfinite(hh), hh, np.inf) - x_hat)
+    human = np.maximum(params.d_s_h - dh, 0.0)
+    human = np.where(np.isfinite(human), human, 0.0)
+    disc = np.maximum(row_norms(x_hat - np.asarray(params.x0, float)) - params.R, 0.0)
+    return pair, human, disc
+
+
+def assumption_watch(scenario: Any, stack: Any, sink: EventSink) -> AssumptionWatch:
+    """The watch for a run of `stack` on `scenario`: what the law it runs relies on.
+
+    The own-position bound ρ₁ is watched when an estimator stands between the measurement and
+    the law (not 'truth'); its correlation length is the slowest time constant of the vehicle's
+    error model (the reported position's error and the wander), one step for white noise.  The
+    human bounds are watched for the estimators that certify one (not the low-pass filter, not
+    'truth').  Sensing connectivity matters to every estimator that relies on the network.
+    ρ_track is watched when the law's margins include it (barrier.lag_margins)."""
+    robust = stack.law != "nominal"
+    p_own = getattr(getattr(stack.own, "config", None), "margin_probability", None)
+    if getattr(getattr(stack.own, "config", None), "margin", "paper") == "paper":
+        p_own = None if stack.own_kind in ("kalman", "kalman-q") and scenario.vehicle.is_integrator else p_own
+    ax = scenario.vehicle.axes()
+    tau = max(float(np.max(ax.tau_b)) if np.any(ax.sigma_b > 0) else 0.0,
+              float(np.max(ax.tau_w)) if np.any(ax.sigma_w > 0) else 0.0)
+    corr = max(1.0, 2.0 * tau / float(scenario.get("dt")))
+    lag = bool(scenario.get("barrier.lag_margins")) and robust
+    rho_track = scenario.tracking_margin().rho if lag else 0.0
+    return AssumptionWatch(sink, scenario.get("barrier.R_s"), scenario.speed_limit,
+                           rho_track if math.isfinite(rho_track) else 0.0,
+                           watch_own=stack.own_kind != "truth" and robust,
+                           watch_human=stack.human_kind not in ("truth", "lowpass") and stack.e_x is not None,
+                           rho1_probability=p_own, own_correlation_steps=corr,
+                           watch_sensing=stack.human_kind != "truth")

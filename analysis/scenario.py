@@ -104,6 +104,10 @@ SCHEMA: dict[str, tuple[Any, bool, Any, str, Check]] = {
                           _in(0.0, 1e4, open_lo=True)),
     "barrier.lag_margins": (bool, False, False, "true: the robust law's default d_s_robust and R_robust also cover the "
                             "vehicle's tracking margin ρ_track (Assumptions 3′–4′; [vehicle] model = \"lag\")", None),
+    "barrier.human_margin": (str, False, "paper", "the robust law's robot–human distance: \"paper\" = d_s_h + "
+                             "(d_s_robust − d_s) (Theorem 4 (iii)'s \"similar arguments\", sound only if e_x ≤ ρ₁), "
+                             "\"estimator\" = d_s_h + ρ₁ + e_x + ρ_track with the human estimator's bound e_x "
+                             "(per step for set-membership)", lambda v: v in ("paper", "estimator")),
     "barrier.R_z": (float, True, None, "radius of full collision avoidance [m], 0 < R_z < R_s",
                     _in(0.0, LENGTH, open_lo=True)),
     "barrier.R_s": (float, True, None, "sensing radius [m], R_z < R_s ≤ 1e5", _in(0.0, LENGTH, open_lo=True)),
@@ -292,6 +296,10 @@ def load_trajectory_csv(path: Path, where: str) -> HumanPath:
     return HumanPath(arr[:, 0] - arr[0, 0], arr[:, 1:], arr[[0, -1], 1:])
 
 
+# Values derived from a scenario's numbers (a Riccati iteration), by its digest.
+_DERIVED: dict[tuple, Any] = {}
+
+
 # --- the scenario ----------------------------------------------------------------
 @dataclass(frozen=True)
 class Scenario:
@@ -331,8 +339,52 @@ class Scenario:
 
     @property
     def rho1(self) -> float:
-        """ρ₁ = 3·sqrt(σ_x² + σ_y²) (Assumption 3)."""
+        """ρ₁ of Assumptions 3–4: 3·sqrt(σ_x² + σ_y²) (Lemma 3), or — with the vehicle-model
+        filter and ``[estimation.kalman] margin = "filter"`` — the radius at the filter's
+        margin_probability of its steady-state position covariance (`rho1_source` says which)."""
+        steady = self._vehicle_filter_rho1()
+        if steady is not None:
+            return steady[0]
         return rho1_from_sigma(self.get("noise.sigma_x2"), self.get("noise.sigma_y2"))
+
+    def rho1_source(self) -> tuple[str, bool]:
+        """(where ρ₁ comes from, whether the law uses a time-varying ρ₁(t) at run time)."""
+        steady = self._vehicle_filter_rho1()
+        if steady is not None:
+            return steady[1], True
+        kal = (self.data.get("estimation") or {}).get("kalman") or {}
+        tv = self.get("estimation.own") in ("kalman", "kalman-q") and kal.get("margin") == "filter"
+        return "3·sqrt(σ_x² + σ_y²) from Σ_ε (Assumption 3, Lemma 3)", tv
+
+    def _vehicle_filter_rho1(self) -> Optional[tuple[float, str]]:
+        """(ρ₁, source) from the vehicle filter's steady state, or None when that filter or the
+        "filter" margin is not in use (computed once per scenario: a Riccati iteration)."""
+        from .estimators import kalman_config, uses_vehicle_filter
+
+        own = self.get("estimation.own")
+        if own not in ("kalman", "kalman-q") or not uses_vehicle_filter(self.vehicle):
+            return None
+        cfg = kalman_config(self.data, own)
+        if cfg.margin != "filter" or cfg.prediction != "vehicle":
+            return None
+        key = (self.digest(), "rho1")
+        if key not in _DERIVED:
+            from estimation.margins import rho_for_probability
+
+            from .estimators import own_estimator
+
+            cov = own_estimator(own, self.data, 1, float(self.get("dt"))).steady_covariance()
+            rho = float(rho_for_probability(cov, cfg.margin_probability))
+            sd = np.sqrt(np.diag(cov))
+            _DERIVED[key] = (rho, f"vehicle filter's steady-state σ = [{sd[0]:.3f}, {sd[1]:.3f}] m (reported-position "
+                                  f"error σ_b and Σ_ε) at P = {cfg.margin_probability:g} in 2-D")
+        return _DERIVED[key]
+
+    def human_error(self, kind: Optional[str] = None):
+        """e_x, e_v of the human estimator (`analysis.budget.human_error_bounds`)."""
+        from .budget import human_error_bounds
+
+        return human_error_bounds(self, kind)
 
     def nominal_params(self) -> BarrierParams:
         """Parameters of the nominal law (15): R = R0 − r_a, d_s."""
@@ -340,13 +392,17 @@ class Scenario:
         return BarrierParams(R=self.R, x0=tuple(self.get("workspace.x0")), d_s=b["d_s"], R_z=b["R_z"],
                              R_s=b["R_s"], delta=b["delta"], d_s_human=b.get("d_s_human"))
 
-    def robust_params(self, rho1: Optional[float] = None) -> BarrierParams:
+    def robust_params(self, rho1: Optional[float] = None, e_x: Optional[float] = None) -> BarrierParams:
         """Parameters of the robust law (27): R_robust = R − ρ₁ (− ρ_track), d_s_robust
-        (Assumptions 3–4; with barrier.lag_margins, 3′–4′ with the tracking margin)."""
+        (Assumptions 3–4; with barrier.lag_margins, 3′–4′ with the tracking margin), and with
+        barrier.human_margin = "estimator" the robot–human d_s_h + ρ₁ + e_x + ρ_track.  rho1, e_x:
+        run-time values (ρ₁(t), e_x(t)) instead of the scenario's design values."""
         b = self.data["barrier"]
         rho_track = self.tracking_margin().rho if b.get("lag_margins") else 0.0
+        if e_x is None and b.get("human_margin") == "estimator":
+            e_x = self.human_error().e_x
         return robust_params(self.nominal_params(), self.rho1 if rho1 is None else rho1, b["d_s"],
-                             b.get("d_s_robust"), rho_track)
+                             b.get("d_s_robust"), rho_track, e_x if b.get("human_margin") == "estimator" else None)
 
     @property
     def speed_limit(self) -> Optional[float]:
@@ -481,7 +537,24 @@ def validate(raw: dict, source: str, base_dir: Path) -> Scenario:
     scenario = Scenario(data=data, source=source, human_path=path)
     _check_options(scenario)
     _check_law_params(scenario)
+    _check_own_error_model(scenario)
     return scenario
+
+
+def _check_own_error_model(scenario: "Scenario") -> None:
+    """ρ₁ from the vehicle filter (margin = "filter") is only as honest as that filter's model of
+    the reported position: an identified (lag) vehicle must state its reported-position error
+    (position_error_std > 0 on both axes, as formsafe identify fits it), or the filter's Σ(t)
+    would claim a certainty about the autopilot's estimate that nothing measured."""
+    own = scenario.get("estimation.own")
+    kal = (scenario.data.get("estimation") or {}).get("kalman") or {}
+    if own not in ("kalman", "kalman-q") or kal.get("margin") != "filter" or scenario.vehicle.is_integrator:
+        return
+    sb = scenario.vehicle.axes().sigma_b
+    if not np.all(sb > 0):
+        raise ScenarioError(scenario.source, "vehicle.position_error_std", scenario.vehicle.position_error_std,
+                            "must be > 0 on both axes when ρ₁ comes from the vehicle filter (estimation.kalman.margin "
+                            "= \"filter\"): the reported position's own error, as formsafe identify fits it")
 
 
 def _include_vehicle_file(data: dict, source: str, base_dir: Path) -> None:

@@ -202,6 +202,7 @@ def simulate(scenario: Scenario, law: Optional[str] = None, seed: Optional[int] 
     log = LogWriter(Path(out_dir) / "log", meta) if out_dir is not None else MemoryLog(meta)
     t0 = time.perf_counter()
     watch = RunWatch(scenario, stack.params, log.event)
+    watch.attach(scenario, stack)
     outcome = _loop(scenario, stack, rng, log, progress, seed, watch)
     outcome.update(watch.finish(float(outcome.get("t_end", 0.0))))
     outcome["wall_time_s"] = time.perf_counter() - t0
@@ -265,8 +266,11 @@ def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log
                         "message": str(exc), "steps": k, "t_end": t}
             goal = xh + offsets
             watch.sample(t + dt, t, out.u_cmd, out.human_vel_hat, row_norms(x_start - goal))
+            if stack.started:
+                _assure(watch, stack, t, x_start, xh, vh, out)
             log.append({"t": t, "x_true": x_start, "x_meas": z_own, "x_hat": out.x_hat, "x_cov": cov,
-                        "rho1": np.full(len(x), stack.rho1), "human_true": xh, "human_vel_true": vh,
+                        "rho1": np.full(len(x), stack.rho1), "e_x_bound": np.full(len(x), _num(stack.e_x)),
+                        "e_v_bound": np.full(len(x), _num(stack.e_v)), "human_true": xh, "human_vel_true": vh,
                         "human_hat": out.human_hat, "human_vel_hat": out.human_vel_hat,
                         "goal_true": goal, **out.record(), **extras})
             if bar is not None:
@@ -281,6 +285,20 @@ def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log
         if bar is not None:
             bar.close()
     return {"completed": True, "stop_reason": None, "steps": n_steps, "t_end": n_steps * dt}
+
+
+def _num(v: Optional[float]) -> float:
+    return math.nan if v is None else float(v)
+
+
+def _assure(watch: RunWatch, stack: ControlStack, t: float, x: NDArray, xh: NDArray, vh: NDArray, out: Any) -> None:
+    """The step's runtime-assurance check against the truth (`analysis.monitor.AssumptionWatch`)."""
+    from .monitor import estimate_depths
+
+    a = watch.assurance
+    depth = estimate_depths(out.x_hat, out.human_hat, stack.params) if a.rho_track > 0 else None
+    a.sample(t, x, xh, out.u_cmd, out.x_hat, np.full(len(x), stack.rho1), out.human_hat, out.human_vel_hat, vh,
+             stack.e_x, stack.e_v, depth)
 
 
 def _signal_name(exc: BaseException) -> str:

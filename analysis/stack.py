@@ -124,6 +124,7 @@ class ControlStack:
         self.own = own_estimator(self.own_kind, scenario.data, n, dt)
         self.human = human_estimator(self.human_kind, scenario.data, n)
         self.rho1 = scenario.rho1
+        self.e_x, self.e_v = self._design_human_bounds()
         self.qp_filter = qp_filter if qp_filter is not None else make_qp_filter(scenario, self.law)
         self.nominal_gain = float((scenario.data.get("qp") or {}).get("nominal_gain", 1.0))
         self._since_update = 0.0
@@ -173,15 +174,44 @@ class ControlStack:
         self._since_update = 0.0
         self._update_margin()
 
+    def _design_human_bounds(self) -> tuple[Optional[float], Optional[float]]:
+        """e_x, e_v of the human estimator in use (`analysis.budget`), None where it certifies none
+        (perfect knowledge needs none; the low-pass filter has no certified bound)."""
+        if self.human_kind == "truth":
+            return 0.0, 0.0
+        if self.human_kind == "lowpass":
+            return None, None
+        eb = self.scenario.human_error(self.human_kind)
+        return eb.e_x, eb.e_v
+
+    def _human_bounds_now(self) -> tuple[Optional[float], Optional[float]]:
+        """The human estimator's per-step certified bounds when it has them (a set-membership
+        set's radii), else the design values."""
+        bound = getattr(self.human, "error_bounds", None)
+        if callable(bound):
+            got = bound()
+            if got is not None:
+                return float(got[0]), float(got[1])
+        return self._design_human_bounds()
+
     def _update_margin(self) -> None:
-        """With a Kalman filter whose margin is "filter", ρ₁(t) follows Σ(t) and the robust law's
-        R_robust and d_s_robust follow it (Assumptions 3–4); a given d_s_robust stays fixed.
-        The QP filter keeps the constant margin it was built with (the larger one)."""
-        config = getattr(self.own, "config", None)
-        if self.law == "nominal" or getattr(config, "margin", "paper") != "filter":
+        """With a Kalman filter whose margin is "filter", ρ₁(t) follows Σ(t), and with a human
+        estimator that certifies a per-step error e_x(t) (barrier.human_margin = "estimator"),
+        the robot–human distance follows it: the robust law's R_robust, d_s_robust and d_s,h,robust
+        are recomputed from them (Assumptions 3–4); a given d_s_robust stays fixed.  The QP filter
+        keeps the constant margin it was built with (the larger one)."""
+        self.e_x, self.e_v = self._human_bounds_now()
+        if self.law == "nominal":
             return
-        self.rho1 = float(self.own.rho1())
-        self.params = self.scenario.robust_params(self.rho1)
+        config = getattr(self.own, "config", None)
+        per_step_human = (self.scenario.get("barrier.human_margin") == "estimator"
+                          and callable(getattr(self.human, "error_bounds", None)))
+        filter_margin = getattr(config, "margin", "paper") == "filter"
+        if not (filter_margin or per_step_human):
+            return
+        if filter_margin:
+            self.rho1 = float(self.own.rho1())
+        self.params = self.scenario.robust_params(self.rho1, self.e_x if per_step_human else None)
         self.controller.params = self.params
 
     def estimates(self, tau: float = 0.0) -> tuple[NDArray, NDArray, NDArray]:

@@ -87,7 +87,8 @@ class BarrierParams:
 
 
 def robust_params(
-    nominal: BarrierParams, rho1: float, d_s: float, d_s_robust: Optional[float] = None, rho_track: float = 0.0
+    nominal: BarrierParams, rho1: float, d_s: float, d_s_robust: Optional[float] = None, rho_track: float = 0.0,
+    e_x: Optional[float] = None,
 ) -> BarrierParams:
     """Robust hyper-parameters of the law (27): R_robust = R − ρ₁ − ρ_track (Assumption 4)
     and d_s_robust (Assumption 3: ≥ d_s + 2ρ₁ + 2ρ_track; that value is the default).
@@ -102,6 +103,12 @@ def robust_params(
     A given d_s_robust is used as given, even below d_s + 2ρ₁ (the paper's printed
     parameters need it); `formsafe certify` (analysis.certify.checks) reports
     whether it satisfies Assumption 3.  A d_s_robust below d_s is refused.
+
+    The human's disc: with ``e_x`` None (the paper's "similar arguments" of Theorem 4 (iii))
+    it is enlarged by the robots' amount d_s_robust − d_s, which covers a robot–human pair
+    only when the human-estimate error e_x ≤ ρ₁ + ρ_track.  With ``e_x`` given it is the
+    pair's own sum d_s_h + ρ₁ + e_x + ρ_track: one robot's estimate error and overshoot, and
+    the human's estimate error (the human does not lag a command).
     """
     rho1 = _finite("rho1", rho1)
     if rho1 < 0.0:
@@ -118,6 +125,12 @@ def robust_params(
     if R_robust <= 0.0:
         raise ParameterError(f"R_robust = R − ρ₁ − ρ_track = {nominal.R} − {rho1:.6g} − {rho_track:.6g} = "
                              f"{R_robust:.6g}: must be > 0 (Assumption 4)")
+    if e_x is not None:
+        e_x = _finite("e_x", e_x)
+        if e_x < 0.0:
+            raise ParameterError(f"e_x = {e_x}: must be ≥ 0")
+        d_h = nominal.d_s_h + rho1 + e_x + rho_track
+        return replace(nominal, R=R_robust, d_s=d_s_robust, d_s_human=d_h)
     # The human's disc is enlarged by the same amount (Theorem 4 (iii), "similar arguments").
     d_h = None if nominal.d_s_human is None else nominal.d_s_human + (d_s_robust - d_s)
     return replace(nominal, R=R_robust, d_s=d_s_robust, d_s_human=d_h)

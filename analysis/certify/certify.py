@@ -25,40 +25,8 @@ from .critical import find_critical_points
 from .verify import STATUSES, Resolution, Setting, dense_cross_check, verify_decrease
 
 
-@dataclass
-class ErrorBounds:
-    """e_x, e_v of Theorem 4 and where they come from."""
-
-    e_x: float
-    e_v: float
-    source: str
-
-
-def human_error_bounds(scenario) -> ErrorBounds:
-    """e_x, e_v for the scenario's human estimator.
-
-    measurement: the measurement itself, uniform per coordinate of half-width Δ_p, Δ_v
-    (Assumption 1), so ‖x_h − x̂_h‖ ≤ √2 Δ_p and ‖v_h − v̂_h‖ ≤ √2 Δ_v; truth: 0;
-    active-passive: estimation.bounds.human_error_bounds (certified worst case of the
-    discrete estimator around the initial formation) where that module is present."""
-    kind = scenario.get("estimation.human")
-    dp, dv = float(scenario.get("noise.delta_p")), float(scenario.get("noise.delta_v"))
-    if kind == "truth":
-        return ErrorBounds(0.0, 0.0, "human estimator 'truth': no error")
-    if kind == "measurement":
-        return ErrorBounds(math.sqrt(2) * dp, math.sqrt(2) * dv,
-                           "human estimator 'measurement': √2·Δ_p, √2·Δ_v (uniform per coordinate)")
-    try:
-        from analysis.estimators import human_bounds
-
-        b = human_bounds(scenario.data, scenario.human_path, scenario.offsets, float(scenario.get("dt")))
-        if b is None:
-            raise ValueError("the human path has a single point")
-        return ErrorBounds(float(b.e_x), float(b.e_v), "the active–passive estimator's certified worst-case error ("
-                           "robots at the formation, the path's corners as accelerations over one sample)")
-    except Exception as exc:  # noqa: BLE001 - reported, with the measurement bound used instead
-        return ErrorBounds(math.sqrt(2) * dp, math.sqrt(2) * dv,
-            f"estimator {kind!r}: its bound could not be computed ({exc}); measurement bound used")
+# e_x, e_v and their source: one definition, in the margin budget (analysis.budget).
+from analysis.budget import ErrorBounds, human_error_bounds  # noqa: E402
 
 
 def default_human_positions(scenario) -> np.ndarray:
