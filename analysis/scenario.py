@@ -119,6 +119,10 @@ SCHEMA: dict[str, tuple[Any, bool, Any, str, Check]] = {
     "control.wander_compensation": (bool, False, False, "true: each command also carries the own-position filter's "
                                     "estimate ŵ of the vehicle's wander (sent u + ŵ, so the vehicle moves at ≈ u; "
                                     "the vehicle-model filter only)", None),
+    "control.predict": (bool, False, False, "true: the law (27) and the QP filter act on the position the vehicle "
+                        "filter predicts for when the command takes effect (t + θ, the model's dead time: a Smith "
+                        "predictor), and ρ_track covers the modes' overshoot only (the vehicle-model filter only)",
+                        None),
     "robots.max_speed": (float, False, None, "optional speed limit [m/s], 0 < v ≤ 1e3 (off by default, as in the "
                          "paper)", _in(0.0, 1e3, open_lo=True)),
     "human.start": (list, True, None, "the human's start [x, y]", _point),
@@ -414,7 +418,8 @@ class Scenario:
         """ρ_track of the scenario's vehicle at its speed limit (`estimation.vehicle.tracking_margin`)."""
         from estimation.vehicle import tracking_margin
 
-        return tracking_margin(self.vehicle, self.speed_limit, float(self.get("dt")))
+        return tracking_margin(self.vehicle, self.speed_limit, float(self.get("dt")),
+                               predicted=bool(self.get("control.predict")) and not self.vehicle.is_integrator)
 
     def law_params(self, law: str) -> BarrierParams:
         return self.nominal_params() if law == "nominal" else self.robust_params()

@@ -296,7 +296,8 @@ def _assure(watch: RunWatch, stack: ControlStack, t: float, x: NDArray, xh: NDAr
     from .monitor import estimate_depths
 
     a = watch.assurance
-    depth = estimate_depths(out.x_hat, out.human_hat, stack.params) if a.rho_track > 0 else None
+    x_law = out.extras.get("x_pred", out.x_hat)  # what the law kept out of the robust discs
+    depth = estimate_depths(x_law, out.human_hat, stack.params) if a.rho_track > 0 else None
     a.sample(t, x, xh, out.u_cmd, out.x_hat, np.full(len(x), stack.rho1), out.human_hat, out.human_vel_hat, vh,
              stack.e_x, stack.e_v, depth)
 

@@ -130,6 +130,11 @@ class ControlStack:
         self._since_update = 0.0
         self.started = False
         self._first = np.full((scenario.n_robots, 2), np.nan)
+        self.predict = bool(scenario.get("control.predict"))
+        if self.predict and not hasattr(self.own, "predicted_mean"):
+            raise StackConfigError("control.predict needs the vehicle-model filter (estimation.own = \"kalman\" with a "
+                                   f"[vehicle] lag model): it predicts with the model's dead time; the own-position "
+                                   f"estimator here is {self.own_kind!r}")
         self.compensate_wander = bool(scenario.get("control.wander_compensation"))
         if self.compensate_wander and not hasattr(self.own, "wander_estimate"):
             raise StackConfigError("control.wander_compensation needs the vehicle-model filter (estimation.own = "
@@ -230,11 +235,14 @@ class ControlStack:
             return StepOutput(np.zeros((n, 2)), np.zeros((n, 2)), np.full(n, np.nan), self._first.copy(), nan, nan,
                               {"holding": np.ones(n, bool), "saturated": np.zeros(n, bool)})
         x_hat, xh, vh = self.estimates(tau)
-        out = self._law(x_hat, xh, vh)
+        x_law, xh_law = self.law_positions(x_hat, xh, vh)
+        out = self._law(x_law, xh_law, vh)
         u, extras = out.u, {}
         if self.qp_filter is not None:
-            u, info = self.qp_filter(x_hat, xh, vh, out.u)
+            u, info = self.qp_filter(x_law, xh_law, vh, out.u)
             extras = info if isinstance(info, dict) else getattr(info, "record", lambda: {})()
+        if self.predict:
+            extras["x_pred"] = x_law
         if self.compensate_wander:
             u = u + self.own.wander_estimate  # the law's u is the velocity wanted; PX4 adds −w to what it is sent
         u, sat = saturate(u, self.max_speed)
@@ -242,6 +250,15 @@ class ControlStack:
         extras["escape"] = out.escape if len(out.escape) else np.zeros(len(u), bool)
         extras["holding"] = np.zeros(len(u), bool)
         return StepOutput(u, out.u, out.V, x_hat.copy(), xh.copy(), vh.copy(), extras)
+
+    def law_positions(self, x_hat: NDArray, xh: NDArray, vh: NDArray) -> tuple[NDArray, NDArray]:
+        """Where the law and the QP act: the estimates, or with ``control.predict`` the robots'
+        positions the vehicle filter predicts for t + θ and the human's extrapolated as far (the
+        goals move with it), so that a command is judged where it will take effect."""
+        if not self.predict:
+            return x_hat, xh
+        theta = float(np.max(self.own.params.theta))
+        return self.own.predicted_mean(), xh + vh * theta
 
     def _law(self, x_hat: NDArray, xh: NDArray, vh: NDArray) -> LawOutput:
         """The gradient law (15)/(27), or for 'qp' the plain goal-tracking nominal the QP filters

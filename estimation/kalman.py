@@ -322,6 +322,22 @@ class VehicleKalmanFilter:
         Pn = np.einsum("raij,rajk,ralk->rail", IK, P, IK) + KR
         self.P[ok] = 0.5 * (Pn + np.swapaxes(Pn, -1, -2))
 
+    def predicted_mean(self) -> NDArray[np.float64]:
+        """x̂ at t + θ (per axis, θ the model's dead time) from the commands already sent, the
+        last held: where the robot will be when a command sent now takes effect (a Smith
+        predictor; `control.predict`).  The wander's expected part −∫ŵ over θ is included."""
+        from .vehicle import ou_step
+
+        theta = self.params.theta
+        out = self.mean.copy()
+        for a in range(2):
+            if theta[a] <= 0.0:
+                continue
+            out[:, a] += self.response.preview(float(theta[a]))[:, a]
+            beta = ou_step(np.maximum(self.params.sigma_w, 1e-300), self.params.tau_w, float(theta[a]))[1]
+            out[:, a] -= beta[a] * self.state[:, a, 1]
+        return out
+
     def steady_covariance(self, steps: int = 20000, tol: float = 1e-12) -> NDArray[np.float64]:
         """The position covariance (2, 2) after an update once P has converged (sampling every dt)."""
         F, Q = self._transition(self.dt)

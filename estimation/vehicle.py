@@ -349,6 +349,15 @@ class LagResponse:
             disp += 0.5 * (v_before + self.velocity) * dh
         return disp
 
+    def preview(self, h: float) -> NDArray[np.float64]:
+        """∫ v_r over the next h seconds if no new command is issued (the commands already sent,
+        the last one held), without moving on: the displacement a dead-time predictor adds."""
+        saved = (self.v_f, self.v_s, self.t, list(self._pipe))
+        try:
+            return self.advance(h)
+        finally:
+            self.v_f, self.v_s, self.t, self._pipe = saved
+
     def _prune(self) -> None:
         """Drop commands no delayed input can reach any more (the newest older one stays)."""
         oldest = self.t - float(np.max(self.theta)) - 1e-9
@@ -479,7 +488,8 @@ class TrackingMargin:
     parts: dict
 
 
-def tracking_margin(model: VehicleModel, speed: Optional[float], dt: float, step: float = 1e-3) -> TrackingMargin:
+def tracking_margin(model: VehicleModel, speed: Optional[float], dt: float, step: float = 1e-3,
+                    predicted: bool = False) -> TrackingMargin:
     """ρ_track of the lag-aware Assumptions 3′–4′ (see `safety.params.robust_params`).
 
     The robust law (27) turns a robot round at the edge of a robust disc: there ∇V_i → ∞,
@@ -497,14 +507,22 @@ def tracking_margin(model: VehicleModel, speed: Optional[float], dt: float, step
     no command history puts v_r above KU or turns it round later.  It is only meaningful
     when K·U > w̄ (`dominates`): otherwise the reversed command cannot outrun a 3σ wander
     at all.  The integrator has ρ_track = 0 (the paper's case: the law acts continuously
-    and v = u at once); a lag model with no speed limit has none (ρ = inf)."""
+    and v = u at once); a lag model with no speed limit has none (ρ = inf).
+
+    ``predicted``: the law is evaluated at the position the vehicle filter predicts for when
+    the command takes effect, t + θ (``control.predict``, a Smith predictor over the dead
+    time: the commands in the pipe are known).  What the predicted position then does after
+    the law turns it round is the response without its dead time, ∫₀^{T_m} v_r(s) ds with T_m
+    the modes' reversal time; the wander is not known ahead, so it acts over θ + T_m as before:
+
+        ρ_track = (KU + w̄)·dt + ∫₀^{T_m} v_r,θ=0(s) ds + w̄·(θ + T_m)."""
     # a pure function of its arguments, asked for by every scenario build, pre-flight check and
     # certification: each computation steps the response in `step`s (about 0.1 s of CPU per axis)
-    key = (repr(model), speed, float(dt), float(step))
+    key = (repr(model), speed, float(dt), float(step), bool(predicted))
     if key not in _TRACKING_MARGINS:
         if len(_TRACKING_MARGINS) >= 256:
             _TRACKING_MARGINS.clear()
-        _TRACKING_MARGINS[key] = _tracking_margin(model, speed, dt, step)
+        _TRACKING_MARGINS[key] = _tracking_margin(model, speed, dt, step, bool(predicted))
     found = _TRACKING_MARGINS[key]
     return dataclasses.replace(found, parts=dict(found.parts))
 
@@ -512,7 +530,8 @@ def tracking_margin(model: VehicleModel, speed: Optional[float], dt: float, step
 _TRACKING_MARGINS: dict[tuple, TrackingMargin] = {}
 
 
-def _tracking_margin(model: VehicleModel, speed: Optional[float], dt: float, step: float) -> TrackingMargin:
+def _tracking_margin(model: VehicleModel, speed: Optional[float], dt: float, step: float,
+                     predicted: bool = False) -> TrackingMargin:
     if model.is_integrator:
         return TrackingMargin(0.0, 0.0, float(speed or 0.0), 0.0, True,
                               {"sampling": 0.0, "response": 0.0, "wander": 0.0})
@@ -520,12 +539,15 @@ def _tracking_margin(model: VehicleModel, speed: Optional[float], dt: float, ste
         return TrackingMargin(math.inf, math.inf, math.inf, math.nan, False,
                               {"reason": "no speed limit (robots.max_speed or vehicle.max_speed)"})
     p = model.axes()
-    return max((_axis_stop(p, a, float(speed), float(dt), step) for a in range(2)), key=lambda m: m.rho)
+    return max((_axis_stop(p, a, float(speed), float(dt), step, predicted) for a in range(2)), key=lambda m: m.rho)
 
 
-def _axis_stop(p: AxisParams, a: int, U: float, dt: float, step: float) -> TrackingMargin:
+def _axis_stop(p: AxisParams, a: int, U: float, dt: float, step: float, predicted: bool = False) -> TrackingMargin:
     single = AxisParams(*(np.array([getattr(p, f.name)[a]]) if isinstance(getattr(p, f.name), np.ndarray)
                           else getattr(p, f.name) for f in fields(AxisParams)))
+    theta = float(single.theta[0])
+    if predicted:  # the dead time is known ahead: only the modes' overshoot is left to the margin
+        single = dataclasses.replace(single, theta=np.zeros(1))
     K = float(single.K[0])
     resp = LagResponse(single, 1, 1, velocity=np.array([[K * U]]))
     resp.command(np.array([[-U]]))
@@ -543,7 +565,10 @@ def _axis_stop(p: AxisParams, a: int, U: float, dt: float, step: float) -> Track
         t += step
     w_bar = WANDER_SIGMAS * float(single.sigma_w[0])
     sampling = (K * U + w_bar) * dt
-    parts = {"axis": "xy"[a], "sampling": sampling, "response": travelled, "wander": w_bar * t}
+    if predicted:
+        t += theta  # the wander acts over the dead time too: it is not predicted
+    parts = {"axis": "xy"[a], "sampling": sampling, "response": travelled, "wander": w_bar * t,
+             "predicted": predicted}
     return TrackingMargin(sampling + travelled + w_bar * t, t, U, w_bar, K * U > w_bar, parts)
 
 

@@ -181,3 +181,51 @@ def test_model_rules_on_the_table():
         load_scenario("paper-sim-consistent", {"vehicle.file": "nowhere.toml"})
     s = load_scenario("paper-sim-consistent", {"vehicle.file": "vehicles/px4-sih.toml", "vehicle.max_speed": 1.0})
     assert s.vehicle.model == "lag" and s.speed_limit == 1.0 and "file" not in s.data["vehicle"]
+
+
+def test_predicted_tracking_margin_is_the_overshoot_once_the_command_takes_effect():
+    """With the law acting on the position predicted for t + θ (control.predict), what that
+    position does after the reversal is the response without its dead time: attained by the
+    steady +U history, bounded for random ones, and smaller by about K·U·θ than without."""
+    U = 1.2
+    m = tracking_margin(VehicleModel(**SIH), U, dt=0.0, predicted=True)
+    no_dead_time = {**SIH, "delay": 0.0}
+    rng = np.random.default_rng(11)
+    worst = max(_overshoot(np.repeat(rng.uniform(-U, U, 80), 150), U, no_dead_time) for _ in range(20))
+    assert worst <= m.rho + 1e-3
+    # 0.1 ms reference steps: the explicit reference undercounts by ~K·U·dt/2, which at 1 ms is 3e-3
+    # of this shorter overshoot; 60 s of +U put the slow mode (6.5 s) within 1e-4 of its steady state
+    assert _overshoot(np.full(600000, U), U, no_dead_time, dt=1e-4) == pytest.approx(m.rho, rel=5e-4)
+    plain = tracking_margin(VehicleModel(**SIH), U, dt=0.0)
+    assert plain.rho - m.rho == pytest.approx(0.98 * U * 0.17, rel=0.05)
+
+
+def test_predicted_tracking_margin_keeps_the_wander_over_the_dead_time():
+    """ρ_track = (KU + w̄)dt + response(θ = 0) + w̄·(θ + T_m): the wander is not predicted."""
+    bare = tracking_margin(VehicleModel(**{**SIH, "delay": 0.0}), 1.0, dt=0.0)
+    m = tracking_margin(VehicleModel(**SIH, wander_std=0.1), 1.0, dt=0.05, predicted=True)
+    assert m.rho == pytest.approx((0.98 + 0.3) * 0.05 + bare.rho + 0.3 * (0.17 + bare.t_stop), rel=1e-6)
+
+
+def test_the_vehicle_filter_predicts_the_position_when_a_command_takes_effect():
+    """predicted_mean() at t_k, before u_k is sent, is x(t_k + θ) of the ODE (solve_ivp) driven by
+    the commands sent until then: a noise-free vehicle measured exactly."""
+    from estimation.config import KalmanConfig
+    from estimation.kalman import VehicleKalmanFilter
+
+    rng = np.random.default_rng(4)
+    dt, th = 0.05, 0.17
+    t_cmd = np.arange(0.0, 10.0, dt)
+    u = np.repeat(rng.uniform(-1.0, 1.0, len(t_cmd) // 8 + 1), 8)[:len(t_cmd)]
+    ref = reference_response(t_cmd, u, 0.98, th, 0.35, 6.5, 0.67, 10.0 + th + 0.1)
+    model = VehicleModel(**SIH, wander_std=1e-9, position_error_std=1e-9)
+    kf = VehicleKalmanFilter(1, KalmanConfig(sigma_eps=np.eye(2) * 1e-10), model, dt=dt)
+    kf.reset([[0.0, 0.0]])
+    worst = 0.0
+    for k, tc in enumerate(t_cmd[:-10]):
+        if k > 0:
+            kf.update([[ref(tc)[2], 0.0]])
+        if k > 5:
+            worst = max(worst, abs(kf.predicted_mean()[0, 0] - ref(tc + th)[2]))
+        kf.predict([[u[k], 0.0]], dt)
+    assert worst < 1e-4
