@@ -102,10 +102,12 @@ class Term:
     time_varying: bool = False
     measured: Optional[float] = None
     measured_where: str = ""
+    measured_px4: Optional[float] = None
+    px4_where: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        for k in ("value", "measured"):
+        for k in ("value", "measured", "measured_px4"):
             if isinstance(d[k], float) and not math.isfinite(d[k]):
                 d[k] = None
         return d
@@ -132,17 +134,20 @@ class MarginBudget:
         return {"scenario": self.scenario, "law": self.law, "terms": [t.to_dict() for t in self.terms]}
 
     def table(self) -> str:
-        """The plain-text table `formsafe margins` and `fly --dry-run` print."""
-        measured = any(t.measured is not None for t in self.terms)
-        head = f"{'term':<18} {'bound':>9}  {'unit':<4}" + (f" {'measured':>9}" if measured else "") + "  source"
+        """The plain-text table `formsafe margins` and `fly --dry-run` print: each bound, the
+        largest value measured for what it bounds (in simulation, on PX4 data) when measured."""
+        cols = [("measured", "sim"), ("measured_px4", "PX4")]
+        cols = [(attr, label) for attr, label in cols if any(getattr(t, attr) is not None for t in self.terms)]
+        head = f"{'term':<22} {'bound':>8}  {'unit':<4}" + "".join(f" {label:>8}" for _, label in cols) + "  source"
         lines = [f"margin budget of {self.scenario} ({self.law} law)", head]
         for t in self.terms:
-            m = "" if not measured else (f" {t.measured:9.3f}" if t.measured is not None else f" {'—':>9}")
+            vals = "".join(f" {getattr(t, a):8.3f}" if getattr(t, a) is not None else f" {'—':>8}" for a, _ in cols)
             tv = " (time-varying at run time: this is the steady state)" if t.time_varying else ""
-            lines.append(f"{t.symbol:<18} {t.value:9.3f}  {t.unit:<4}{m}  {t.source}{tv}")
-        where = sorted({t.measured_where for t in self.terms if t.measured_where})
-        if where:
-            lines.append("measured: " + "; ".join(where))
+            lines.append(f"{t.symbol:<22} {t.value:8.3f}  {t.unit:<4}{vals}  {t.source}{tv}")
+        for label, attr in (("sim", "measured_where"), ("PX4", "px4_where")):
+            where = sorted({getattr(t, attr) for t in self.terms if getattr(t, attr)})
+            if where:
+                lines.append(f"{label}: " + "; ".join(where))
         return "\n".join(lines)
 
 

@@ -232,6 +232,10 @@ def add_margins_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
     p.add_argument("--measure", type=int, metavar="N", default=0,
                    help="simulate N seeds (1..N) and put the largest value measured beside each bound")
+    p.add_argument("--px4", type=Path, nargs="+", metavar="FOLDER",
+                   help="PX4 recordings with ground truth to measure the terms on: formation flights holding "
+                        "px4_truth.npz (ρ₁ replayed, e_x, depth) and identification runs holding *_truth.csv "
+                        "(ρ_track from the true overshoot after command reversals), e.g. ../shared/px4-sih/run3")
     p.add_argument("--json", type=Path, metavar="FILE", help="also write the budget as JSON")
     add_progress_arguments(p)
 
@@ -252,6 +256,14 @@ def run_margins(args: argparse.Namespace) -> int:
         from .margins_measure import measure_budget
 
         breaches = measure_budget(budget, scenario, args.law, args.measure, wants_progress(args))
+    if args.px4:
+        from .px4_measure import PX4DataError, fill_budget, px4_measurements
+
+        try:
+            measured = px4_measurements(args.px4, scenario)
+        except (PX4DataError, OSError, KeyError, ValueError) as exc:
+            raise InputError(f"--px4: {exc}") from None
+        fill_budget(budget, measured, bool(scenario.get("control.predict")), scenario.get("estimation.human"))
     print(budget.table())
     if args.json is not None:
         write_json_atomic(args.json, budget.to_dict())
