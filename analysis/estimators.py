@@ -11,6 +11,8 @@ estimator value is refused at load with the file, the key, the value and the rul
   default).  R_s defaults to the scenario's sensing radius and the projection bounds
   Δ̂_max to the scenario's Δ_p, Δ_v (when they are > 0).
 * `[estimation.lowpass]` → `estimation.LowPassConfig`.
+* "set-membership" → `estimation.SetMembershipConfig` from `[noise]` (Δ_p, Δ_v) and
+  `human.accel_max`; its path is checked against that bound (`check_human_motion`).
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from estimation import (ActivePassiveConfig, ActivePassiveEstimator, ConfigError, KalmanConfig, KalmanFilter,
-                        LowPassConfig, LowPassEstimator)
+                        LowPassConfig, LowPassEstimator, SetMembershipConfig, SetMembershipEstimator,
+                        path_accel_needed)
 from estimation.kalman import VehicleKalmanFilter
 from estimation.passthrough import MeasurementHumanEstimator, MeasurementOwnEstimator
 from estimation.vehicle import VehicleModel
@@ -67,6 +70,28 @@ def lowpass_config(data: Mapping[str, Any]) -> LowPassConfig:
     return LowPassConfig.from_dict(_table(data, "lowpass"), prefix="estimation.lowpass.")
 
 
+def set_membership_config(data: Mapping[str, Any]) -> SetMembershipConfig:
+    """The set-membership estimator's numbers: the scenario's Δ_p, Δ_v and human.accel_max."""
+    try:
+        return SetMembershipConfig(data["noise"]["delta_p"], data["noise"]["delta_v"], data["human"]["accel_max"])
+    except ConfigError as err:
+        key = {"accel_max": "human.accel_max", "delta_p": "noise.delta_p", "delta_v": "noise.delta_v"}[err.key]
+        raise ConfigError(key, err.value, err.rule) from None
+
+
+def check_human_motion(data: Mapping[str, Any], human_path, dt: float) -> None:
+    """The set-membership estimator's motion bound holds on the scenario's own path: every
+    velocity change of the path inside a window of dt is ≤ accel_max·dt (its corners are
+    velocity jumps).  Raises ConfigError naming human.accel_max, the corner and what it needs."""
+    a = set_membership_config(data).accel_max
+    need, when = path_accel_needed(human_path.times, human_path.points, dt)
+    if need > a * (1.0 + 1e-9):
+        raise ConfigError("human.accel_max", a, f"the human's path changes velocity by {need * dt:.4g} m/s within "
+                          f"one sample (dt = {dt:g} s) at t = {when:.4g} s, so it needs accel_max ≥ {need:.4g} m/s² "
+                          "for the set-membership estimator's set to hold (raise it, or give the path gentler "
+                          "corners: more waypoints, a trajectory CSV)")
+
+
 def check_estimation(data: Mapping[str, Any]) -> None:
     """Build every configuration the scenario may run (raises ConfigError)."""
     own = data["estimation"]["own"]
@@ -74,6 +99,7 @@ def check_estimation(data: Mapping[str, Any]) -> None:
         kalman_config(data, own if own in ("kalman", "kalman-q") else "kalman")
     active_passive_config(data)
     lowpass_config(data)
+    set_membership_config(data)
 
 
 def vehicle_model(data: Mapping[str, Any]) -> VehicleModel:
@@ -115,9 +141,11 @@ def human_estimator(kind: str, data: Mapping[str, Any], n: int):
         return ActivePassiveEstimator(n, active_passive_config(data), origin=data["workspace"]["x0"])
     if kind == "lowpass":
         return LowPassEstimator(n, lowpass_config(data))
+    if kind == "set-membership":
+        return SetMembershipEstimator(n, set_membership_config(data))
     if kind in ("measurement", "truth"):
         return MeasurementHumanEstimator(n)
-    raise ValueError(f"human estimator {kind!r}: must be active-passive, lowpass, measurement or truth")
+    raise ValueError(f"human estimator {kind!r}: must be active-passive, lowpass, set-membership, measurement or truth")
 
 
 def human_bounds(data: Mapping[str, Any], human_path, offsets, dt: float):

@@ -47,6 +47,12 @@ STANDARD_FIELDS = {
     "min_dist_human": "smallest true distance to the human over the step (N,)",
     "max_radius": "largest true ‖x_i − x0‖ over the step (N,)",
     "substeps": "integration substeps used in the step",
+    # set-membership human estimator only (older logs and other estimators lack them)
+    "human_e_x": "certified radius e_x(t) of the human-position set at the sample [m]",
+    "human_e_v": "certified radius e_v(t) of the human-velocity set at the sample [m/s]",
+    "human_e_x_hold": "e_x covering the extrapolated estimate over the step (what the law and QP use) [m]",
+    "human_set_consistent": "false when the step's samples left nothing of the predicted set (an assumption broke)",
+    "d_s_h_law": "the human's robust disc radius the law used, d_s_h + ½(d_s_robust − d_s) + e_x_hold [m]",
 }
 
 

@@ -39,7 +39,7 @@ def split_laws(values: Sequence[str]) -> list[str]:
     ``nominal,robust``, ``"nominal, robust"``); `compare` and `campaign` read it the same way."""
     return [law for v in values for law in re.split(r"[,\s]+", v) if law]
 OWN_ESTIMATORS = ("kalman", "kalman-q", "measurement", "truth")
-HUMAN_ESTIMATORS = ("active-passive", "lowpass", "measurement", "truth")
+HUMAN_ESTIMATORS = ("active-passive", "lowpass", "set-membership", "measurement", "truth")
 
 
 class ScenarioError(ValueError):
@@ -120,6 +120,10 @@ SCHEMA: dict[str, tuple[Any, bool, Any, str, Check]] = {
     "human.start": (list, True, None, "the human's start [x, y]", _point),
     "human.waypoints": (list, False, None, "task locations: [{position=[x,y], speed=m/s, wait=s}, ...]", None),
     "human.trajectory": (str, False, None, "CSV file of t,x,y (relative to the scenario file)", None),
+    "human.accel_max": (float, False, 10.0, "bound on the change of the human's velocity over one sample, "
+                        "‖v_h(t) − v_h(s)‖ ≤ accel_max·dt for |t − s| ≤ dt [m/s²], 0 < a ≤ 100; used by the "
+                        "set-membership estimator, whose run refuses a path that needs more (a corner's jump/dt)",
+                        _in(0.0, 100.0, open_lo=True)),
     "noise.sigma_x2": (float, True, None, "variance σ_x² of the own-position noise [m²], 0 ≤ σ² ≤ 1e4", _in(0.0, 1e4)),
     "noise.sigma_y2": (float, True, None, "variance σ_y² of the own-position noise [m²], 0 ≤ σ² ≤ 1e4", _in(0.0, 1e4)),
     "noise.delta_p": (float, False, 0.0, "half-width Δ_p of the uniform human-position uncertainty [m]: 0, or "
@@ -479,6 +483,8 @@ def validate(raw: dict, source: str, base_dir: Path) -> Scenario:
     _include_vehicle_file(data, source, base_dir)
     _check_estimation(data, source)
     scenario = Scenario(data=data, source=source, human_path=path)
+    if data["estimation"]["human"] == "set-membership":
+        _check_human_motion(scenario)
     _check_options(scenario)
     _check_law_params(scenario)
     return scenario
@@ -529,6 +535,18 @@ def _check_estimation(data: dict, source: str) -> None:
         options_from_table(data.get("flight"))
     except (ConfigError, MonitorConfigError, FlightOptionError) as err:
         raise ScenarioError(source, err.key, err.value, err.rule) from None
+
+
+def _check_human_motion(scenario: "Scenario") -> None:
+    """The set-membership estimator's bound human.accel_max holds on the scenario's path."""
+    from estimation import ConfigError
+
+    from .estimators import check_human_motion
+
+    try:
+        check_human_motion(scenario.data, scenario.human_path, float(scenario.get("dt")))
+    except ConfigError as err:
+        raise ScenarioError(scenario.source, err.key, err.value, err.rule) from None
 
 
 def _check_options(scenario: "Scenario") -> None:

@@ -7,7 +7,13 @@ of one control step").  Estimators are chosen by name:
 * own position: "kalman" (26), "kalman-q" (with process noise), "measurement"
   (raw measurement, propagated with u), "truth" (the simulator then feeds noise-free
   measurements);
-* human: "active-passive" (17)–(23), "lowpass", "measurement", "truth".
+* human: "active-passive" (17)–(23), "lowpass", "set-membership" (a certified set per
+  sample, `estimation.set_membership`), "measurement", "truth".
+
+With "set-membership" the robust law (27) and the QP filter use the set's per-step radii
+(`_use_human_set`): the human's robust disc is d_s_h + ½(d_s_robust − d_s) + e_x(t), the
+robot's half of the pair margin (ρ₁, ρ_track) plus the human's certified e_x(t) over the
+hold (instead of a second robot's ρ₁ + ρ_track), and the QP's velocity ball is e_v(t).
 
 The nominal law (15) defaults to "truth" for both (Theorem 1 assumes perfect
 knowledge); the robust laws use the scenario's `[estimation]` choice.  Explicit
@@ -41,7 +47,9 @@ from safety.barriers import compile_kernels as _compile_barrier_kernels
 from safety.laws import FormationController, LawOutput, saturate
 from safety.qp_exact import compile_kernels as _compile_qp_kernels
 
-from .estimators import human_estimator, own_estimator
+from estimation import ConfigError
+
+from .estimators import check_human_motion, human_estimator, own_estimator
 from .scenario import LAWS, Scenario
 
 class StackConfigError(ValueError):
@@ -123,6 +131,7 @@ class ControlStack:
         n, dt = scenario.n_robots, scenario.get("dt")
         self.own = own_estimator(self.own_kind, scenario.data, n, dt)
         self.human = human_estimator(self.human_kind, scenario.data, n)
+        self._init_human_set(scenario, dt)
         self.rho1 = scenario.rho1
         self.qp_filter = qp_filter if qp_filter is not None else make_qp_filter(scenario, self.law)
         self.nominal_gain = float((scenario.data.get("qp") or {}).get("nominal_gain", 1.0))
@@ -162,6 +171,7 @@ class ControlStack:
         self.human.reset(hp, hv, self.own.mean)
         self.started = True
         self._since_update = 0.0
+        self._use_human_set()
 
     def measure(self, z_own: NDArray, z_hpos: NDArray, z_hvel: NDArray, dt: float) -> None:
         """Feed one sample of every measurement (NaN rows are dropped samples)."""
@@ -172,6 +182,7 @@ class ControlStack:
         self.human.update(z_hpos, z_hvel, self.own.mean, dt)
         self._since_update = 0.0
         self._update_margin()
+        self._use_human_set()
 
     def _update_margin(self) -> None:
         """With a Kalman filter whose margin is "filter", ρ₁(t) follows Σ(t) and the robust law's
@@ -183,6 +194,48 @@ class ControlStack:
         self.rho1 = float(self.own.rho1())
         self.params = self.scenario.robust_params(self.rho1)
         self.controller.params = self.params
+
+    # --- the set-membership estimator's per-step radii (see the module docstring) ---------------
+    def _init_human_set(self, scenario: Scenario, dt: float) -> None:
+        """Check the set-membership motion bound on the scenario's path (also when the estimator
+        is chosen on the command line) and keep what `_use_human_set` needs."""
+        self._human_set = self.human_kind == "set-membership"
+        self._hold = float(dt)
+        self._human_e = (np.nan, np.nan, np.nan)
+        if not self._human_set:
+            return
+        try:
+            check_human_motion(scenario.data, scenario.human_path, float(dt))
+        except ConfigError as err:
+            raise StackConfigError(f"{scenario.source}: {err}") from None
+        self._d_h_nominal = scenario.nominal_params().d_s_h
+
+    def _use_human_set(self) -> None:
+        """The law's and the QP's human disc d_s_h + ½(d_s_robust − d_s) + e_x(t) and the QP's
+        velocity ball e_v(t), from the set after this sample (e_x over the hold of one dt)."""
+        if not self._human_set:
+            return
+        e_x, e_v = self.human.bounds()
+        e_x_hold, _ = self.human.hold_bounds(self._hold)
+        self._human_e = (e_x, e_v, e_x_hold)
+        if self.law == "nominal":  # (15) assumes perfect knowledge: the set is logged, not used
+            return
+        p = self.params
+        self.params = p.with_(d_s_human=self._d_h_nominal + 0.5 * (p.d_s - self.scenario.get("barrier.d_s")) + e_x_hold)
+        self.controller.params = self.params
+        qp = self.qp_filter
+        if isinstance(qp, QPFilter):
+            qp.params = qp.params.with_(d_s_human=self._d_h_nominal + 0.5 * (qp.params.d_s - self.scenario.get(
+                "barrier.d_s")) + e_x_hold)
+            qp.e_v = e_v
+
+    def _human_set_record(self) -> dict[str, Any]:
+        """The log fields of the set's radii (none for the other estimators)."""
+        if not self._human_set:
+            return {}
+        e_x, e_v, e_x_hold = self._human_e
+        return {"human_e_x": e_x, "human_e_v": e_v, "human_e_x_hold": e_x_hold,
+                "human_set_consistent": bool(self.human.consistent), "d_s_h_law": self.params.d_s_h}
 
     def estimates(self, tau: float = 0.0) -> tuple[NDArray, NDArray, NDArray]:
         """(x̂, x̂_h, v̂_h) now, with the human estimate extrapolated over the time since the last
@@ -211,6 +264,7 @@ class ControlStack:
         extras["saturated"] = sat
         extras["escape"] = out.escape if len(out.escape) else np.zeros(len(u), bool)
         extras["holding"] = np.zeros(len(u), bool)
+        extras.update(self._human_set_record())
         return StepOutput(u, out.u, out.V, x_hat.copy(), xh.copy(), vh.copy(), extras)
 
     def _law(self, x_hat: NDArray, xh: NDArray, vh: NDArray) -> LawOutput:

@@ -238,3 +238,41 @@ class LowPassConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], prefix: str = "") -> "LowPassConfig":
         return _from_mapping(cls, d, prefix)
+
+
+# Largest bound on the human's velocity change per second (≈ 10 g): above it no person moves so.
+ACCEL_LIMIT = 100.0
+DEFAULT_ACCEL_MAX = 10.0
+
+
+@dataclass(frozen=True)
+class SetMembershipConfig:
+    """Set-membership estimator of the human (`estimation.set_membership`).
+
+    delta_p [m], delta_v [m/s] ≥ 0: half-widths of the uniform per-coordinate uncertainty of
+    Assumption 1 (the scenario's noise.delta_p, noise.delta_v).  accel_max [m/s²], 0 < a ≤
+    ACCEL_LIMIT: ‖v_h(t) − v_h(s)‖ ≤ a·dt whenever |t − s| ≤ dt (the scenario's
+    human.accel_max).  max_vertices ≥ 8: the largest polygon kept per coordinate before it is
+    enlarged to fewer vertices (an outer approximation).
+    """
+
+    delta_p: float = 0.0
+    delta_v: float = 0.0
+    accel_max: float = DEFAULT_ACCEL_MAX
+    max_vertices: int = 48
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "delta_p", check_nonnegative("delta_p", self.delta_p))
+        object.__setattr__(self, "delta_v", check_nonnegative("delta_v", self.delta_v))
+        a = check_positive("accel_max", self.accel_max)
+        if a > ACCEL_LIMIT:
+            raise ConfigError("accel_max", self.accel_max, f"must be ≤ {ACCEL_LIMIT:g} m/s² (no person accelerates "
+                              "faster; a path that needs more has corners too sharp for its sampling period)")
+        object.__setattr__(self, "accel_max", a)
+        if isinstance(self.max_vertices, bool) or not isinstance(self.max_vertices, (int, np.integer)) \
+                or not 8 <= self.max_vertices <= 4096:
+            raise ConfigError("max_vertices", self.max_vertices, "must be an integer, 8 ≤ max_vertices ≤ 4096")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], prefix: str = "") -> "SetMembershipConfig":
+        return _from_mapping(cls, d, prefix)
