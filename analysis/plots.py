@@ -7,7 +7,7 @@ Every function takes the log arrays (see analysis.log) and writes one PNG.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Any, Optional, Sequence
 
 import matplotlib
 
@@ -141,8 +141,9 @@ def plot_critical_ratio(arrays: dict[str, NDArray], meta: dict, path: Path, d_s_
 
 
 def plot_estimation_errors(arrays: dict[str, NDArray], meta: dict, path: Path,
-                           bounds: Optional[dict[str, float]] = None) -> Path:
-    """‖x_i − x̂_i‖ against ρ₁, ‖x_h − x̂_h‖ and ‖v_h − v̂_h‖ against e_x, e_v where known."""
+                           bounds: Optional[dict[str, Any]] = None) -> Path:
+    """‖x_i − x̂_i‖ against ρ₁, ‖x_h − x̂_h‖ and ‖v_h − v̂_h‖ against e_x, e_v where known
+    (a number, or one value per step: the set-membership estimator's e_x(t), e_v(t))."""
     bounds = bounds or {}
     t = arrays["t"]
     own = np.linalg.norm(arrays["x_true"] - arrays["x_hat"], axis=-1)

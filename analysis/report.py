@@ -124,9 +124,13 @@ def run_plots(run: RunFiles) -> list[Path]:
     return out
 
 
-def _bounds(run: RunFiles) -> dict[str, float]:
-    """e_x, e_v to draw beside the human-estimate errors (active–passive runs only)."""
-    if run.meta.get("estimators", {}).get("human") != "active-passive":
+def _bounds(run: RunFiles) -> dict[str, Any]:
+    """e_x, e_v to draw beside the human-estimate errors: the set-membership run's per-step
+    radii from its log, the active–passive estimator's certified constants, else none."""
+    kind = run.meta.get("estimators", {}).get("human")
+    if kind == "set-membership" and "human_e_x" in run.arrays:
+        return {"e_x": run.arrays["human_e_x"], "e_v": run.arrays["human_e_v"]}
+    if kind != "active-passive":
         return {}
     from .estimators import human_bounds
 
