@@ -259,7 +259,7 @@ class SetMembershipConfig:
     delta_p: float = 0.0
     delta_v: float = 0.0
     accel_max: float = DEFAULT_ACCEL_MAX
-    max_vertices: int = 48
+    max_vertices: int = 64
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "delta_p", check_nonnegative("delta_p", self.delta_p))

@@ -44,7 +44,7 @@ Every robot receives every sensing robot's sample within the step (the informati
 over the connected graph of Assumption 2), so all robots hold the same set; `position` and
 `velocity` give that centre to each robot.
 
-Floating point: strips are widened by STRIP_SLACK·(1 + |z|) (≈ 1e-9 m at the field's
+Floating point: strips are widened by STRIP_SLACK·(1 + |z|) (3e-11 m at 30 m from the origin
 scale) so that a true state on a strip's edge is not cut off by rounding.  A polygon above
 ``max_vertices`` vertices (only after many samples without a sensing robot: each prediction
 adds up to 6) is enlarged to fewer by removing, one at a time, the edge whose removal (its
