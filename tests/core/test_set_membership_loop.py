@@ -1,0 +1,109 @@
+"""The set-membership human estimator in the closed loop: the set holds the truth at every
+step, the law and the QP filter use its per-step radii, the log carries them, and a motion
+bound the scenario's own path breaks is refused with the key, the value and the rule."""
+
+import math
+
+import numpy as np
+import pytest
+
+from analysis.cli import main
+from analysis.log import read_log
+from analysis.scenario import ScenarioError, load_scenario
+from analysis.simulate import simulate
+from analysis.stack import ControlStack, StackConfigError
+from estimation.measurements import human_measurements
+
+SM = {"estimation.human": "set-membership"}
+
+
+@pytest.mark.parametrize("seed, dropout", [(1, 0.0), (2, 0.0), (3, 0.5)])
+def test_set_holds_the_true_human_state_at_every_step(seed, dropout):
+    """‖x_h − x̂_h‖ ≤ e_x(t) and ‖v_h − v̂_h‖ ≤ e_v(t) at every logged sample, over a run through
+    the path's corners (velocity jumps of 0.5 m/s = accel_max·dt); with half the samples
+    dropped some steps have no sensing robot and the set grows there, still holding."""
+    s = load_scenario("paper-sim-consistent", {**SM, "duration": 35.0, "noise.dropout": dropout})
+    r = simulate(s, law="robust", seed=seed)
+    a = r.arrays
+    assert r.metrics["completed"]
+    ok = np.isfinite(a["human_e_x"])
+    assert ok.sum() >= len(ok) - 2  # only steps before the team's first samples lack a set
+    ex = np.linalg.norm(a["human_hat"][:, 0] - a["human_true"], axis=1)[ok]
+    ev = np.linalg.norm(a["human_vel_hat"][:, 0] - a["human_vel_true"], axis=1)[ok]
+    assert np.all(ex <= a["human_e_x"][ok] + 1e-9)
+    assert np.all(ev <= a["human_e_v"][ok] + 1e-9)
+    assert np.all(a["human_set_consistent"][ok])
+    assert ex.max() > 0.5 * a["human_e_x"][ok][np.argmax(ex)]  # errors come near the set's edge
+    if dropout:
+        assert a["human_e_x"][ok].max() > 1.2 * np.median(a["human_e_x"][ok])  # the unseen steps grew it
+
+
+def test_law_and_qp_use_the_per_step_radii():
+    """After each sample the robust law's human disc is d_s_h + ½(d_s_robust − d_s) + e_x over
+    the hold, and the QP filter's human rows use that disc and the set's e_v."""
+    s = load_scenario("paper-sim-consistent", SM)
+    stack = ControlStack(s, law="robust+qp")
+    rng = np.random.default_rng(0)
+    x = s.initial_positions
+    nominal, robust = s.nominal_params(), s.robust_params()
+    seen = []
+    for k in range(30):
+        xh, vh = s.human_path.state(k * s.get("dt"))
+        zp, zv = human_measurements(rng, xh, vh, x, s.get("noise.delta_p"), s.get("noise.delta_v"), s.get("barrier.R_s"))
+        (stack.reset(x, zp, zv) if k == 0 else stack.measure(x, zp, zv, s.get("dt")))
+        e_x, e_v = stack.human.bounds()
+        e_hold, _ = stack.human.hold_bounds(s.get("dt"))
+        want = nominal.d_s_h + 0.5 * (robust.d_s - nominal.d_s) + e_hold
+        assert stack.params.d_s_h == pytest.approx(want, rel=1e-12)
+        assert stack.controller.params.d_s_h == pytest.approx(want, rel=1e-12)
+        assert stack.qp_filter.params.d_s_h == pytest.approx(want, rel=1e-12)
+        assert stack.qp_filter.e_v == pytest.approx(e_v, rel=1e-12)
+        out = stack.command()
+        assert out.extras["human_e_x"] == e_x and out.extras["d_s_h_law"] == pytest.approx(want, rel=1e-12)
+        seen.append(want)
+    # the disc follows the set: smaller than the constant d_s + 2ρ₁ once several samples are fused
+    assert max(seen[10:]) < robust.d_s_h and np.ptp(seen) > 0.0
+
+
+def test_log_on_disk_carries_the_radii(tmp_path):
+    s = load_scenario("paper-sim-consistent", {**SM, "duration": 2.0})
+    simulate(s, law="robust", seed=1, out_dir=tmp_path)
+    meta, a = read_log(tmp_path / "log")
+    assert meta["estimators"]["human"] == "set-membership"
+    for key in ("human_e_x", "human_e_v", "human_e_x_hold", "human_set_consistent", "d_s_h_law"):
+        assert key in a and len(a[key]) == len(a["t"])
+    assert np.all(a["human_e_x_hold"][1:] >= a["human_e_x"][1:])
+
+
+@pytest.mark.parametrize("value, rule", [(0.0, "0 < a ≤ 100"), (-2.0, "0 < a ≤ 100"), (150.0, "0 < a ≤ 100"),
+                                         ("fast", "expected float")])
+def test_non_physical_accel_max_is_refused_at_load(value, rule):
+    with pytest.raises(ScenarioError) as err:
+        load_scenario("paper-sim-consistent", {"human.accel_max": value})
+    assert err.value.key == "human.accel_max" and rule in str(err.value)
+
+
+def test_a_path_faster_than_the_bound_is_refused_at_load_and_on_the_command_line(capsys, tmp_path):
+    """The presets' corners change the velocity by 0.5 m/s within one dt = 0.05 s: 10 m/s²."""
+    with pytest.raises(ScenarioError) as err:
+        load_scenario("paper-sim-consistent", {**SM, "human.accel_max": 9.0})
+    assert err.value.key == "human.accel_max" and err.value.value == 9.0
+    assert "needs accel_max ≥ 10 m/s²" in str(err.value)
+    s = load_scenario("paper-sim-consistent", {"human.accel_max": 9.0})  # active-passive: not used
+    with pytest.raises(StackConfigError, match="human.accel_max = 9.0"):
+        ControlStack(s, law="robust", human="set-membership")
+    code = main(["simulate", "paper-sim-consistent", "--estimator", "set-membership", "--set", "human.accel_max=9",
+                 "--out", str(tmp_path / "out"), "--no-plots", "--no-progress"])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "human.accel_max" in lines[0] and "needs accel_max ≥ 10" in lines[0]
+    assert not (tmp_path / "out" / "log").exists()  # refused before anything ran
+
+
+def test_certify_names_the_a_priori_bound():
+    from analysis.certify.certify import human_error_bounds
+
+    s = load_scenario("paper-sim-consistent", SM)
+    b = human_error_bounds(s)
+    dp, dv, dt, a = 0.3, 0.1, 0.05, 10.0
+    assert b.e_x == pytest.approx(math.sqrt(2) * (dp + dv * dt + a * dt * dt))
+    assert b.e_v == pytest.approx(math.sqrt(2) * dv) and "set-membership" in b.source
