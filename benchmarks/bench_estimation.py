@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
-from estimation import (ActivePassiveEstimator, KalmanConfig, KalmanFilter, LowPassEstimator, human_measurements,
-                        rho1_filter)
+from estimation import (ActivePassiveEstimator, KalmanConfig, KalmanFilter, LowPassEstimator, SetMembershipConfig,
+                        SetMembershipEstimator, human_measurements, rho1_filter)
 
 
 def per_call(fn, repeat: int, batches: int = 7) -> float:
@@ -69,10 +69,35 @@ def main() -> None:
         print(f"{row[0]:>5} {row[1]:>10.1f} {row[2]:>10.1f} {row[3]:>10.1f} {row[4]:>15.1f} {row[5]:>9} {row[6]:>6} "
               f"{row[7]:>9.1f} {row[7] / row[4]:>7.1f}x {row[8]:>9.1f}", flush=True)
     print(f"load now {os.getloadavg()[0]:.2f}")
+    set_membership(rng, dt)
     print(f"{'PASS' if ap_us[4] <= 20 else 'MISS'}: active-passive update at N = 4: {ap_us[4]:.1f} µs (target ≤ 20 µs)")
     big = ap_us[4096]
     print(f"{'PASS' if big <= 4000 else 'MISS'}: active-passive update at N = 4096: {big / 1e3:.2f} ms = "
           f"{big / 4096:.2f} µs/robot (target ≤ 4 ms, ≤ 1 µs/robot)")
+
+
+def set_membership(rng: np.random.Generator, dt: float) -> None:
+    """µs per update of the set-membership estimator: a walking human sampled by every robot
+    (fresh draws each update, so the polygons keep their working size), and with nobody
+    sensing (each prediction adds vertices until the 64-vertex reduction acts)."""
+    for n in (4, 64, 1024):
+        robots = rng.uniform(-3, 3, (n, 2))
+        est = SetMembershipEstimator(n, SetMembershipConfig(0.3, 0.1, 10.0))
+        state = {"x": np.zeros(2)}
+
+        def seen():  # the robots walk with the human, every one within R_s
+            state["x"] = state["x"] + np.array([0.4, 0.3]) * dt
+            pos, vel = human_measurements(rng, state["x"], np.array([0.4, 0.3]), robots + state["x"], 0.3, 0.1, 12.0)
+            est.update(pos, vel, robots, dt)
+
+        pos, vel = human_measurements(rng, state["x"], np.array([0.4, 0.3]), robots, 0.3, 0.1, 12.0)
+        est.reset(pos, vel, robots)
+        us_seen = per_call(seen, 50)
+        size = len(est.polygons[0])
+        nan = np.full((n, 2), np.nan)
+        us_unseen = per_call(lambda: est.update(nan, nan, robots, dt), 50)
+        print(f"set-membership N = {n:>5}: {us_seen:8.1f} µs per update with samples ({size} vertices), "
+              f"{us_unseen:8.1f} µs without ({len(est.polygons[0])} vertices)", flush=True)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,8 @@ paper-sim-consistent, 10 seeds, its full 110 s):
     (`estimation.set_membership`); the table gives its range over the runs, the largest
     error/bound ratio over every step (≤ 1 when the set holds) and the a priori bound that
     `formsafe certify` uses.
-The error of a step is ‖x_h − x̂_h‖ (‖v_h − v̂_h‖) of every robot's estimate at the sample.
+The error of a step is the largest ‖x_h − x̂_h‖ (‖v_h − v̂_h‖) of the robots' estimates at the
+sample; steps before the team's first samples (no estimate yet) are left out.
 Run: .venv/bin/python benchmarks/compare_human_estimators.py [--seeds 10] [--scenario NAME] [--set KEY=VALUE ...]
 """
 
@@ -45,6 +46,8 @@ def row_active_passive(scenario, runs: list[dict]) -> str:
     b = human_bounds(scenario.data, scenario.human_path, scenario.offsets, float(scenario.get("dt")))
     ex = np.concatenate([errors(r["arrays"])[0] for r in runs])
     ev = np.concatenate([errors(r["arrays"])[1] for r in runs])
+    started = np.isfinite(ex) & np.isfinite(ev)  # steps before the team's first samples hold no estimate
+    ex, ev = ex[started], ev[started]
     held = np.mean((ex <= b.e_x) & (ev <= b.e_v))
     return _row("active-passive (17)–(23)", f"{b.e_x:.3f} (constant)", ex, ex.max() / b.e_x,
                 f"{b.e_v:.3f} (constant)", ev, ev.max() / b.e_v, held, runs)
@@ -70,8 +73,8 @@ def _row(name, bx, ex, rx, bv, ev, rv, held, runs) -> str:
     dh = min(r["metrics"]["min_human_distance"] for r in runs)
     goal = max(r["metrics"]["mean_goal_error_last_20pct"] for r in runs)
     viol = sum(r["metrics"]["safety_violations"] for r in runs)
-    return (f"| {name} | {bx} | {ex.max():.3f} (mean {ex.mean():.3f}) | {rx:.2f} | {bv} | {ev.max():.3f} "
-            f"(mean {ev.mean():.3f}) | {rv:.2f} | {100 * held:.1f} % | {dh:.2f} | {goal:.2f} | {viol} |")
+    return (f"| {name} | {bx} | {ex.max():.3f} (mean {ex.mean():.3f}) | {rx:.3f} | {bv} | {ev.max():.3f} "
+            f"(mean {ev.mean():.3f}) | {rv:.3f} | {100 * held:.1f} % | {dh:.2f} | {goal:.2f} | {viol} |")
 
 
 def main() -> None:

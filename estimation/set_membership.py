@@ -74,6 +74,12 @@ def _cross(a: NDArray, b: NDArray) -> NDArray:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
+def _shift(a: NDArray, k: int) -> NDArray:
+    """np.roll(a, -k, axis=0) for k ∈ {−1, 1, 2} (the next k-th vertex), without np.roll's
+    overhead (it dominates the update at these sizes)."""
+    return np.concatenate([a[k:], a[:k]])
+
+
 def convex_hull(points: ArrayLike, tol: float = 0.0) -> NDArray[np.float64]:
     """Vertices of the convex hull of 2-D points, counter-clockwise, collinear points dropped
     (Andrew's monotone chain).  A segment comes back as its 2 ends, a point as 1 row."""
@@ -120,11 +126,11 @@ def _drop_collinear(P: NDArray) -> NDArray:
     rounding), of a CCW polygon: removing them can only enlarge it, never cut a point off."""
     if len(P) <= 2:
         return P
-    step = np.abs(P - np.roll(P, 1, axis=0)).sum(axis=1)
+    step = np.abs(P - _shift(P, -1)).sum(axis=1)
     P = P[step > 0.0] if (step > 0.0).any() else P[:1]
     if len(P) <= 2:
         return P
-    turn = _cross(P - np.roll(P, 1, axis=0), np.roll(P, -1, axis=0) - P)
+    turn = _cross(P - _shift(P, -1), _shift(P, 1) - P)
     keep = turn > 0.0
     if keep.sum() < 3:  # a (near) segment: its two extreme points
         d = P - P.mean(axis=0)
@@ -144,7 +150,7 @@ def clip(P: NDArray, normal: NDArray, bound: float) -> NDArray[np.float64]:
         return P
     if not inside.any():
         return np.zeros((0, 2))
-    nxt, s_next = np.roll(P, -1, axis=0), np.roll(s, -1)
+    nxt, s_next = _shift(P, 1), _shift(s, 1)
     cross = (s * s_next) < 0.0
     with np.errstate(invalid="ignore", divide="ignore"):
         t = np.where(cross, s / (s - s_next), 0.0)
@@ -159,7 +165,7 @@ def reduce_vertices(P: NDArray, max_vertices: int) -> NDArray[np.float64]:
     neighbouring edges, extended to meet, add the least area (the result contains P)."""
     P = P.copy()
     while len(P) > max_vertices:
-        prev, nxt, nxt2 = np.roll(P, 1, axis=0), np.roll(P, -1, axis=0), np.roll(P, -2, axis=0)
+        prev, nxt, nxt2 = _shift(P, -1), _shift(P, 1), _shift(P, 2)
         e_in, e_out, edge = P - prev, nxt2 - nxt, nxt - P        # edge i runs P[i] → P[i+1]
         den = _cross(e_in, e_out)
         with np.errstate(invalid="ignore", divide="ignore"):
