@@ -12,7 +12,7 @@ estimator value is refused at load with the file, the key, the value and the rul
   Δ̂_max to the scenario's Δ_p, Δ_v (when they are > 0).
 * `[estimation.lowpass]` → `estimation.LowPassConfig`.
 * "set-membership" → `estimation.SetMembershipConfig` from `[noise]` (Δ_p, Δ_v) and
-  `human.accel_max`; its path is checked against that bound (`check_human_motion`).
+  `human.accel_max`; its path is checked against that bound (`check_set_membership`).
 """
 
 from __future__ import annotations
@@ -79,10 +79,11 @@ def set_membership_config(data: Mapping[str, Any]) -> SetMembershipConfig:
         raise ConfigError(key, err.value, err.rule) from None
 
 
-def check_human_motion(data: Mapping[str, Any], human_path, dt: float) -> None:
-    """The set-membership estimator's motion bound holds on the scenario's own path: every
-    velocity change of the path inside a window of dt is ≤ accel_max·dt (its corners are
-    velocity jumps).  Raises ConfigError naming human.accel_max, the corner and what it needs."""
+def check_set_membership(data: Mapping[str, Any], human_path, dt: float) -> None:
+    """What the set-membership estimator needs of a scenario: its motion bound holds on the
+    scenario's own path (every velocity change inside a window of dt is ≤ accel_max·dt; the
+    corners are velocity jumps), and no [qp] e_v, which the set's e_v(t) replaces every step.
+    Raises ConfigError naming the key (human.accel_max with the corner and what it needs)."""
     a = set_membership_config(data).accel_max
     need, when = path_accel_needed(human_path.times, human_path.points, dt)
     if need > a * (1.0 + 1e-9):
@@ -90,6 +91,10 @@ def check_human_motion(data: Mapping[str, Any], human_path, dt: float) -> None:
                           f"one sample (dt = {dt:g} s) at t = {when:.4g} s, so it needs accel_max ≥ {need:.4g} m/s² "
                           "for the set-membership estimator's set to hold (raise it, or give the path gentler "
                           "corners: more waypoints, a trajectory CSV)")
+    qp = data.get("qp") or {}
+    if "e_v" in qp:
+        raise ConfigError("qp.e_v", qp["e_v"], "not with the set-membership human estimator: the QP's velocity ball "
+                          "is the set's certified e_v(t) at every step (remove the key)")
 
 
 def check_estimation(data: Mapping[str, Any]) -> None:

@@ -484,7 +484,7 @@ def validate(raw: dict, source: str, base_dir: Path) -> Scenario:
     _check_estimation(data, source)
     scenario = Scenario(data=data, source=source, human_path=path)
     if data["estimation"]["human"] == "set-membership":
-        _check_human_motion(scenario)
+        _check_set_membership(scenario)
     _check_options(scenario)
     _check_law_params(scenario)
     return scenario
@@ -537,14 +537,14 @@ def _check_estimation(data: dict, source: str) -> None:
         raise ScenarioError(source, err.key, err.value, err.rule) from None
 
 
-def _check_human_motion(scenario: "Scenario") -> None:
-    """The set-membership estimator's bound human.accel_max holds on the scenario's path."""
+def _check_set_membership(scenario: "Scenario") -> None:
+    """What the set-membership estimator needs: human.accel_max holds on the path, no qp.e_v."""
     from estimation import ConfigError
 
-    from .estimators import check_human_motion
+    from .estimators import check_set_membership
 
     try:
-        check_human_motion(scenario.data, scenario.human_path, float(scenario.get("dt")))
+        check_set_membership(scenario.data, scenario.human_path, float(scenario.get("dt")))
     except ConfigError as err:
         raise ScenarioError(scenario.source, err.key, err.value, err.rule) from None
 

@@ -49,7 +49,7 @@ from safety.qp_exact import compile_kernels as _compile_qp_kernels
 
 from estimation import ConfigError
 
-from .estimators import check_human_motion, human_estimator, own_estimator
+from .estimators import check_set_membership, human_estimator, own_estimator
 from .scenario import LAWS, Scenario
 
 class StackConfigError(ValueError):
@@ -197,15 +197,15 @@ class ControlStack:
 
     # --- the set-membership estimator's per-step radii (see the module docstring) ---------------
     def _init_human_set(self, scenario: Scenario, dt: float) -> None:
-        """Check the set-membership motion bound on the scenario's path (also when the estimator
-        is chosen on the command line) and keep what `_use_human_set` needs."""
+        """Check what the set-membership estimator needs of the scenario (also when it is chosen
+        on the command line: `check_set_membership`) and keep what `_use_human_set` needs."""
         self._human_set = self.human_kind == "set-membership"
         self._hold = float(dt)
         self._human_e = (np.nan, np.nan, np.nan)
         if not self._human_set:
             return
         try:
-            check_human_motion(scenario.data, scenario.human_path, float(dt))
+            check_set_membership(scenario.data, scenario.human_path, float(dt))
         except ConfigError as err:
             raise StackConfigError(f"{scenario.source}: {err}") from None
         self._d_h_nominal = scenario.nominal_params().d_s_h

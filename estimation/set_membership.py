@@ -20,7 +20,8 @@ and the mean velocity m = (x_{k+1} − x_k)/dt, so with d₁ = m − v_k and Δv
     (d₁, Δv) ∈ H = {|d₁| ≤ w, |Δv| ≤ w, |d₁ − Δv| ≤ w}   (a hexagon; every point of it is the
     (d₁, Δv) of an admissible path: a jump at the start, at the end, or out and back).
 
-The set of coordinate c is a convex polygon P_c in the (x_c, v_c) plane, kept exactly:
+The set of coordinate c is a convex polygon P_c in the (x_c, v_c) plane, kept exactly (up to
+``max_vertices``, below):
 
     reset:   P = the rectangle ∩_i strips of the first samples;
     predict: P ← A P ⊕ (dt·d₁, Δv)(H)      (Minkowski sum of convex polygons, by edge merging);

@@ -99,6 +99,17 @@ def test_a_path_faster_than_the_bound_is_refused_at_load_and_on_the_command_line
     assert not (tmp_path / "out" / "log").exists()  # refused before anything ran
 
 
+def test_a_given_qp_e_v_is_refused_with_the_set_membership_estimator():
+    """The set replaces the QP's velocity ball every step: a given qp.e_v would be overridden
+    silently, so it is refused (at load, and when the estimator comes from the command line)."""
+    with pytest.raises(ScenarioError) as err:
+        load_scenario("paper-sim-consistent", {**SM, "qp.e_v": 0.2})
+    assert err.value.key == "qp.e_v" and "set-membership" in str(err.value)
+    s = load_scenario("paper-sim-consistent", {"qp.e_v": 0.2})
+    with pytest.raises(StackConfigError, match="qp.e_v = 0.2"):
+        ControlStack(s, law="robust+qp", human="set-membership")
+
+
 def test_certify_names_the_a_priori_bound():
     from analysis.certify.certify import human_error_bounds
 
