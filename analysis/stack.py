@@ -229,13 +229,23 @@ class ControlStack:
                 "barrier.d_s")) + e_x_hold)
             qp.e_v = e_v
 
+    @property
+    def human_set_bounds(self) -> Optional[dict[str, float]]:
+        """The set-membership estimator's radii after the last sample: e_x, e_v (certified at
+        the sample), e_x_hold (over the step, what the law and the QP use) and whether the
+        samples agreed with the set; None for the other estimators or before the first sample."""
+        if not self._human_set or not self.started:
+            return None
+        e_x, e_v, e_x_hold = self._human_e
+        return {"e_x": e_x, "e_v": e_v, "e_x_hold": e_x_hold, "consistent": bool(self.human.consistent)}
+
     def _human_set_record(self) -> dict[str, Any]:
         """The log fields of the set's radii (none for the other estimators)."""
-        if not self._human_set:
+        b = self.human_set_bounds
+        if b is None:
             return {}
-        e_x, e_v, e_x_hold = self._human_e
-        return {"human_e_x": e_x, "human_e_v": e_v, "human_e_x_hold": e_x_hold,
-                "human_set_consistent": bool(self.human.consistent), "d_s_h_law": self.params.d_s_h}
+        return {"human_e_x": b["e_x"], "human_e_v": b["e_v"], "human_e_x_hold": b["e_x_hold"],
+                "human_set_consistent": b["consistent"], "d_s_h_law": self.params.d_s_h}
 
     def estimates(self, tau: float = 0.0) -> tuple[NDArray, NDArray, NDArray]:
         """(x̂, x̂_h, v̂_h) now, with the human estimate extrapolated over the time since the last

@@ -58,6 +58,7 @@ def test_law_and_qp_use_the_per_step_radii():
         assert stack.controller.params.d_s_h == pytest.approx(want, rel=1e-12)
         assert stack.qp_filter.params.d_s_h == pytest.approx(want, rel=1e-12)
         assert stack.qp_filter.e_v == pytest.approx(e_v, rel=1e-12)
+        assert stack.human_set_bounds == {"e_x": e_x, "e_v": e_v, "e_x_hold": e_hold, "consistent": True}
         out = stack.command()
         assert out.extras["human_e_x"] == e_x and out.extras["d_s_h_law"] == pytest.approx(want, rel=1e-12)
         seen.append(want)
