@@ -177,9 +177,26 @@ def plan_campaign(scenario: Scenario, trials: int, laws: Optional[list[str]] = N
         if not values:
             raise CampaignError(f"--sweep {key}: no values")
     points = _points(scenario, sweep)
+    if human_estimator == "set-membership":
+        _check_set_membership(points)
     return CampaignSpec(scenario, trials, tuple(laws), tuple((k, tuple(v)) for k, v in sweep), seed,
                         tuple(points), paired, own_estimator, human_estimator,
                         tuple((set_overrides or {}).items()))
+
+
+def _check_set_membership(points: list[SweepPoint]) -> None:
+    """--estimator set-membership: what it needs of each point's scenario, before any trial runs
+    (a scenario naming it is checked at load already)."""
+    from estimation import ConfigError
+
+    from ..estimators import check_set_membership
+
+    for p in points:
+        try:
+            check_set_membership(p.scenario.data, p.scenario.human_path, float(p.scenario.get("dt")))
+        except ConfigError as err:
+            raise CampaignError(f"--estimator set-membership{'' if not p.overrides else ' at ' + p.label}: "
+                                f"{err}") from None
 
 
 def _points(scenario: Scenario, sweep: list[tuple[str, list[Any]]]) -> list[SweepPoint]:

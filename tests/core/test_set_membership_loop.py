@@ -119,3 +119,12 @@ def test_certify_names_the_a_priori_bound():
     dp, dv, dt, a = 0.3, 0.1, 0.05, 10.0
     assert b.e_x == pytest.approx(math.sqrt(2) * (dp + dv * dt + a * dt * dt))
     assert b.e_v == pytest.approx(math.sqrt(2) * dv) and "set-membership" in b.source
+
+
+def test_a_campaign_with_the_estimator_is_refused_before_any_trial():
+    from analysis.campaign.spec import CampaignError, plan_campaign
+
+    s = load_scenario("paper-sim-consistent", {"human.accel_max": 9.0, "duration": 2.0})
+    with pytest.raises(CampaignError, match="human.accel_max = 9.0.*needs accel_max ≥ 10"):
+        plan_campaign(s, 1, human_estimator="set-membership")
+    assert plan_campaign(s, 1, human_estimator="active-passive").trials == 1
