@@ -260,3 +260,16 @@ def test_path_accel_needed_against_dense_sampling():
     assert need * dt >= best - 1e-12
     assert need * dt == pytest.approx(best, rel=1e-9)
     assert 4.0 <= when <= 4.02 + dt  # the sharp corner after the first leg
+
+
+def test_restart_keeps_the_predicted_range_of_a_channel_nobody_sampled():
+    """Contradicting position samples while every velocity sample was lost: the position
+    restarts from the samples, the velocity keeps the prediction's range (widened by a·dt)."""
+    n = 2
+    est = SetMembershipEstimator(n, SetMembershipConfig(DP, DV, A_MAX))
+    z = np.zeros((n, 2))
+    est.reset(z, z, z)
+    est.update(np.full((n, 2), 5.0), np.full((n, 2), np.nan), z, DT)
+    assert not est.consistent
+    np.testing.assert_allclose(est.position[0], [5.0, 5.0], atol=1e-9)
+    assert est.bounds()[1] == pytest.approx(math.sqrt(2) * (DV + A_MAX * DT), rel=1e-9)
