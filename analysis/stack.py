@@ -220,14 +220,16 @@ class ControlStack:
         self._human_e = (e_x, e_v, e_x_hold)
         if self.law == "nominal":  # (15) assumes perfect knowledge: the set is logged, not used
             return
-        p = self.params
-        self.params = p.with_(d_s_human=self._d_h_nominal + 0.5 * (p.d_s - self.scenario.get("barrier.d_s")) + e_x_hold)
+        self.params = self._with_human_disc(self.params, e_x_hold)
         self.controller.params = self.params
         qp = self.qp_filter
         if isinstance(qp, QPFilter):
-            qp.params = qp.params.with_(d_s_human=self._d_h_nominal + 0.5 * (qp.params.d_s - self.scenario.get(
-                "barrier.d_s")) + e_x_hold)
-            qp.e_v = e_v
+            qp.params, qp.e_v = self._with_human_disc(qp.params, e_x_hold), e_v
+
+    def _with_human_disc(self, p: BarrierParams, e_x: float) -> BarrierParams:
+        """p with the human disc d_s_h + ½(d_s,robust − d_s) + e_x (p.d_s is d_s,robust): the
+        robot's half of the pair margin, the human's certified error for the other half."""
+        return p.with_(d_s_human=self._d_h_nominal + 0.5 * (p.d_s - self.scenario.get("barrier.d_s")) + e_x)
 
     @property
     def human_set_bounds(self) -> Optional[dict[str, float]]:
