@@ -73,7 +73,8 @@ def lowpass_config(data: Mapping[str, Any]) -> LowPassConfig:
 def set_membership_config(data: Mapping[str, Any]) -> SetMembershipConfig:
     """The set-membership estimator's numbers: the scenario's Δ_p, Δ_v and human.accel_max."""
     try:
-        return SetMembershipConfig(data["noise"]["delta_p"], data["noise"]["delta_v"], data["human"]["accel_max"])
+        return SetMembershipConfig(data["noise"]["delta_p"], data["noise"]["delta_v"], data["human"]["accel_max"],
+                                   dt=data["dt"])
     except ConfigError as err:
         key = {"accel_max": "human.accel_max", "delta_p": "noise.delta_p", "delta_v": "noise.delta_v"}[err.key]
         raise ConfigError(key, err.value, err.rule) from None

@@ -200,7 +200,6 @@ class ControlStack:
         """Check what the set-membership estimator needs of the scenario (also when it is chosen
         on the command line: `check_set_membership`) and keep what `_use_human_set` needs."""
         self._human_set = self.human_kind == "set-membership"
-        self._hold = float(dt)
         self._human_e = (np.nan, np.nan, np.nan)
         if not self._human_set:
             return
@@ -216,7 +215,7 @@ class ControlStack:
         if not self._human_set:
             return
         e_x, e_v = self.human.bounds()
-        e_x_hold, _ = self.human.hold_bounds(self._hold)
+        e_x_hold, _ = self.human.error_bounds()
         self._human_e = (e_x, e_v, e_x_hold)
         if self.law == "nominal":  # (15) assumes perfect knowledge: the set is logged, not used
             return

@@ -7,8 +7,8 @@ paper-sim-consistent, 10 seeds, its full 110 s):
     reported there too, but its premise fails at Section V's gains);
   * set-membership: its bound is the per-step certified radius e_x(t), e_v(t) of the set
     (`estimation.set_membership`); the table gives its range over the runs, the largest
-    error/bound ratio over every step (≤ 1 when the set holds) and the a priori bound that
-    `formsafe certify` uses.
+    error/bound ratio over every step (≤ 1 when the set holds) and the a priori bound over a
+    step while a robot senses the human (`estimation.a_priori_bounds`).
 The error of a step is the largest ‖x_h − x̂_h‖ (‖v_h − v̂_h‖) of the robots' estimates at the
 sample; steps before the team's first samples (no estimate yet) are left out.
 Run: .venv/bin/python benchmarks/compare_human_estimators.py [--seeds 10] [--scenario NAME] [--set KEY=VALUE ...]
@@ -20,8 +20,8 @@ import argparse
 
 import numpy as np
 
-from analysis.certify.certify import human_error_bounds
 from analysis.estimators import human_bounds
+from estimation import a_priori_bounds
 from analysis.scenario import load_scenario, parse_set
 from analysis.simulate import simulate
 
@@ -54,7 +54,8 @@ def row_active_passive(scenario, runs: list[dict]) -> str:
 
 
 def row_set_membership(scenario, runs: list[dict]) -> str:
-    a_priori = human_error_bounds(scenario)
+    a_priori, _ = a_priori_bounds(scenario.get("noise.delta_p"), scenario.get("noise.delta_v"),
+                                  scenario.get("human.accel_max"), scenario.get("dt"))
     ex, ev, bx, bv = [], [], [], []
     for r in runs:
         a = r["arrays"]
@@ -64,7 +65,7 @@ def row_set_membership(scenario, runs: list[dict]) -> str:
     ex, ev, bx, bv = (np.concatenate(v) for v in (ex, ev, bx, bv))
     held = np.mean((ex <= bx + 1e-9) & (ev <= bv + 1e-9))
     return _row("set-membership", f"{bx.min():.3f}–{bx.max():.3f} per step (median {np.median(bx):.3f}; "
-                f"a priori {a_priori.e_x:.3f})", ex, float(np.max(ex / bx)),
+                f"a priori {a_priori:.3f})", ex, float(np.max(ex / bx)),
                 f"{bv.min():.3f}–{bv.max():.3f} per step (median {np.median(bv):.3f})", ev,
                 float(np.max(ev / bv)), held, runs)
 

@@ -15,12 +15,12 @@ from .kalman import KalmanFilter, continuous_steady_state, paper_covariance, ste
 from .margins import probability_within, rho1_filter, rho1_paper, rho_for_probability
 from .measurements import human_measurements, own_measurements
 from .passthrough import MeasurementHumanEstimator, MeasurementOwnEstimator
-from .set_membership import SetMembershipEstimator, path_accel_needed
+from .set_membership import SetMembershipEstimator, a_priori_bounds, path_accel_needed
 
 __all__ = [
     "ActivePassiveConfig", "ActivePassiveEstimator", "ConfigError", "HumanErrorBounds", "KalmanConfig",
     "KalmanFilter", "LowPassConfig", "LowPassEstimator", "MeasurementHumanEstimator", "MeasurementOwnEstimator", "Theorem2Bound", "WorstCaseBound", "activation",
     "continuous_steady_state", "human_error_bounds", "human_measurements", "own_measurements",
     "paper_covariance", "probability_within", "projection", "rho1_filter", "rho1_paper",
-    "rho_for_probability", "SetMembershipConfig", "SetMembershipEstimator", "path_accel_needed", "sensing_graph", "steady_state_gain", "theorem2_bound", "worst_case_bound",
+    "rho_for_probability", "SetMembershipConfig", "SetMembershipEstimator", "a_priori_bounds", "path_accel_needed", "sensing_graph", "steady_state_gain", "theorem2_bound", "worst_case_bound",
 ]

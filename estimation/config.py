@@ -253,13 +253,15 @@ class SetMembershipConfig:
     Assumption 1 (the scenario's noise.delta_p, noise.delta_v).  accel_max [m/s²], 0 < a ≤
     ACCEL_LIMIT: ‖v_h(t) − v_h(s)‖ ≤ a·dt whenever |t − s| ≤ dt (the scenario's
     human.accel_max).  max_vertices ≥ 8: the largest polygon kept per coordinate before it is
-    enlarged to fewer vertices (an outer approximation).
+    enlarged to fewer vertices (an outer approximation).  dt ≥ 0 [s]: the sampling period whose
+    hold `error_bounds` covers before the first update (each update's own dt after it).
     """
 
     delta_p: float = 0.0
     delta_v: float = 0.0
     accel_max: float = DEFAULT_ACCEL_MAX
     max_vertices: int = 64
+    dt: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "delta_p", check_nonnegative("delta_p", self.delta_p))
@@ -272,6 +274,7 @@ class SetMembershipConfig:
         if isinstance(self.max_vertices, bool) or not isinstance(self.max_vertices, (int, np.integer)) \
                 or not 8 <= self.max_vertices <= 4096:
             raise ConfigError("max_vertices", self.max_vertices, "must be an integer, 8 ≤ max_vertices ≤ 4096")
+        object.__setattr__(self, "dt", check_nonnegative("dt", self.dt))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], prefix: str = "") -> "SetMembershipConfig":

@@ -208,6 +208,14 @@ def path_accel_needed(times: ArrayLike, points: ArrayLike, dt: float) -> tuple[f
     return best / dt, when
 
 
+def a_priori_bounds(delta_p: float, delta_v: float, accel_max: float, dt: float) -> tuple[float, float]:
+    """(e_x, e_v) that hold before any data, while some robot senses the human at every sample:
+    the set lies in the latest sample's ±Δ box, so per coordinate |x − x̂| ≤ Δ_p, |v − v̂| ≤ Δ_v,
+    and over the hold of one dt the extrapolated estimate adds Δ_v·dt + a·dt² (`hold_bounds`):
+    e_x = √2·(Δ_p + Δ_v·dt + a·dt²), e_v = √2·Δ_v at the sample."""
+    return math.sqrt(2.0) * (delta_p + delta_v * dt + accel_max * dt * dt), math.sqrt(2.0) * delta_v
+
+
 class SetMembershipEstimator:
     """Certified set of (x_h, v_h) from every sensing robot's ±Δ_p, ±Δ_v samples and the motion
     bound accel_max (module docstring).  Same interface as the other human estimators."""
@@ -257,6 +265,12 @@ class SetMembershipEstimator:
             rx.append(max(ends) + drift * hold)
             rv.append(np.abs(d[:, 1]).max() + drift)
         return float(math.hypot(*rx)), float(math.hypot(*rv))
+
+    def error_bounds(self) -> tuple[float, float]:
+        """(e_x, e_v) the law and the QP use after this sample: e_x over the hold of one sample
+        period (the last update's dt, else the configured dt), e_v at the sample."""
+        hold = self.dt if self.dt is not None else self.config.dt
+        return self.hold_bounds(hold)[0], self.bounds()[1]
 
     # -- samples ------------------------------------------------------------------------
     def _strips(self, meas: NDArray, delta: float) -> Optional[tuple[NDArray, NDArray]]:

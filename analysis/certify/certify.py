@@ -48,14 +48,6 @@ def human_error_bounds(scenario) -> ErrorBounds:
     if kind == "measurement":
         return ErrorBounds(math.sqrt(2) * dp, math.sqrt(2) * dv,
                            "human estimator 'measurement': √2·Δ_p, √2·Δ_v (uniform per coordinate)")
-    if kind == "set-membership":
-        # a priori: with a sensing robot at every sample (Assumption 2) the set lies in that
-        # sample's ±Δ box; over the hold of one dt the extrapolated estimate adds Δ_v·dt + a·dt²
-        dt, a = float(scenario.get("dt")), float(scenario.get("human.accel_max"))
-        return ErrorBounds(math.sqrt(2) * (dp + dv * dt + a * dt * dt), math.sqrt(2) * dv,
-                           "human estimator 'set-membership': a priori √2·(Δ_p + Δ_v·dt + a_max·dt²), √2·Δ_v "
-                           "(the set lies in each sample's ±Δ box while a robot senses the human; the run "
-                           "logs the smaller certified e_x(t), e_v(t) of every step)")
     try:
         from analysis.estimators import human_bounds
 

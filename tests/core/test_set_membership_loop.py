@@ -36,6 +36,9 @@ def test_set_holds_the_true_human_state_at_every_step(seed, dropout):
     assert ex.max() > 0.5 * a["human_e_x"][ok][np.argmax(ex)]  # errors come near the set's edge
     if dropout:
         assert a["human_e_x"][ok].max() > 1.2 * np.median(a["human_e_x"][ok])  # the unseen steps grew it
+    else:  # a robot senses the human at every sample: the a priori bound (one robot's box) holds
+        e_prior = math.sqrt(2) * (0.3 + 0.1 * 0.05 + 10.0 * 0.05 ** 2)
+        assert np.all(a["human_e_x_hold"][ok] <= e_prior + 1e-9)
 
 
 def test_law_and_qp_use_the_per_step_radii():
@@ -109,16 +112,6 @@ def test_a_given_qp_e_v_is_refused_with_the_set_membership_estimator():
     s = load_scenario("paper-sim-consistent", {"qp.e_v": 0.2})
     with pytest.raises(StackConfigError, match="qp.e_v = 0.2"):
         ControlStack(s, law="robust+qp", human="set-membership")
-
-
-def test_certify_names_the_a_priori_bound():
-    from analysis.certify.certify import human_error_bounds
-
-    s = load_scenario("paper-sim-consistent", SM)
-    b = human_error_bounds(s)
-    dp, dv, dt, a = 0.3, 0.1, 0.05, 10.0
-    assert b.e_x == pytest.approx(math.sqrt(2) * (dp + dv * dt + a * dt * dt))
-    assert b.e_v == pytest.approx(math.sqrt(2) * dv) and "set-membership" in b.source
 
 
 def test_a_campaign_with_the_estimator_is_refused_before_any_trial():

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from estimation import ConfigError, SetMembershipConfig, SetMembershipEstimator, path_accel_needed
+from estimation import ConfigError, SetMembershipConfig, SetMembershipEstimator, a_priori_bounds, path_accel_needed
 
 DT, A_MAX, DP, DV = 0.05, 2.0, 0.3, 0.1
 
@@ -273,3 +273,20 @@ def test_restart_keeps_the_predicted_range_of_a_channel_nobody_sampled():
     assert not est.consistent
     np.testing.assert_allclose(est.position[0], [5.0, 5.0], atol=1e-9)
     assert est.bounds()[1] == pytest.approx(math.sqrt(2) * (DV + A_MAX * DT), rel=1e-9)
+
+
+def test_error_bounds_cover_the_hold_from_the_first_sample():
+    """error_bounds(): e_x over one period (the configured dt before any update, each update's
+    dt after), e_v at the sample; with every sample at +Δ the a priori bound is reached up to
+    the motion term a·dt² (the human stands still, so no drift is realised)."""
+    n = 3
+    est = SetMembershipEstimator(n, SetMembershipConfig(DP, DV, A_MAX, dt=DT))
+    pos, vel = np.full((n, 2), DP), np.full((n, 2), DV)
+    est.reset(pos, vel, np.zeros((n, 2)))
+    assert est.error_bounds() == est.hold_bounds(DT)[0:1] + est.bounds()[1:]
+    e_x, e_v = a_priori_bounds(DP, DV, A_MAX, DT)
+    assert est.error_bounds()[0] <= e_x + 1e-9  # the strips are widened by 1e-12 (floating point)
+    assert est.error_bounds()[0] == pytest.approx(e_x, abs=math.sqrt(2) * A_MAX * DT**2)
+    assert est.error_bounds()[1] == pytest.approx(e_v, rel=1e-9)
+    est.update(pos, vel, np.zeros((n, 2)), 2 * DT)
+    assert est.error_bounds()[0] == est.hold_bounds(2 * DT)[0]
