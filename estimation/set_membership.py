@@ -69,6 +69,7 @@ from .config import SetMembershipConfig
 
 STRIP_SLACK = 1e-12
 _TWO_PI = 2.0 * math.pi
+_AXES = np.eye(2)
 
 
 def _cross(a: NDArray, b: NDArray) -> NDArray:
@@ -140,9 +141,10 @@ def _drop_collinear(P: NDArray) -> NDArray:
     return P[keep]
 
 
-def clip(P: NDArray, normal: NDArray, bound: float) -> NDArray[np.float64]:
+def clip(P: NDArray, normal: NDArray, bound: float, tidy: bool = True) -> NDArray[np.float64]:
     """P ∩ {z: normal·z ≤ bound} for a convex CCW polygon (Sutherland–Hodgman, one half-plane);
-    an empty (0, 2) array when nothing is left."""
+    an empty (0, 2) array when nothing is left.  tidy=False keeps repeated vertices (for a
+    chain of clips tidied once at its end)."""
     if len(P) == 0:
         return P
     s = P @ normal - bound
@@ -158,7 +160,7 @@ def clip(P: NDArray, normal: NDArray, bound: float) -> NDArray[np.float64]:
     cut = P + t[:, None] * (nxt - P)
     pts = np.stack([P, cut], axis=1).reshape(-1, 2)
     keep = np.stack([inside, cross], axis=1).reshape(-1)
-    return _drop_collinear(pts[keep])
+    return _drop_collinear(pts[keep]) if tidy else pts[keep]
 
 
 def reduce_vertices(P: NDArray, max_vertices: int) -> NDArray[np.float64]:
@@ -223,30 +225,44 @@ class SetMembershipEstimator:
     def __init__(self, n_robots: int, config: SetMembershipConfig):
         self.n = int(n_robots)
         self.config = config
-        self.polygons: list[NDArray] = [np.zeros((0, 2)), np.zeros((0, 2))]
+        self.polygons = [np.zeros((0, 2)), np.zeros((0, 2))]
         self.consistent = True
         self.inconsistencies = 0
         self.sensing = 0
         self.dt: Optional[float] = None
 
     # -- the set ------------------------------------------------------------------------
+    @property
+    def polygons(self) -> list[NDArray[np.float64]]:
+        """The (x, v) polygons of the x and y coordinates (CCW vertices)."""
+        return self._polygons
+
+    @polygons.setter
+    def polygons(self, value: list[NDArray[np.float64]]) -> None:
+        # the projections and the centre are read at every substep: computed once per set
+        self._polygons = list(value)
+        if all(len(P) for P in self._polygons):
+            self._r = np.array([[P[:, 0].min(), P[:, 0].max(), P[:, 1].min(), P[:, 1].max()] for P in self._polygons])
+        else:
+            self._r = np.full((2, 4), np.nan)
+        self._centre = 0.5 * (self._r[:, 0] + self._r[:, 1]), 0.5 * (self._r[:, 2] + self._r[:, 3])
+
     def _ranges(self) -> NDArray[np.float64]:
         """[[lo_x, hi_x, lo_vx, hi_vx], [lo_y, …]]: each polygon's projections."""
-        return np.array([[P[:, 0].min(), P[:, 0].max(), P[:, 1].min(), P[:, 1].max()] for P in self.polygons])
+        return self._r
 
     @property
     def centre(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(x̂_h, v̂_h): the centre of the set's position box and of its velocity box."""
-        r = self._ranges()
-        return 0.5 * (r[:, 0] + r[:, 1]), 0.5 * (r[:, 2] + r[:, 3])
+        return self._centre[0].copy(), self._centre[1].copy()
 
     @property
     def position(self) -> NDArray[np.float64]:
-        return np.broadcast_to(self.centre[0], (self.n, 2)).copy()
+        return np.broadcast_to(self._centre[0], (self.n, 2)).copy()
 
     @property
     def velocity(self) -> NDArray[np.float64]:
-        return np.broadcast_to(self.centre[1], (self.n, 2)).copy()
+        return np.broadcast_to(self._centre[1], (self.n, 2)).copy()
 
     def bounds(self) -> tuple[float, float]:
         """(e_x, e_v) at the last sample: the largest distance from the centre to the set."""
@@ -335,8 +351,9 @@ class SetMembershipEstimator:
             Q = minkowski_sum(P @ A.T, H)
             for strips, axis in ((xs, 0), (vs, 1)):
                 if strips is not None:
-                    n = np.eye(2)[axis]
-                    Q = clip(clip(Q, n, strips[1][c]), -n, -strips[0][c])
+                    n = _AXES[axis]
+                    Q = clip(clip(Q, n, strips[1][c], tidy=False), -n, -strips[0][c], tidy=False)
+            Q = _drop_collinear(Q)
             new.append(reduce_vertices(Q, self.config.max_vertices) if len(Q) else Q)
         self.consistent = all(len(Q) for Q in new)
         if self.consistent:
