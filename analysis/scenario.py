@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, Callable, Optional, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from estimation.config import ACCEL_LIMIT, DEFAULT_ACCEL_MAX
 from safety import BarrierParams, rho1_from_sigma, robust_params
 
 if TYPE_CHECKING:
@@ -120,10 +121,10 @@ SCHEMA: dict[str, tuple[Any, bool, Any, str, Check]] = {
     "human.start": (list, True, None, "the human's start [x, y]", _point),
     "human.waypoints": (list, False, None, "task locations: [{position=[x,y], speed=m/s, wait=s}, ...]", None),
     "human.trajectory": (str, False, None, "CSV file of t,x,y (relative to the scenario file)", None),
-    "human.accel_max": (float, False, 10.0, "bound on the change of the human's velocity over one sample, "
-                        "‖v_h(t) − v_h(s)‖ ≤ accel_max·dt for |t − s| ≤ dt [m/s²], 0 < a ≤ 100; used by the "
-                        "set-membership estimator, whose run refuses a path that needs more (a corner's jump/dt)",
-                        _in(0.0, 100.0, open_lo=True)),
+    "human.accel_max": (float, False, DEFAULT_ACCEL_MAX, "bound on the change of the human's velocity over one "
+                        "sample, ‖v_h(t) − v_h(s)‖ ≤ accel_max·dt for |t − s| ≤ dt [m/s²], "
+                        f"0 < a ≤ {ACCEL_LIMIT:g}; used by the set-membership estimator, whose run refuses a path "
+                        "that needs more (a corner's jump/dt)", _in(0.0, ACCEL_LIMIT, open_lo=True)),
     "noise.sigma_x2": (float, True, None, "variance σ_x² of the own-position noise [m²], 0 ≤ σ² ≤ 1e4", _in(0.0, 1e4)),
     "noise.sigma_y2": (float, True, None, "variance σ_y² of the own-position noise [m²], 0 ≤ σ² ≤ 1e4", _in(0.0, 1e4)),
     "noise.delta_p": (float, False, 0.0, "half-width Δ_p of the uniform human-position uncertainty [m]: 0, or "

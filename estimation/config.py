@@ -242,6 +242,8 @@ class LowPassConfig:
 
 # Largest bound on the human's velocity change per second (≈ 10 g): above it no person moves so.
 ACCEL_LIMIT = 100.0
+# The default: the smallest bound the presets' waypoint corners admit (a start or stop at
+# 0.5 m/s within dt = 0.05 s), well above what a walking person does (a few m/s²).
 DEFAULT_ACCEL_MAX = 10.0
 
 
