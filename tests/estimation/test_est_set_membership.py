@@ -290,3 +290,23 @@ def test_error_bounds_cover_the_hold_from_the_first_sample():
     assert est.error_bounds()[1] == pytest.approx(e_v, rel=1e-9)
     est.update(pos, vel, np.zeros((n, 2)), 2 * DT)
     assert est.error_bounds()[0] == est.hold_bounds(2 * DT)[0]
+
+
+def test_hold_bound_is_attained_up_to_the_per_coordinate_drift():
+    """A standing human sampled at +Δ by every robot sits at the set's far corner; if its
+    velocity then jumps by a·dt (‖·‖, split equally between x and y) away from the centre, its
+    distance to the extrapolated estimate at the end of the step is the hold bound less only
+    the drift's 1 − 1/√2 (the set bounds each coordinate's change by a·dt, the truth splits it)."""
+    n, xh = 3, np.array([1.0, 1.0])
+    est = SetMembershipEstimator(n, SetMembershipConfig(DP, DV, A_MAX))
+    pos, vel = np.tile(xh + DP, (n, 1)), np.full((n, 2), DV)
+    est.reset(pos, vel, np.zeros((n, 2)))
+    for _ in range(20):
+        est.update(pos, vel, np.zeros((n, 2)), DT)
+    e_hold = est.hold_bounds(DT)[0]
+    jump = -A_MAX * DT / math.sqrt(2) * np.ones(2)
+    x_end = xh + jump * DT                                    # the jump right after the sample
+    err = np.linalg.norm(x_end - (est.position[0] + est.velocity[0] * DT))
+    assert err <= e_hold
+    slack = math.sqrt(2) * A_MAX * DT * DT * (1 - 1 / math.sqrt(2))
+    assert err == pytest.approx(e_hold - slack, abs=1e-9)
