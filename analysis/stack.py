@@ -7,7 +7,13 @@ of one control step").  Estimators are chosen by name:
 * own position: "kalman" (26), "kalman-q" (with process noise), "measurement"
   (raw measurement, propagated with u), "truth" (the simulator then feeds noise-free
   measurements);
-* human: "active-passive" (17)–(23), "lowpass", "measurement", "truth".
+* human: "active-passive" (17)–(23), "lowpass", "set-membership" (a certified set per
+  sample, `estimation.set_membership`), "measurement", "truth".
+
+With "set-membership" the robust law (27) and the QP filter use the set's per-step radii
+(`_use_human_set`): the human's robust disc is d_s_h + ½(d_s_robust − d_s) + e_x(t), the
+robot's half of the pair margin (ρ₁, ρ_track) plus the human's certified e_x(t) over the
+hold (instead of a second robot's ρ₁ + ρ_track), and the QP's velocity ball is e_v(t).
 
 The nominal law (15) defaults to "truth" for both (Theorem 1 assumes perfect
 knowledge); the robust laws use the scenario's `[estimation]` choice.  Explicit
@@ -41,7 +47,9 @@ from safety.barriers import compile_kernels as _compile_barrier_kernels
 from safety.laws import FormationController, LawOutput, saturate
 from safety.qp_exact import compile_kernels as _compile_qp_kernels
 
-from .estimators import human_estimator, own_estimator
+from estimation import ConfigError
+
+from .estimators import check_set_membership, human_estimator, own_estimator
 from .scenario import LAWS, Scenario
 
 class StackConfigError(ValueError):
@@ -123,6 +131,7 @@ class ControlStack:
         n, dt = scenario.n_robots, scenario.get("dt")
         self.own = own_estimator(self.own_kind, scenario.data, n, dt)
         self.human = human_estimator(self.human_kind, scenario.data, n)
+        self._init_human_set(scenario, dt)
         self.rho1 = scenario.rho1
         self.e_x, self.e_v = self._design_human_bounds()
         self.qp_filter = qp_filter if qp_filter is not None else make_qp_filter(scenario, self.law)
@@ -168,6 +177,7 @@ class ControlStack:
         self.human.reset(hp, hv, self.own.mean)
         self.started = True
         self._since_update = 0.0
+        self._use_human_set()
 
     def measure(self, z_own: NDArray, z_hpos: NDArray, z_hvel: NDArray, dt: float) -> None:
         """Feed one sample of every measurement (NaN rows are dropped samples)."""
@@ -178,6 +188,7 @@ class ControlStack:
         self.human.update(z_hpos, z_hvel, self.own.mean, dt)
         self._since_update = 0.0
         self._update_margin()
+        self._use_human_set()
 
     def _design_human_bounds(self) -> tuple[Optional[float], Optional[float]]:
         """e_x, e_v of the human estimator in use (`analysis.budget`), None where it certifies none
@@ -219,6 +230,59 @@ class ControlStack:
         self.params = self.scenario.robust_params(self.rho1, self.e_x if per_step_human else None)
         self.controller.params = self.params
 
+    # --- the set-membership estimator's per-step radii (see the module docstring) ---------------
+    def _init_human_set(self, scenario: Scenario, dt: float) -> None:
+        """Check what the set-membership estimator needs of the scenario (also when it is chosen
+        on the command line: `check_set_membership`) and keep what `_use_human_set` needs."""
+        self._human_set = self.human_kind == "set-membership"
+        self._human_e = (np.nan, np.nan, np.nan)
+        if not self._human_set:
+            return
+        try:
+            check_set_membership(scenario.data, scenario.human_path, float(dt))
+        except ConfigError as err:
+            raise StackConfigError(f"{scenario.source}: {err}") from None
+        self._d_h_nominal = scenario.nominal_params().d_s_h
+
+    def _use_human_set(self) -> None:
+        """The law's and the QP's human disc d_s_h + ½(d_s_robust − d_s) + e_x(t) and the QP's
+        velocity ball e_v(t), from the set after this sample (e_x over the hold of one dt)."""
+        if not self._human_set:
+            return
+        e_x, e_v = self.human.bounds()
+        e_x_hold, _ = self.human.error_bounds()
+        self._human_e = (e_x, e_v, e_x_hold)
+        if self.law == "nominal":  # (15) assumes perfect knowledge: the set is logged, not used
+            return
+        self.params = self._with_human_disc(self.params, e_x_hold)
+        self.controller.params = self.params
+        qp = self.qp_filter
+        if isinstance(qp, QPFilter):
+            qp.params, qp.e_v = self._with_human_disc(qp.params, e_x_hold), e_v
+
+    def _with_human_disc(self, p: BarrierParams, e_x: float) -> BarrierParams:
+        """p with the human disc d_s_h + ½(d_s,robust − d_s) + e_x (p.d_s is d_s,robust): the
+        robot's half of the pair margin, the human's certified error for the other half."""
+        return p.with_(d_s_human=self._d_h_nominal + 0.5 * (p.d_s - self.scenario.get("barrier.d_s")) + e_x)
+
+    @property
+    def human_set_bounds(self) -> Optional[dict[str, float]]:
+        """The set-membership estimator's radii after the last sample: e_x, e_v (certified at
+        the sample), e_x_hold (over the step, what the law and the QP use) and whether the
+        samples agreed with the set; None for the other estimators or before the first sample."""
+        if not self._human_set or not self.started:
+            return None
+        e_x, e_v, e_x_hold = self._human_e
+        return {"e_x": e_x, "e_v": e_v, "e_x_hold": e_x_hold, "consistent": bool(self.human.consistent)}
+
+    def _human_set_record(self) -> dict[str, Any]:
+        """The log fields of the set's radii (none for the other estimators)."""
+        b = self.human_set_bounds
+        if b is None:
+            return {}
+        return {"human_e_x": b["e_x"], "human_e_v": b["e_v"], "human_e_x_hold": b["e_x_hold"],
+                "human_set_consistent": b["consistent"], "d_s_h_law": self.params.d_s_h}
+
     def estimates(self, tau: float = 0.0) -> tuple[NDArray, NDArray, NDArray]:
         """(x̂, x̂_h, v̂_h) now, with the human estimate extrapolated over the time since the last
         sample (`advance` keeps that time) and τ seconds beyond it."""
@@ -249,6 +313,7 @@ class ControlStack:
         extras["saturated"] = sat
         extras["escape"] = out.escape if len(out.escape) else np.zeros(len(u), bool)
         extras["holding"] = np.zeros(len(u), bool)
+        extras.update(self._human_set_record())
         return StepOutput(u, out.u, out.V, x_hat.copy(), xh.copy(), vh.copy(), extras)
 
     def law_positions(self, x_hat: NDArray, xh: NDArray, vh: NDArray) -> tuple[NDArray, NDArray]:
