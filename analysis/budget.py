@@ -23,8 +23,9 @@ Each term comes from one place:
 * ρ_track — the vehicle's overshoot after the law turns it round (`estimation.vehicle.tracking_margin`),
   0 for the paper's integrator or without ``barrier.lag_margins``.
 * e_x, e_v — the human estimator's certified error (`human_error_bounds`): Theorem 2's worst case
-  for active–passive, √2·Δ_p and √2·Δ_v for raw measurements and for the set-membership estimator
-  (its set always lies inside the latest measurement box, while some robot senses the human).
+  for active–passive, √2·Δ_p and √2·Δ_v for raw measurements; for the set-membership estimator
+  the a-priori radii of its set over one held step (it lies in the latest measurement box while
+  some robot senses the human), and at run time the set's own radii e_x(t), e_v(t).
 
 `margin_budget` builds the table; `formsafe margins` and `fly --dry-run` print it, and the
 simulator puts the largest measured value beside each term (`analysis.monitor.AssumptionWatch`).
@@ -51,20 +52,26 @@ class ErrorBounds:
 def human_error_bounds(scenario, kind: Optional[str] = None) -> ErrorBounds:
     """e_x, e_v for the human estimator `kind` (default: the scenario's).
 
-    measurement, set-membership: uniform measurement errors of half-width Δ_p, Δ_v per
-    coordinate (Assumption 1), so ‖x_h − x̂_h‖ ≤ √2 Δ_p and ‖v_h − v̂_h‖ ≤ √2 Δ_v (the set of
-    the set-membership estimator lies in the latest box of every robot that senses the human,
-    and its centre is the centre of the smallest box around it); truth: 0; active-passive:
+    measurement: uniform measurement errors of half-width Δ_p, Δ_v per coordinate (Assumption 1),
+    so ‖x_h − x̂_h‖ ≤ √2 Δ_p and ‖v_h − v̂_h‖ ≤ √2 Δ_v; set-membership: its set lies in the latest
+    box of every robot that senses the human, and the law holds its estimate over one dt
+    (`estimation.set_membership.a_priori_bounds`); truth: 0; active-passive:
     estimation.bounds.human_error_bounds (certified worst case of the discrete estimator around
     the initial formation)."""
     kind = kind or scenario.get("estimation.human")
     dp, dv = float(scenario.get("noise.delta_p")), float(scenario.get("noise.delta_v"))
     if kind == "truth":
         return ErrorBounds(0.0, 0.0, "human estimator 'truth': no error")
-    if kind in ("measurement", "set-membership"):
+    if kind == "measurement":
         return ErrorBounds(math.sqrt(2) * dp, math.sqrt(2) * dv,
-                           f"human estimator {kind!r}: √2·Δ_p, √2·Δ_v (uniform per coordinate, while some robot "
-                           "senses the human)")
+                           "human estimator 'measurement': √2·Δ_p, √2·Δ_v (uniform per coordinate)")
+    if kind == "set-membership":
+        from estimation.set_membership import a_priori_bounds
+
+        dt, a = float(scenario.get("dt")), float(scenario.get("human.accel_max"))
+        e_x, e_v = a_priori_bounds(dp, dv, a, dt)
+        return ErrorBounds(e_x, e_v, "set-membership: √2·(Δ_p + Δ_v·dt + a_max·dt²) over the hold, √2·Δ_v at the "
+                           "sample, while some robot senses the human (per step at run time: the set's radii)")
     key = (scenario.digest(), kind)
     if key not in _BOUNDS:
         _BOUNDS[key] = _estimator_bounds(scenario, kind, dp, dv)
@@ -142,7 +149,7 @@ class MarginBudget:
         lines = [f"margin budget of {self.scenario} ({self.law} law)", head]
         for t in self.terms:
             vals = "".join(f" {getattr(t, a):8.3f}" if getattr(t, a) is not None else f" {'—':>8}" for a, _ in cols)
-            tv = " (time-varying at run time: this is the steady state)" if t.time_varying else ""
+            tv = " (time-varying at run time; this is the value certify and fly check)" if t.time_varying else ""
             lines.append(f"{t.symbol:<22} {t.value:8.3f}  {t.unit:<4}{vals}  {t.source}{tv}")
         for label, attr in (("sim", "measured_where"), ("PX4", "px4_where")):
             where = sorted({getattr(t, attr) for t in self.terms if getattr(t, attr)})

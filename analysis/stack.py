@@ -10,10 +10,11 @@ of one control step").  Estimators are chosen by name:
 * human: "active-passive" (17)–(23), "lowpass", "set-membership" (a certified set per
   sample, `estimation.set_membership`), "measurement", "truth".
 
-With "set-membership" the robust law (27) and the QP filter use the set's per-step radii
-(`_use_human_set`): the human's robust disc is d_s_h + ½(d_s_robust − d_s) + e_x(t), the
-robot's half of the pair margin (ρ₁, ρ_track) plus the human's certified e_x(t) over the
-hold (instead of a second robot's ρ₁ + ρ_track), and the QP's velocity ball is e_v(t).
+With "set-membership" the robust law (27) and the QP filter use the set's per-step radii:
+with ``barrier.human_margin = "estimator"`` the human's robust disc is d_s_h + ρ₁ + ρ_track +
+e_x(t) (`_update_margin`: one robot's estimate error and overshoot, and the human's certified
+e_x(t) over the hold, instead of a second robot's ρ₁ + ρ_track), and the QP's velocity ball
+is e_v(t) (`_use_human_set`).
 
 The nominal law (15) defaults to "truth" for both (Theorem 1 assumes perfect
 knowledge); the robust laws use the scenario's `[estimation]` choice.  Explicit
@@ -245,8 +246,9 @@ class ControlStack:
         self._d_h_nominal = scenario.nominal_params().d_s_h
 
     def _use_human_set(self) -> None:
-        """The law's and the QP's human disc d_s_h + ½(d_s_robust − d_s) + e_x(t) and the QP's
-        velocity ball e_v(t), from the set after this sample (e_x over the hold of one dt)."""
+        """The QP's velocity ball e_v(t) and, with barrier.human_margin = "estimator", its human
+        disc the law's (`_update_margin` set it from e_x(t) over the hold of one dt), from the set
+        after this sample."""
         if not self._human_set:
             return
         e_x, e_v = self.human.bounds()
@@ -254,16 +256,11 @@ class ControlStack:
         self._human_e = (e_x, e_v, e_x_hold)
         if self.law == "nominal":  # (15) assumes perfect knowledge: the set is logged, not used
             return
-        self.params = self._with_human_disc(self.params, e_x_hold)
-        self.controller.params = self.params
         qp = self.qp_filter
         if isinstance(qp, QPFilter):
-            qp.params, qp.e_v = self._with_human_disc(qp.params, e_x_hold), e_v
-
-    def _with_human_disc(self, p: BarrierParams, e_x: float) -> BarrierParams:
-        """p with the human disc d_s_h + ½(d_s,robust − d_s) + e_x (p.d_s is d_s,robust): the
-        robot's half of the pair margin, the human's certified error for the other half."""
-        return p.with_(d_s_human=self._d_h_nominal + 0.5 * (p.d_s - self.scenario.get("barrier.d_s")) + e_x)
+            qp.e_v = e_v
+            if self.scenario.get("barrier.human_margin") == "estimator":
+                qp.params = qp.params.with_(d_s_human=self.params.d_s_h)
 
     @property
     def human_set_bounds(self) -> Optional[dict[str, float]]:
