@@ -6,7 +6,7 @@ substeps are used, so a violation between two samples is counted.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,10 +17,13 @@ from . import __version__
 from .scenario import Scenario
 
 
-def critical_ratio(arrays: dict[str, NDArray], d_s_robust: float) -> NDArray[np.float64]:
-    """max_{j≠i} d_s_robust / d_ij per step and robot (Fig. 3), over robots and the human."""
-    nearest = np.minimum(arrays["min_dist_robot"], arrays["min_dist_human"])
-    return d_s_robust / nearest
+def critical_ratio(arrays: dict[str, NDArray], d_s_robust: float,
+                   d_s_h_robust: Optional[float] = None) -> NDArray[np.float64]:
+    """max_{j≠i} d_s,robust / d_ij per step and robot (Fig. 3), over robots and the human: each
+    distance against its own robust distance (d_s,h,robust for the human, when it differs: with
+    barrier.human_margin = "estimator"), so that 1 is contact with that disc for both kinds."""
+    d_h = d_s_robust if d_s_h_robust is None else d_s_h_robust
+    return np.maximum(d_s_robust / arrays["min_dist_robot"], d_h / arrays["min_dist_human"])
 
 
 def goal_error(arrays: dict[str, NDArray]) -> NDArray[np.float64]:
@@ -42,7 +45,8 @@ def compute_metrics(scenario: Scenario, law: str, seed: int, arrays: dict[str, N
                     outcome: dict[str, Any]) -> dict[str, Any]:
     """The metrics of a run (safety, distances, goal error), plus estimation errors when the log has them."""
     nominal = scenario.nominal_params()
-    d_s_law = scenario.law_params(law).d_s
+    law_params = scenario.law_params(law)
+    d_s_law = law_params.d_s
     m: dict[str, Any] = {"scenario": scenario.name, "scenario_sha256": scenario.digest(), "law": law, "seed": seed,
                          "formsafe_version": __version__, "steps": int(len(arrays.get("t", []))),
                          "wall_time_s": outcome.get("wall_time_s"), "completed": bool(outcome.get("completed")),
@@ -56,7 +60,7 @@ def compute_metrics(scenario: Scenario, law: str, seed: int, arrays: dict[str, N
     m.update({
         "min_interrobot_distance": _finite_or_none(arrays["min_dist_robot"].min()),
         "min_human_distance": float(arrays["min_dist_human"].min()),
-        "max_critical_ratio": float(critical_ratio(arrays, d_s_law).max()),
+        "max_critical_ratio": float(critical_ratio(arrays, d_s_law, law_params.d_s_h).max()),
         "max_radius": float(arrays["max_radius"].max()),
         "final_goal_error": ge[-1].tolist(),
         "mean_goal_error_last_20pct": float(ge[-last:].mean()),

@@ -83,7 +83,8 @@ def test_robot_human_margin_is_its_own_sum():
     assert b.value("d_s_h_robust") == pytest.approx(2.1 + rho1 + ex + rt, abs=1e-12)
     assert b.value("d_s_robust") == pytest.approx(2.1 + 2 * rho1 + 2 * rt, abs=1e-12)
     assert b.value("R_robust") == pytest.approx(30.0 - 1.0 - rho1 - rt, abs=1e-12)
-    assert ex == pytest.approx(math.sqrt(2) * 0.3)
+    # the set-membership set over a held step: √2·(Δ_p + Δ_v·dt + a_max·dt²), a_max the default 10 m/s²
+    assert ex == pytest.approx(math.sqrt(2) * (0.3 + 0.1 * 0.05 + 10.0 * 0.05 ** 2))
     paper = margin_budget(load_scenario("paper-sim-px4", {"barrier.human_margin": "paper"}))
     assert paper.value("d_s_h_robust") == pytest.approx(paper.value("d_s_robust"))  # the paper's reading
 
@@ -161,3 +162,16 @@ def test_margins_command_prints_every_term_and_refuses_bad_counts():
     bad = subprocess.run([EXE, "margins", "paper-sim-px4", "--measure", "-3"], capture_output=True, text=True,
                          timeout=300)
     assert bad.returncode == 2 and "--measure -3" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_critical_ratio_divides_each_distance_by_its_own_robust_distance():
+    """Fig. 3's ratio with a robot–human robust distance that differs from the robots' (4 m, 5 m):
+    a robot 4.4 m from the human is outside its disc (ratio 0.91), not inside the robots' (1.14)."""
+    from analysis.metrics import critical_ratio
+
+    a = {"min_dist_robot": np.array([[10.0, 4.0, 20.0]]), "min_dist_human": np.array([[4.4, 8.0, 3.6]])}
+    got = critical_ratio(a, 5.0, 4.0)
+    assert got[0].tolist() == pytest.approx([4.0 / 4.4, 5.0 / 4.0, 4.0 / 3.6])
+    assert critical_ratio(a, 5.0)[0].tolist() == pytest.approx([5.0 / 4.4, 5.0 / 4.0, 5.0 / 3.6])
+    m = simulate(load_scenario("paper-sim-px4", {"duration": 20.0})).metrics
+    assert m["max_critical_ratio"] < 1.0  # safe and, per kind, outside every robust disc
