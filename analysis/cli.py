@@ -17,7 +17,6 @@ Exit codes (every command):
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Callable, Optional, Sequence
@@ -29,6 +28,8 @@ from . import __version__
 from .campaign.cli import add_campaign_arguments, run_campaign
 from .certify.cli import add_certify_arguments, run_certify
 from .compare import add_compare_arguments, run_compare
+from .options import MAX_SEEDS, InputError, check_count
+from .outdir import claim_out
 from .progress import add_progress_arguments, wants_progress
 from .scenario import HUMAN_ESTIMATORS, LAWS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set, \
     preset_names, schema_text
@@ -38,8 +39,6 @@ EXIT_UNSAFE = 6
 EPILOG = __doc__.split("\n\n", 1)[1]
 
 
-class InputError(Exception):
-    """A user error the CLI reports in one line with exit code 2."""
 
 
 def _scenario_from_args(args: argparse.Namespace):
@@ -62,12 +61,14 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
+    from .log import record_json
     from .report import write_run_report
     from .simulate import simulate
 
     scenario = _scenario_from_args(args)
     if args.seed is not None and args.seed < 0:
         raise InputError(f"--seed {args.seed}: must be ≥ 0")
+    claim_out(args, scenario.files)
     result = simulate(scenario, law=args.law, seed=args.seed, out_dir=args.out, own=args.own_estimator,
                       human=args.estimator, progress=wants_progress(args))
     if not args.no_plots:
@@ -75,7 +76,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     m = result.metrics
     keys = ("completed", "min_interrobot_distance", "min_human_distance", "max_critical_ratio",
             "mean_goal_error_last_20pct", "safety_violations", "wall_time_s")
-    print(json.dumps({k: m.get(k) for k in keys}, indent=2))
+    print(record_json({k: m.get(k) for k in keys}, indent=2))
     print(f"wrote {args.out}/metrics.json" + ("" if args.no_plots else f" and {args.out}/report.html"))
     for msg in result.outcome.get("stuck") or []:
         print(f"warning: deadlock: {msg}", file=sys.stderr)
@@ -131,6 +132,7 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
 def run_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo as demo
 
+    claim_out(args)
     index, failed = demo(args.out, progress=wants_progress(args), quick=args.quick)
     print(f"wrote {index}")
     if failed:
@@ -145,10 +147,14 @@ def add_report_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_report(args: argparse.Namespace) -> int:
-    from .report import ReadOnlyFolder, write_run_report
+    from .report import ReadOnlyFolder, check_writable, load_run, write_run_report
 
+    run = load_run(args.logdir)  # the log read and checked before --out is touched
     try:
-        print(f"wrote {write_run_report(args.logdir, args.out)}")
+        if args.out is None:
+            check_writable(run.folder)
+        claim_out(args, [args.logdir], folder=args.out or run.folder, fresh=args.out is not None)
+        print(f"wrote {write_run_report(run, args.out)}")
     except ReadOnlyFolder as exc:
         raise InputError(str(exc)) from None
     return EXIT_OK
@@ -169,7 +175,7 @@ def run_identify(args: argparse.Namespace) -> int:
     from .identify import InputFileError, run
 
     try:
-        run(args.files, args.out, args.check)
+        run(args.files, args.out, args.check, ready=lambda: claim_out(args, [*args.files, *args.check]))
     except (InputFileError, IdentificationError) as exc:
         raise InputError(str(exc)) from None
     print(f"wrote {args.out}/vehicle.toml, {args.out}/identify.json and {args.out}/plots/")
@@ -181,33 +187,32 @@ def add_predict_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("flight", type=Path, help="a flight folder (holding log/) written by formsafe fly")
     p.add_argument("--vehicle-model", type=Path, metavar="FILE",
                    help="a TOML file with a [vehicle] table to simulate with (default: the flight's scenario's)")
-    p.add_argument("--seeds", type=int, default=5, help="simulations with seeds seed, seed+1, ... (default 5)")
+    p.add_argument("--seeds", type=int, default=5,
+                   help=f"simulations with seeds seed, seed+1, ... (1 to {MAX_SEEDS}, default 5)")
     p.add_argument("--out", type=Path, help="write predict.json and predict.md here (default: the flight folder)")
 
 
 def run_predict(args: argparse.Namespace) -> int:
-    from .log import write_json_atomic, write_text_atomic
+    from .log import LogError, read_log, write_json_atomic, write_text_atomic
     from .predict import markdown, predict_flight
-    from .report import ReadOnlyFolder, check_writable
+    from .report import ReadOnlyFolder, check_writable, find_log
 
-    if args.seeds < 1:
-        raise InputError(f"--seeds {args.seeds}: must be ≥ 1")
+    check_count("--seeds", args.seeds, MAX_SEEDS)
     if args.vehicle_model is not None and not args.vehicle_model.is_file():
         raise InputError(f"--vehicle-model {args.vehicle_model}: no such file")
-    from .report import find_log
-
     try:
-        find_log(args.flight)  # the flight first: nothing is created for a folder that holds no log
+        log_dir = find_log(args.flight)  # the flight first: nothing is created for a folder that holds no log
+        log = read_log(log_dir)
     except FileNotFoundError as exc:
         raise InputError(str(exc)) from None
     out = args.out or args.flight
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        check_writable(out)
-    except (ReadOnlyFolder, OSError) as exc:
+        if args.out is None:
+            check_writable(out)
+        claim_out(args, [log_dir, args.vehicle_model], folder=out, fresh=args.out is not None)
+        result = predict_flight(args.flight, args.vehicle_model, args.seeds, log=log)
+    except (ReadOnlyFolder, LogError) as exc:
         raise InputError(str(exc)) from None
-    try:
-        result = predict_flight(args.flight, args.vehicle_model, args.seeds)
     except ValueError as exc:
         raise InputError(str(exc)) from None
     write_json_atomic(out / "predict.json", result)
@@ -248,8 +253,8 @@ def commands() -> list[Command]:
     ]
 
 
-# commands whose --out is a run of their own (report and predict write beside their input)
-FRESH_OUT = ("simulate", "demo", "compare", "certify", "campaign", "identify", "fly")
+# commands with an --out (report and predict write beside their input without one)
+OUT_COMMANDS = ("simulate", "demo", "report", "compare", "certify", "campaign", "identify", "predict", "fly")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -262,9 +267,10 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text, epilog=EPILOG,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         add(p)
-        if name in FRESH_OUT:
+        if name in OUT_COMMANDS:
             p.add_argument("--overwrite", action="store_true",
-                           help="--out may hold an earlier run: clear it first (only formsafe's own outputs)")
+                           help="--out may hold an earlier run: delete first the files formsafe wrote there "
+                                "(refused if it holds anything else; inputs are kept)")
         p.set_defaults(func=run)
     return parser
 
@@ -278,13 +284,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from safety import ParameterError
 
     from .log import LogError
-    from .outdir import OutDirError, prepare_out
+    from .outdir import OutDirError, finish_out
     from .stack import StackConfigError
 
     try:
-        if args.command in FRESH_OUT and getattr(args, "out", None) is not None and not getattr(args, "dry_run", False):
-            prepare_out(args.out, args.overwrite, getattr(args, "resume", False))
-        return int(args.func(args))
+        return int(args.func(args))  # each command claims its --out once its inputs are validated
     except (ScenarioError, InputError, FileNotFoundError, OutDirError, LogError, ParameterError,
             StackConfigError) as exc:
         print(f"formsafe {args.command}: error: {exc}", file=sys.stderr)
@@ -305,6 +309,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"formsafe {args.command}: internal error: {type(exc).__name__}: {exc} (a bug: please report it "
               "with the command and the lines above)", file=sys.stderr)
         return EXIT_INTERNAL
+    finally:
+        finish_out(args)  # what the command wrote in its folder, for a later --overwrite
 
 
 if __name__ == "__main__":

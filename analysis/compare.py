@@ -35,6 +35,8 @@ from numpy.typing import NDArray
 
 from .log import write_json_atomic, write_text_atomic
 from .metrics import qp_metrics
+from .options import MAX_SEEDS, InputError, check_count
+from .outdir import claim_out
 from .progress import add_progress_arguments, progress_bar, wants_progress
 from .scenario import LAWS, Scenario, load_scenario, parse_set, split_laws
 
@@ -202,7 +204,7 @@ def add_compare_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario file or preset name")
     p.add_argument("--laws", nargs="+", default=["robust,robust+qp,qp"],
                    help=f"laws among {', '.join(LAWS)}, comma- or space-separated (default robust,robust+qp,qp)")
-    p.add_argument("--seeds", type=int, default=1, metavar="K", help="number of seeds, from the scenario's (≥ 1)")
+    p.add_argument("--seeds", type=int, default=1, metavar="K", help=f"number of seeds, from the scenario's (1 to {MAX_SEEDS})")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
     p.add_argument("--no-plots", action="store_true", help="tables only")
@@ -217,10 +219,13 @@ def run_compare(args: argparse.Namespace) -> int:
         print(f"formsafe compare: error: --laws {' '.join(args.laws)!r}: each must be one of {', '.join(LAWS)}",
               file=sys.stderr)
         return 2
-    if args.seeds < 1:
-        print(f"formsafe compare: error: --seeds {args.seeds}: must be ≥ 1", file=sys.stderr)
+    try:
+        check_count("--seeds", args.seeds, MAX_SEEDS)
+    except InputError as exc:
+        print(f"formsafe compare: error: {exc}", file=sys.stderr)
         return 2
     scenario = load_scenario(args.scenario, parse_set(args.set or []))
+    claim_out(args, scenario.files)
     base = int(scenario.get("seed"))
     result = compare(scenario, laws, list(range(base, base + args.seeds)), args.out, plots=not args.no_plots,
                      progress=wants_progress(args))

@@ -27,7 +27,7 @@ import json
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
@@ -35,6 +35,7 @@ from estimation.identify import (AXES, Identification, IdentificationError, Reco
                                  filter_along, identify, residuals)
 from estimation.vehicle import VehicleModel
 
+from .inputfile import CSV_BYTES, TOML_BYTES, UnreadableInput, read_text
 from .log import read_log, write_json_atomic, write_text_atomic
 
 FLIGHT_MAX_SPEED = 2.0  # [m/s] formsafe fly's default horizontal setpoint limit (flight.runtime.FlightOptions)
@@ -46,28 +47,50 @@ class InputFileError(ValueError):
 
 
 # --- px4-sih CSV segments -----------------------------------------------------------------------------
+# What a recorded value may be (a NaN, inf or 1e308 would reach the fits' least squares and SVD).
+BOUNDS = {"t": 1e7, "v": 1e3, "p": 1e7}  # |t| [s], |velocity| [m/s], |position| [m]
+
+
+def _read(path: Path, limit: int) -> str:
+    """A recording file through the bounded reader (FIFOs, devices, huge and non-UTF-8 files refused)."""
+    try:
+        return read_text(path, limit)
+    except UnreadableInput as exc:
+        raise InputFileError(str(exc)) from None
+
+
+def _rows(path: Path, text: str) -> list[list[str]]:
+    try:
+        return list(csv.reader(text.splitlines()))
+    except csv.Error as exc:  # a field longer than csv's limit, a stray quote
+        raise InputFileError(f"{path}: not a readable CSV ({exc})") from None
+
+
+def _value(path: Path, lineno: int, name: str, text: str, bound: float) -> float:
+    """One recorded number: finite and within its bound (else a named one-line error)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputFileError(f"{path}: line {lineno}: {name} = {text[:40]!r} is not a number") from None
+    if not (math.isfinite(v) and abs(v) <= bound):
+        raise InputFileError(f"{path}: line {lineno}: {name} = {text[:40]}: must be finite, |{name}| ≤ {bound:g}")
+    return v
+
+
 def _read_segment_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(t_cmd, u (M,2) [east, north], t_tel, pos (T,2), vel (T,2)) of one segment file."""
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputFileError(f"{path}: not UTF-8 text (byte {exc.start})") from None
-    rows = list(csv.reader(text.splitlines()))
+    rows = _rows(path, _read(path, CSV_BYTES))
     if not rows or [c.strip() for c in rows[0]] != CSV_COLUMNS:
         raise InputFileError(f"{path}: expected the header {','.join(CSV_COLUMNS)}")
     cmd, tel = [], []
+    kinds = {"cmd": ((1, "t"), (3, "v"), (2, "v")), "tel": ((1, "t"), (6, "p"), (5, "p"), (9, "v"), (8, "v"))}
     for lineno, row in enumerate(rows[1:], start=2):
         if len(row) != len(CSV_COLUMNS):
             raise InputFileError(f"{path}: line {lineno}: expected {len(CSV_COLUMNS)} columns")
-        try:
-            if row[0] == "cmd":
-                cmd.append([float(row[1]), float(row[3]), float(row[2])])
-            elif row[0] == "tel":
-                tel.append([float(row[1]), float(row[6]), float(row[5]), float(row[9]), float(row[8])])
-            else:
-                raise InputFileError(f"{path}: line {lineno}: kind {row[0]!r} is neither cmd nor tel")
-        except ValueError:
-            raise InputFileError(f"{path}: line {lineno}: a value is not a number") from None
+        if row[0] not in kinds:
+            raise InputFileError(f"{path}: line {lineno}: kind {row[0][:40]!r} is neither cmd nor tel")
+        vals = [_value(path, lineno, CSV_COLUMNS[c], row[c], BOUNDS[b]) for c, b in kinds[row[0]]]
+        (cmd if row[0] == "cmd" else tel).append(vals)
     c = np.asarray(cmd, float).reshape(-1, 3)
     t = np.asarray(tel, float).reshape(-1, 5)
     return c[:, 0], c[:, 1:], t[:, 0], t[:, 1:3], t[:, 3:5]
@@ -78,16 +101,30 @@ def _sidecar(path: Path) -> dict:
     if not side.is_file():
         return {}
     try:
-        return json.loads(side.read_text())
-    except (ValueError, UnicodeDecodeError):
+        meta = json.loads(_read(side, TOML_BYTES))
+    except ValueError:  # InputFileError is one too: its message names the reason
         raise InputFileError(f"{side}: not valid JSON") from None
+    offset = (meta.get("time_base") or {}).get("t0_monotonic_s", 0.0) if isinstance(meta, dict) else None
+    if not isinstance(meta, dict) or not isinstance(meta.get("time_base") or {}, dict) or not (
+            isinstance(offset, (int, float)) and math.isfinite(offset) and abs(offset) <= BOUNDS["t"]) or not \
+            isinstance(meta.get("quality_flags") or [], list):
+        raise InputFileError(f"{side}: not a segment's sidecar (time_base.t0_monotonic_s a number, |t| ≤ 1e7 s; "
+                             "quality_flags a list)")
+    return meta
 
 
 def _truth(path: Path) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """(t, [east, north]) of a ``*_truth.csv`` beside a segment (t,n,e,... rows under a header)."""
     tp = path.with_name(path.stem + "_truth.csv")
     if not tp.is_file():
         return None
-    arr = np.loadtxt(tp, delimiter=",", skiprows=1, ndmin=2)
+    out = []
+    for lineno, row in enumerate(_rows(tp, _read(tp, CSV_BYTES))[1:], start=2):
+        if len(row) < 3:
+            raise InputFileError(f"{tp}: line {lineno}: expected t,n,e,... (at least 3 columns)")
+        out.append([_value(tp, lineno, name, row[c], BOUNDS[b]) for c, name, b in ((0, "t", "t"), (1, "n", "p"),
+                                                                                  (2, "e", "p"))])
+    arr = np.asarray(out, float).reshape(-1, 3)
     return arr[:, 0], arr[:, [2, 1]]  # (t, [east, north])
 
 
@@ -99,7 +136,7 @@ class _Part:
         self.meta = _sidecar(path)
         self.t_cmd, self.u, self.t_tel, self.pos, self.vel = _read_segment_csv(path)
         self.offset = float(self.meta.get("time_base", {}).get("t0_monotonic_s", 0.0))
-        self.flags = list(self.meta.get("quality_flags") or [])
+        self.flags = [str(f) for f in self.meta.get("quality_flags") or []]
         self.name = str(self.meta.get("segment", path.stem))
         self.truth = _truth(path)
         end = max([*self.t_cmd[-1:], *self.t_tel[-1:], 0.0])
@@ -258,8 +295,9 @@ def plot_recording(rec: Recording, model: VehicleModel, folder: Path) -> list[Pa
 
 
 def run(paths: Sequence[str | Path], out: Path, check_paths: Sequence[str | Path] = (),
-        echo=print) -> dict:
-    """The whole of `formsafe identify`; returns identify.json's content."""
+        echo=print, ready: Callable[[], Any] = lambda: None) -> dict:
+    """The whole of `formsafe identify`; returns identify.json's content.  `ready` is called
+    once the inputs are read and fitted, before anything is written (the CLI claims OUT)."""
     recs, notes = load_inputs(paths)
     checks_in = [(str(c), load_inputs([c])[0]) for c in check_paths]
     source = "formsafe identify " + " ".join(str(p) for p in paths)
@@ -272,6 +310,7 @@ def run(paths: Sequence[str | Path], out: Path, check_paths: Sequence[str | Path
               for name, rs in checks_in for r in rs for axis, rms in check_rms(ident.model, r).items()]
     filters = [filter_along(r, ident.model) for r in recs + [r for _, rs in checks_in for r in rs]]
     result = summary(ident, checks, filters)
+    ready()
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "vehicle.toml", vehicle_toml(ident.model, [
         "The vehicle model identified by formsafe identify (see identify.json): append this table to a",

@@ -19,6 +19,7 @@ most its last second when it is killed).
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 import time
@@ -65,14 +66,39 @@ def publish(tmp: str | Path, path: Path) -> None:
     os.replace(tmp, path)
 
 
+NULL_REASONS = "null_reasons"  # the key of a record that says why some of its values are null
+
+
+def _finite(obj: Any, where: str, nulls: dict[str, str]) -> Any:
+    """obj as plain JSON values, each NaN/±inf replaced by None and named in nulls."""
+    if isinstance(obj, np.ndarray):
+        obj = obj.tolist()
+    elif isinstance(obj, (np.floating, np.integer, np.bool_)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        nulls[where or "(value)"] = f"not finite ({obj!r})"
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v, f"{where}.{k}" if where else str(k), nulls) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v, f"{where}[{i}]", nulls) for i, v in enumerate(obj)]
+    return obj
+
+
+def record_json(obj: Any, **dump_options: Any) -> str:
+    """The one JSON text of every record formsafe writes (metrics, summaries, events): never
+    NaN or Infinity (invalid JSON, refused by JSON.parse); such a value is written null, and
+    a dict record says why under ``null_reasons`` ({"min_human_distance": "not finite (nan)"})."""
+    nulls: dict[str, str] = {}
+    clean = _finite(obj, "", nulls)
+    if nulls and isinstance(clean, dict):
+        clean[NULL_REASONS] = {**(clean.get(NULL_REASONS) or {}), **nulls}
+    return json.dumps(clean, allow_nan=False, default=_json_default, **dump_options)
+
+
 def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write JSON to path through a temporary file and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(obj, fh, indent=2, sort_keys=True, default=_json_default)
-    publish(tmp, path)
+    """Write a record as JSON (`record_json`) to path through a temporary file and a rename."""
+    write_text_atomic(path, record_json(obj, indent=2, sort_keys=True))
 
 
 def write_text_atomic(path: Path, text: str) -> None:
@@ -123,7 +149,7 @@ class LogWriter:
 
     def event(self, record: Mapping[str, Any]) -> None:
         """Append one event to events.jsonl now (and keep it for the outcome)."""
-        line = json.dumps(dict(record), sort_keys=True, default=_json_default)
+        line = record_json(dict(record), sort_keys=True)
         with open(self.folder / "events.jsonl", "a", encoding="utf-8") as fh:
             fh.write(line + "\n")
         self.events.append(dict(record))

@@ -54,6 +54,9 @@ def plot_snapshots(arrays: dict[str, NDArray], meta: dict, tasks: NDArray, path:
     fig, axes = plt.subplots(1, len(snaps), figsize=(4.6 * len(snaps), 4.6), squeeze=False)
     x, xh, goal = arrays["x_true"], arrays["human_true"], arrays["goal_true"]
     pts = np.concatenate([x.reshape(-1, 2), xh, tasks.reshape(-1, 2)])
+    pts = pts[np.isfinite(pts).all(axis=1)]  # a log's lost samples (NaN) have no place
+    if not len(pts):  # nothing finite to frame: frame W_c
+        pts = np.asarray([np.asarray(x0) - R0, np.asarray(x0) + R0], float)
     lo, hi = pts.min(axis=0) - 3, pts.max(axis=0) + 3
     for ax, k in zip(axes[0], snaps):
         for i in range(x.shape[1]):
@@ -134,7 +137,8 @@ def plot_critical_ratio(arrays: dict[str, NDArray], meta: dict, path: Path, d_s_
     ax.set_xlabel("t [s]")
     ax.set_ylabel("max_j d_s,robust / d_ij")
     ax.set_title(f"critical safety ratio (d_s,robust = {d_s_robust:.3g} m; robots and human)")
-    ax.set_ylim(0, max(1.1, float(np.nanmax(cr)) * 1.05))
+    finite = cr[np.isfinite(cr)]
+    ax.set_ylim(0, max(1.1, float(finite.max()) * 1.05 if finite.size else 1.1))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return save_figure(fig, path)

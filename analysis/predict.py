@@ -63,13 +63,15 @@ def flown_scenario_data(meta: dict, arrays: dict, vehicle: Optional[Path], folde
 
 
 def predict_flight(flight_dir: Path | str, vehicle: Optional[Path | str] = None, seeds: int = 5,
-                   distance_tol: float = 0.5, goal_factor: float = 2.0) -> dict[str, Any]:
-    """Simulate the flight `seeds` times and compare (returns the comparison as a dict)."""
+                   distance_tol: float = 0.5, goal_factor: float = 2.0,
+                   log: Optional[tuple[dict, dict]] = None) -> dict[str, Any]:
+    """Simulate the flight `seeds` times and compare (returns the comparison as a dict);
+    `log`: the flight's (meta, arrays) when already read."""
     from .metrics import compute_metrics
     from .simulate import simulate
 
     log_dir = find_log(Path(flight_dir))
-    meta, arrays = read_log(log_dir)
+    meta, arrays = log if log is not None else read_log(log_dir)
     if not arrays:
         raise ValueError(f"{flight_dir}: the flight log holds no steps")
     flight = compute_metrics(_scenario(meta, log_dir), meta["law"], meta.get("seed", 0), _formation(arrays),

@@ -221,10 +221,11 @@ def page(title: str, body: str) -> str:
     return HEAD.format(title=html.escape(title)) + f"<h1>{html.escape(title)}</h1>" + body + "</body></html>"
 
 
-def write_run_report(folder: Path | str, out_dir: Path | str | None = None) -> Path:
-    """metrics.json, the plots and report.html for a run or flight log folder, written into
-    the folder itself or into out_dir (a read-only folder, e.g. shared recordings, is refused)."""
-    run = load_run(folder)
+def write_run_report(folder: Path | str | RunFiles, out_dir: Path | str | None = None) -> Path:
+    """metrics.json, the plots and report.html for a run or flight log folder (or a run
+    already loaded), written into the folder itself or into out_dir (a read-only folder,
+    e.g. shared recordings, is refused)."""
+    run = folder if isinstance(folder, RunFiles) else load_run(folder)
     if out_dir is not None:
         run.folder = Path(out_dir)
         run.folder.mkdir(parents=True, exist_ok=True)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import dataclasses
 import hashlib
 import json
 import math
@@ -26,6 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from safety import BarrierParams, rho1_from_sigma, robust_params
+
+from .inputfile import CSV_BYTES, TOML_BYTES, UnreadableInput, decode_text, parse_toml, read_bytes
 
 if TYPE_CHECKING:
     from estimation.vehicle import VehicleModel
@@ -265,7 +268,7 @@ def _path_from_waypoints(start, waypoints, where: str) -> HumanPath:
 
 def load_trajectory_csv(path: Path, where: str) -> HumanPath:
     """A t,x,y CSV (header optional): times strictly increasing, every value finite, ≥ 2 rows."""
-    text = _read_text(path, where, "human.trajectory")
+    text = _read_text(path, where, "human.trajectory", CSV_BYTES)
     rows = []
     if True:
         for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
@@ -295,11 +298,14 @@ def load_trajectory_csv(path: Path, where: str) -> HumanPath:
 # --- the scenario ----------------------------------------------------------------
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario.  `data` is the full table (defaults filled in); `source` its file."""
+    """A validated scenario.  `data` is the full table (defaults filled in); `source` its file;
+    `files` every file it was read from (itself, its trajectory, its vehicle file): a
+    command's inputs, which its --overwrite never deletes."""
 
     data: dict
     source: str
     human_path: HumanPath
+    files: tuple[str, ...] = ()
 
     def get(self, key: str) -> Any:
         node: Any = self.data
@@ -385,7 +391,8 @@ class Scenario:
         for key, value in overrides.items():
             _set_dotted(data, key, value, f"--set {key}={_toml_value(value)}")
         try:
-            return validate(data, self.source, self._base_dir())
+            new = validate(data, self.source, self._base_dir())
+            return dataclasses.replace(new, files=tuple(dict.fromkeys(self.files + new.files)))
         except ScenarioError as err:
             keys = err.key.split(", ")
             hit = next((k for k in overrides if k in keys or any(e.startswith(k + ".") or k.startswith(e + ".")
@@ -425,9 +432,11 @@ def parse_set(items: list[str], source: str = "--set") -> dict[str, Any]:
             raise ScenarioError(source, item, None, "expected key=value")
         key, raw = item.split("=", 1)
         try:
-            out[key.strip()] = tomllib.loads(f"v = {raw}")["v"]
+            out[key.strip()] = parse_toml(f"v = {raw}", f"{source} {item}")["v"]
         except tomllib.TOMLDecodeError:
             out[key.strip()] = raw
+        except UnreadableInput as exc:
+            raise ScenarioError(source, key.strip(), None, exc.reason) from None
     return out
 
 
@@ -475,13 +484,23 @@ def validate(raw: dict, source: str, base_dir: Path) -> Scenario:
             if not isinstance(flat[table], dict):
                 raise ScenarioError(source, table, flat[table], "expected a table")
             _put(data, table, copy.deepcopy(flat[table]))
+    files = _named_files(data, source, base_dir)
     path = _check_rules(data, source, base_dir)
     _include_vehicle_file(data, source, base_dir)
     _check_estimation(data, source)
-    scenario = Scenario(data=data, source=source, human_path=path)
+    scenario = Scenario(data=data, source=source, human_path=path, files=files)
     _check_options(scenario)
     _check_law_params(scenario)
     return scenario
+
+
+def _named_files(data: dict, source: str, base_dir: Path) -> tuple[str, ...]:
+    """The scenario file and the files it names (trajectory, vehicle file), as paths."""
+    out = [source] if source.endswith(".toml") else []
+    trajectory = data.get("human", {}).get("trajectory")
+    ref = (data.get("vehicle") or {}).get("file") if isinstance(data.get("vehicle"), dict) else None
+    out += [str((base_dir / r).resolve()) for r in (trajectory, ref) if isinstance(r, str)]
+    return tuple(out)
 
 
 def _include_vehicle_file(data: dict, source: str, base_dir: Path) -> None:
@@ -495,22 +514,33 @@ def _include_vehicle_file(data: dict, source: str, base_dir: Path) -> None:
     if not isinstance(ref, str):
         raise ScenarioError(source, "vehicle.file", ref, "a path to a TOML file with a [vehicle] table")
     path = (base_dir / ref).resolve()
-    try:
-        included = tomllib.loads(_read_text(path, source, "vehicle.file"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(str(path), "TOML", None, f"not valid TOML: {exc}") from None
+    included = _parse_toml(_read_text(path, source, "vehicle.file"), path)
     if not isinstance(included.get("vehicle"), dict) or "file" in included["vehicle"]:
         raise ScenarioError(source, "vehicle.file", ref, f"{path} has no [vehicle] table (or includes another file)")
     data["vehicle"] = {**included["vehicle"], **{k: v for k, v in table.items() if k != "file"}}
 
 
-def _read_text(path: Path, source: str, key: str) -> str:
-    if not path.is_file():
-        raise ScenarioError(source, key, str(path), "file not found")
+def _read_text(path: Path, source: str, key: str, limit: int = TOML_BYTES) -> str:
+    """A file the scenario names, through the bounded reader (analysis.inputfile)."""
     try:
-        return path.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(str(path), key, None, f"not UTF-8 text (byte {exc.start})") from None
+        data = read_bytes(path, limit)
+    except UnreadableInput as exc:
+        if exc.reason == "file not found":
+            raise ScenarioError(source, key, str(path), "file not found") from None
+        raise ScenarioError(str(path), key, None, exc.reason) from None
+    try:
+        return decode_text(data, path)
+    except UnreadableInput as exc:
+        raise ScenarioError(str(path), key, None, exc.reason) from None
+
+
+def _parse_toml(text: str, path: str | Path) -> dict:
+    try:
+        return parse_toml(text, path)
+    except UnreadableInput as exc:
+        raise ScenarioError(str(path), "TOML", None, exc.reason) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(str(path), "TOML", None, f"not valid TOML: {exc}") from None
 
 
 def _check_estimation(data: dict, source: str) -> None:
@@ -682,9 +712,6 @@ def resolve(name_or_path: str | Path) -> Path:
 def load_scenario(name_or_path: str | Path, overrides: Optional[dict[str, Any]] = None) -> Scenario:
     """Load, validate and return a scenario (a file path or a preset name)."""
     path = resolve(name_or_path)
-    try:
-        raw = tomllib.loads(_read_text(path, str(path), "scenario"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(str(path), "TOML", None, f"not valid TOML: {exc}") from None
+    raw = _parse_toml(_read_text(path, str(path), "scenario"), path)
     scenario = validate(raw, str(path), path.parent)
     return scenario.with_overrides(overrides) if overrides else scenario

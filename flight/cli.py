@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+from analysis.outdir import claim_out
 from analysis.progress import add_progress_arguments, wants_progress
 
 EXIT_OK, EXIT_INPUT, EXIT_STOPPED, EXIT_PREFLIGHT, EXIT_NOT_LANDED, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 130
@@ -73,6 +74,8 @@ def run_fly(args: argparse.Namespace) -> int:
     except (ScenarioError, LeaderSpecError, ValueError, FileNotFoundError) as exc:
         print(f"formsafe fly: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    if not args.dry_run:  # --out checked (and --overwrite cleared) only now; a dry run writes nothing
+        claim_out(args, scenario.files)
     result = fly(scenario, args.vehicle, leader, law=args.law, options=opts, out_dir=args.out,
                  dry_run=args.dry_run, force=args.force, seed=args.seed, progress=wants_progress(args))
     out = result.outcome

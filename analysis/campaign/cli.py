@@ -30,6 +30,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..outdir import OutDirError, claim_out, finish_out
 from ..progress import add_progress_arguments, wants_progress
 from ..scenario import HUMAN_ESTIMATORS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set, split_laws
 from ..signals import exit_code_of, install_termination_handlers
@@ -96,10 +97,14 @@ def _plan(args: argparse.Namespace):
 def run_campaign(args: argparse.Namespace) -> int:
     """Run `formsafe campaign`; returns the exit code (see the module docstring)."""
     err = sys.stderr
+    client = None
     try:
         spec = _plan(args)
         client = connect(args.scheduler, args.scheduler_timeout) if args.scheduler else None
-    except (ScenarioError, CampaignError, FileNotFoundError) as exc:
+        claim_out(args, spec.scenario.files)  # --out checked (and --overwrite cleared) only now
+    except (ScenarioError, CampaignError, FileNotFoundError, OutDirError) as exc:
+        if client is not None:
+            client.close()
         print(f"formsafe campaign: error: {exc}", file=err)
         return EXIT_INPUT
     try:
@@ -149,4 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     add_campaign_arguments(parser)
     args = parser.parse_args(argv)
     install_termination_handlers()  # SIGTERM and SIGHUP end a campaign the way Ctrl-C does
-    return run_campaign(args)
+    try:
+        return run_campaign(args)
+    finally:
+        finish_out(args)

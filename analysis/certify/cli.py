@@ -12,6 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..outdir import claim_out
 from ..progress import add_progress_arguments, wants_progress
 
 EXIT_CERTIFIED = 0
@@ -124,6 +125,7 @@ def run_certify(args: argparse.Namespace) -> int:
     except (ScenarioError, ValueError, FileNotFoundError) as exc:
         print(f"formsafe certify: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    claim_out(args, scenario.files)  # --out checked (and --overwrite cleared) only now
     cert = certify(scenario, law=args.law, resolution=res, e_x=args.e_x, e_v=args.e_v, human_positions=H,
                    seed=args.seed, bar=wants_progress(args), measure=not args.no_simulation)
     if args.synthesize:

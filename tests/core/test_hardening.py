@@ -56,13 +56,13 @@ def test_out_that_is_a_file_is_refused_before_any_work(tmp_path, capsys):
 def test_an_out_holding_another_run_needs_overwrite_which_clears_it(tmp_path, capsys):
     out = tmp_path / "o"
     assert _simulate(out, "paper-sim", "--set", "duration=1") == EXIT_OK
-    stale = out / "snapshots-stale.png"         # a file of the earlier run that the new one would not write
-    stale.write_bytes(b"\x89PNG")
+    stale = out / "snapshots.png"         # a file of the earlier run that the new one (no plots) does not write
+    assert stale.is_file()
     capsys.readouterr()
-    assert _simulate(out, "paper-sim", "--set", "duration=1", "--law", "nominal") == EXIT_INPUT
+    assert _simulate(out, "paper-sim", "--set", "duration=1", "--law", "nominal", "--no-plots") == EXIT_INPUT
     assert "already holds a run" in capsys.readouterr().err and stale.exists()
-    assert _simulate(out, "paper-sim", "--set", "duration=1", "--law", "nominal", "--overwrite") == EXIT_OK
-    assert not stale.exists()
+    assert _simulate(out, "paper-sim", "--set", "duration=1", "--law", "nominal", "--no-plots", "--overwrite") == EXIT_OK
+    assert not stale.exists() and not (out / "report.html").exists()
     assert json.loads((out / "log" / "meta.json").read_text())["law"] == "nominal"
 
 
@@ -72,7 +72,7 @@ def test_an_out_with_foreign_files_is_never_cleared(tmp_path, capsys):
     (out / "thesis.tex").write_text("months of work")
     (out / "metrics.json").write_text("{}")
     assert _simulate(out, "paper-sim", "--set", "duration=1", "--overwrite") == EXIT_INPUT
-    assert "did not write" in capsys.readouterr().err
+    assert "metrics.json (not written by formsafe) and 1 more" in capsys.readouterr().err
     assert (out / "thesis.tex").read_text() == "months of work"
 
 
