@@ -241,6 +241,14 @@ class RunWatch:
 # correlation length in steps, so a slowly varying error is not counted as thousands of trials).
 BREACH_SIGNIFICANCE = 1e-3
 BOUND_TOLERANCE = 1e-9  # relative: a value equal to its bound in floating point holds
+# The own filter's consistency (no truth needed: flight): the sum of W normalised innovations
+# squared of one robot is χ²(2W) when the filter's model is right; a sum beyond its 1 − NIS_FALSE_ALARM
+# quantile says the filter is over-confident (its ρ₁(t) too small).  One-sided: a filter more
+# cautious than the vehicle needs (PX4 SIH's reported position varies more slowly than its identified
+# τ_b: NIS ≈ 0.1 on the ground-truth flights) is not a danger.  1e-6 per window and robot: about one
+# false alarm in 2000 flights of 110 s with 4 robots.
+NIS_WINDOW = 20
+NIS_FALSE_ALARM = 1e-6
 
 
 @dataclass
@@ -370,6 +378,7 @@ class AssumptionWatch:
         if watch_human:
             self._bound("e_x", "‖x_h − x̂_h‖ against e_x(t)", "m")
             self._bound("e_v", "‖v_h − v̂_h‖ against e_v(t)", "m/s")
+        self._nis: list[NDArray] = []
 
     def _bound(self, name: str, what: str, unit: str, p: Optional[float] = None, corr: float = 1.0) -> None:
         self.bounds[name] = BoundRecord(name, what, unit, p, corr)
@@ -438,6 +447,29 @@ class AssumptionWatch:
                 err = row_norms(np.where(have[:, None], hv, 0.0) - np.asarray(vh, float))[have]
                 over = self.bounds["e_v"].observe(t, err, np.full(len(err), e_v))
                 self._deterministic(t, "e_v", over, err, np.full(len(err), e_v))
+
+    def sample_nis(self, t: float, nis: Optional[NDArray]) -> None:
+        """The own filter's normalised innovations of this sample (NaN: no update); every
+        NIS_WINDOW samples their per-robot sum is tested against χ²(2W) (see NIS_FALSE_ALARM)."""
+        if nis is None:
+            return
+        self._nis.append(np.asarray(nis, float))
+        if len(self._nis) < NIS_WINDOW:
+            return
+        from scipy.stats import chi2
+
+        block = np.array(self._nis)
+        self._nis = []
+        counted = np.isfinite(block).sum(axis=0)
+        total = np.nansum(block, axis=0)
+        limit = chi2.ppf(1.0 - NIS_FALSE_ALARM, 2 * np.maximum(counted, 1))
+        use = counted >= NIS_WINDOW // 2
+        if "consistency" not in self.bounds:
+            self._bound("consistency", f"sum of {NIS_WINDOW} normalised innovations against χ²(2W) at "
+                        f"1 − {NIS_FALSE_ALARM:g} (the own filter over-confident)", "1")
+        over = self.bounds["consistency"].observe(t, np.where(use, total, np.nan), np.where(use, limit, np.nan))
+        self._deterministic(t, "consistency", over, np.where(use, total, 0.0), limit,
+                            "the own-position filter's innovations are larger than its covariance allows")
 
     def event(self, t: float, name: str, value: float, bound: float, detail: str) -> None:
         """A breach the caller detected itself (an empty human set, an inconsistent filter)."""

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 REVERSAL_MIN_SPEED = 0.2  # [m/s]: smaller commands on either side are not a reversal the law makes
 REVERSAL_WINDOW = 5.0     # [s]: the longest the vehicle is followed after a reversal
+FORMATION_PHASE = 0       # a flight log's "phase" field during the formation (1: a failsafe's hold)
 
 
 class PX4DataError(ValueError):
@@ -74,9 +75,9 @@ def _formation_rows(arrays: dict, n: int) -> NDArray[np.bool_]:
     rows[:n] = True
     phase = arrays.get("phase")
     if phase is not None:
-        rows &= np.asarray(phase).astype(str) == "formation"
+        rows &= np.asarray(phase) == FORMATION_PHASE
     if not rows.any():
-        rows[:n] = True
+        raise PX4DataError("the log holds no formation step")
     return rows
 
 

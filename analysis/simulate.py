@@ -300,6 +300,7 @@ def _assure(watch: RunWatch, stack: ControlStack, t: float, x: NDArray, xh: NDAr
     depth = estimate_depths(x_law, out.human_hat, stack.params) if a.rho_track > 0 else None
     a.sample(t, x, xh, out.u_cmd, out.x_hat, np.full(len(x), stack.rho1), out.human_hat, out.human_vel_hat, vh,
              stack.e_x, stack.e_v, depth)
+    a.sample_nis(t, getattr(stack.own, "nis", None))
 
 
 def _signal_name(exc: BaseException) -> str:

@@ -240,6 +240,7 @@ class VehicleKalmanFilter:
         self.state = np.full((self.n, 2, 3), np.nan)  # robot, axis, [x, w, b]
         self.P = np.zeros((self.n, 2, 3, 3))
         self.response = LagResponse(self.params, self.n, 2)
+        self.nis = np.full(self.n, np.nan)  # the last update's normalised innovation squared, χ²(2)
 
     @property
     def mean(self) -> NDArray[np.float64]:
@@ -316,6 +317,10 @@ class VehicleKalmanFilter:
         S = np.einsum("i,raij,j->ra", H, P, H) + self.r_axis
         K = np.einsum("raij,j->rai", P, H) / S[:, :, None]
         innov = z[ok] - np.einsum("i,rai->ra", H, s)
+        # ν_aᵀ S_a⁻¹ ν_a summed over the two independent axes: χ²(2) when the model is right (the
+        # flight's consistency check: no truth there, only the measurements' own surprise)
+        self.nis = np.full(self.n, np.nan)
+        self.nis[ok] = np.sum(innov * innov / S, axis=1)
         self.state[ok] = s + K * innov[:, :, None]
         IK = np.eye(3) - K[..., :, None] * H[None, None, None, :]
         KR = K[..., :, None] * K[..., None, :] * self.r_axis[None, :, None, None]

@@ -175,3 +175,31 @@ def test_critical_ratio_divides_each_distance_by_its_own_robust_distance():
     assert critical_ratio(a, 5.0)[0].tolist() == pytest.approx([5.0 / 4.4, 5.0 / 4.0, 5.0 / 3.6])
     m = simulate(load_scenario("paper-sim-px4", {"duration": 20.0})).metrics
     assert m["max_critical_ratio"] < 1.0  # safe and, per kind, outside every robust disc
+
+
+def test_consistency_watch_fires_on_an_overconfident_filter_only():
+    """Windowed NIS sums against χ²(2W): χ²(2) innovations of a consistent filter never alarm over
+    2000 windows; innovations 3× larger in variance (a filter that thinks its error is 1.7× smaller)
+    alarm, and exactly at the window whose sum first passes the quantile."""
+    from scipy.stats import chi2
+
+    from analysis.monitor import NIS_FALSE_ALARM, NIS_WINDOW, AssumptionWatch
+
+    rng = np.random.default_rng(8)
+    events = []
+    ok = AssumptionWatch(events.append, 12.0, None, 0.0, False, False, None, watch_sensing=False)
+    for k in range(2000 * NIS_WINDOW):
+        ok.sample_nis(0.05 * k, rng.chisquare(2, size=3))
+    assert ok.finish(100.0)["assumption_breaches"] == 0 and not events
+    bad = AssumptionWatch(events.append, 12.0, None, 0.0, False, False, None, watch_sensing=False)
+    sums = []
+    for k in range(40 * NIS_WINDOW):
+        nis = 3.0 * rng.chisquare(2, size=3)
+        bad.sample_nis(0.05 * k, nis)
+        sums.append(nis)
+    out = bad.finish(100.0)
+    assert out["assumption_breaches"] >= 1 and events[0]["bound"] == "consistency"
+    limit = chi2.ppf(1.0 - NIS_FALSE_ALARM, 2 * NIS_WINDOW)
+    per_window = np.array(sums).reshape(-1, NIS_WINDOW, 3).sum(axis=1)
+    first = int(np.flatnonzero((per_window > limit).any(axis=1))[0])
+    assert events[0]["t_start"] == pytest.approx(0.05 * ((first + 1) * NIS_WINDOW - 1))
