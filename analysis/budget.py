@@ -222,3 +222,28 @@ def smallest_offsets(scenario, law: Optional[str] = None) -> float:
         np.fill_diagonal(G, np.inf)
         need = max(need, bud.value("spacing_min") / G.min())
     return float(need * dn.min())
+
+
+MARGIN_TERMS = ("rho1", "rho_track", "e_x", "e_v", "d_s_robust", "d_s_h_robust")
+
+
+def weakened_terms(base, overrides: dict[str, Any], law: Optional[str] = None) -> list[str]:
+    """What each ``--set`` of a vehicle or noise key does to the margins: for every such override,
+    the budget of `base` with that override alone against `base`'s own; one line per override
+    that makes a margin term smaller (the guarantee then rests on the user's number, not on what
+    was identified).  Allowed — the user may know better — but `fly --dry-run` names each."""
+    ref = margin_budget(base, law)
+    out = []
+    for key, value in overrides.items():
+        if not key.startswith(("vehicle.", "noise.")):
+            continue
+        try:
+            old = base.get(key)
+        except KeyError:
+            old = None
+        changed = margin_budget(base.with_overrides({key: value}), law)
+        smaller = [f"{ref[t].symbol.split()[0]} {ref.value(t):.3g} → {changed.value(t):.3g}"
+                   for t in MARGIN_TERMS if changed.value(t) < ref.value(t) - 1e-12]
+        if smaller:
+            out.append(f"--set {key}={value!r} (was {old!r}) weakens the margins: " + ", ".join(smaller))
+    return out

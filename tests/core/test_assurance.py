@@ -203,3 +203,14 @@ def test_consistency_watch_fires_on_an_overconfident_filter_only():
     per_window = np.array(sums).reshape(-1, NIS_WINDOW, 3).sum(axis=1)
     first = int(np.flatnonzero((per_window > limit).any(axis=1))[0])
     assert events[0]["t_start"] == pytest.approx(0.05 * ((first + 1) * NIS_WINDOW - 1))
+
+
+def test_a_set_that_weakens_a_fitted_term_is_named_and_one_that_strengthens_is_not():
+    from analysis.budget import weakened_terms
+
+    base = load_scenario("paper-sim-px4")
+    lines = weakened_terms(base, {"vehicle.wander_std": 0.1, "vehicle.position_error_std": [0.3, 0.2],
+                                  "noise.delta_p": 0.1, "control.gain": 2.0})
+    assert len(lines) == 2
+    assert lines[0].startswith("--set vehicle.wander_std=0.1") and "ρ_track" in lines[0]
+    assert lines[1].startswith("--set noise.delta_p=0.1") and "e_x" in lines[1]
