@@ -69,6 +69,7 @@ def compute_metrics(scenario: Scenario, law: str, seed: int, arrays: dict[str, N
         m["real_time_factor"] = m["simulated_time_s"] / m["wall_time_s"]
     m.update(estimation_metrics(arrays))
     m.update(qp_metrics(arrays))
+    m.update(qp_binding_metrics(arrays))
     return m
 
 
@@ -82,6 +83,29 @@ def qp_metrics(arrays: dict[str, NDArray]) -> dict[str, Any]:
     by_status = {names.get(int(c), f"code {int(c)}"): int(n) for c, n in zip(*np.unique(codes, return_counts=True))
                  if names.get(int(c)) != "optimal"}
     return {"qp_fallback_steps": int(np.any(arrays["qp_fallback"], axis=1).sum()), "qp_fallback_by_status": by_status}
+
+
+# --- issue 22: how often the QP's barrier rows, not its speed rows, change the command ---------
+BINDING_TOL = 1e-6  # m/s: a barrier row the law breaks by more than this moves the command
+
+
+def qp_binding(arrays: dict[str, NDArray]) -> NDArray[np.float64]:
+    """Per step, the largest barrier deficit over the robots (m/s): by how much the law's
+    command alone breaks a barrier row (2)/(8) of the QP (safety.qp_filter's record; the
+    rows are normalised, so the filter changes the command by at least that much).  Speed
+    rows are left out: clipping to the speed limit alone is not a barrier binding."""
+    return np.nan_to_num(np.asarray(arrays["qp_barrier_deficit"], float), nan=0.0).max(axis=1)
+
+
+def qp_binding_metrics(arrays: dict[str, NDArray]) -> dict[str, Any]:
+    """qp_active_fraction: share of steps where a barrier row binds and moves the command by
+    more than BINDING_TOL; qp_max_correction [m/s]: the largest such barrier-forced change.
+    Both None for a run without a QP filter (or a log from before the field existed)."""
+    if "qp_barrier_deficit" not in arrays or len(arrays["qp_barrier_deficit"]) == 0:
+        return {"qp_active_fraction": None, "qp_max_correction": None}
+    deficit = qp_binding(arrays)
+    return {"qp_active_fraction": float((deficit > BINDING_TOL).mean()), "qp_max_correction": float(deficit.max())}
+# --- end issue 22 -----------------------------------------------------------------------------
 
 
 def safety_summary(outcome: dict[str, Any]) -> dict[str, Any]:

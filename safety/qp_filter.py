@@ -122,15 +122,17 @@ class QPInfo:
         N = len(self.u_filtered)
         min_law = np.full(N, np.inf)
         n_active = np.zeros(N, np.int64)
+        deficit = np.zeros(N)
         if self.rows is not None and len(self.residual_law):
-            _per_robot_record(self.rows.pattern.robot, self.rows.enforced, self.residual_law, self.active,
-                              min_law, n_active)
+            pat = self.rows.pattern
+            _per_robot_record(pat.robot, pat.pair_col, pat.n_cbf, self.rows.enforced, self.residual_law,
+                              self.active, min_law, n_active, deficit)
         fb = np.zeros(N, bool)
         if self.fallback:
             fb[self.fallback_robots] = True
         return {"qp_u_nominal": np.where(np.isfinite(self.u_law), self.u_law, np.nan),
                 "qp_intervention": self.intervention_per_robot, "qp_min_residual_law": min_law,
-                "qp_n_active": n_active, "qp_fallback": fb, "qp_status_code": np.int64(STATUS_CODES[self.status]),
+                "qp_n_active": n_active, "qp_barrier_deficit": deficit, "qp_fallback": fb, "qp_status_code": np.int64(STATUS_CODES[self.status]),
                 "qp_iterations": np.int64(self.iterations), "qp_solve_time": np.float64(self.solve_time),
                 "qp_step_time": np.float64(self.step_time)}
 
@@ -166,11 +168,19 @@ class FeasibilityReport:
 
 
 @njit(cache=True)
-def _per_robot_record(robot, enforced, residual_law, active, min_law, n_active):
-    """Per robot: the smallest law residual over its enforced rows, and its active rows."""
+def _per_robot_record(robot, pair_col, n_cbf, enforced, residual_law, active, min_law, n_active, deficit):
+    """Per robot: the smallest law residual over its enforced rows, its active rows, and its
+    barrier deficit: by how much (m/s) the law alone breaks its worst barrier row (2)/(8),
+    speed rows left out.  Rows are normalised (safety.qp_rows), so the filter must move the
+    command at least that far because of a barrier, whatever the speed limit does; a pair
+    row of the centralised QP counts for both of its robots."""
     for k in range(len(robot)):
         if enforced[k]:
             min_law[robot[k]] = min(min_law[robot[k]], residual_law[k])
+            if k < n_cbf and residual_law[k] < 0.0:
+                deficit[robot[k]] = max(deficit[robot[k]], -residual_law[k])
+                if pair_col[k] >= 0:
+                    deficit[pair_col[k]] = max(deficit[pair_col[k]], -residual_law[k])
     for k in active:
         n_active[robot[k]] += 1
 
