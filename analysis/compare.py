@@ -4,8 +4,8 @@
 
 For every law and each seed s = seed₀ … seed₀ + K − 1 (seed₀ the scenario's) one
 closed-loop `simulate` run is written to DIR/<law>/seed-<s>/; then DIR/compare.json,
-DIR/compare.md (one row per law, aggregated over the seeds) and DIR/compare.png (the
-first seed's runs overlaid) are written atomically.
+DIR/compare.md (one row per law, aggregated over the seeds) and DIR/compare.png (every
+seed's runs overlaid, one colour per law) are written atomically.
 
 Laws: "nominal" and "robust" are the paper's gradient laws (15)/(27); "robust+qp" filters
 the robust law through `safety.QPFilter`; "qp" filters the plain goal-tracking nominal
@@ -18,8 +18,10 @@ Table columns (true states; violations against the true d_s of Problem 1):
 min robot–robot and robot–human distance against d_s, max critical ratio
 max d_s_robust/d_ij (Fig. 3), steps with a violation, mean goal error over the last 20 %,
 control effort ∫‖u‖² dt, smoothness ∫‖u̇‖² dt, intervention rate (share of steps where the
-filter changed some command by more than 1e-6 m/s) and mean size, infeasible (fallback)
-steps, QP time per call and wall time per step.
+filter changed some command by more than 1e-6 m/s, the speed limit's clipping included) and
+mean size, barrier-active fraction and largest barrier correction (`analysis.metrics.
+qp_binding_metrics`: steps where a barrier row (2)/(8), not a speed row, moves the command),
+infeasible (fallback) steps, QP time per call and wall time per step.
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ COLUMNS = [
     ("safety_violations", "violation steps"), ("mean_goal_error_last_20pct", "goal error, last 20 % [m]"),
     ("control_effort", "∫‖u‖² dt [m²/s]"), ("smoothness", "∫‖u̇‖² dt [m²/s³]"),
     ("intervention_rate", "intervention rate"), ("mean_intervention", "mean intervention [m/s]"),
+    ("qp_active_fraction", "barrier-active fraction"), ("qp_max_correction", "max barrier correction [m/s]"),
     ("infeasible_steps", "infeasible steps"), ("qp_ms_per_call", "QP ms/call"), ("ms_per_step", "wall ms/step"),
 ]
 
@@ -75,11 +78,11 @@ def _aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
     row: dict[str, Any] = {"runs": len(runs), "completed": sum(bool(r.get("completed")) for r in runs)}
     for key, how in (("min_interrobot_distance", min), ("min_human_distance", min), ("max_critical_ratio", max),
-                     ("safety_violations", sum), ("infeasible_steps", sum)):
+                     ("safety_violations", sum), ("infeasible_steps", sum), ("qp_max_correction", max)):
         v = vals(key)
         row[key] = how(v) if v else None
     for key in ("mean_goal_error_last_20pct", "control_effort", "smoothness", "intervention_rate",
-                "mean_intervention", "qp_ms_per_call", "ms_per_step"):
+                "mean_intervention", "qp_active_fraction", "qp_ms_per_call", "ms_per_step"):
         v = vals(key)
         row[key] = float(np.mean(v)) if v else None
     row["stop_reasons"] = sorted({str(r.get("stop_reason")) for r in runs if not r.get("completed")})
@@ -98,7 +101,8 @@ def markdown_table(result: dict[str, Any]) -> str:
     """The comparison as a Markdown table."""
     d = result["d_s"]
     lines = [f"# {result['scenario']}: {', '.join(result['laws'])}, seeds {result['seeds']}", "",
-             f"d_s = {d['d_s']} m, d_s_robust = {d['d_s_robust']} m (violations count true distances < d_s).", "",
+             f"d_s = {d['d_s']:.4g} m, d_s_robust = {d['d_s_robust']:.4g} m (violations count true distances < d_s).",
+             "",
              "| law | " + " | ".join(title for _, title in COLUMNS) + " |",
              "|---|" + "---|" * len(COLUMNS)]
     for law in result["laws"]:
@@ -115,9 +119,11 @@ STYLES = {"nominal": ("tab:gray", "-"), "robust": ("tab:blue", "-"), "robust+qp"
           "qp": ("tab:green", ":")}  # robust and robust+qp often overlap: dashed over solid stays readable
 
 
-def plot_overlay(runs: dict[str, dict[str, NDArray]], d_s: float, d_s_robust: float, path: Path,
-                 seed: Optional[int] = None) -> Path:
-    """Nearest distance, goal error and command norm over time, one line per law (one seed)."""
+def plot_overlay(runs: dict[str, list[dict[str, NDArray]]], d_s: float, d_s_robust: float, path: Path,
+                 scenario: str = "", seeds: Sequence[int] = ()) -> Path:
+    """Distance to the nearest robot and to the human, goal error, command norm and the QP's
+    barrier correction over time: one colour per law, one line per seed (the first seed
+    drawn strongest)."""
     import matplotlib  # here, not at the top: every CLI command imports this module
 
     matplotlib.use("Agg")
@@ -125,26 +131,43 @@ def plot_overlay(runs: dict[str, dict[str, NDArray]], d_s: float, d_s_robust: fl
 
     from .plots import save_figure
 
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
-    for law, a in runs.items():
-        if len(a.get("t", [])) == 0:
-            continue
-        t = a["t"]
+    fig, axes = plt.subplots(5, 1, figsize=(8, 12), sharex=True)
+    for law, seed_runs in runs.items():
         colour, ls = STYLES.get(law, (None, "-"))
-        kw = {"label": law, "color": colour, "ls": ls, "lw": 1.6 if ls != "-" else 1.2}
-        nearest = np.minimum(a["min_dist_robot"], a["min_dist_human"]).min(axis=1)
-        axes[0].plot(t, nearest, **kw)
-        axes[1].plot(t, np.linalg.norm(a["x_true"] - a["goal_true"], axis=-1).mean(axis=1), **kw)
-        axes[2].plot(t, np.linalg.norm(a["u_cmd"], axis=-1).max(axis=1), **kw)
-    fig.suptitle(f"the laws on the same noise{'' if seed is None else f' (seed {seed})'}")
-    axes[0].axhline(d_s, color="k", ls="--", lw=1, label="d_s")
-    axes[0].axhline(d_s_robust, color="gray", ls=":", lw=1, label="d_s_robust")
-    axes[0].set_ylabel("nearest distance [m]")
-    axes[1].set_ylabel("mean goal error [m]")
-    axes[2].set_ylabel("max ‖u_i‖ [m/s]")
-    axes[2].set_xlabel("t [s]")
-    axes[0].legend(loc="best", fontsize=8)
+        for k, a in enumerate(seed_runs):
+            if len(a.get("t", [])) == 0:
+                continue
+            kw = {"label": law if k == 0 else None, "color": colour, "ls": ls,
+                  "lw": (1.6 if ls != "-" else 1.2) if k == 0 else 0.8, "alpha": 1.0 if k == 0 else 0.45}
+            _overlay_lines(axes, a, kw)
+    seed_text = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {seeds[0]}–{seeds[-1]}, one line each"
+    fig.suptitle(f"{scenario}: the laws on the same noise ({seed_text})" if seeds else f"{scenario}: the laws")
+    for ax in axes[:2]:
+        ax.axhline(d_s, color="k", ls="--", lw=1, label="d_s")
+        ax.axhline(d_s_robust, color="gray", ls=":", lw=1, label="d_s_robust")
+    axes[0].set_ylabel("to the nearest robot [m]")
+    axes[1].set_ylabel("to the human [m]")
+    axes[2].set_ylabel("mean goal error [m]")
+    axes[3].set_ylabel("max ‖u_i‖ [m/s]")
+    axes[4].set_ylabel("barrier correction [m/s]")
+    axes[4].set_xlabel("t [s]")
+    axes[0].set_title("nearest distance, true positions, min over the robots", fontsize=9)
+    axes[4].set_title("the QP's barrier-forced change of the command (0 where no barrier row binds)", fontsize=9)
+    axes[0].legend(loc="best", fontsize=8)  # one legend names every line of both distance panels
     return save_figure(fig, path)
+
+
+def _overlay_lines(axes, a: dict[str, NDArray], kw: dict) -> None:
+    """One run's five lines on the overlay's axes."""
+    from .metrics import qp_binding
+
+    t = a["t"]
+    axes[0].plot(t, a["min_dist_robot"].min(axis=1), **kw)
+    axes[1].plot(t, a["min_dist_human"].min(axis=1), **kw)
+    axes[2].plot(t, np.linalg.norm(a["x_true"] - a["goal_true"], axis=-1).mean(axis=1), **kw)
+    axes[3].plot(t, np.linalg.norm(a["u_cmd"], axis=-1).max(axis=1), **kw)
+    if "qp_barrier_deficit" in a:
+        axes[4].plot(t, qp_binding(a), **kw)
 
 
 def compare(scenario: Scenario, laws: Sequence[str], seeds: Sequence[int], out_dir: Path | str,
@@ -165,11 +188,11 @@ def compare(scenario: Scenario, laws: Sequence[str], seeds: Sequence[int], out_d
     out.mkdir(parents=True, exist_ok=True)
     dt = float(scenario.get("dt"))
     per_law: dict[str, list[dict[str, Any]]] = {}
-    first: dict[str, dict[str, NDArray]] = {}
+    arrays: dict[str, list[dict[str, NDArray]]] = {}
     law_scenario = scenario.with_overrides({f"qp.{k}": v for k, v in (qp_overrides or {}).items()})
     bar = progress_bar(progress, len(laws) * len(seeds), f"compare {scenario.name}", "run", leave=True)
     for law in laws:
-        per_law[law] = []
+        per_law[law], arrays[law] = [], []
         for seed in seeds:
             if bar is not None:
                 bar.set_postfix_str(f"{law}, seed {seed}")
@@ -181,8 +204,7 @@ def compare(scenario: Scenario, laws: Sequence[str], seeds: Sequence[int], out_d
             steps = m.get("steps") or 0
             m["ms_per_step"] = 1e3 * m["wall_time_s"] / steps if steps and m.get("wall_time_s") else None
             per_law[law].append(m)
-            if seed == seeds[0]:
-                first[law] = res.arrays
+            arrays[law].append(res.arrays)
     if bar is not None:
         bar.close()
     nominal = scenario.nominal_params()
@@ -193,7 +215,8 @@ def compare(scenario: Scenario, laws: Sequence[str], seeds: Sequence[int], out_d
     write_json_atomic(out / "compare.json", result)
     write_text_atomic(out / "compare.md", markdown_table(result))
     if plots:
-        plot_overlay(first, nominal.d_s, scenario.robust_params().d_s, out / "compare.png", seed=int(seeds[0]))
+        plot_overlay(arrays, nominal.d_s, scenario.robust_params().d_s, out / "compare.png", scenario.name,
+                     [int(s) for s in seeds])
     return result
 
 

@@ -59,7 +59,8 @@ def plot_snapshots(arrays: dict[str, NDArray], meta: dict, tasks: NDArray, path:
         for i in range(x.shape[1]):
             c = COLORS[i % len(COLORS)]
             ax.plot(x[: k + 1, i, 0], x[: k + 1, i, 1], color=c, lw=1.2, label=f"robot {i}")
-            ax.plot(*x[0, i], marker="*", color="tab:blue", ms=10, ls="none", label="start (★)" if i == 0 else None)
+            ax.plot(*x[0, i], marker="*", color=c, mec="k", mew=0.5, ms=11, ls="none",
+                    label="start (★)" if i == 0 else None)
             ax.add_patch(plt.Circle(x[k, i], r_a, color=c, alpha=0.35))
             ax.plot(*goal[k, i], marker="x", color=c, ms=7, ls="none", label="goal x_h + d_i (×)" if i == 0 else None)
         ax.plot(xh[: k + 1, 0], xh[: k + 1, 1], "k--", lw=1, label="human's path")
@@ -163,6 +164,32 @@ def plot_estimation_errors(arrays: dict[str, NDArray], meta: dict, path: Path,
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)  # every panel: its bound (ρ₁, e_x, e_v) is a dashed line of its own
+    fig.suptitle(f"{meta.get('scenario')} — law {meta.get('law')}: estimation errors against their bounds "
+                 f"(own {meta.get('estimators', {}).get('own', '?')}, human {meta.get('estimators', {}).get('human', '?')})")
+    return save_figure(fig, path)
+
+
+def plot_qp_correction(arrays: dict[str, NDArray], meta: dict, path: Path, events: Sequence[dict] = ()) -> Path:
+    """The QP filter's change of the command over time: ‖u_filtered,i − u_law,i‖ per robot
+    (speed-limit clipping included, thin) and the barrier-forced part, the law's violation of
+    the robot's worst barrier row (2)/(8) (thick): where it is 0 no barrier row binds."""
+    from .metrics import BINDING_TOL
+
+    t = arrays["t"]
+    iv = np.nan_to_num(np.asarray(arrays["qp_intervention"], float), nan=0.0)
+    deficit = np.nan_to_num(np.asarray(arrays["qp_barrier_deficit"], float), nan=0.0)
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    mark_events(ax, events, meta.get("outcome"))
+    for i in range(iv.shape[1]):
+        c = COLORS[i % len(COLORS)]
+        ax.plot(t, iv[:, i], color=c, lw=0.6, alpha=0.5, label=f"robot {i}: ‖u − u_law‖" if i == 0 else None)
+        ax.plot(t, deficit[:, i], color=c, lw=1.4, label=f"robot {i}: barrier-forced")
+    share = float((deficit.max(axis=1) > BINDING_TOL).mean())
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("[m/s]")
+    ax.set_title(f"QP filter's correction (a barrier row binds on {100 * share:.1f} % of the steps)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
     return save_figure(fig, path)
 
 

@@ -118,6 +118,8 @@ def run_plots(run: RunFiles) -> list[Path]:
         plots.plot_critical_ratio(a, run.meta, f / "critical_ratio.png", law_params.d_s, events=ev),
         plots.plot_estimation_errors(a, run.meta, f / "estimation_errors.png", _bounds(run)),
     ]
+    if "qp_barrier_deficit" in a and "qp_intervention" in a:
+        out.append(plots.plot_qp_correction(a, run.meta, f / "qp_correction.png", ev))
     if run.meta.get("source") == "flight" and "altitude" in a:
         out += [plots.plot_flight_status(a, run.meta, f / "flight_status.png", ev),
                 plots.plot_flight_velocity(a, run.meta, f / "flight_velocity.png", ev)]

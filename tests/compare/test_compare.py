@@ -21,7 +21,7 @@ def short():
 # compare.md's columns after "law", in order, and how compare aggregates each over the seeds
 COLUMNS = ["completed", "min_interrobot_distance", "min_human_distance", "max_critical_ratio", "safety_violations",
            "mean_goal_error_last_20pct", "control_effort", "smoothness", "intervention_rate", "mean_intervention",
-           "infeasible_steps", "qp_ms_per_call", "ms_per_step"]
+           "qp_active_fraction", "qp_max_correction", "infeasible_steps", "qp_ms_per_call", "ms_per_step"]
 HOW = {"min_interrobot_distance": min, "min_human_distance": min, "max_critical_ratio": max, "safety_violations": sum}
 
 
