@@ -79,12 +79,25 @@ def run_simulate(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}/metrics.json" + ("" if args.no_plots else f" and {args.out}/report.html"))
     for msg in result.outcome.get("stuck") or []:
         print(f"warning: deadlock: {msg}", file=sys.stderr)
+    _say_if_seed_is_moot(scenario, result.meta, args.seed)
     if not result.outcome.get("safe", True):
         print(f"UNSAFE: {result.outcome.get('violations')} safety-distance violation(s); first: "
               f"{result.outcome.get('first_violation')} (events in {args.out}/log/events.jsonl)", file=sys.stderr)
     if not result.completed:
         print(f"stopped early: {result.outcome.get('message')}", file=sys.stderr)
     return run_exit_code(result.outcome)
+
+
+def _say_if_seed_is_moot(scenario, meta: dict, seed: Optional[int]) -> None:
+    """A --seed that changes nothing (no random draw reaches the law: truth/truth estimates
+    and a noise-free vehicle) is said, so that seed 7 equal to seed 1 is no surprise."""
+    from .campaign.spec import deterministic
+
+    est = meta.get("estimators", {})
+    if seed is not None and deterministic(scenario, est.get("own"), est.get("human")):
+        print(f"note: --seed {seed} changes nothing here: law {meta.get('law')} with {est.get('own')}/"
+              f"{est.get('human')} estimates and a noise-free vehicle draws no random number, so every seed "
+              "gives this same run", file=sys.stderr)
 
 
 def run_exit_code(outcome: dict) -> int:

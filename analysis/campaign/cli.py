@@ -134,6 +134,11 @@ def _print(result) -> None:
         if not g["runs"]:
             print(f"  {g['law']}{where}: no completed runs ({g['errors']} errors)")
             continue
+        if g["deterministic"]:  # one run whatever the seed: say what it did, claim no interval
+            print(f"  {g['law']}{where}: deterministic (no random draw reaches the law): ran once, "
+                  f"{'safe' if s['k'] else 'NOT safe'}; no P(safe) interval claimed; margin held every step "
+                  f"{m['k']}/{m['n']}; stopped early {sum(g['stopped_early'].values())}")
+            continue
         lo, hi = s["ci95"]
         p = (f"{s['k']}/{s['n']} = {s['p']:.4f}" if s["p"] is not None
              else f"not claimed ({s['k']} safe of {s['n']}, {s['errors']} errors)")

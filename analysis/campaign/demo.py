@@ -42,10 +42,17 @@ def demo_section(out_dir: Path, progress: bool, trials: int = DEMO_TRIALS, durat
                 continue
             parts.append(
                 f"<tr><td>{html.escape(title)}</td><td>{g['safety']['k']}/{g['safety']['n']}</td>"
-                f"<td>[{g['safety']['ci95'][0]:.3f}, {g['safety']['ci95'][1]:.3f}]</td>"
+                f"<td>{_interval(g['safety'])}</td>"
                 f"<td>{sum(g['stopped_early'].values())}</td>"
                 f"<td>{g['margin_every_step']['k']}/{g['margin_every_step']['n']}</td><td>{g['errors']}</td>"
                 f"<td><a href='{html.escape(link)}'>summary.html</a></td></tr>")
     parts.append(f"</table><p>A real campaign: <code>formsafe campaign {DEMO_SCENARIO} --trials 1000 --laws "
                  "nominal robust --out campaign</code></p></section>")
     return "".join(parts)
+
+
+def _interval(p: dict) -> str:
+    """The 95 % interval of a group, or why none is claimed (a deterministic group: one run)."""
+    if p["ci95"] is None:
+        return "one deterministic run: no interval"
+    return f"[{p['ci95'][0]:.3f}, {p['ci95'][1]:.3f}]"

@@ -64,7 +64,7 @@ class CampaignRun:
 
     @property
     def complete(self) -> bool:
-        return len(self.rows) == len(self.spec.laws) * len(self.spec.points) * self.spec.trials
+        return len(self.rows) == self.spec.planned
 
 
 def connect(address: str, timeout: float = 5.0):

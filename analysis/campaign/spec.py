@@ -85,11 +85,29 @@ class CampaignSpec:
     set_overrides: tuple[tuple[str, Any], ...] = ()  # the --set already applied to `scenario` (for display)
 
     def tasks(self) -> list[TrialTask]:
-        """Every trial of the campaign, ordered law, point, index (the order does not matter)."""
+        """Every trial of the campaign, ordered law, point, index (the order does not matter);
+        a deterministic group (no random draw reaches its law) has one trial, not `trials`."""
         return [TrialTask(trial_id(law, p.key, i), law, p.index, p.key, i,
                           trial_seed(self.seed, PAIRED_LAW_KEY if self.paired else law, p.key, i),
                           p.scenario, self.own_estimator, self.human_estimator)
-                for law in self.laws for p in self.points for i in range(self.trials)]
+                for law in self.laws for p in self.points for i in range(self.group_trials(law, p))]
+
+    def is_deterministic(self, law: str, point: "SweepPoint") -> bool:
+        """True when no random draw reaches this law at this point (see `deterministic`)."""
+        from ..stack import estimator_kinds
+
+        own, human = estimator_kinds(point.scenario, law, self.own_estimator, self.human_estimator)
+        return deterministic(point.scenario, own, human)
+
+    def group_trials(self, law: str, point: "SweepPoint") -> int:
+        """Trials of one (law, point) group: `trials`, or 1 for a deterministic group, whose
+        every trial would be the same run whatever its seed (a count of copies is no statistic)."""
+        return 1 if self.is_deterministic(law, point) else self.trials
+
+    @property
+    def planned(self) -> int:
+        """Trials of the whole campaign (deterministic groups counted once)."""
+        return sum(self.group_trials(law, p) for law in self.laws for p in self.points)
 
     def identity(self) -> dict[str, Any]:
         """What must match for a stored result to belong to this campaign (checked on --resume)."""
@@ -101,6 +119,20 @@ class CampaignSpec:
                 "scenario_data": self.scenario.data, "trials": self.trials, "laws": list(self.laws),
                 "sweep": {k: list(v) for k, v in self.sweep}, "set": dict(self.set_overrides),
                 "points": [{"index": p.index, "overrides": p.overrides, "key": p.key} for p in self.points]}
+
+
+# The vehicle model's own random processes (estimation.vehicle): wander and velocity noise
+# move the true robots; the reported position's error is left out of truth estimates, but
+# counted here too so that "deterministic" is never claimed for a random run.
+VEHICLE_NOISE = ("sigma_w", "sigma_v", "sigma_b")
+
+
+def deterministic(scenario: Scenario, own: str, human: str) -> bool:
+    """No random draw reaches the law: exact estimates (truth/truth: no measurement noise,
+    no dropout) and a vehicle without wander, velocity noise or position error.  Then every
+    trial of the group is the same run, whatever its seed."""
+    axes = scenario.vehicle.axes()
+    return own == "truth" and human == "truth" and not any(np.any(getattr(axes, k) > 0) for k in VEHICLE_NOISE)
 
 
 def trial_id(law: str, point_key: str, index: int) -> str:

@@ -30,7 +30,7 @@ import numpy as np
 from scipy import integrate, stats
 
 from ..stack import estimator_kinds
-from .spec import CampaignSpec
+from .spec import VEHICLE_NOISE, CampaignSpec, deterministic  # noqa: F401 - deterministic: its old home
 from .trial import STATUS_ERROR, STATUS_OK
 
 PAPER_PROBABILITY = 0.9973
@@ -76,26 +76,18 @@ def _proportion(k: int, runs: int, errors: int = 0) -> dict[str, Any]:
     return {"k": k, "n": n, "errors": errors, "p": k / n if errors == 0 else None, "ci95": [lo, hi]}
 
 
+def _once(p: dict[str, Any], fixed: bool) -> dict[str, Any]:
+    """A deterministic group's proportion: what its one run did, not a probability (no
+    interval, hence no verdict against the paper's 99.73 %)."""
+    return {**p, "ci95": None} if fixed else p
+
+
 def _quantiles(values: list[float]) -> dict[str, Any]:
     v = np.asarray([x for x in values if x is not None and math.isfinite(x)], float)
     if v.size == 0:
         return {"n": 0}
     return {"n": int(v.size), "mean": float(v.mean()),
             **{f"q{int(round(q * 100)):02d}": float(np.quantile(v, q)) for q in QUANTILES}}
-
-
-# The vehicle model's own random processes (estimation.vehicle): wander and velocity noise
-# move the true robots; the reported position's error is left out of truth estimates, but
-# counted here too so that "deterministic" is never claimed for a random run.
-VEHICLE_NOISE = ("sigma_w", "sigma_v", "sigma_b")
-
-
-def deterministic(scenario: Any, own: str, human: str) -> bool:
-    """No random draw reaches the law: exact estimates (truth/truth: no measurement noise,
-    no dropout) and a vehicle without wander, velocity noise or position error.  Then every
-    trial of the group is the same run, whatever its seed."""
-    axes = scenario.vehicle.axes()
-    return own == "truth" and human == "truth" and not any(np.any(getattr(axes, k) > 0) for k in VEHICLE_NOISE)
 
 
 def group_statistics(spec: CampaignSpec, rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -114,7 +106,9 @@ def _group(spec: CampaignSpec, law: str, point: Any, g: list[dict[str, Any]]) ->
     errors = sum(r["status"] == STATUS_ERROR for r in g)
     s = point.scenario
     own, human = estimator_kinds(s, law, spec.own_estimator, spec.human_estimator)
+    fixed = deterministic(s, own, human)
     safe = _proportion(sum(bool(r["safe"]) for r in runs), len(runs), errors)
+    safe = _once(safe, fixed)
     stops: dict[str, int] = {}
     for r in runs:
         if not r["completed"]:
@@ -123,13 +117,14 @@ def _group(spec: CampaignSpec, law: str, point: Any, g: list[dict[str, Any]]) ->
     return {
         "law": law, "point": point.index, "overrides": point.overrides, "label": point.label,
         "estimators": {"own": own, "human": human},
-        "deterministic": deterministic(s, own, human),
-        "planned": spec.trials, "recorded": len(g), "runs": len(runs), "errors": errors,
+        "deterministic": fixed,
+        "planned": spec.group_trials(law, point), "recorded": len(g), "runs": len(runs), "errors": errors,
         "stopped_early": stops,
         "violations": {k: sum(bool(r.get(f"violation_{k}")) for r in runs) for k in ("robot", "human", "region")},
         "safety": {**safe, "paper": PAPER_PROBABILITY,
-                   "verdict": verdict(*safe["ci95"]) if safe["n"] else None},
-        "margin_every_step": _proportion(sum(bool(r["margin_held_all"]) for r in runs), len(runs), errors),
+                   "verdict": verdict(*safe["ci95"]) if safe["n"] and safe["ci95"] else None},
+        "margin_every_step": _once(_proportion(sum(bool(r["margin_held_all"]) for r in runs), len(runs), errors),
+                                   fixed),
         "margin_per_step_mean": float(np.mean(fractions)) if fractions else None,
         "margin_per_sample_measurement": margin_probability(s.get("noise.sigma_x2"), s.get("noise.sigma_y2"),
                                                             s.rho1),

@@ -45,7 +45,7 @@ def write_summary(spec: CampaignSpec, rows: list[dict[str, Any]], out_dir: Path,
     files = {"json": out_dir / "summary.json", "md": out_dir / "summary.md", "html": out_dir / "summary.html"}
     plots = write_plots(spec, groups, rows, out_dir)
     failed = [_failure(r) for r in rows if r["status"] == STATUS_ERROR]
-    total = len(spec.laws) * len(spec.points) * spec.trials
+    total = spec.planned
     doc = {"formsafe_version": __version__, "campaign": {k: v for k, v in spec.to_json().items()
                                                          if k != "scenario_data"},
            "planned_trials": total, "stored_trials": len(rows), "complete": len(rows) == total,
@@ -96,6 +96,8 @@ def _fmt(v: Any, digits: int = 4) -> str:
 def _ci(p: dict[str, Any]) -> str:
     if not p["n"]:
         return "—"
+    if p["ci95"] is None:  # a deterministic group: one run, no interval claimed
+        return f"one deterministic run: {'safe' if p['k'] else 'NOT safe'} (no interval)"
     lo, hi = p["ci95"]
     if p["errors"]:  # no point estimate over a sample the errors may have biased (see stats)
         return f"not claimed: {p['errors']} error(s); [{lo:.4f}, {hi:.4f}] over their outcomes"
@@ -126,8 +128,8 @@ def _row_cells(g: dict[str, Any]) -> list[str]:
 
 HEADERS = ["law", "sweep point", "estimators own/human", "runs", "errors", "stopped early", "safe",
            "P(safe) [95 % CI]", f"vs {PAPER_PROBABILITY}", "P(margin every step) [95 % CI]",
-           "per-step margin fraction (raw-measurement probability)", "min dist q01", "min dist min",
-           "crit. ratio median", "crit. ratio q99", "goal error median"]
+           "per-step margin fraction (raw-measurement probability)", "min dist q01 [m]", "min dist min [m]",
+           "crit. ratio median [1]", "crit. ratio q99 [1]", "goal error median [m]"]
 
 NOTES = [
     "Safe: the run completed and no step had a true robot-robot or robot-human distance below d_s, "
@@ -143,7 +145,8 @@ ERROR_NOTE = ("{e} trial(s) raised an error (listed below): they have no outcome
               "its upper end every error as safe, and the verdict holds whatever they would have been. "
               "The distributions are over the completed trials only.")
 DETERMINISTIC_NOTE = ("{groups}: estimators truth/truth and a vehicle without wander or noise, so no random draw "
-                      "reaches the law: every trial of it is the same run (the count says nothing about noise).")
+                      "reaches the law: every trial would be the same run, so it ran once (n = 1) and no "
+                      "interval or verdict against the paper's 99.73 % is claimed for it.")
 
 
 def notes(doc: dict[str, Any]) -> list[str]:
@@ -162,7 +165,8 @@ def notes(doc: dict[str, Any]) -> list[str]:
 def markdown(spec: CampaignSpec, doc: dict[str, Any]) -> str:
     lines = [f"# formsafe campaign — {spec.scenario.name}", "",
              f"- scenario: `{spec.scenario.source}` (sha256 {spec.scenario.digest()[:12]}), formsafe {__version__}",
-             f"- laws: {', '.join(spec.laws)}; trials per law and point: {spec.trials}; campaign seed {spec.seed}"
+             f"- laws: {', '.join(spec.laws)}; trials per law and point: {spec.trials} (a deterministic group: 1); "
+             f"campaign seed {spec.seed}"
              f"{' (paired: every law sees the same noise)' if spec.paired else ''}",
              f"- sweep: {', '.join(f'{k} = {list(v)}' for k, v in spec.sweep) or 'none'}",
              f"- stored {doc['stored_trials']} of {doc['planned_trials']} trials"
@@ -219,6 +223,8 @@ def write_plots(spec: CampaignSpec, groups: list[dict], rows: list[dict], out_di
     for name, label, title in HIST_METRICS:
         out[name] = _plot_hist(spec, rows, name, label, f"{spec.scenario.name}: {title}\n{setup}",
                                out_dir / f"{name}.png")
+        out[f"{name}_cdf"] = _plot_cdf(spec, rows, name, label, f"{spec.scenario.name}: {title}\n{setup}",
+                                       out_dir / f"{name}_cdf.png")
     return out
 
 
@@ -242,8 +248,12 @@ def _span(spec: CampaignSpec) -> float:
 
 
 def _plot_p_safe(spec: CampaignSpec, groups: list[dict], setup: str, path: Path) -> Path:
+    """P(safe) with its Clopper–Pearson interval against each sweep value (or point), one
+    colour per law; a deterministic group is its one run (a hollow marker, no interval);
+    the axis zoomed to the data and the paper's 99.73 %."""
     fig, ax = plt.subplots(figsize=(7, 3.8))
     numeric = _numeric_sweep(spec)
+    shown: list[float] = [PAPER_PROBABILITY, 1.0]
     for j, law in enumerate(spec.laws):
         gs = [g for g in groups if g["law"] == law and g["safety"]["n"]]
         if not gs:
@@ -252,17 +262,24 @@ def _plot_p_safe(spec: CampaignSpec, groups: list[dict], setup: str, path: Path)
         shift = j - (len(spec.laws) - 1) / 2
         x = (np.array([g["overrides"][spec.sweep[0][0]] for g in gs], float) + 0.015 * _span(spec) * shift
              if numeric else np.array([g["point"] for g in gs], float) + 0.12 * shift)
-        lo = np.array([g["safety"]["ci95"][0] for g in gs])
-        hi = np.array([g["safety"]["ci95"][1] for g in gs])
+        once = np.array([g["safety"]["ci95"] is None for g in gs])
+        k_n = np.array([g["safety"]["k"] / g["safety"]["n"] for g in gs])
+        lo = np.array([k if o else g["safety"]["ci95"][0] for g, k, o in zip(gs, k_n, once)])
+        hi = np.array([k if o else g["safety"]["ci95"][1] for g, k, o in zip(gs, k_n, once)])
         p = np.array([np.nan if g["safety"]["p"] is None else g["safety"]["p"] for g in gs])
-        color, claimed = f"C{j}", ~np.isnan(p)
+        color, claimed = f"C{j}", ~np.isnan(p) & ~once
+        shown += list(lo) + list(hi)
         if numeric:
-            ax.plot(x, np.where(claimed, p, (lo + hi) / 2), "-", color=color, lw=1)
+            ax.plot(x, np.where(np.isnan(p), (lo + hi) / 2, p), "-", color=color, lw=1)
         if claimed.any():
             ax.errorbar(x[claimed], p[claimed], yerr=[(p - lo)[claimed], (hi - p)[claimed]], fmt="o", capsize=4,
                         color=color, label=law)
-        if (~claimed).any():  # errors: only the interval over their outcomes, no point (see stats)
-            ax.vlines(x[~claimed], lo[~claimed], hi[~claimed], colors=color, linestyles=":", lw=2,
+        if once.any():
+            ax.plot(x[once], k_n[once], "o", mfc="none", color=color, ms=8,
+                    label=f"{law}: deterministic, one run (no interval)")
+        errs = np.isnan(p) & ~once
+        if errs.any():  # errors: only the interval over their outcomes, no point (see stats)
+            ax.vlines(x[errs], lo[errs], hi[errs], colors=color, linestyles=":", lw=2,
                       label=f"{law}: interval only (trials with errors)")
     ax.axhline(PAPER_PROBABILITY, color="k", ls="--", lw=1, label="paper 99.73 %")
     if numeric:
@@ -271,30 +288,63 @@ def _plot_p_safe(spec: CampaignSpec, groups: list[dict], setup: str, path: Path)
         ax.set_xticks(range(len(spec.points)), [p.label for p in spec.points], rotation=20, ha="right", fontsize=8)
         ax.set_xlim(-0.5, len(spec.points) - 0.5)
     ax.set_ylabel("P(safe), Clopper-Pearson 95 %")
-    ax.set_ylim(-0.02, 1.02)
+    bottom = min(shown)
+    pad = max(0.002, 0.08 * (1.0 - bottom))  # zoomed to the data: the range near 1 is where it matters
+    ax.set_ylim(max(-0.02, bottom - pad), 1.0 + pad / 2)
     ax.legend(fontsize=8)
     ax.set_title(f"{spec.scenario.name}: probability of safety\n{setup}", fontsize=10)
     return _save(fig, path)
 
 
-def _plot_hist(spec: CampaignSpec, rows: list[dict], name: str, label: str, title: str, path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+def _group_values(spec: CampaignSpec, rows: list[dict], name: str):
+    """(label, finite values of `name`) per (law, point) group with any."""
     for law in spec.laws:
         for p in spec.points:
             v = np.array([r[name] for r in rows if r["law"] == law and r["point_key"] == p.key
                           and r["status"] == "ok" and r.get(name) is not None], float)
             v = v[np.isfinite(v)]
             if v.size:
-                tag = law if len(spec.points) == 1 else f"{law} @ {p.label}"
-                ax.hist(v, bins=min(40, max(5, int(np.sqrt(v.size)))), histtype="step", lw=1.4, label=tag)
+                yield (law if len(spec.points) == 1 else f"{law} @ {p.label}"), v
+
+
+def _bounds_lines(ax: Any, spec: CampaignSpec, name: str) -> None:
     if name == "min_distance":
         ax.axvline(spec.scenario.get("barrier.d_s"), color="r", ls="--", lw=1, label="d_s")
     if name == "max_critical_ratio":
         ax.axvline(1.0, color="r", ls="--", lw=1, label="ratio 1")
+
+
+def _plot_hist(spec: CampaignSpec, rows: list[dict], name: str, label: str, title: str, path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for tag, v in _group_values(spec, rows, name):
+        if np.ptp(v) == 0:  # one run, or identical runs: a bar at the value, not bins around it
+            ax.bar([v[0]], [v.size], width=0.01 * max(abs(v[0]), 1.0), label=f"{tag} ({v.size} run(s), all {v[0]:.3g})")
+        else:
+            ax.hist(v, bins=min(40, max(5, int(np.sqrt(v.size)))), histtype="step", lw=1.4, label=tag)
+    _bounds_lines(ax, spec, name)
     ax.set_xlabel(label)
     ax.set_ylabel("trials")
     ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # a count: whole trials only
     ax.set_title(title, fontsize=10)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def _plot_cdf(spec: CampaignSpec, rows: list[dict], name: str, label: str, title: str, path: Path) -> Path:
+    """Empirical CDF per group: the share of trials at or below each value (the tail that
+    decides safety is read off directly, where a histogram's bins blur it)."""
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for tag, v in _group_values(spec, rows, name):
+        v = np.sort(v)
+        ax.step(np.concatenate([[v[0]], v]), np.arange(v.size + 1) / v.size, where="post", lw=1.4,
+                label=f"{tag} (n = {v.size})")
+    _bounds_lines(ax, spec, name)
+    ax.set_xlabel(label)
+    ax.set_ylabel("share of trials ≤ x")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title + " (empirical CDF)", fontsize=10)
+    ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
     return _save(fig, path)

@@ -60,7 +60,8 @@ def test_equal_values_after_coercion_are_one_point(short_scenario):
 def test_points_are_the_product_of_the_sweep(short_scenario):
     spec = plan_campaign(short_scenario, 2, ["nominal", "robust"],
                          [("noise.delta_p", [0.1, 0.2]), ("noise.delta_v", [0.0, 0.05, 0.1])])
-    assert len(spec.points) == 6 and len(spec.tasks()) == 2 * 6 * 2
+    # nominal (truth/truth, the paper's integrator) is deterministic: one trial per point
+    assert len(spec.points) == 6 and len(spec.tasks()) == 6 * (1 + 2) == spec.planned
     assert spec.points[4].scenario.get("noise.delta_p") == 0.2
     assert spec.points[4].scenario.get("noise.delta_v") == 0.05
 
@@ -87,10 +88,11 @@ def test_seed_is_the_spawned_seedsequence_child():
 
 
 def test_paired_campaigns_give_every_law_the_same_noise(short_scenario):
-    spec = plan_campaign(short_scenario, 4, ["nominal", "robust"], seed=5, paired=True)
+    # qp, not nominal: a deterministic law runs once (test_summary_notes), whatever the pairing
+    spec = plan_campaign(short_scenario, 4, ["qp", "robust"], seed=5, paired=True)
     by_law = {law: [t.seed for t in spec.tasks() if t.law == law] for law in spec.laws}
-    assert by_law["nominal"] == by_law["robust"]
+    assert by_law["qp"] == by_law["robust"]
     assert by_law["robust"][2] == trial_seed(5, PAIRED_LAW_KEY, spec.points[0].key, 2)
-    unpaired = plan_campaign(short_scenario, 4, ["nominal", "robust"], seed=5)
+    unpaired = plan_campaign(short_scenario, 4, ["qp", "robust"], seed=5)
     seeds = {law: [t.seed for t in unpaired.tasks() if t.law == law] for law in unpaired.laws}
-    assert not set(seeds["nominal"]) & set(seeds["robust"])
+    assert not set(seeds["qp"]) & set(seeds["robust"])

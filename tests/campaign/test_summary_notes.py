@@ -16,7 +16,7 @@ from analysis.campaign.cli import add_campaign_arguments, main
 
 from campaign_helpers import numbers
 
-SAME_RUN = "every trial of it is the same run"
+SAME_RUN = "every trial would be the same run, so it ran once (n = 1)"
 
 
 def _outcomes(rows):
@@ -28,17 +28,30 @@ def _texts(folder):
     return (folder / "summary.md").read_text(), (folder / "summary.html").read_text()
 
 
-def test_the_same_run_note_appears_for_exact_estimates_and_is_true(short_scenario, tmp_path):
+def test_a_deterministic_group_runs_once_and_claims_no_interval(short_scenario, tmp_path, capsys):
     # the nominal law's default estimators are truth/truth and the preset's vehicle is the
     # paper's integrator: the seeds draw nothing the law sees
-    result = run(plan_campaign(short_scenario, 3, ["nominal"], seed=4), tmp_path)
-    outcomes = _outcomes(result.rows)
-    assert outcomes[0] == outcomes[1] == outcomes[2]  # what the note claims, checked on the rows
-    assert len({r["seed"] for r in result.rows}) == 3
+    from analysis.simulate import simulate
+
+    a, b = (simulate(short_scenario, law="nominal", seed=s).metrics for s in (4, 9))
+    same = ("min_interrobot_distance", "min_human_distance", "max_critical_ratio", "mean_goal_error_last_20pct")
+    assert all(a[k] == b[k] for k in same)  # what makes one run enough, checked on two seeds
+    code = main(["paper-sim-consistent", "--set", "duration=5", "--trials", "3", "--laws", "nominal", "robust",
+                 "--seed", "4", "--workers", "0", "--no-progress", "--out", str(tmp_path)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "nominal: deterministic (no random draw reaches the law): ran once, safe; no P(safe) interval" in printed
+    assert "robust: P(safe) = 3/3" in printed
+    doc = json.loads((tmp_path / "summary.json").read_text())
+    nominal, robust = doc["groups"]
+    assert nominal["deterministic"] is True and nominal["planned"] == nominal["runs"] == 1
+    assert nominal["safety"]["n"] == 1 and nominal["safety"]["ci95"] is None and nominal["safety"]["verdict"] is None
+    assert robust["deterministic"] is False and robust["runs"] == 3 and robust["safety"]["ci95"] is not None
+    assert doc["planned_trials"] == doc["stored_trials"] == 4 and doc["complete"]
     md, page = _texts(tmp_path)
-    assert f"Law nominal: estimators truth/truth and a vehicle without wander or noise" in md
-    assert SAME_RUN in md and SAME_RUN in page
-    assert json.loads((tmp_path / "summary.json").read_text())["groups"][0]["deterministic"] is True
+    assert "Law nominal: estimators truth/truth and a vehicle without wander or noise" in md
+    for text in (md, page):
+        assert SAME_RUN in text and "one deterministic run: safe (no interval)" in text
 
 
 @pytest.mark.parametrize("law, overrides, own", [
@@ -139,7 +152,8 @@ def test_plots_have_titles_naming_the_estimators_and_whole_count_ticks(short_sce
         run(plan_campaign(short_scenario, 3, ["robust"], seed=2, own_estimator=own, human_estimator=own),
             tmp_path / name)
         seen = plots[name]
-        assert set(seen) == {"p_safe.png", "min_distance.png", "max_critical_ratio.png", "goal_error.png"}
+        assert set(seen) == {"p_safe.png", "min_distance.png", "max_critical_ratio.png", "goal_error.png",
+                             "min_distance_cdf.png", "max_critical_ratio_cdf.png", "goal_error_cdf.png"}
         for png, p in seen.items():
             assert p["title"].startswith("paper-sim-consistent: "), png
             assert (tmp_path / name / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,12 +1,19 @@
 """The README's tour ("The command line") runs as written: every line is a complete command
 that the `formsafe` parser accepts, every file it names ships with the repository or is
 written by a line above it, the test vehicles run in the background and are stopped again,
-and the lines that take long or end in a non-zero code say so beside them."""
+and the lines that take long or end in a non-zero code say so beside them.  Then the tour
+is run, twice, in a temporary folder laid out like the repository (the lines marked
+`[test: ARGS]` given ARGS at their end), and every Python block of the README runs as
+written."""
 
 from __future__ import annotations
 
+import os
 import re
 import shlex
+import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -14,6 +21,7 @@ import pytest
 import analysis.cli as cli
 
 REPO = Path(__file__).resolve().parents[2]
+TOUR_PORTS = range(14540, 14544)  # the tour's vehicles, as written in it
 
 
 def _tour() -> list[str]:
@@ -23,6 +31,11 @@ def _tour() -> list[str]:
     return [line for line in block.splitlines() if line.strip()]
 
 
+def _python_blocks() -> list[str]:
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    return re.findall(r"```python\n(.*?)```", text, re.S)
+
+
 def _commands(line: str) -> list[list[str]]:
     """The formsafe invocations of one line (comment cut, `a && b` split, a trailing & dropped)."""
     code = line.split("  #", 1)[0].strip().removesuffix("&").strip()
@@ -30,6 +43,14 @@ def _commands(line: str) -> list[list[str]]:
 
 
 LINES = _tour()
+
+
+def test_the_tour_starts_where_a_new_user_starts():
+    assert LINES[0].split("#", 1)[0].strip() == "source .venv/bin/activate"
+    for line in LINES:  # run twice: every folder a line writes may hold the first run's output
+        argv = [a for cmd in _commands(line) for a in cmd]
+        if "--out" in argv:
+            assert "--overwrite" in argv, line
 
 
 def test_the_tour_is_not_empty_and_elides_nothing():
@@ -80,3 +101,102 @@ def test_long_and_non_zero_lines_say_so():
     assert re.search(r"~\s*\d+\s*min on 2", campaign), campaign
     certify = next(ln for ln in LINES if ln.startswith("formsafe certify"))
     assert "exit 4" in certify and "no preset certifies" in certify, certify
+
+
+# --- the tour, run -------------------------------------------------------------------------
+def _expected_code(line: str) -> int:
+    """The exit code a line's comment announces ("exit 4: ..."), else 0."""
+    comment = line.split("#", 1)[1] if "#" in line else ""
+    found = re.search(r"\bexit (\d+)\b", comment)
+    return int(found.group(1)) if found else 0
+
+
+def _as_tested(line: str) -> str:
+    """The line's code with its `[test: ARGS]` appended to its last command (before a trailing &)."""
+    code, _, comment = line.partition("  #")
+    code = code.strip()
+    extra = re.search(r"\[test: ([^\]]+)\]", comment)
+    if extra is None:
+        return code
+    background = code.endswith("&")
+    code = code.removesuffix("&").strip() + " " + extra.group(1)
+    return code + (" &" if background else "")
+
+
+def _script() -> str:
+    """The tour as a bash script that prints each line's exit code (`__rc k code`) and stops
+    the background vehicles if it ends early."""
+    out = ["set -u", "trap 'kill $(jobs -p) 2>/dev/null' EXIT"]
+    for k, line in enumerate(LINES):
+        code = _as_tested(line)
+        if code.endswith("&"):
+            out += [code, f"echo __rc {k} 0"]
+        else:
+            out += [code, f"echo __rc {k} $?"]
+    out.append("wait")
+    return "\n".join(out) + "\n"
+
+
+def _ports_free() -> bool:
+    for port in TOUR_PORTS:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return False
+    return True
+
+
+@pytest.fixture(scope="module")
+def tour_folder(tmp_path_factory):
+    """A folder laid out like a clone beside the shared PX4 data: .venv, examples and
+    scenarios linked to this checkout's, ../shared to the data the tour reads."""
+    shared = REPO.parent / "shared" / "px4-sih"
+    if not shared.is_dir():
+        pytest.skip(f"{shared}: the PX4 SIH recordings the tour's identify line reads are not here")
+    if not _ports_free():
+        pytest.skip(f"UDP ports {TOUR_PORTS.start}-{TOUR_PORTS.stop - 1} (the tour's vehicles) are in use")
+    root = tmp_path_factory.mktemp("tour")
+    (root / "shared").symlink_to(REPO.parent / "shared")
+    repo = root / "repo"
+    repo.mkdir()
+    (repo / ".venv").symlink_to(Path(sys.prefix))
+    for name in ("examples", "scenarios"):
+        (repo / name).symlink_to(REPO / name)
+    return repo
+
+
+def _run_tour(folder: Path) -> dict[int, int]:
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV",)}
+    env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep)
+                                  if not p.startswith(str(Path(sys.prefix))))  # the tour's first line adds it
+    proc = subprocess.run(["bash", "-c", _script()], cwd=folder, env=env, capture_output=True, text=True,
+                          timeout=1500)
+    codes = {int(k): int(c) for k, c in re.findall(r"^__rc (\d+) (\d+)$", proc.stdout, re.M)}
+    assert len(codes) == len(LINES), proc.stdout[-3000:] + proc.stderr[-3000:]
+    wrong = {LINES[k]: (c, _expected_code(LINES[k])) for k, c in codes.items() if c != _expected_code(LINES[k])}
+    assert not wrong, f"{wrong}\n{proc.stderr[-4000:]}"
+    return codes
+
+
+@pytest.mark.timeout(1600)
+def test_the_tour_runs_as_written(tour_folder):
+    _run_tour(tour_folder)
+    assert (tour_folder / "out" / "flight" / "predict.json").is_file()
+    assert (tour_folder / "out" / "demo" / "index.html").is_file()
+
+
+@pytest.mark.timeout(1600)
+def test_the_tour_runs_again_over_its_own_results(tour_folder):
+    if not (tour_folder / "out" / "sim" / "metrics.json").is_file():
+        _run_tour(tour_folder)  # run alone (e.g. -k): the first pass
+    before = (tour_folder / "out" / "sim" / "metrics.json").stat().st_mtime_ns
+    _run_tour(tour_folder)
+    assert (tour_folder / "out" / "sim" / "metrics.json").stat().st_mtime_ns > before
+
+
+@pytest.mark.parametrize("k", range(len(_python_blocks())))
+def test_every_python_block_runs_as_written(k):
+    block = _python_blocks()[k]
+    proc = subprocess.run([sys.executable, "-c", block], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, f"README python block {k}:\n{block}\n{proc.stderr[-3000:]}"
