@@ -239,7 +239,9 @@ def commands() -> list[Command]:
         ("simulate", "run one closed-loop simulation", add_simulate_arguments, run_simulate),
         ("scenarios", "list the presets (a preset name works wherever a path does)", add_scenarios_arguments,
          run_scenarios),
-        ("demo", "the paper scenario and the consistent variant, with an index.html", add_demo_arguments, run_demo),
+        ("demo", "the paper's figures reproduced (OUT/paper/fig2.png ... fig8.png), simulations of the paper "
+         "presets, PX4-vehicle runs, the QP comparison on crossing, certification and a small campaign, with an "
+         "index.html (~4 min; --quick ~1 min)", add_demo_arguments, run_demo),
         ("report", "metrics, plots and report.html for a simulation or flight log", add_report_arguments,
          run_report),
         ("compare", "the same scenario and seeds under several laws, side by side", add_compare_arguments,

@@ -1,5 +1,6 @@
-"""`formsafe demo`: the paper's scenario and the consistent variant, their plots and an
-index.html that shows them with their metrics.  Other parts of formsafe add sections
+"""`formsafe demo`: the paper's figures reproduced (OUT/paper/, `analysis.paper_figures`), the
+paper's scenarios and the consistent variant, PX4-vehicle runs, the QP comparison on the
+crossing preset, certification and a small campaign, with an index.html that shows them.  Other parts of formsafe add sections
 (see `SECTIONS`): each is a function (out_dir, progress, quick) -> HTML fragment, and a section
 that fails is shown as failed instead of hiding the rest of the page.
 
@@ -26,6 +27,7 @@ from .scenario import load_scenario
 from .simulate import simulate
 
 DEMO_SCENARIOS = ("paper-sim", "paper-sim-consistent", "paper-experiment")
+COMPARE_SCENARIO = "crossing"  # the preset where the QP filter's barrier rows bind
 Section = Callable[[Path, bool, bool], str]
 QUICK_DURATION = 6.0   # s of simulated time per run with --quick
 QUICK_TRIALS = 2       # campaign trials per estimator choice with --quick
@@ -77,14 +79,17 @@ def compare_section(out_dir: Path, progress: bool, quick: bool = False) -> str:
     """The robust gradient law against the QP-filtered laws on the same seeds (formsafe compare)."""
     from .compare import compare, markdown_table
 
-    scenario = load_scenario("paper-sim-consistent", _short(quick))
+    scenario = load_scenario(COMPARE_SCENARIO, _short(quick))
     base = int(scenario.get("seed"))
     folder = out_dir / "compare"
     seeds = [base] if quick else [base, base + 1]
     result = compare(scenario, ["robust", "robust+qp", "qp"], seeds, folder, progress=progress)
     rows = markdown_table(result)
-    return (f"<section><h2>QP safety filter against the gradient law (paper-sim-consistent, {len(seeds)} "
-            f"seed{'s' if len(seeds) > 1 else ''})</h2>"
+    return (f"<section><h2>QP safety filter against the gradient law ({COMPARE_SCENARIO}, {len(seeds)} "
+            f"seed{'s' if len(seeds) > 1 else ''})</h2><p>{html.escape(scenario.data.get('description', ''))}: "
+            "on the paper presets no barrier row of the filter ever binds (robust+qp equals robust), so the "
+            "comparison runs where it does; 'barrier-active fraction' counts the steps where a barrier row, not "
+            "the speed limit, changes the command.</p>"
             f"{markdown_to_html(rows)}<img src='compare/compare.png' alt='compare'>"
             "<p><a href='compare/compare.json'>compare.json</a> · <a href='compare/compare.md'>compare.md</a></p>"
             "</section>")
@@ -114,6 +119,13 @@ def _table(rows: list[list[str]]) -> str:
     body = "".join("<tr>" + "".join(f"<td>{html.escape(c.replace('**', ''))}</td>" for c in r) + "</tr>"
                    for r in rows[1:])
     return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def paper_section(out_dir: Path, progress: bool, quick: bool = False) -> str:
+    """The paper's Section V figures (Fig. 2, 3, 5–8) reproduced in OUT/paper/, beside its claims."""
+    from .paper_figures import write_paper_figures
+
+    return write_paper_figures(out_dir, quick, progress)
 
 
 def certify_section(out_dir: Path, progress: bool, quick: bool = False) -> str:
@@ -155,7 +167,8 @@ def campaign_section(out_dir: Path, progress: bool, quick: bool = False) -> str:
     return demo_section(out_dir, progress)
 
 
-SECTIONS: list[tuple[str, Section]] = [("simulation", simulation_section), ("vehicle", vehicle_section),
+SECTIONS: list[tuple[str, Section]] = [("paper", paper_section), ("simulation", simulation_section),
+                                       ("vehicle", vehicle_section),
                                        ("compare", compare_section), ("certify", certify_section),
                                        ("campaign", campaign_section)]
 
@@ -201,5 +214,7 @@ def _run_section(name: str, out_dir: Path, quick: bool = False) -> tuple[bool, s
 
 def _intro() -> str:
     return ("<p>Robust leader–follower formation control around a human leader "
-            "(the paper's Sections III–V). Each run: snapshots with task locations (Fig. 2/5), "
-            "distance to goal (Fig. 5d), critical safety ratio (Fig. 3), estimation errors, metrics.</p>")
+            "(the paper's Sections III–V). First the paper's own figures reproduced (OUT/paper/fig2.png … "
+            "fig8.png, with the paper's captions and a table of its claims beside our numbers); then each run: "
+            "snapshots with task locations, distance to goal, critical safety ratio, estimation errors, "
+            "metrics.</p>")

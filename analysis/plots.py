@@ -47,33 +47,50 @@ def snapshot_times(arrays: dict[str, NDArray], tasks: NDArray, count: int = 3) -
     return sorted(set(idx))
 
 
+def snapshot_limits(arrays: dict[str, NDArray], tasks: NDArray, pad: float = 3.0) -> tuple[NDArray, NDArray]:
+    """Axis limits that hold every robot, the human and the tasks over the whole run."""
+    pts = np.concatenate([arrays["x_true"].reshape(-1, 2), arrays["human_true"], np.asarray(tasks).reshape(-1, 2)])
+    return pts.min(axis=0) - pad, pts.max(axis=0) + pad
+
+
+def draw_snapshot(ax, arrays: dict[str, NDArray], k: int, tasks: NDArray, r_a: float, limits=None,
+                  x0: Optional[Sequence[float]] = None, R0: Optional[float] = None, name: str = "robot",
+                  position: str = "x_true", first: int = 0) -> None:
+    """Trajectories up to step k, robots as discs of radius r_a, goals (×), starts (★ in each
+    robot's colour), the human (●) with its path, tasks (◇) and W_c if given (Fig. 2/5).
+    position: the array drawn as the robots' path ("x_true", or a flight's "x_hat"); first: the
+    number of robot 0 in the legend (the paper counts from 1)."""
+    x, xh, goal = arrays[position], arrays["human_true"], arrays["goal_true"]
+    for i in range(x.shape[1]):
+        c = COLORS[i % len(COLORS)]
+        ax.plot(x[: k + 1, i, 0], x[: k + 1, i, 1], color=c, lw=1.2, label=f"{name} {i + first}")
+        ax.plot(*x[0, i], marker="*", color=c, mec="k", mew=0.5, ms=11, ls="none",
+                label="start (★)" if i == 0 else None)
+        ax.add_patch(plt.Circle(x[k, i], r_a, color=c, alpha=0.35))
+        ax.plot(*goal[k, i], marker="x", color=c, ms=7, ls="none", label="goal x_h + d_i (×)" if i == 0 else None)
+    ax.plot(xh[: k + 1, 0], xh[: k + 1, 1], "k--", lw=1, label="human's path")
+    ax.plot(*xh[k], marker="o", color="k", ms=7, ls="none", label="human (●)")
+    if len(tasks):
+        ax.plot(tasks[:, 0], tasks[:, 1], "D", color="tab:red", ms=8, mfc="none", label="task (◇)")
+    if x0 is not None and R0 is not None:
+        ax.add_patch(plt.Circle(x0, R0, fill=False, ls=":", color="gray"))
+    lo, hi = limits if limits is not None else snapshot_limits(arrays, tasks)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m] (east)")
+    ax.grid(alpha=0.3)
+
+
 def plot_snapshots(arrays: dict[str, NDArray], meta: dict, tasks: NDArray, path: Path,
                    r_a: float, x0: Sequence[float], R0: float) -> Path:
     """Trajectories up to each snapshot, robots as discs of radius r_a, goals, tasks (Fig. 2/5)."""
     snaps = snapshot_times(arrays, tasks)
     fig, axes = plt.subplots(1, len(snaps), figsize=(4.6 * len(snaps), 4.6), squeeze=False)
-    x, xh, goal = arrays["x_true"], arrays["human_true"], arrays["goal_true"]
-    pts = np.concatenate([x.reshape(-1, 2), xh, tasks.reshape(-1, 2)])
-    lo, hi = pts.min(axis=0) - 3, pts.max(axis=0) + 3
+    limits = snapshot_limits(arrays, tasks)
     for ax, k in zip(axes[0], snaps):
-        for i in range(x.shape[1]):
-            c = COLORS[i % len(COLORS)]
-            ax.plot(x[: k + 1, i, 0], x[: k + 1, i, 1], color=c, lw=1.2, label=f"robot {i}")
-            ax.plot(*x[0, i], marker="*", color=c, mec="k", mew=0.5, ms=11, ls="none",
-                    label="start (★)" if i == 0 else None)
-            ax.add_patch(plt.Circle(x[k, i], r_a, color=c, alpha=0.35))
-            ax.plot(*goal[k, i], marker="x", color=c, ms=7, ls="none", label="goal x_h + d_i (×)" if i == 0 else None)
-        ax.plot(xh[: k + 1, 0], xh[: k + 1, 1], "k--", lw=1, label="human's path")
-        ax.plot(*xh[k], marker="o", color="k", ms=7, ls="none", label="human (●)")
-        if len(tasks):
-            ax.plot(tasks[:, 0], tasks[:, 1], "D", color="tab:red", ms=8, mfc="none", label="task (◇)")
-        ax.add_patch(plt.Circle(x0, R0, fill=False, ls=":", color="gray"))
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
-        ax.set_aspect("equal")
+        draw_snapshot(ax, arrays, k, tasks, r_a, limits, x0, R0)
         ax.set_title(f"t = {arrays['t'][k]:.1f} s")
-        ax.set_xlabel("x [m] (east)")
-        ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("y [m] (north)")
     axes[0][0].legend(loc="best", fontsize=7)
     fig.suptitle(f"{meta.get('scenario')} — law {meta.get('law')}: robots (discs of r_a), goals (×), human (●), start (★), tasks (◇)")

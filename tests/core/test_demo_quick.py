@@ -12,7 +12,7 @@ import subprocess
 
 import pytest
 
-SECTIONS = ("Closed-loop simulations", "PX4 vehicles", "QP safety filter against the gradient law",
+SECTIONS = ("The paper's figures, reproduced", "Closed-loop simulations", "PX4 vehicles", "QP safety filter against the gradient law",
             "Offline certification", "Monte Carlo campaign")
 
 
@@ -36,6 +36,25 @@ def test_every_link_of_the_page_resolves(quick_demo):
     assert len(links) >= 10
     missing = [ln for ln in links if not (out / html.unescape(ln)).is_file()]
     assert not missing, missing
+
+
+def test_the_paper_figures_are_written_by_the_papers_numbers_with_its_claims(quick_demo):
+    """OUT/paper/: Fig. 2, 3, 5, 6, 7, 8 as PNGs, the paper's captions on the page, and the
+    table's numbers those of the runs' own metrics.json."""
+    _, out = quick_demo
+    paper = out / "paper"
+    for n in (2, 3, 5, 6, 7, 8):
+        assert (paper / f"fig{n}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", n
+    page = html.unescape((out / "index.html").read_text())
+    assert "Fig. 3: Critical distances to assess safety" in page
+    assert "Fig. 8: Critical distances to assess safety in experiments" in page
+    assert "not from a flight" in page  # says where the experiment figures come from
+    table = (paper / "figures.md").read_text()
+    for name, row in (("paper-sim", "| Fig. 3 |"), ("paper-experiment", "| Fig. 8 |")):
+        metrics = json.loads((paper / "runs" / name / "metrics.json").read_text())
+        line = next(ln for ln in table.splitlines() if ln.startswith(row))
+        assert f"max {metrics['max_critical_ratio']:.2f} (" in line, (line, metrics["max_critical_ratio"])
+        assert metrics["steps"] == 120  # the quick duration
 
 
 def test_simulation_summary_equals_the_runs_metrics(quick_demo):
