@@ -29,7 +29,7 @@ from . import __version__
 from .campaign.cli import add_campaign_arguments, run_campaign
 from .certify.cli import add_certify_arguments, run_certify
 from .compare import add_compare_arguments, run_compare
-from .progress import add_progress_arguments, wants_progress
+from .progress import add_progress_arguments, progress_choice
 from .scenario import HUMAN_ESTIMATORS, LAWS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set, \
     preset_names, schema_text
 
@@ -69,7 +69,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         raise InputError(f"--seed {args.seed}: must be ≥ 0")
     result = simulate(scenario, law=args.law, seed=args.seed, out_dir=args.out, own=args.own_estimator,
-                      human=args.estimator, progress=wants_progress(args))
+                      human=args.estimator, progress=progress_choice(args))
     if not args.no_plots:
         write_run_report(args.out)
     m = result.metrics
@@ -144,7 +144,7 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
 def run_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo as demo
 
-    index, failed = demo(args.out, progress=wants_progress(args), quick=args.quick)
+    index, failed = demo(args.out, progress=progress_choice(args), quick=args.quick)
     print(f"wrote {index}")
     if failed:
         print(f"sections that failed: {', '.join(failed)} (see the page)", file=sys.stderr)
@@ -155,13 +155,14 @@ def run_demo(args: argparse.Namespace) -> int:
 def add_report_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("logdir", type=Path, help="a run or flight folder (holding log/) or a log folder")
     p.add_argument("--out", type=Path, help="write metrics.json, the plots and report.html here (default: LOGDIR)")
+    add_progress_arguments(p)
 
 
 def run_report(args: argparse.Namespace) -> int:
     from .report import ReadOnlyFolder, write_run_report
 
     try:
-        print(f"wrote {write_run_report(args.logdir, args.out)}")
+        print(f"wrote {write_run_report(args.logdir, args.out, progress=progress_choice(args))}")
     except ReadOnlyFolder as exc:
         raise InputError(str(exc)) from None
     return EXIT_OK
@@ -174,6 +175,7 @@ def add_identify_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, help="output folder (vehicle.toml, identify.json, plots/)")
     p.add_argument("--check", nargs="+", default=[], metavar="FILE",
                    help="recordings not used in the fit, on which the fitted model is checked")
+    add_progress_arguments(p)
 
 
 def run_identify(args: argparse.Namespace) -> int:
@@ -182,7 +184,7 @@ def run_identify(args: argparse.Namespace) -> int:
     from .identify import InputFileError, run
 
     try:
-        run(args.files, args.out, args.check)
+        run(args.files, args.out, args.check, progress=progress_choice(args))
     except (InputFileError, IdentificationError) as exc:
         raise InputError(str(exc)) from None
     print(f"wrote {args.out}/vehicle.toml, {args.out}/identify.json and {args.out}/plots/")
@@ -196,6 +198,7 @@ def add_predict_arguments(p: argparse.ArgumentParser) -> None:
                    help="a TOML file with a [vehicle] table to simulate with (default: the flight's scenario's)")
     p.add_argument("--seeds", type=int, default=5, help="simulations with seeds seed, seed+1, ... (default 5)")
     p.add_argument("--out", type=Path, help="write predict.json and predict.md here (default: the flight folder)")
+    add_progress_arguments(p)
 
 
 def run_predict(args: argparse.Namespace) -> int:
@@ -220,7 +223,7 @@ def run_predict(args: argparse.Namespace) -> int:
     except (ReadOnlyFolder, OSError) as exc:
         raise InputError(str(exc)) from None
     try:
-        result = predict_flight(args.flight, args.vehicle_model, args.seeds)
+        result = predict_flight(args.flight, args.vehicle_model, args.seeds, progress=progress_choice(args))
     except ValueError as exc:
         raise InputError(str(exc)) from None
     write_json_atomic(out / "predict.json", result)

@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from .log import write_json_atomic, write_text_atomic
 from .metrics import qp_metrics
-from .progress import add_progress_arguments, progress_bar, wants_progress
+from .progress import add_progress_arguments, inner, progress_bar, progress_choice
 from .scenario import LAWS, Scenario, load_scenario, parse_set, split_laws
 
 QP_LAWS = ("robust+qp", "qp")
@@ -171,7 +171,7 @@ def _overlay_lines(axes, a: dict[str, NDArray], kw: dict) -> None:
 
 
 def compare(scenario: Scenario, laws: Sequence[str], seeds: Sequence[int], out_dir: Path | str,
-            qp_overrides: Optional[dict] = None, plots: bool = True, progress: bool = False) -> dict[str, Any]:
+            qp_overrides: Optional[dict] = None, plots: bool = True, progress: bool | str = False) -> dict[str, Any]:
     """Run `simulate` for every law on the same seeds; write compare.json/.md/.png in out_dir.
 
     Returns the JSON content: {"scenario", "laws", "seeds", "d_s", "table": {law: row},
@@ -197,7 +197,7 @@ def compare(scenario: Scenario, laws: Sequence[str], seeds: Sequence[int], out_d
             if bar is not None:
                 bar.set_postfix_str(f"{law}, seed {seed}")
             res = simulate(law_scenario, law=law, seed=int(seed), out_dir=out / law / f"seed-{seed}",
-                           progress=progress)
+                           progress=inner(progress))
             if bar is not None:
                 bar.update(1)
             m = {**res.metrics, **run_metrics(res.arrays, dt)}
@@ -246,7 +246,7 @@ def run_compare(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, parse_set(args.set or []))
     base = int(scenario.get("seed"))
     result = compare(scenario, laws, list(range(base, base + args.seeds)), args.out, plots=not args.no_plots,
-                     progress=wants_progress(args))
+                     progress=progress_choice(args))
     print(markdown_table(result), end="")
     print(f"wrote {args.out}/compare.json, compare.md" + ("" if args.no_plots else ", compare.png"))
     done = all(row["completed"] == row["runs"] for row in result["table"].values())

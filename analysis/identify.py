@@ -258,12 +258,18 @@ def plot_recording(rec: Recording, model: VehicleModel, folder: Path) -> list[Pa
 
 
 def run(paths: Sequence[str | Path], out: Path, check_paths: Sequence[str | Path] = (),
-        echo=print) -> dict:
-    """The whole of `formsafe identify`; returns identify.json's content."""
+        echo=print, progress: Any = False) -> dict:
+    """The whole of `formsafe identify`; returns identify.json's content.  progress
+    (`analysis.progress`): a bar or a line per stage (read, fit, checks, plots)."""
+    from .progress import progress_bar, stage as _stage
+
+    bar = progress_bar(progress, 4, "identify", "stage")
     recs, notes = load_inputs(paths)
     checks_in = [(str(c), load_inputs([c])[0]) for c in check_paths]
+    _stage(bar, f"{len(recs) + len(checks_in)} recording(s) read")
     source = "formsafe identify " + " ".join(str(p) for p in paths)
     ident = identify(recs, source)
+    _stage(bar, "model fitted")
     # Not identified: the bound on the setpoints this vehicle is flown with (the tracking margin
     # and the escape band are computed at it); formsafe fly's default, as in the recordings.
     ident.model = replace(ident.model, max_speed=FLIGHT_MAX_SPEED)
@@ -272,6 +278,7 @@ def run(paths: Sequence[str | Path], out: Path, check_paths: Sequence[str | Path
               for name, rs in checks_in for r in rs for axis, rms in check_rms(ident.model, r).items()]
     filters = [filter_along(r, ident.model) for r in recs + [r for _, rs in checks_in for r in rs]]
     result = summary(ident, checks, filters)
+    _stage(bar, "checked and filtered")
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "vehicle.toml", vehicle_toml(ident.model, [
         "The vehicle model identified by formsafe identify (see identify.json): append this table to a",
@@ -284,8 +291,12 @@ def run(paths: Sequence[str | Path], out: Path, check_paths: Sequence[str | Path
         plots += plot_recording(r, ident.model, out / "plots")
     result["plots"] = [str(p.relative_to(out)) for p in plots]
     write_json_atomic(out / "identify.json", result)
+    _stage(bar, f"{len(plots)} plots drawn")
+    if bar is not None:
+        bar.close()
     _print(ident, checks, filters, echo)
     return result
+
 
 
 def _print(ident: Identification, checks: list[dict], filters: list, echo) -> None:

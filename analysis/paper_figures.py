@@ -79,7 +79,7 @@ def _critical_axes(ax, arrays: dict[str, NDArray], d_s_robust: float, name: str)
     _per_robot(ax, arrays["t"], cr, name)
     ax.axhline(1.0, color="tab:red", ls="--", lw=1, label="1: safety limit")
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("max_{j≠i} d_s,robust / d_ij")
+    ax.set_ylabel(r"$\max_{j \neq i}\ d_{s,robust}\,/\,d_{ij}$")
     ax.set_ylim(0, max(1.1, float(np.nanmax(cr)) * 1.05))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
@@ -184,7 +184,7 @@ def table_rows(sim: dict[str, Any], exp: dict[str, Any]) -> list[tuple[str, str,
          "who visits 3 tasks; d_i = 3 m, R_s = 6, R_z = 3", f"final distance to goal per robot {final(sim)}"),
         ("Fig. 2 (d)", "distances to the desired states converge close to 0",
          f"mean over the last 20 % {sim['last20']:.2f} m ({sim['duration']:.0f} s run)"),
-        ("Fig. 3", "max_{j≠i} d_s,robust/d_ij < 1 for all robots (no collision)", ratio(sim)),
+        ("Fig. 3", "max over j ≠ i of d_s,robust / d_ij < 1 for all robots (no collision)", ratio(sim)),
         ("Fig. 5–6", "4 quadrotors (PixHawk, RTK GPS) around a predefined human path with one turn; d_i = 4 m",
          f"PX4 vehicle model, simulated; final distance to goal {final(exp)}"),
         ("Fig. 7", "converge close to the desired trajectories with bounded error",

@@ -63,9 +63,11 @@ def flown_scenario_data(meta: dict, arrays: dict, vehicle: Optional[Path], folde
 
 
 def predict_flight(flight_dir: Path | str, vehicle: Optional[Path | str] = None, seeds: int = 5,
-                   distance_tol: float = 0.5, goal_factor: float = 2.0) -> dict[str, Any]:
-    """Simulate the flight `seeds` times and compare (returns the comparison as a dict)."""
+                   distance_tol: float = 0.5, goal_factor: float = 2.0, progress: Any = False) -> dict[str, Any]:
+    """Simulate the flight `seeds` times and compare (returns the comparison as a dict);
+    progress (`analysis.progress`): a bar or a line per simulation."""
     from .metrics import compute_metrics
+    from .progress import inner, progress_bar
     from .simulate import simulate
 
     log_dir = find_log(Path(flight_dir))
@@ -77,7 +79,14 @@ def predict_flight(flight_dir: Path | str, vehicle: Optional[Path | str] = None,
     with tempfile.TemporaryDirectory() as tmp:
         data = flown_scenario_data(meta, arrays, Path(vehicle) if vehicle else None, Path(tmp))
         scenario = validate(data, f"{flight_dir} (as flown)", Path(tmp))
-        sims = [simulate(scenario, seed=int(data["seed"]) + k).metrics for k in range(seeds)]
+        bar = progress_bar(progress, seeds, f"predict {scenario.name}", "simulation")
+        sims = []
+        for k in range(seeds):
+            sims.append(simulate(scenario, seed=int(data["seed"]) + k, progress=inner(progress)).metrics)
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
     return compare(flight, sims, distance_tol, goal_factor) | {"scenario": scenario.name, "law": meta["law"],
                                                                  "vehicle": scenario.vehicle.to_table(), "seeds": seeds}
 

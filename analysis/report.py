@@ -223,20 +223,30 @@ def page(title: str, body: str) -> str:
     return HEAD.format(title=html.escape(title)) + f"<h1>{html.escape(title)}</h1>" + body + "</body></html>"
 
 
-def write_run_report(folder: Path | str, out_dir: Path | str | None = None) -> Path:
+def write_run_report(folder: Path | str, out_dir: Path | str | None = None, progress: Any = False) -> Path:
     """metrics.json, the plots and report.html for a run or flight log folder, written into
-    the folder itself or into out_dir (a read-only folder, e.g. shared recordings, is refused)."""
+    the folder itself or into out_dir (a read-only folder, e.g. shared recordings, is refused).
+    progress (`analysis.progress`): a bar or a line per stage (log and metrics, plots, page)."""
+    from .progress import progress_bar, stage as _stage
+
+    bar = progress_bar(progress, 3, f"report {Path(folder)}", "stage")
     run = load_run(folder)
     if out_dir is not None:
         run.folder = Path(out_dir)
         run.folder.mkdir(parents=True, exist_ok=True)
     check_writable(run.folder)
+    _stage(bar, "log read, metrics computed")
     pngs = run_plots(run)
+    _stage(bar, f"{len(pngs)} plots drawn")
     write_json_atomic(run.folder / "metrics.json", run.metrics)
     out = run.folder / "report.html"
     title = f"formsafe report — {run.scenario.name}, law {run.meta['law']}"
     write_text_atomic(out, page(title, run_section(run, pngs, run.folder, f"{run.scenario.name} ({run.meta['law']})")))
+    _stage(bar, "report.html written")
+    if bar is not None:
+        bar.close()
     return out
+
 
 
 class ReadOnlyFolder(ValueError):

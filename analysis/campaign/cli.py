@@ -30,7 +30,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..progress import add_progress_arguments, wants_progress
+from ..progress import add_progress_arguments, progress_choice
 from ..scenario import HUMAN_ESTIMATORS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set, split_laws
 from ..signals import exit_code_of, install_termination_handlers
 from .runner import DEFAULT_BATCH, CampaignAborted, connect, run
@@ -104,7 +104,7 @@ def run_campaign(args: argparse.Namespace) -> int:
         return EXIT_INPUT
     try:
         result = run(spec, args.out, workers=args.workers, client=client, resume=args.resume,
-                     progress=wants_progress(args, err), batch_size=args.batch_size)
+                     progress=progress_choice(args, err), batch_size=args.batch_size)
     except CampaignError as exc:
         print(f"formsafe campaign: error: {exc}", file=err)
         return EXIT_INPUT

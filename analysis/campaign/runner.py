@@ -148,12 +148,12 @@ def _drain(executor: "_Executor", store: ResultStore, bar: Any, batch_size: int,
 
 
 def _bar(progress: bool, total: int, stored: list[dict[str, Any]], spec: CampaignSpec):
-    if not progress:
-        return None
-    from tqdm import tqdm
+    from ..progress import progress_bar
 
-    bar = tqdm(total=total, initial=len(stored), unit="trial", desc=f"campaign {spec.scenario.name}",
-               dynamic_ncols=True)
+    bar = progress_bar(progress, total, f"campaign {spec.scenario.name}", "trial", initial=len(stored),
+                       dynamic_ncols=True, leave=True)  # a bar, or one line per stage off a terminal
+    if bar is None:
+        return None
     bar.failed = sum(r["status"] == STATUS_ERROR for r in stored)
     bar.set_postfix_str(f"failed {bar.failed}")
     return bar

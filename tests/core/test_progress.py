@@ -44,7 +44,8 @@ def test_progress_flags_exclude_each_other(tmp_path):
     assert r.returncode == 2 and "not allowed with argument --progress" in r.stderr
 
 
-@pytest.mark.parametrize("command", ["simulate", "compare", "certify", "demo", "fly", "campaign"])
+@pytest.mark.parametrize("command", ["simulate", "compare", "certify", "demo", "fly", "campaign", "report", "predict",
+                                     "identify"])
 def test_every_long_command_takes_both_flags(command):
     from analysis.cli import build_parser
 
@@ -58,4 +59,31 @@ def _minimal(command):
     """The shortest argument list the command's parser accepts."""
     return {"simulate": ["simulate", "s", "--out", "o"], "compare": ["compare", "s", "--out", "o"],
             "certify": ["certify", "s", "--out", "o"], "demo": ["demo"],
-            "fly": ["fly", "s", "--vehicle", "udpin://127.0.0.1:1"], "campaign": ["campaign", "s", "--out", "o", "--trials", "1"]}[command]
+            "fly": ["fly", "s", "--vehicle", "udpin://127.0.0.1:1"], "campaign": ["campaign", "s", "--out", "o", "--trials", "1"],
+            "report": ["report", "d"], "predict": ["predict", "d"], "identify": ["identify", "f", "--out", "o"]}[command]
+
+
+def test_without_a_terminal_each_stage_is_one_line_on_stderr(tmp_path):
+    """No flag and stderr a pipe: no bar, but one plain line per stage (a long run is never
+    silent in a log file), none on stdout; --no-progress silences them."""
+    args = ["compare", "paper-sim-consistent", "--laws", "robust,nominal", "--set", "duration=3", "--no-plots"]
+    piped = run(args, tmp_path / "piped")
+    assert piped.returncode == 0, piped.stderr
+    lines = [ln for ln in piped.stderr.splitlines() if ln.startswith("compare paper-sim-consistent: ")]
+    assert len(lines) == 3, piped.stderr  # started, after the first run, the second run done
+    assert lines[0].startswith("compare paper-sim-consistent: started, 2 run(s)")
+    assert "1/2 run(s), robust, seed 1" in lines[1] and lines[-1].startswith("compare paper-sim-consistent: 2/2 run(s) done")
+    assert "simulate " not in piped.stderr  # the runs inside a stage print no lines of their own
+    assert "%|" not in piped.stderr and "started" not in piped.stdout
+    quiet = run(args, tmp_path / "quiet", "--no-progress")
+    assert "started" not in quiet.stderr
+
+
+def test_report_prints_its_stages(tmp_path):
+    sim = run(["simulate", "paper-sim-consistent", "--set", "duration=2", "--no-plots", "--no-progress"], tmp_path)
+    assert sim.returncode == 0, sim.stderr
+    env = {**os.environ, "COLUMNS": "100"}
+    rep = subprocess.run(FORMSAFE + ["report", str(tmp_path / "out")], capture_output=True, text=True, env=env,
+                         timeout=600)
+    assert rep.returncode == 0, rep.stderr
+    assert "3/3 stage(s) done, report.html written" in rep.stderr and "plots drawn" in rep.stderr
