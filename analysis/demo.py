@@ -27,6 +27,7 @@ from .scenario import load_scenario
 from .simulate import simulate
 
 DEMO_SCENARIOS = ("paper-sim", "paper-sim-consistent", "paper-experiment")
+SHOWN_REASONS = 6     # certification reasons on the index page; the rest are counted and linked
 COMPARE_SCENARIO = "crossing"  # the preset where the QP filter's barrier rows bind
 Section = Callable[[Path, bool, bool], str]
 QUICK_DURATION = 6.0   # s of simulated time per run with --quick
@@ -151,7 +152,10 @@ def certify_section(out_dir: Path, progress: bool, quick: bool = False) -> str:
         write_report(cert, folder)
         v = cert["verdict"]
         verdict = "<span class='ok'>CERTIFIED</span>" if v["certified"] else "<span class='bad'>NOT CERTIFIABLE</span>"
-        reasons = "<br>".join(html.escape(r) for r in v["reasons"][:6])
+        shown = v["reasons"][:SHOWN_REASONS]
+        more = len(v["reasons"]) - len(shown)
+        reasons = "<br>".join(html.escape(r) for r in shown) + (
+            f"<br>… {more} more (<a href='certify/{name}/report.html'>report.html</a>)" if more else "")
         parts.append(f"<tr><td>{name}</td><td>{verdict}</td><td>{reasons}</td><td>"
                      f"<a href='certify/{name}/report.html'>report.html</a> · "
                      f"<a href='certify/{name}/certificate.json'>certificate.json</a></td></tr>")

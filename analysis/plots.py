@@ -83,17 +83,26 @@ def draw_snapshot(ax, arrays: dict[str, NDArray], k: int, tasks: NDArray, r_a: f
 
 
 def plot_snapshots(arrays: dict[str, NDArray], meta: dict, tasks: NDArray, path: Path,
-                   r_a: float, x0: Sequence[float], R0: float) -> Path:
-    """Trajectories up to each snapshot, robots as discs of radius r_a, goals, tasks (Fig. 2/5)."""
+                   r_a: float, x0: Sequence[float], R0: float, position: str = "x_true",
+                   faint: Optional[str] = None) -> Path:
+    """Trajectories up to each snapshot, robots as discs of radius r_a, goals, tasks (Fig. 2/5).
+    position: the path drawn (a flight's filtered estimate "x_hat"); faint: another drawn
+    thin beneath it (a flight's raw telemetry), so that the estimate reads and the raw stays seen."""
     snaps = snapshot_times(arrays, tasks)
     fig, axes = plt.subplots(1, len(snaps), figsize=(4.6 * len(snaps), 4.6), squeeze=False)
     limits = snapshot_limits(arrays, tasks)
     for ax, k in zip(axes[0], snaps):
-        draw_snapshot(ax, arrays, k, tasks, r_a, limits, x0, R0)
+        if faint is not None:
+            for i in range(arrays[faint].shape[1]):
+                ax.plot(arrays[faint][: k + 1, i, 0], arrays[faint][: k + 1, i, 1], color=COLORS[i % len(COLORS)],
+                        lw=0.5, alpha=0.3, label="raw telemetry (faint)" if i == 0 else None)
+        draw_snapshot(ax, arrays, k, tasks, r_a, limits, x0, R0, position=position)
         ax.set_title(f"t = {arrays['t'][k]:.1f} s")
     axes[0][0].set_ylabel("y [m] (north)")
-    axes[0][0].legend(loc="best", fontsize=7)
-    fig.suptitle(f"{meta.get('scenario')} — law {meta.get('law')}: robots (discs of r_a), goals (×), human (●), start (★), tasks (◇)")
+    axes[0][-1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7)  # beside the map, over no robot
+    what = "filtered estimates x̂_i" if position == "x_hat" else "robots"
+    fig.suptitle(f"{meta.get('scenario')} — law {meta.get('law')}: {what} (discs of r_a), goals (×), human (●), "
+                 "start (★), tasks (◇)")
     return save_figure(fig, path)
 
 
@@ -223,7 +232,8 @@ def plot_flight_status(arrays: dict[str, NDArray], meta: dict, path: Path, event
         axes[0].plot(t, arrays["altitude"][:, i], color=c, lw=1, label=f"vehicle {i}")
         axes[1].plot(t, 1e3 * arrays["telemetry_age"][:, i], color=c, lw=0.8, label=f"telemetry age, vehicle {i}")
         if "latency" in arrays:
-            axes[1].plot(t, 1e3 * arrays["latency"][:, i], color=c, lw=0.8, ls=":")
+            axes[1].plot(t, 1e3 * arrays["latency"][:, i], color=c, lw=0.8, ls=":",
+                         label=f"setpoint latency, vehicle {i}")
     _mode_timeline(axes[2], t, arrays["flight_mode"], names)
     if np.isfinite(z_h):
         axes[0].axhline(z_h, color="k", ls="--", lw=1, label=f"z_h = {z_h:g} m")

@@ -111,9 +111,12 @@ def run_plots(run: RunFiles) -> list[Path]:
     s = run.scenario
     law_params = s.law_params(run.meta["law"])
     f, a, ev = run.folder, run.arrays, run.events
+    flight = run.meta.get("source") == "flight"
     out = [
         plots.plot_snapshots(a, run.meta, s.human_path.tasks, f / "snapshots.png",
-                             s.get("workspace.r_a"), s.get("workspace.x0"), s.get("workspace.R0")),
+                             s.get("workspace.r_a"), s.get("workspace.x0"), s.get("workspace.R0"),
+                             position="x_hat" if flight and "x_hat" in a else "x_true",
+                             faint="x_true" if flight and "x_hat" in a else None),
         plots.plot_goal_distance(a, run.meta, f / "goal_distance.png", events=ev),
         plots.plot_critical_ratio(a, run.meta, f / "critical_ratio.png", law_params.d_s, events=ev),
         plots.plot_estimation_errors(a, run.meta, f / "estimation_errors.png", _bounds(run)),
@@ -140,10 +143,10 @@ def _bounds(run: RunFiles) -> dict[str, float]:
 def metrics_table(metrics: dict[str, Any]) -> str:
     rows = []
     for k, v in metrics.items():
-        if isinstance(v, float):
-            v = f"{v:.6g}"
-        elif isinstance(v, list):
-            v = ", ".join(f"{x:.4g}" if isinstance(x, float) else str(x) for x in v)
+        if isinstance(v, list):
+            v = ", ".join(_number(x) for x in v)
+        elif not isinstance(v, dict):
+            v = _number(v)
         cls = ""
         if k == "safety_violations":
             cls = ' class="bad"' if v else ' class="ok"'
@@ -166,9 +169,35 @@ def run_section(run: RunFiles, pngs: Iterable[Path], base: Path, title: str) -> 
     imgs = "".join(tags[:1]) + "<div class='grid'>" + "".join(tags[1:3]) + "</div>" + "".join(tags[3:])
     wall = run.meta.get("outcome", {}).get("wall_time_s")
     extra = f"<p>wall time {wall:.1f} s</p>" if isinstance(wall, (int, float)) else ""
-    return (f"<section><h2>{html.escape(title)}</h2><p>{html.escape(run.scenario.data.get('description', ''))}</p>"
+    return (f"<section><h2>{html.escape(title)}</h2>{flight_header(run)}"
+            f"<p>{html.escape(run.scenario.data.get('description', ''))}</p>"
             f"{status}{extra}{imgs}{events_table(run.events)}"
             f"<details><summary>metrics.json</summary>{metrics_table(m)}</details></section>")
+
+
+def flight_header(run: RunFiles) -> str:
+    """What a flight's report says first: that it is a flight, which vehicles (URL, system id),
+    the origin of the world frame, the leader, and predict's verdict when `predict` ran."""
+    meta = run.meta
+    if meta.get("source") != "flight":
+        return ""
+    opts = meta.get("flight_options") or {}
+    vehicles = "; ".join(f"robot {i}: system id {v.get('system_id')} at {v.get('url')}"
+                         for i, v in enumerate(meta.get("vehicles") or []))
+    origin = opts.get("origin")
+    where = (f"origin {', '.join(f'{x:g}' for x in origin)} (lat, lon, alt)" if origin
+             else f"frame {opts.get('frame', '?')} (origin: vehicle 0's home)")
+    parts = [f"<p class='ok'>A flight (formsafe fly), not a simulation: {len(meta.get('vehicles') or [])} vehicles "
+             f"— {html.escape(vehicles)}; {html.escape(where)}; leader {html.escape(str(meta.get('leader')))}. "
+             "Trajectories are the filtered estimates, the raw telemetry faint beneath them.</p>"]
+    predict = run.folder / "predict.json"
+    if predict.is_file():
+        import json
+
+        verdict = json.loads(predict.read_text()).get("predicted")
+        parts.append(f"<p>Does the simulator predict this flight? <b>{'yes' if verdict else 'no'}</b> "
+                     "(<a href='predict.md'>predict.md</a>, <a href='predict.json'>predict.json</a>)</p>")
+    return "".join(parts)
 
 
 def events_table(events: list) -> str:
@@ -210,13 +239,25 @@ def summary_table(runs: list[tuple[str, RunFiles]]) -> str:
     rows = []
     for title, run in runs:
         cells = []
+        rho1 = run.scenario.rho1
         for k in SUMMARY_KEYS:
             v = run.metrics.get(k)
-            text = f"{v:.4g}" if isinstance(v, float) else ("—" if v is None else str(v))
+            text = _number(v)
             bad = (k == "safety_violations" and v) or (k == "completed" and not v)
+            if k == "max_own_estimation_error" and isinstance(v, float) and v > rho1:
+                bad, text = True, f"{text} > ρ₁ = {rho1:.3g}"  # the own-position margin did not hold
             cells.append(f"<td{' class=bad' if bad else ''}>{html.escape(text)}</td>")
         rows.append(f"<tr><td>{html.escape(title)}</td>{''.join(cells)}</tr>")
     return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
+
+
+def _number(v: Any) -> str:
+    """A cell: floats at 4 significant digits, booleans as yes/no, None as a dash."""
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "—" if v is None else str(v)
 
 
 def page(title: str, body: str) -> str:

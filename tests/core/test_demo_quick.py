@@ -76,8 +76,12 @@ def test_simulation_summary_equals_the_runs_metrics(quick_demo):
         assert len(cells) == len(keys)
         for key, cell in zip(keys, cells):
             v = metrics.get(key)
-            if isinstance(v, float) and v == v:
-                assert float(cell) == pytest.approx(v, rel=5e-4), (title, key, cell, v)
+            if isinstance(v, bool):
+                assert cell == ("yes" if v else "no"), (title, key, cell, v)
+            elif isinstance(v, float) and v == v:
+                number, _, flag = cell.partition(" > ρ₁ = ")  # an own-position error beyond ρ₁ is flagged
+                assert float(number) == pytest.approx(v, rel=5e-4), (title, key, cell, v)
+                assert bool(flag) == (key == "max_own_estimation_error" and v > float(flag or "inf")), cell
             elif isinstance(v, float):
                 assert cell == "nan", (title, key, cell)
             else:
