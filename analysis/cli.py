@@ -17,7 +17,9 @@ Exit codes (every command):
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Callable, Optional, Sequence
@@ -28,6 +30,7 @@ from flight.cli import (add_fly_arguments, add_px4_homes_arguments, add_sim_vehi
 from . import __version__
 from .campaign.cli import add_campaign_arguments, run_campaign
 from .certify.cli import add_certify_arguments, run_certify
+from .cli_options import add_vehicle_model_argument
 from .compare import add_compare_arguments, run_compare
 from .progress import add_progress_arguments, progress_choice
 from .scenario import HUMAN_ESTIMATORS, LAWS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set, \
@@ -43,7 +46,9 @@ class InputError(Exception):
 
 
 def _scenario_from_args(args: argparse.Namespace):
-    overrides = parse_set(getattr(args, "set", None) or [])
+    from .cli_options import vehicle_model_overrides
+
+    overrides = {**parse_set(getattr(args, "set", None) or []), **vehicle_model_overrides(args)}
     return load_scenario(args.scenario, overrides)
 
 
@@ -57,6 +62,7 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
                    help="human-state estimator (default: the scenario's; 'truth' for the nominal law)")
     p.add_argument("--own-estimator", choices=OWN_ESTIMATORS, help="own-position estimator")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    add_vehicle_model_argument(p)
     p.add_argument("--no-plots", action="store_true", help="write the log and metrics only")
     add_progress_arguments(p)
 
@@ -270,10 +276,35 @@ def commands() -> list[Command]:
 FRESH_OUT = ("simulate", "demo", "compare", "certify", "campaign", "identify", "fly")
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with a did-you-mean: an unknown option or command is refused (exit 2) with
+    the closest names the command does take."""
+
+    def parse_args(self, args=None, namespace=None):  # type: ignore[override]
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            sub = self._subparsers._group_actions[0].choices.get(getattr(ns, "command", None)) \
+                if self._subparsers is not None else None
+            target = sub or self
+            known = [o for a in target._actions for o in a.option_strings]
+            hints = [f"{x} (did you mean {', '.join(close)}?)" if (close := difflib.get_close_matches(
+                x.split("=", 1)[0], known, n=2, cutoff=0.6)) else x for x in extras]
+            target.error(f"unrecognized arguments: {' '.join(hints)}")
+        return ns
+
+    def error(self, message: str):  # type: ignore[override]
+        bad = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if bad:
+            choices = re.findall(r"'([^']*)'", bad.group(2))
+            close = difflib.get_close_matches(bad.group(1), choices, n=2, cutoff=0.6)
+            if close:
+                message += f" (did you mean {', '.join(close)}?)"
+        super().error(message)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="formsafe", description="Robust leader-follower formation control "
-                                     "around a human leader.", epilog=EPILOG,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = Parser(prog="formsafe", description="Robust leader-follower formation control "
+                    "around a human leader.", epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"formsafe {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, help_text, add, run in commands():

@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 
+from .cli_options import add_vehicle_model_argument, vehicle_model_overrides
 from .log import write_json_atomic, write_text_atomic
 from .metrics import qp_metrics
 from .progress import add_progress_arguments, inner, progress_bar, progress_choice
@@ -228,6 +229,7 @@ def add_compare_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=1, metavar="K", help="number of seeds, from the scenario's (≥ 1)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    add_vehicle_model_argument(p)
     p.add_argument("--no-plots", action="store_true", help="tables only")
     add_progress_arguments(p)
 
@@ -243,7 +245,7 @@ def run_compare(args: argparse.Namespace) -> int:
     if args.seeds < 1:
         print(f"formsafe compare: error: --seeds {args.seeds}: must be ≥ 1", file=sys.stderr)
         return 2
-    scenario = load_scenario(args.scenario, parse_set(args.set or []))
+    scenario = load_scenario(args.scenario, {**parse_set(args.set or []), **vehicle_model_overrides(args)})
     base = int(scenario.get("seed"))
     result = compare(scenario, laws, list(range(base, base + args.seeds)), args.out, plots=not args.no_plots,
                      progress=progress_choice(args))

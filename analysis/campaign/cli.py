@@ -30,6 +30,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..cli_options import add_vehicle_model_argument, vehicle_model_overrides
 from ..progress import add_progress_arguments, progress_choice
 from ..scenario import HUMAN_ESTIMATORS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set, split_laws
 from ..signals import exit_code_of, install_termination_handlers
@@ -49,6 +50,7 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
                    help="sweep a scenario key over values (repeatable: the points are the product)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario key for the whole campaign (repeatable), e.g. duration=30")
+    add_vehicle_model_argument(p)
     p.add_argument("--out", required=True, type=Path, help="output folder (campaign.json, results/, summary.*)")
     p.add_argument("--workers", type=int, metavar="K",
                    help="local worker processes (default: every core; 0: run in this process)")
@@ -82,7 +84,7 @@ def parse_laws(values: list[str] | None) -> list[str] | None:
 
 
 def _plan(args: argparse.Namespace):
-    overrides = parse_set(args.set or [])
+    overrides = {**parse_set(args.set or []), **vehicle_model_overrides(args)}
     scenario = load_scenario(args.scenario, overrides)
     spec = plan_campaign(scenario, args.trials, parse_laws(args.laws), parse_sweep(args.sweep or []), args.seed,
                          args.paired, args.own_estimator, args.estimator, overrides)

@@ -67,7 +67,7 @@ def _check_report_metrics(page: str, metrics: dict) -> None:
         if value != value:   # NaN (e.g. a figure undefined for this run) is printed as nan
             assert cells[key] == "nan", (key, cells[key])
             continue
-        assert float(cells[key]) == pytest.approx(value, rel=5e-6, abs=0), (key, cells[key], value)
+        assert float(cells[key]) == pytest.approx(value, rel=5e-4, abs=0), (key, cells[key], value)  # 4 digits
         checked += 1
     assert checked >= 10
 

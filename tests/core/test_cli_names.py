@@ -1,0 +1,50 @@
+"""One name per thing: `--vehicle-model FILE` on simulate, compare and campaign is the older
+`--set vehicle.file=FILE`; an unknown option or command gets a did-you-mean (exit 2)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from analysis.cli import build_parser, main
+
+REPO = Path(__file__).resolve().parents[2]
+MODEL = REPO / "scenarios" / "vehicles" / "px4-sih.toml"
+
+
+def test_vehicle_model_is_the_set_vehicle_file_spelling(tmp_path):
+    common = ["simulate", "paper-sim-consistent", "--set", "duration=3", "--no-plots", "--no-progress"]
+    assert main(common + ["--vehicle-model", str(MODEL), "--out", str(tmp_path / "a")]) == 0
+    assert main(common + ["--set", f"vehicle.file={MODEL}", "--out", str(tmp_path / "b")]) == 0
+    a, b = (json.loads((tmp_path / n / "metrics.json").read_text()) for n in "ab")
+    assert a["final_goal_error"] == b["final_goal_error"]
+    plain = tmp_path / "c"
+    assert main(common + ["--out", str(plain)]) == 0
+    assert json.loads((plain / "metrics.json").read_text())["final_goal_error"] != a["final_goal_error"]
+
+
+@pytest.mark.parametrize("command", ["simulate", "compare", "campaign", "predict"])
+def test_every_command_that_runs_a_vehicle_takes_vehicle_model(command):
+    argv = {"simulate": ["simulate", "s", "--out", "o"], "compare": ["compare", "s", "--out", "o"],
+            "campaign": ["campaign", "s", "--out", "o", "--trials", "1"], "predict": ["predict", "d"]}[command]
+    assert build_parser().parse_args(argv + ["--vehicle-model", "m.toml"]).vehicle_model == Path("m.toml")
+
+
+def test_a_missing_vehicle_model_is_one_line_naming_the_option(tmp_path, capsys):
+    assert main(["simulate", "paper-sim", "--vehicle-model", str(tmp_path / "nope.toml"), "--out",
+                 str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--vehicle-model" in err and "no such file" in err
+
+
+@pytest.mark.parametrize("argv, hint", [
+    (["simulate", "paper-sim", "--out", "o", "--vehicle-modle", "f"], "did you mean --vehicle-model?"),
+    (["simulat", "paper-sim"], "did you mean simulate?"),
+    (["compare", "crossing", "--out", "o", "--lwas", "qp"], "did you mean --laws"),
+])
+def test_unknown_names_get_a_did_you_mean(argv, hint, capsys):
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(argv)
+    assert exc.value.code == 2 and hint in capsys.readouterr().err
