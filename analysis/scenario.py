@@ -399,11 +399,20 @@ class Scenario:
         return p.parent if p.suffix == ".toml" else PRESET_DIR
 
 
+def unknown_key_rule(key: str) -> str:
+    """The rule an unknown key breaks, with the closest keys of the schema (issue 22)."""
+    import difflib
+
+    close = difflib.get_close_matches(key, list(SCHEMA), n=2, cutoff=0.6)
+    hint = f"did you mean {' or '.join(close)}? " if close else ""
+    return f"unknown key ({hint}see `formsafe scenarios --schema`)"
+
+
 def _set_dotted(data: dict, key: str, value: Any, source: str) -> None:
     parts = key.split(".")
     table = ".".join(parts[:-1])
     if key not in SCHEMA and not any(table == t or table.startswith(t + ".") for t in OPEN_TABLES):
-        raise ScenarioError(source, key, value, "unknown key (see `formsafe scenarios --schema`)")
+        raise ScenarioError(source, key, value, unknown_key_rule(key))
     node = data
     for k, part in enumerate(parts[:-1]):
         node = node.setdefault(part, {})
@@ -458,7 +467,7 @@ def validate(raw: dict, source: str, base_dir: Path) -> Scenario:
     flat = _flatten(raw)
     for key in flat:
         if key not in SCHEMA and key not in OPEN_TABLES:
-            raise ScenarioError(source, key, flat[key], "unknown key (see `formsafe scenarios --schema`)")
+            raise ScenarioError(source, key, flat[key], unknown_key_rule(key))
     data: dict = {}
     for key, (typ, required, default, rule, check) in SCHEMA.items():
         if flat.get(key) is None:

@@ -48,3 +48,13 @@ def test_unknown_names_get_a_did_you_mean(argv, hint, capsys):
     with pytest.raises(SystemExit) as exc:
         build_parser().parse_args(argv)
     assert exc.value.code == 2 and hint in capsys.readouterr().err
+
+
+def test_an_unknown_scenario_key_gets_the_closest_keys(tmp_path, capsys):
+    assert main(["simulate", "paper-sim", "--set", "noise.sigma=0.1", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "noise.sigma = 0.1: unknown key (did you mean noise.sigma_" in err and err.count("\n") == 1
+    toml = (REPO / "scenarios" / "paper-sim.toml").read_text().replace("\nR_s = ", "\nR_sensing = ", 1)
+    (tmp_path / "s.toml").write_text(toml)
+    assert main(["simulate", str(tmp_path / "s.toml"), "--out", str(tmp_path / "p")]) == 2
+    assert "barrier.R_sensing" in (err := capsys.readouterr().err) and "did you mean barrier.R_s" in err
