@@ -165,3 +165,28 @@ def test_plots_have_titles_naming_the_estimators_and_whole_count_ticks(short_sce
         assert plots["raw"][png]["title"] != plots["filters"][png]["title"]
     titles = [p["title"] for p in plots["raw"].values()]
     assert len(set(titles)) == len(titles)  # one title per plot
+
+
+def test_p_safe_is_drawn_on_an_axis_zoomed_to_the_data_with_the_papers_line(short_scenario, tmp_path, monkeypatch):
+    """All-safe trials give an interval [lo, 1]: the axis starts just below min(lo, 0.9973),
+    not at 0 (where the range near 1 would be a line's width), and the paper's 99.73 % is drawn."""
+    seen = {}
+    save = summary_module._save
+
+    def capture(fig, path):
+        if path.name == "p_safe.png":
+            ax = fig.axes[0]
+            seen["ylim"] = ax.get_ylim()
+            seen["lines"] = [(ln.get_label(), list(ln.get_ydata())) for ln in ax.get_lines()]
+        return save(fig, path)
+
+    monkeypatch.setattr(summary_module, "_save", capture)
+    result = run(plan_campaign(short_scenario, 6, ["robust"], seed=3), tmp_path)
+    s = result.statistics[0]["safety"]
+    assert s["k"] == s["n"] == 6, s  # the short preset run is safe
+    lo = s["ci95"][0]
+    bottom, top = seen["ylim"]
+    assert bottom > 0 and bottom < min(lo, 0.9973) and top >= 1.0
+    assert min(lo, 0.9973) - bottom <= 0.1 * (1 - min(lo, 0.9973)) + 1e-9  # tight: zoomed, a small pad only
+    paper = [y for label, y in seen["lines"] if label == "paper 99.73 %"]
+    assert paper and paper[0][0] == pytest.approx(0.9973)
