@@ -147,7 +147,7 @@ def _ports_free() -> bool:
     return True
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def tour_folder(tmp_path_factory):
     """A folder laid out like a clone beside the shared PX4 data: .venv, examples and
     scenarios linked to this checkout's, ../shared to the data the tour reads."""
@@ -180,18 +180,14 @@ def _run_tour(folder: Path) -> dict[int, int]:
 
 
 @pytest.mark.timeout(1600)
-def test_the_tour_runs_as_written(tour_folder):
+def test_the_tour_runs_as_written_and_again_over_its_own_results(tour_folder):
+    """One test, not two: the tour's vehicles take fixed ports, and pytest-xdist could run two
+    tests of this module at once on different workers."""
     _run_tour(tour_folder)
     assert (tour_folder / "out" / "flight" / "predict.json").is_file()
-    assert (tour_folder / "out" / "demo" / "index.html").is_file()
-
-
-@pytest.mark.timeout(1600)
-def test_the_tour_runs_again_over_its_own_results(tour_folder):
-    if not (tour_folder / "out" / "sim" / "metrics.json").is_file():
-        _run_tour(tour_folder)  # run alone (e.g. -k): the first pass
+    assert (tour_folder / "out" / "demo" / "paper" / "fig8.png").is_file()
     before = (tour_folder / "out" / "sim" / "metrics.json").stat().st_mtime_ns
-    _run_tour(tour_folder)
+    _run_tour(tour_folder)  # a new user's second try: every --out holds the first run's results
     assert (tour_folder / "out" / "sim" / "metrics.json").stat().st_mtime_ns > before
 
 
