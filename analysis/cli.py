@@ -17,6 +17,9 @@ Exit codes (every command):
 from __future__ import annotations
 
 import argparse
+import difflib
+import json
+import re
 import sys
 from pathlib import Path
 from typing import Callable, Optional, Sequence
@@ -27,10 +30,11 @@ from flight.cli import (add_fly_arguments, add_px4_homes_arguments, add_sim_vehi
 from . import __version__
 from .campaign.cli import add_campaign_arguments, run_campaign
 from .certify.cli import add_certify_arguments, run_certify
+from .cli_options import add_vehicle_model_argument
 from .compare import add_compare_arguments, run_compare
 from .options import MAX_SEEDS, InputError, check_count
 from .outdir import claim_out
-from .progress import add_progress_arguments, wants_progress
+from .progress import add_progress_arguments, progress_choice, wants_progress
 from .scenario import HUMAN_ESTIMATORS, LAWS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set, \
     preset_names, schema_text
 
@@ -43,7 +47,9 @@ EPILOG = __doc__.split("\n\n", 1)[1]
 
 
 def _scenario_from_args(args: argparse.Namespace):
-    overrides = parse_set(getattr(args, "set", None) or [])
+    from .cli_options import vehicle_model_overrides
+
+    overrides = {**parse_set(getattr(args, "set", None) or []), **vehicle_model_overrides(args)}
     return load_scenario(args.scenario, overrides)
 
 
@@ -57,6 +63,7 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
                    help="human-state estimator (default: the scenario's; 'truth' for the nominal law)")
     p.add_argument("--own-estimator", choices=OWN_ESTIMATORS, help="own-position estimator")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    add_vehicle_model_argument(p)
     p.add_argument("--no-plots", action="store_true", help="write the log and metrics only")
     add_progress_arguments(p)
 
@@ -71,7 +78,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         raise InputError(f"--seed {args.seed}: must be ≥ 0")
     claim_out(args, scenario.files)
     result = simulate(scenario, law=args.law, seed=args.seed, out_dir=args.out, own=args.own_estimator,
-                      human=args.estimator, progress=wants_progress(args))
+                      human=args.estimator, progress=progress_choice(args))
     if not args.no_plots:
         write_run_report(args.out)
     m = result.metrics
@@ -81,6 +88,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}/metrics.json" + ("" if args.no_plots else f" and {args.out}/report.html"))
     for msg in result.outcome.get("stuck") or []:
         print(f"warning: deadlock: {msg}", file=sys.stderr)
+    _say_if_seed_is_moot(scenario, result.meta, args.seed)
     if not result.outcome.get("safe", True):
         print(f"UNSAFE: {result.outcome.get('violations')} safety-distance violation(s); first: "
               f"{result.outcome.get('first_violation')} (events in {args.out}/log/events.jsonl)", file=sys.stderr)
@@ -91,6 +99,18 @@ def run_simulate(args: argparse.Namespace) -> int:
     if not result.completed:
         print(f"stopped early: {result.outcome.get('message')}", file=sys.stderr)
     return run_exit_code(result.outcome)
+
+
+def _say_if_seed_is_moot(scenario, meta: dict, seed: Optional[int]) -> None:
+    """A --seed that changes nothing (no random draw reaches the law: truth/truth estimates
+    and a noise-free vehicle) is said, so that seed 7 equal to seed 1 is no surprise."""
+    from .campaign.spec import deterministic
+
+    est = meta.get("estimators", {})
+    if seed is not None and deterministic(scenario, est.get("own"), est.get("human")):
+        print(f"note: --seed {seed} changes nothing here: law {meta.get('law')} with {est.get('own')}/"
+              f"{est.get('human')} estimates and a noise-free vehicle draws no random number, so every seed "
+              "gives this same run", file=sys.stderr)
 
 
 def run_exit_code(outcome: dict) -> int:
@@ -141,7 +161,7 @@ def run_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo as demo
 
     claim_out(args)
-    index, failed = demo(args.out, progress=wants_progress(args), quick=args.quick)
+    index, failed = demo(args.out, progress=progress_choice(args), quick=args.quick)
     print(f"wrote {index}")
     if failed:
         print(f"sections that failed: {', '.join(failed)} (see the page)", file=sys.stderr)
@@ -152,6 +172,7 @@ def run_demo(args: argparse.Namespace) -> int:
 def add_report_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("logdir", type=Path, help="a run or flight folder (holding log/) or a log folder")
     p.add_argument("--out", type=Path, help="write metrics.json, the plots and report.html here (default: LOGDIR)")
+    add_progress_arguments(p)
 
 
 def run_report(args: argparse.Namespace) -> int:
@@ -162,7 +183,7 @@ def run_report(args: argparse.Namespace) -> int:
         if args.out is None:
             check_writable(run.folder)
         claim_out(args, [args.logdir], folder=args.out or run.folder, fresh=args.out is not None)
-        print(f"wrote {write_run_report(run, args.out)}")
+        print(f"wrote {write_run_report(run, args.out, progress=progress_choice(args))}")
     except ReadOnlyFolder as exc:
         raise InputError(str(exc)) from None
     return EXIT_OK
@@ -175,6 +196,7 @@ def add_identify_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, help="output folder (vehicle.toml, identify.json, plots/)")
     p.add_argument("--check", nargs="+", default=[], metavar="FILE",
                    help="recordings not used in the fit, on which the fitted model is checked")
+    add_progress_arguments(p)
 
 
 def run_identify(args: argparse.Namespace) -> int:
@@ -183,7 +205,8 @@ def run_identify(args: argparse.Namespace) -> int:
     from .identify import InputFileError, run
 
     try:
-        run(args.files, args.out, args.check, ready=lambda: claim_out(args, [*args.files, *args.check]))
+        run(args.files, args.out, args.check, ready=lambda: claim_out(args, [*args.files, *args.check]),
+            progress=progress_choice(args))
     except (InputFileError, IdentificationError) as exc:
         raise InputError(str(exc)) from None
     print(f"wrote {args.out}/vehicle.toml, {args.out}/identify.json and {args.out}/plots/")
@@ -198,6 +221,7 @@ def add_predict_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=5,
                    help=f"simulations with seeds seed, seed+1, ... (1 to {MAX_SEEDS}, default 5)")
     p.add_argument("--out", type=Path, help="write predict.json and predict.md here (default: the flight folder)")
+    add_progress_arguments(p)
 
 
 def run_predict(args: argparse.Namespace) -> int:
@@ -218,7 +242,7 @@ def run_predict(args: argparse.Namespace) -> int:
         if args.out is None:
             check_writable(out)
         claim_out(args, [log_dir, args.vehicle_model], folder=out, fresh=args.out is not None)
-        result = predict_flight(args.flight, args.vehicle_model, args.seeds, log=log)
+        result = predict_flight(args.flight, args.vehicle_model, args.seeds, log=log, progress=progress_choice(args))
     except (ReadOnlyFolder, LogError) as exc:
         raise InputError(str(exc)) from None
     except ValueError as exc:
@@ -260,7 +284,7 @@ def run_margins(args: argparse.Namespace) -> int:
     if args.measure:
         from .margins_measure import measure_budget
 
-        breaches = measure_budget(budget, scenario, args.law, args.measure, wants_progress(args))
+        breaches = measure_budget(budget, scenario, args.law, args.measure, progress_choice(args))
     if args.px4:
         from .px4_measure import PX4DataError, fill_budget, px4_measurements
 
@@ -285,7 +309,9 @@ def commands() -> list[Command]:
         ("simulate", "run one closed-loop simulation", add_simulate_arguments, run_simulate),
         ("scenarios", "list the presets (a preset name works wherever a path does)", add_scenarios_arguments,
          run_scenarios),
-        ("demo", "the paper scenario and the consistent variant, with an index.html", add_demo_arguments, run_demo),
+        ("demo", "the paper's figures reproduced (OUT/paper/fig2.png ... fig8.png), simulations of the paper "
+         "presets, PX4-vehicle runs, the QP comparison on crossing, certification and a small campaign, with an "
+         "index.html (~4 min; --quick ~1 min)", add_demo_arguments, run_demo),
         ("report", "metrics, plots and report.html for a simulation or flight log", add_report_arguments,
          run_report),
         ("compare", "the same scenario and seeds under several laws, side by side", add_compare_arguments,
@@ -313,10 +339,35 @@ def commands() -> list[Command]:
 OUT_COMMANDS = ("simulate", "demo", "report", "compare", "certify", "campaign", "identify", "predict", "fly")
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with a did-you-mean: an unknown option or command is refused (exit 2) with
+    the closest names the command does take."""
+
+    def parse_args(self, args=None, namespace=None):  # type: ignore[override]
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            sub = self._subparsers._group_actions[0].choices.get(getattr(ns, "command", None)) \
+                if self._subparsers is not None else None
+            target = sub or self
+            known = [o for a in target._actions for o in a.option_strings]
+            hints = [f"{x} (did you mean {', '.join(close)}?)" if (close := difflib.get_close_matches(
+                x.split("=", 1)[0], known, n=2, cutoff=0.6)) else x for x in extras]
+            target.error(f"unrecognized arguments: {' '.join(hints)}")
+        return ns
+
+    def error(self, message: str):  # type: ignore[override]
+        bad = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if bad:
+            choices = re.findall(r"'([^']*)'", bad.group(2))
+            close = difflib.get_close_matches(bad.group(1), choices, n=2, cutoff=0.6)
+            if close:
+                message += f" (did you mean {', '.join(close)}?)"
+        super().error(message)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="formsafe", description="Robust leader-follower formation control "
-                                     "around a human leader.", epilog=EPILOG,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = Parser(prog="formsafe", description="Robust leader-follower formation control "
+                    "around a human leader.", epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"formsafe {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, help_text, add, run in commands():

@@ -47,38 +47,68 @@ def snapshot_times(arrays: dict[str, NDArray], tasks: NDArray, count: int = 3) -
     return sorted(set(idx))
 
 
+def snapshot_limits(arrays: dict[str, NDArray], tasks: NDArray, pad: float = 3.0,
+                    x0: Optional[Sequence[float]] = None, R0: Optional[float] = None) -> tuple[NDArray, NDArray]:
+    """Axis limits that hold every robot, the human and the tasks over the whole run (finite
+    points only: a log's lost samples are NaN); with none finite, W_c (x0, R0) when given."""
+    pts = np.concatenate([arrays["x_true"].reshape(-1, 2), arrays["human_true"], np.asarray(tasks).reshape(-1, 2)])
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if not len(pts):
+        c, r = np.asarray(x0 if x0 is not None else (0.0, 0.0), float), float(R0 if R0 is not None else 1.0)
+        pts = np.array([c - r, c + r])
+    return pts.min(axis=0) - pad, pts.max(axis=0) + pad
+
+
+def draw_snapshot(ax, arrays: dict[str, NDArray], k: int, tasks: NDArray, r_a: float, limits=None,
+                  x0: Optional[Sequence[float]] = None, R0: Optional[float] = None, name: str = "robot",
+                  position: str = "x_true", first: int = 0) -> None:
+    """Trajectories up to step k, robots as discs of radius r_a, goals (×), starts (★ in each
+    robot's colour), the human (●) with its path, tasks (◇) and W_c if given (Fig. 2/5).
+    position: the array drawn as the robots' path ("x_true", or a flight's "x_hat"); first: the
+    number of robot 0 in the legend (the paper counts from 1)."""
+    x, xh, goal = arrays[position], arrays["human_true"], arrays["goal_true"]
+    for i in range(x.shape[1]):
+        c = COLORS[i % len(COLORS)]
+        ax.plot(x[: k + 1, i, 0], x[: k + 1, i, 1], color=c, lw=1.2, label=f"{name} {i + first}")
+        ax.plot(*x[0, i], marker="*", color=c, mec="k", mew=0.5, ms=11, ls="none",
+                label="start (★)" if i == 0 else None)
+        ax.add_patch(plt.Circle(x[k, i], r_a, color=c, alpha=0.35))
+        ax.plot(*goal[k, i], marker="x", color=c, ms=7, ls="none", label="goal x_h + d_i (×)" if i == 0 else None)
+    ax.plot(xh[: k + 1, 0], xh[: k + 1, 1], "k--", lw=1, label="human's path")
+    ax.plot(*xh[k], marker="o", color="k", ms=7, ls="none", label="human (●)")
+    if len(tasks):
+        ax.plot(tasks[:, 0], tasks[:, 1], "D", color="tab:red", ms=8, mfc="none", label="task (◇)")
+    if x0 is not None and R0 is not None:
+        ax.add_patch(plt.Circle(x0, R0, fill=False, ls=":", color="gray"))
+    lo, hi = limits if limits is not None else snapshot_limits(arrays, tasks)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m] (east)")
+    ax.grid(alpha=0.3)
+
+
 def plot_snapshots(arrays: dict[str, NDArray], meta: dict, tasks: NDArray, path: Path,
-                   r_a: float, x0: Sequence[float], R0: float) -> Path:
-    """Trajectories up to each snapshot, robots as discs of radius r_a, goals, tasks (Fig. 2/5)."""
+                   r_a: float, x0: Sequence[float], R0: float, position: str = "x_true",
+                   faint: Optional[str] = None) -> Path:
+    """Trajectories up to each snapshot, robots as discs of radius r_a, goals, tasks (Fig. 2/5).
+    position: the path drawn (a flight's filtered estimate "x_hat"); faint: another drawn
+    thin beneath it (a flight's raw telemetry), so that the estimate reads and the raw stays seen."""
     snaps = snapshot_times(arrays, tasks)
     fig, axes = plt.subplots(1, len(snaps), figsize=(4.6 * len(snaps), 4.6), squeeze=False)
-    x, xh, goal = arrays["x_true"], arrays["human_true"], arrays["goal_true"]
-    pts = np.concatenate([x.reshape(-1, 2), xh, tasks.reshape(-1, 2)])
-    pts = pts[np.isfinite(pts).all(axis=1)]  # a log's lost samples (NaN) have no place
-    if not len(pts):  # nothing finite to frame: frame W_c
-        pts = np.asarray([np.asarray(x0) - R0, np.asarray(x0) + R0], float)
-    lo, hi = pts.min(axis=0) - 3, pts.max(axis=0) + 3
+    limits = snapshot_limits(arrays, tasks, x0=x0, R0=R0)
     for ax, k in zip(axes[0], snaps):
-        for i in range(x.shape[1]):
-            c = COLORS[i % len(COLORS)]
-            ax.plot(x[: k + 1, i, 0], x[: k + 1, i, 1], color=c, lw=1.2, label=f"robot {i}")
-            ax.plot(*x[0, i], marker="*", color="tab:blue", ms=10, ls="none", label="start (★)" if i == 0 else None)
-            ax.add_patch(plt.Circle(x[k, i], r_a, color=c, alpha=0.35))
-            ax.plot(*goal[k, i], marker="x", color=c, ms=7, ls="none", label="goal x_h + d_i (×)" if i == 0 else None)
-        ax.plot(xh[: k + 1, 0], xh[: k + 1, 1], "k--", lw=1, label="human's path")
-        ax.plot(*xh[k], marker="o", color="k", ms=7, ls="none", label="human (●)")
-        if len(tasks):
-            ax.plot(tasks[:, 0], tasks[:, 1], "D", color="tab:red", ms=8, mfc="none", label="task (◇)")
-        ax.add_patch(plt.Circle(x0, R0, fill=False, ls=":", color="gray"))
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
-        ax.set_aspect("equal")
+        if faint is not None:
+            for i in range(arrays[faint].shape[1]):
+                ax.plot(arrays[faint][: k + 1, i, 0], arrays[faint][: k + 1, i, 1], color=COLORS[i % len(COLORS)],
+                        lw=0.5, alpha=0.3, label="raw telemetry (faint)" if i == 0 else None)
+        draw_snapshot(ax, arrays, k, tasks, r_a, limits, x0, R0, position=position)
         ax.set_title(f"t = {arrays['t'][k]:.1f} s")
-        ax.set_xlabel("x [m] (east)")
-        ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("y [m] (north)")
-    axes[0][0].legend(loc="best", fontsize=7)
-    fig.suptitle(f"{meta.get('scenario')} — law {meta.get('law')}: robots (discs of r_a), goals (×), human (●), start (★), tasks (◇)")
+    axes[0][-1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7)  # beside the map, over no robot
+    what = "filtered estimates x̂_i" if position == "x_hat" else "robots"
+    fig.suptitle(f"{meta.get('scenario')} — law {meta.get('law')}: {what} (discs of r_a), goals (×), human (●), "
+                 "start (★), tasks (◇)")
     return save_figure(fig, path)
 
 
@@ -168,6 +198,32 @@ def plot_estimation_errors(arrays: dict[str, NDArray], meta: dict, path: Path,
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)  # every panel: its bound (ρ₁, e_x, e_v) is a dashed line of its own
+    fig.suptitle(f"{meta.get('scenario')} — law {meta.get('law')}: estimation errors against their bounds "
+                 f"(own {meta.get('estimators', {}).get('own', '?')}, human {meta.get('estimators', {}).get('human', '?')})")
+    return save_figure(fig, path)
+
+
+def plot_qp_correction(arrays: dict[str, NDArray], meta: dict, path: Path, events: Sequence[dict] = ()) -> Path:
+    """The QP filter's change of the command over time: ‖u_filtered,i − u_law,i‖ per robot
+    (speed-limit clipping included, thin) and the barrier-forced part, the law's violation of
+    the robot's worst barrier row (2)/(8) (thick): where it is 0 no barrier row binds."""
+    from .metrics import BINDING_TOL
+
+    t = arrays["t"]
+    iv = np.nan_to_num(np.asarray(arrays["qp_intervention"], float), nan=0.0)
+    deficit = np.nan_to_num(np.asarray(arrays["qp_barrier_deficit"], float), nan=0.0)
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    mark_events(ax, events, meta.get("outcome"))
+    for i in range(iv.shape[1]):
+        c = COLORS[i % len(COLORS)]
+        ax.plot(t, iv[:, i], color=c, lw=0.6, alpha=0.5, label=f"robot {i}: ‖u − u_law‖" if i == 0 else None)
+        ax.plot(t, deficit[:, i], color=c, lw=1.4, label=f"robot {i}: barrier-forced")
+    share = float((deficit.max(axis=1) > BINDING_TOL).mean())
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("[m/s]")
+    ax.set_title(f"QP filter's correction (a barrier row binds on {100 * share:.1f} % of the steps)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
     return save_figure(fig, path)
 
 
@@ -184,7 +240,8 @@ def plot_flight_status(arrays: dict[str, NDArray], meta: dict, path: Path, event
         axes[0].plot(t, arrays["altitude"][:, i], color=c, lw=1, label=f"vehicle {i}")
         axes[1].plot(t, 1e3 * arrays["telemetry_age"][:, i], color=c, lw=0.8, label=f"telemetry age, vehicle {i}")
         if "latency" in arrays:
-            axes[1].plot(t, 1e3 * arrays["latency"][:, i], color=c, lw=0.8, ls=":")
+            axes[1].plot(t, 1e3 * arrays["latency"][:, i], color=c, lw=0.8, ls=":",
+                         label=f"setpoint latency, vehicle {i}")
     _mode_timeline(axes[2], t, arrays["flight_mode"], names)
     if np.isfinite(z_h):
         axes[0].axhline(z_h, color="k", ls="--", lw=1, label=f"z_h = {z_h:g} m")

@@ -30,8 +30,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..cli_options import add_vehicle_model_argument, vehicle_model_overrides
 from ..outdir import OutDirError, claim_out, finish_out
-from ..progress import add_progress_arguments, wants_progress
+from ..progress import add_progress_arguments, progress_choice, wants_progress
 from ..scenario import HUMAN_ESTIMATORS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set, split_laws
 from ..signals import exit_code_of, install_termination_handlers
 from .runner import DEFAULT_BATCH, CampaignAborted, connect, run
@@ -50,6 +51,7 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
                    help="sweep a scenario key over values (repeatable: the points are the product)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario key for the whole campaign (repeatable), e.g. duration=30")
+    add_vehicle_model_argument(p)
     p.add_argument("--out", required=True, type=Path, help="output folder (campaign.json, results/, summary.*)")
     p.add_argument("--workers", type=int, metavar="K",
                    help="local worker processes (default: every core; 0: run in this process)")
@@ -83,7 +85,7 @@ def parse_laws(values: list[str] | None) -> list[str] | None:
 
 
 def _plan(args: argparse.Namespace):
-    overrides = parse_set(args.set or [])
+    overrides = {**parse_set(args.set or []), **vehicle_model_overrides(args)}
     scenario = load_scenario(args.scenario, overrides)
     spec = plan_campaign(scenario, args.trials, parse_laws(args.laws), parse_sweep(args.sweep or []), args.seed,
                          args.paired, args.own_estimator, args.estimator, overrides)
@@ -109,7 +111,7 @@ def run_campaign(args: argparse.Namespace) -> int:
         return EXIT_INPUT
     try:
         result = run(spec, args.out, workers=args.workers, client=client, resume=args.resume,
-                     progress=wants_progress(args, err), batch_size=args.batch_size)
+                     progress=progress_choice(args, err), batch_size=args.batch_size)
     except CampaignError as exc:
         print(f"formsafe campaign: error: {exc}", file=err)
         return EXIT_INPUT
@@ -138,6 +140,11 @@ def _print(result) -> None:
         where = "" if g["label"] == "(base)" else f" @ {g['label']}"
         if not g["runs"]:
             print(f"  {g['law']}{where}: no completed runs ({g['errors']} errors)")
+            continue
+        if g["deterministic"]:  # one run whatever the seed: say what it did, claim no interval
+            print(f"  {g['law']}{where}: deterministic (no random draw reaches the law): ran once, "
+                  f"{'safe' if s['k'] else 'NOT safe'}; no P(safe) interval claimed; margin held every step "
+                  f"{m['k']}/{m['n']}; stopped early {sum(g['stopped_early'].values())}")
             continue
         lo, hi = s["ci95"]
         p = (f"{s['k']}/{s['n']} = {s['p']:.4f}" if s["p"] is not None
