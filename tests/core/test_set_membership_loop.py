@@ -42,9 +42,10 @@ def test_set_holds_the_true_human_state_at_every_step(seed, dropout):
 
 
 def test_law_and_qp_use_the_per_step_radii():
-    """After each sample the robust law's human disc is d_s_h + ½(d_s_robust − d_s) + e_x over
-    the hold, and the QP filter's human rows use that disc and the set's e_v."""
-    s = load_scenario("paper-sim-consistent", SM)
+    """With barrier.human_margin = "estimator", after each sample the robust law's human disc is
+    d_s_h + ρ₁ + ρ_track + e_x over the hold (ρ_track = 0: an integrator), and the QP filter's
+    human rows use that disc and the set's e_v."""
+    s = load_scenario("paper-sim-consistent", {**SM, "barrier.human_margin": "estimator"})
     stack = ControlStack(s, law="robust+qp")
     rng = np.random.default_rng(0)
     x = s.initial_positions
@@ -56,7 +57,7 @@ def test_law_and_qp_use_the_per_step_radii():
         (stack.reset(x, zp, zv) if k == 0 else stack.measure(x, zp, zv, s.get("dt")))
         e_x, e_v = stack.human.bounds()
         e_hold, _ = stack.human.hold_bounds(s.get("dt"))
-        want = nominal.d_s_h + 0.5 * (robust.d_s - nominal.d_s) + e_hold
+        want = nominal.d_s_h + 3.0 * math.sqrt(0.1 + 0.1) + e_hold  # ρ₁ = 3·sqrt(σ_x² + σ_y²)
         assert stack.params.d_s_h == pytest.approx(want, rel=1e-12)
         assert stack.controller.params.d_s_h == pytest.approx(want, rel=1e-12)
         assert stack.qp_filter.params.d_s_h == pytest.approx(want, rel=1e-12)
@@ -65,8 +66,23 @@ def test_law_and_qp_use_the_per_step_radii():
         out = stack.command()
         assert out.extras["human_e_x"] == e_x and out.extras["d_s_h_law"] == pytest.approx(want, rel=1e-12)
         seen.append(want)
-    # the disc follows the set: smaller than the constant d_s + 2ρ₁ once several samples are fused
+    # the disc follows the set: smaller than the design value once several samples are fused
     assert max(seen[10:]) < robust.d_s_h and np.ptp(seen) > 0.0
+
+
+def test_the_paper_human_margin_keeps_the_papers_disc_and_the_sets_e_v():
+    """barrier.human_margin = "paper" (the default): the human's disc stays d_s_h + 2ρ₁ whatever the
+    set says (Theorem 4 (iii)'s reading); the QP still takes the set's e_v."""
+    s = load_scenario("paper-sim-consistent", SM)
+    stack = ControlStack(s, law="robust+qp")
+    rng = np.random.default_rng(1)
+    x = s.initial_positions
+    for k in range(15):
+        xh, vh = s.human_path.state(k * s.get("dt"))
+        zp, zv = human_measurements(rng, xh, vh, x, s.get("noise.delta_p"), s.get("noise.delta_v"), s.get("barrier.R_s"))
+        (stack.reset(x, zp, zv) if k == 0 else stack.measure(x, zp, zv, s.get("dt")))
+        assert stack.params.d_s_h == pytest.approx(2.1 + 2 * 3.0 * math.sqrt(0.2), rel=1e-12)
+        assert stack.qp_filter.e_v == pytest.approx(stack.human.bounds()[1], rel=1e-12)
 
 
 def test_log_on_disk_carries_the_radii(tmp_path):
