@@ -64,10 +64,12 @@ def run_simulate(args: argparse.Namespace) -> int:
     from .log import record_json
     from .report import write_run_report
     from .simulate import simulate
+    from .stack import check_stack
 
     scenario = _scenario_from_args(args)
     if args.seed is not None and args.seed < 0:
         raise InputError(f"--seed {args.seed}: must be ≥ 0")
+    check_stack(scenario, args.law, args.own_estimator, args.estimator)  # before --out is touched
     claim_out(args, scenario.files)
     result = simulate(scenario, law=args.law, seed=args.seed, out_dir=args.out, own=args.own_estimator,
                       human=args.estimator, progress=wants_progress(args))
@@ -299,8 +301,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
     except KeyboardInterrupt as exc:
-        print(f"formsafe {args.command}: interrupted ({getattr(exc, 'signal_name', 'Ctrl-C')}); finished results "
-              "are on disk", file=sys.stderr)
+        claim = getattr(args, "out_claim", None)  # None: stopped while its inputs were read, nothing written
+        where = f"finished results are in {claim.folder}" if claim is not None else "nothing was written"
+        print(f"formsafe {args.command}: interrupted ({getattr(exc, 'signal_name', 'Ctrl-C')}); {where}",
+              file=sys.stderr)
         return exit_code_of(exc)
     except Exception as exc:  # noqa: BLE001 - a bug: exit 1 as documented, with what a report needs
         import traceback

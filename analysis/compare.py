@@ -225,6 +225,10 @@ def run_compare(args: argparse.Namespace) -> int:
         print(f"formsafe compare: error: {exc}", file=sys.stderr)
         return 2
     scenario = load_scenario(args.scenario, parse_set(args.set or []))
+    from .stack import check_stack  # here: the solvers' modules load only for a command that runs
+
+    for law in laws:  # every run's stack builds, before --out is touched
+        check_stack(scenario, law)
     claim_out(args, scenario.files)
     base = int(scenario.get("seed"))
     result = compare(scenario, laws, list(range(base, base + args.seeds)), args.out, plots=not args.no_plots,

@@ -88,6 +88,13 @@ def uses_vehicle_filter(model: VehicleModel) -> bool:
     return not model.is_integrator or bool(np.any(p.sigma_w > 0) or np.any(p.sigma_b > 0))
 
 
+def runs_vehicle_filter(kind: str, data: Mapping[str, Any]) -> bool:
+    """Whether the own-position estimator `kind` is the vehicle-model filter (the one that
+    estimates the wander ŵ: what control.wander_compensation sends)."""
+    return (kind in ("kalman", "kalman-q") and kalman_config(data, kind).prediction == "vehicle"
+            and uses_vehicle_filter(vehicle_model(data)))
+
+
 def own_estimator(kind: str, data: Mapping[str, Any], n: int, dt: float):
     """The own-position estimator `kind` for n robots sampled every dt.
 
@@ -96,9 +103,9 @@ def own_estimator(kind: str, data: Mapping[str, Any], n: int, dt: float):
     error) otherwise; "kalman-q" adds the white process noise Q to either."""
     noise = data["noise"]
     if kind in ("kalman", "kalman-q"):
-        model, config = vehicle_model(data), kalman_config(data, kind)
-        if config.prediction == "vehicle" and uses_vehicle_filter(model):
-            return VehicleKalmanFilter(n, config, model, dt=dt)
+        config = kalman_config(data, kind)
+        if runs_vehicle_filter(kind, data):
+            return VehicleKalmanFilter(n, config, vehicle_model(data), dt=dt)
         return KalmanFilter(n, config, dt=dt)
     if kind == "measurement":
         return MeasurementOwnEstimator(n, np.diag([noise["sigma_x2"], noise["sigma_y2"]]))

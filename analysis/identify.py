@@ -187,6 +187,9 @@ def load_flight_log(folder: Path) -> list[Recording]:
         raise InputFileError(f"{folder}: not a readable formsafe log ({exc})") from None
     if not a or "u_cmd" not in a or "x_true" not in a:
         raise InputFileError(f"{folder}: the log holds no commands (u_cmd) or no telemetry (x_true)")
+    for name, bound in (("u_cmd", BOUNDS["v"]), ("v_meas", BOUNDS["v"]), ("x_true", BOUNDS["p"]),
+                        ("telemetry_age", BOUNDS["t"])):
+        _check_log_values(folder, name, a.get(name), bound)
     keep = a["phase"] == 0 if "phase" in a else np.ones(len(a["t"]), bool)
     t = a["t"][keep]
     age = a["telemetry_age"][keep] if "telemetry_age" in a else np.zeros((len(t), a["x_true"].shape[1]))
@@ -200,6 +203,17 @@ def load_flight_log(folder: Path) -> list[Recording]:
         recs.append(Recording(f"{folder.name}:vehicle {i}", t[ok], a["u_cmd"][keep][ok, i], t_tel[order],
                               a["x_true"][keep][order, i], vel[order], []))
     return recs
+
+
+def _check_log_values(folder: Path, name: str, values: Optional[np.ndarray], bound: float) -> None:
+    """A logged array is a lost sample (NaN) or a number within its bound (inf, 1e308: corrupt)."""
+    if values is None:
+        return
+    bad = np.isinf(values) | (np.abs(np.nan_to_num(values)) > bound)
+    if bad.any():
+        k = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InputFileError(f"{folder}: log array {name}{list(k)} = {float(values[k])!r}: must be finite (NaN for "
+                             f"a lost sample), |{name}| ≤ {bound:g}")
 
 
 def load_inputs(paths: Sequence[str | Path]) -> tuple[list[Recording], list[str]]:

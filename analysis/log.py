@@ -251,6 +251,7 @@ def read_log(folder: Path | str) -> tuple[dict[str, Any], dict[str, np.ndarray]]
                 loaded.append({k: z[k] for k in z.files})
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # truncated or foreign: named
             raise LogError(f"{c}: not a readable log chunk ({exc})") from None
+        _check_chunk(c, loaded[-1])
     examples: dict[str, np.ndarray] = {}
     for part in loaded:
         for k, v in part.items():
@@ -264,3 +265,19 @@ def read_log(folder: Path | str) -> tuple[dict[str, Any], dict[str, np.ndarray]]
 
 class LogError(ValueError):
     """A log folder that cannot be read (names the file and why)."""
+
+
+def _check_chunk(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """A chunk is one run of steps: every array as long as its time column ``t``, which is
+    1-D, finite and never decreasing; arrays are numbers or flags."""
+    t = arrays.get("t")
+    if t is None or t.ndim != 1 or t.dtype.kind not in "fiu":
+        raise LogError(f"{path}: not a log chunk (no 1-D time array t)")
+    if not np.isfinite(t).all() or np.any(np.diff(t) < 0):
+        k = int(np.flatnonzero(~np.isfinite(t))[0]) if not np.isfinite(t).all() else \
+            int(np.flatnonzero(np.diff(t) < 0)[0]) + 1
+        raise LogError(f"{path}: t[{k}] = {float(t[k])!r}: step times must be finite and never decrease")
+    for name, a in arrays.items():
+        if a.ndim == 0 or len(a) != len(t) or a.dtype.kind not in "biuf":
+            what = "a scalar" if a.ndim == 0 else f"{len(a)} steps of {a.dtype}"
+            raise LogError(f"{path}: array {name!r} holds {what}, t {len(t)} steps: a truncated or foreign chunk")

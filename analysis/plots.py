@@ -63,7 +63,8 @@ def plot_snapshots(arrays: dict[str, NDArray], meta: dict, tasks: NDArray, path:
             c = COLORS[i % len(COLORS)]
             ax.plot(x[: k + 1, i, 0], x[: k + 1, i, 1], color=c, lw=1.2, label=f"robot {i}")
             ax.plot(*x[0, i], marker="*", color="tab:blue", ms=10, ls="none", label="start (★)" if i == 0 else None)
-            ax.add_patch(plt.Circle(x[k, i], r_a, color=c, alpha=0.35))
+            if np.isfinite(x[k, i]).all():  # a lost sample has no disc (a NaN patch breaks the layout)
+                ax.add_patch(plt.Circle(x[k, i], r_a, color=c, alpha=0.35))
             ax.plot(*goal[k, i], marker="x", color=c, ms=7, ls="none", label="goal x_h + d_i (×)" if i == 0 else None)
         ax.plot(xh[: k + 1, 0], xh[: k + 1, 1], "k--", lw=1, label="human's path")
         ax.plot(*xh[k], marker="o", color="k", ms=7, ls="none", label="human (●)")

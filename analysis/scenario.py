@@ -49,8 +49,10 @@ class ScenarioError(ValueError):
     """A scenario value breaks a rule: names the file, the key, the value and the rule."""
 
     def __init__(self, source: str, key: str, value: Any, rule: str):
+        if isinstance(value, (np.ndarray, np.generic)):  # shown as the number, not np.float64(3.0)
+            value = value.tolist()
         self.source, self.key, self.value, self.rule = source, key, value, rule
-        shown = repr(value.tolist() if isinstance(value, np.ndarray) else value)
+        shown = repr(value)
         what = key if value is None else f"{key} = {_short(shown)}"
         super().__init__(f"{_short(source)}: {what}: {rule}")
 
@@ -138,9 +140,10 @@ SCHEMA: dict[str, tuple[Any, bool, Any, str, Check]] = {
     "integration.kappa": (float, False, 0.25, "largest fraction of the distance to the nearest barrier a substep "
                           "may cover, in (0, 1)", _in(0.0, 1.0, open_lo=True, open_hi=True)),
     "integration.min_substep": (float, False, 1e-6, "smallest substep [s] before the run stops as stiff, "
-                                "1e-12 ≤ h ≤ dt", _in(1e-12, 10.0)),
+                                "dt/1e7 ≤ h ≤ dt", _in(1e-12, 10.0)),
 }
 MAX_STEPS = 10_000_000
+SUBSTEPS_PER_SAMPLE = 1e7  # integration.min_substep ≥ dt/1e7 (the default 1e-6 s holds for every dt ≤ 10 s)
 # Tables whose contents other modules validate (estimator and QP options).
 OPEN_TABLES = ("estimation.kalman", "estimation.active_passive", "estimation.lowpass", "qp", "flight", "vehicle",
                "monitor")
@@ -148,7 +151,9 @@ def _number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-WAYPOINT_KEYS = {"position": _point, "speed": lambda v: _number(v) and 0 < v <= 100.0,
+HUMAN_SPEED = 100.0  # [m/s] fastest human (a waypoint's speed, a trajectory's rows): far beyond a runner
+
+WAYPOINT_KEYS = {"position": _point, "speed": lambda v: _number(v) and 0 < v <= HUMAN_SPEED,
                  "wait": lambda v: _number(v) and 0 <= v <= 1e5}
 
 
@@ -292,6 +297,12 @@ def load_trajectory_csv(path: Path, where: str) -> HumanPath:
     if np.any(np.diff(arr[:, 0]) <= 0):
         k = int(np.flatnonzero(np.diff(arr[:, 0]) <= 0)[0])
         raise ScenarioError(str(path), f"row {k + 2}", arr[k + 1, 0], "times must increase strictly")
+    with np.errstate(over="ignore"):  # rows 5e-324 s apart: an infinite speed, refused below
+        speed = np.linalg.norm(np.diff(arr[:, 1:], axis=0), axis=1) / np.diff(arr[:, 0])
+    if np.any(speed > HUMAN_SPEED):  # rows 1e-300 s apart: a jump, not a walk
+        k = int(np.flatnonzero(speed > HUMAN_SPEED)[0])
+        raise ScenarioError(str(path), f"rows {k + 1}–{k + 2}", arr[k:k + 2].tolist(),
+                            f"the human would move at {speed[k]:.4g} m/s between them (at most {HUMAN_SPEED:g} m/s)")
     return HumanPath(arr[:, 0] - arr[0, 0], arr[:, 1:], arr[[0, -1], 1:])
 
 
@@ -584,8 +595,10 @@ def _check_law_params(scenario: "Scenario") -> None:
         params = scenario.robust_params()
     except ParameterError as err:
         key = "barrier.lag_margins" if "rho_track" in str(err) else "noise.sigma_x2, noise.sigma_y2"
+        why = scenario.tracking_margin().parts.get("reason") if "rho_track" in str(err) else None
         rule = (f"{err}: a lag vehicle's tracking margin needs a speed limit (robots.max_speed or vehicle.max_speed)"
-                if "rho_track" in str(err) else f"the robust law (27) has no parameters: {err}")
+                f" and a response that turns round ({why})" if "rho_track" in str(err)
+                else f"the robust law (27) has no parameters: {err}")
         raise ScenarioError(scenario.source, key, scenario.data["barrier"].get("lag_margins") if "rho_track" in
                             str(err) else [scenario.get("noise.sigma_x2"), scenario.get("noise.sigma_y2")],
                             rule) from None
@@ -644,9 +657,11 @@ def _check_rules(d: dict, source: str, base_dir: Path) -> HumanPath:
         raise ScenarioError(source, "dt", d["dt"], f"must be smaller than duration = {d['duration']}")
     if d["duration"] / d["dt"] > MAX_STEPS:
         raise ScenarioError(source, "duration", d["duration"], f"at most {MAX_STEPS:g} steps of dt = {d['dt']:g} s")
-    if d["integration"]["min_substep"] > d["dt"]:
-        raise ScenarioError(source, "integration.min_substep", d["integration"]["min_substep"],
-                            f"must be ≤ dt = {d['dt']:g} s")
+    h_min = d["integration"]["min_substep"]
+    if not d["dt"] / SUBSTEPS_PER_SAMPLE <= h_min <= d["dt"]:  # a sample of at most 1e7 substeps
+        raise ScenarioError(source, "integration.min_substep", h_min,
+                            f"must be ≤ dt = {d['dt']:g} s and ≥ dt/{SUBSTEPS_PER_SAMPLE:g} (at most "
+                            f"{SUBSTEPS_PER_SAMPLE:g} substeps a sample, so that a run finishes)")
     return path
 
 

@@ -11,8 +11,10 @@ estimators update.  The robots move by the scenario's vehicle model
   ẋ_i = u_i.  The interval is split into substeps so that no robot covers more than a
   fraction κ (`integration.kappa`) of its distance to the nearest barrier of the law in
   one substep: the step shrinks as a barrier nears, and a fixed step that jumps across
-  a barrier cannot happen.  A substep below `integration.min_substep` stops the run as
-  stiff.  Substeps also end at the human path's corners, where v_h jumps.
+  a barrier cannot happen.  When that bound falls below `integration.min_substep` the
+  run stops as stiff.  Substeps also end at the human path's corners, where v_h jumps,
+  however close together they are (a recorded path's jittered rows): a substep shortened
+  by a corner is the path's sampling, not stiffness.
 * an identified lag: as in flight, the command is computed once per sample and held
   (a velocity setpoint every dt); the vehicles respond through their dead time and
   modes, with the wander moving them and the reported position's own error in what they
@@ -153,11 +155,12 @@ class _Interval:
                 return next(b for b in breaks if b > t + tau + 1e-12) - (t + tau)
             return min(left, dt / math.ceil(dt / ZOH_SUBSTEP - 1e-9))
         h_bar = _substep_bound(np.ascontiguousarray(out.u_cmd, dtype=float), self.stack.margins(), self.kappa)
+        if h_bar < self.h_min:  # the barriers ask for a smaller step than allowed: stiff
+            raise _Stiff(t + tau, h_bar, int(np.argmin(self.stack.margins())))
+        # A knot of the human's path (a recorded path's next row, jittered) may end a substep
+        # as early as it likes: that is the path's sampling, not stiffness.
         t_next = next(b for b in breaks if b > t + tau + 1e-12)
-        h = min(h_bar, t_next - (t + tau))
-        if h < self.h_min:
-            raise _Stiff(t + tau, h, int(np.argmin(self.stack.margins())))
-        return h
+        return min(h_bar, t_next - (t + tau))
 
 
 @njit(cache=True)

@@ -41,7 +41,7 @@ from safety.barriers import compile_kernels as _compile_barrier_kernels
 from safety.laws import FormationController, LawOutput, saturate
 from safety.qp_exact import compile_kernels as _compile_qp_kernels
 
-from .estimators import human_estimator, own_estimator
+from .estimators import human_estimator, own_estimator, runs_vehicle_filter
 from .scenario import LAWS, Scenario
 
 class StackConfigError(ValueError):
@@ -103,6 +103,24 @@ def estimator_kinds(scenario: Scenario, law: str, own: Optional[str], human: Opt
     return own or scenario.get("estimation.own"), human or scenario.get("estimation.human")
 
 
+def check_stack(scenario: Scenario, law: Optional[str] = None, own: Optional[str] = None,
+                human: Optional[str] = None) -> tuple[str, str, str]:
+    """(law, own, human estimator) of a stack, or `StackConfigError` for a choice the scenario's
+    own validation cannot see (a law or an estimator given on the command line): simulate and
+    campaign call it before any run, so that no trial runs into it."""
+    law = law or scenario.get("law")
+    if law not in LAWS:
+        raise StackConfigError(f"law {law!r}: must be one of {', '.join(LAWS)}")
+    own_kind, human_kind = estimator_kinds(scenario, law, own, human)
+    if scenario.get("control.wander_compensation") and not runs_vehicle_filter(own_kind, scenario.data):
+        raise StackConfigError("control.wander_compensation needs the vehicle-model filter (estimation.own = "
+                               "\"kalman\" with a [vehicle] lag model or wander): it sends the filter's wander "
+                               f"estimate, and the own-position estimator here is {own_kind!r}"
+                               + (" (the nominal law's default: give --own-estimator kalman)" if law == "nominal"
+                                  and own is None else ""))
+    return law, own_kind, human_kind
+
+
 class ControlStack:
     """Estimators, the gradient law and an optional QP filter for N robots."""
 
@@ -110,10 +128,7 @@ class ControlStack:
                  human: Optional[str] = None, qp_filter: Optional[QPHook] = None):
         compile_kernels()  # before any real-time use: the first call would otherwise compile
         self.scenario = scenario
-        self.law = law or scenario.get("law")
-        if self.law not in LAWS:
-            raise StackConfigError(f"law {self.law!r}: must be one of {', '.join(LAWS)}")
-        self.own_kind, self.human_kind = estimator_kinds(scenario, self.law, own, human)
+        self.law, self.own_kind, self.human_kind = check_stack(scenario, law, own, human)
         self.params: BarrierParams = scenario.law_params(self.law)
         self.max_speed = scenario.speed_limit
         tracking = scenario.tracking_margin()
@@ -130,10 +145,6 @@ class ControlStack:
         self.started = False
         self._first = np.full((scenario.n_robots, 2), np.nan)
         self.compensate_wander = bool(scenario.get("control.wander_compensation"))
-        if self.compensate_wander and not hasattr(self.own, "wander_estimate"):
-            raise StackConfigError("control.wander_compensation needs the vehicle-model filter (estimation.own = "
-                                   "\"kalman\" with a [vehicle] lag model or wander): it sends the filter's wander "
-                                   f"estimate, and the own-position estimator here is {self.own_kind!r}")
 
     @property
     def noise_free(self) -> tuple[bool, bool]:

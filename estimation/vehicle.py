@@ -523,14 +523,34 @@ def _tracking_margin(model: VehicleModel, speed: Optional[float], dt: float, ste
     return max((_axis_stop(p, a, float(speed), float(dt), step) for a in range(2)), key=lambda m: m.rho)
 
 
+REVERSAL_HORIZON = 120.0  # [s] longest turn-round a tracking margin is computed for (else ρ_track = inf)
+REVERSAL_STEPS = 20_000  # the reversal is stepped in at most about this many steps
+
+
+def _reversal_time(single: AxisParams, K: float, U: float) -> float:
+    """An upper estimate of the time the response takes from K·U to 0 after a reversed
+    command: the dead time, five of the slower mode's time constants, and K·U → −K·U at
+    accel_max (the slowest possible turn)."""
+    tau = max(float(single.tau_f[0]), float(single.tau_s[0]))
+    a = single.accel_max
+    return float(single.theta[0]) + 5.0 * tau + (2.0 * K * U / a if a else 0.0)
+
+
 def _axis_stop(p: AxisParams, a: int, U: float, dt: float, step: float) -> TrackingMargin:
     single = AxisParams(*(np.array([getattr(p, f.name)[a]]) if isinstance(getattr(p, f.name), np.ndarray)
                           else getattr(p, f.name) for f in fields(AxisParams)))
     K = float(single.K[0])
+    w_bar = WANDER_SIGMAS * float(single.sigma_w[0])
+    t_est = _reversal_time(single, K, U)
+    if t_est > REVERSAL_HORIZON:  # accel_max = 1e-300, tau_slow = 1000 s: no margin, said at once
+        return TrackingMargin(math.inf, math.inf, U, w_bar, False, {
+            "axis": "xy"[a], "reason": f"the response turns round in about {t_est:.3g} s, beyond "
+                                       f"{REVERSAL_HORIZON:g} s (delay, tau_fast, tau_slow, accel_max, speed)"})
+    step = max(step, t_est / REVERSAL_STEPS)  # the same 1e-3 s for every PX4-like vehicle
     resp = LagResponse(single, 1, 1, velocity=np.array([[K * U]]))
     resp.command(np.array([[-U]]))
     travelled, t = 0.0, 0.0
-    while True:  # the response reverses within θ + a few τ: K·U → −K·U
+    while True:  # the response reverses within θ + a few τ (+ 2KU/accel_max): K·U → −K·U
         v0 = float(resp.velocity[0, 0])
         disp = float(resp.advance(step)[0, 0])
         v1 = float(resp.velocity[0, 0])
@@ -541,7 +561,8 @@ def _axis_stop(p: AxisParams, a: int, U: float, dt: float, step: float) -> Track
             break
         travelled += disp
         t += step
-    w_bar = WANDER_SIGMAS * float(single.sigma_w[0])
+        if t > 2.0 * t_est + 1.0:  # never, by _reversal_time; a bound on the loop all the same
+            return TrackingMargin(math.inf, math.inf, U, w_bar, False, {"axis": "xy"[a], "reason": "no reversal"})
     sampling = (K * U + w_bar) * dt
     parts = {"axis": "xy"[a], "sampling": sampling, "response": travelled, "wander": w_bar * t}
     return TrackingMargin(sampling + travelled + w_bar * t, t, U, w_bar, K * U > w_bar, parts)

@@ -137,6 +137,8 @@ def run_sim_vehicles(args: argparse.Namespace) -> int:
             raise ValueError(f"N = {args.n}: need at least one vehicle")
         if not (1 <= args.base_port and args.base_port + args.n - 1 <= 65535):
             raise ValueError(f"--base-port {args.base_port}: ports base..base+N−1 must be within 1..65535")
+        if not 0 <= args.seed < 2**63:  # numpy's seeds: a negative one was a traceback
+            raise ValueError(f"--seed {args.seed}: must be ≥ 0 and < 2⁶³")
         if args.duration is not None and not (args.duration > 0 and args.duration < 1e7):
             raise ValueError(f"--duration {args.duration}: must be a positive number of seconds")
         homes, scenario = None, None
@@ -194,9 +196,11 @@ def _sim_model(args: argparse.Namespace, scenario) -> tuple:
         path = Path(args.model)
         if not path.is_file():
             raise ValueError(f"--model {path}: no such file")
-        try:
-            table = tomllib.loads(path.read_text(encoding="utf-8")).get("vehicle")
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        from analysis.inputfile import TOML_BYTES, UnreadableInput, parse_toml, read_text
+
+        try:  # the bounded reader: a FIFO, /proc/self/mem, a huge or deep file is refused, not read
+            table = parse_toml(read_text(path, TOML_BYTES), path).get("vehicle")
+        except (UnreadableInput, tomllib.TOMLDecodeError) as exc:
             raise ValueError(f"--model {path}: cannot read it as TOML ({exc})") from None
         if not isinstance(table, dict):
             raise ValueError(f"--model {path}: no [vehicle] table")

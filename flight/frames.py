@@ -40,9 +40,9 @@ class GeodeticOrigin:
 
     def __post_init__(self) -> None:
         if not (np.isfinite([self.lat, self.lon, self.alt]).all() and -90 <= self.lat <= 90
-                and -180 <= self.lon <= 180):
+                and -180 <= self.lon <= 180 and -1000 <= self.alt <= 20000):  # 1e308 m: NaN homes
             raise FrameError(f"origin = ({self.lat}, {self.lon}, {self.alt}): latitude must be in [-90, 90], "
-                             "longitude in [-180, 180], all finite")
+                             "longitude in [-180, 180], altitude in [-1000, 20000] m, all finite")
 
     @classmethod
     def parse(cls, text: str | Sequence[float]) -> "GeodeticOrigin":

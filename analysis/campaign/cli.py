@@ -18,8 +18,9 @@ file is named, moved to results/corrupt/ and its trials run again; an unreadable
 campaign.json is written again when the results files say they belong to this campaign.
 
 Exit codes: 0 every trial ran (whatever its safety outcome); 2 bad input; 3 the campaign
-finished but some trials raised (each is recorded with its error and seed); 1 a local
-worker process died (finished trials are stored: run again with --resume);
+finished but some trials raised (each is recorded with its error and seed), or it stopped
+early because a local worker process died or the Dask cluster failed (finished trials are
+stored and summarised in a summary marked so: run again with --resume);
 130 interrupted by Ctrl-C (143 SIGTERM, 129 SIGHUP): finished trials are stored and
 summarised (summary.* marked interrupted), --resume computes the rest.
 """
@@ -37,7 +38,8 @@ from ..signals import exit_code_of, install_termination_handlers
 from .runner import DEFAULT_BATCH, CampaignAborted, connect, run
 from .spec import CampaignError, parse_sweep, plan_campaign
 
-EXIT_OK, EXIT_ABORTED, EXIT_INPUT, EXIT_FAILED_TRIALS = 0, 1, 2, 3
+EXIT_OK, EXIT_INPUT, EXIT_FAILED_TRIALS = 0, 2, 3
+EXIT_ABORTED = 3  # stopped early (a worker died): the command line's code for a run that stopped
 
 
 def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
@@ -114,7 +116,8 @@ def run_campaign(args: argparse.Namespace) -> int:
         print(f"formsafe campaign: error: {exc}", file=err)
         return EXIT_INPUT
     except CampaignAborted as exc:
-        print(f"formsafe campaign: {exc}", file=err)
+        print(f"formsafe campaign: stopped early: {exc}; a partial summary of them is in {args.out}/summary.md",
+              file=err)
         return EXIT_ABORTED
     except KeyboardInterrupt as exc:
         print(f"formsafe campaign: interrupted ({getattr(exc, 'signal_name', 'Ctrl-C')}); finished trials are "

@@ -43,7 +43,12 @@ DEFAULT_BATCH = 20
 
 
 class CampaignAborted(RuntimeError):
-    """The campaign could not go on (a local worker process died); finished trials are stored."""
+    """The campaign could not go on (a local worker process died, the cluster failed);
+    finished trials are stored and summarised.  ``reason``: in a few words, for the summary."""
+
+    def __init__(self, message: str, reason: str = "aborted"):
+        super().__init__(message)
+        self.reason = reason
 DEFAULT_FLUSH_SECONDS = 5.0
 
 
@@ -109,7 +114,7 @@ def run(spec: CampaignSpec, out_dir: Path | str, *, workers: Optional[int] = Non
         executor = _executor(todo, workers, client, spec)
         try:
             computed = _drain(executor, store, bar, batch_size, flush_seconds)
-        except KeyboardInterrupt as exc:  # stored by _drain; summarised below, then raised again
+        except (KeyboardInterrupt, CampaignAborted) as exc:  # stored by _drain; summarised below, raised again
             interrupted = exc
     if bar is not None:
         bar.close()
@@ -117,7 +122,8 @@ def run(spec: CampaignSpec, out_dir: Path | str, *, workers: Optional[int] = Non
     if summary:
         from .summary import write_summary
 
-        how = None if interrupted is None else getattr(interrupted, "signal_name", "Ctrl-C")
+        how = None if interrupted is None else (interrupted.reason if isinstance(interrupted, CampaignAborted)
+                                                else getattr(interrupted, "signal_name", "Ctrl-C"))
         result.statistics, result.files = write_summary(spec, result.rows, Path(out_dir), interrupted=how)
     if interrupted is not None:
         raise interrupted
@@ -214,7 +220,8 @@ class _PoolExecutor(_Executor):
             except Exception as exc:  # run_trial records its own errors: this is the pool failing
                 forget_pool(self.pool)
                 raise CampaignAborted(f"the local process pool failed ({type(exc).__name__}: {exc}); finished "
-                                      "trials are stored, run again with --resume") from None
+                                      "trials are stored, run again with --resume",
+                                      "a local worker process died") from None
             yield from rows
 
     def close(self) -> None:
@@ -259,7 +266,7 @@ class _DaskExecutor(_Executor):
                     "error": f"the Dask workers running this trial died: {exc}"}
         except Exception as exc:  # run_trial records its own errors: this is the cluster failing
             raise CampaignAborted(f"the Dask cluster failed ({type(exc).__name__}: {exc}); finished trials "
-                                  "are stored, run again with --resume") from None
+                                  "are stored, run again with --resume", "the Dask cluster failed") from None
 
     def close(self) -> None:
         pending = [f for f in self.futures if f.key not in self.taken and not f.done()]

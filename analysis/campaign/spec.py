@@ -177,9 +177,24 @@ def plan_campaign(scenario: Scenario, trials: int, laws: Optional[list[str]] = N
         if not values:
             raise CampaignError(f"--sweep {key}: no values")
     points = _points(scenario, sweep)
+    _check_stacks(points, laws, own_estimator, human_estimator)
     return CampaignSpec(scenario, trials, tuple(laws), tuple((k, tuple(v)) for k, v in sweep), seed,
                         tuple(points), paired, own_estimator, human_estimator,
                         tuple((set_overrides or {}).items()))
+
+
+def _check_stacks(points: list["SweepPoint"], laws: list[str], own: Optional[str], human: Optional[str]) -> None:
+    """Every law at every sweep point builds a stack (as `simulate` checks at start): a
+    campaign never runs a thousand trials into an error its first trial would raise."""
+    from ..stack import StackConfigError, check_stack
+
+    for p in points:
+        for law in laws:
+            try:
+                check_stack(p.scenario, law, own, human)
+            except StackConfigError as exc:
+                where = "" if p.label == "(base)" else f" at {p.label}"
+                raise CampaignError(f"--laws {law}{where}: {exc}") from None
 
 
 def _points(scenario: Scenario, sweep: list[tuple[str, list[Any]]]) -> list[SweepPoint]:

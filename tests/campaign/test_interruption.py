@@ -63,3 +63,27 @@ def test_a_signal_stores_and_summarises_the_finished_trials_and_resume_finishes(
     finished = json.loads((out / "summary.json").read_text())
     assert finished["interrupted"] is None and finished["complete"] is True and finished["stored_trials"] == 40
     assert numbers(store.read_rows()) == reference
+
+
+def test_a_killed_pool_worker_is_exit_3_with_a_partial_summary(tmp_path):
+    """A worker killed under the campaign (SIGKILL, as the OOM killer does): the finished
+    trials are stored and summarised, the summary says why it is partial, exit 3 (a run that
+    stopped early), not 1; --resume finishes it."""
+    import os
+
+    out = tmp_path / "c"
+    store = ResultStore(out)
+    proc = subprocess.Popen([sys.executable, "-m", "analysis.cli", "campaign", *ARGS, "--workers", "2",
+                             "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    wait_for(store.files, "the first results file", proc)
+    victim = int(store.read_rows()[0]["worker"].rsplit(":", 1)[1])  # a process of this campaign's pool
+    os.kill(victim, signal.SIGKILL)
+    _, err = proc.communicate()
+    err = err.decode()
+    assert proc.returncode == 3, err
+    assert "stopped early: the local process pool failed" in err and "Traceback" not in err, err
+    doc = json.loads((out / "summary.json").read_text())
+    assert doc["interrupted"] == "a local worker process died" and doc["complete"] is False
+    assert doc["stored_trials"] == len(store.read_rows()) < 40
+    assert "INTERRUPTED (a local worker process died)" in (out / "summary.md").read_text()
+    assert main([*ARGS, "--workers", "0", "--out", str(out), "--resume"]) == 0
