@@ -104,10 +104,10 @@ def _sidecar(path: Path) -> dict:
         meta = json.loads(_read(side, TOML_BYTES))
     except ValueError:  # InputFileError is one too: its message names the reason
         raise InputFileError(f"{side}: not valid JSON") from None
-    offset = (meta.get("time_base") or {}).get("t0_monotonic_s", 0.0) if isinstance(meta, dict) else None
-    if not isinstance(meta, dict) or not isinstance(meta.get("time_base") or {}, dict) or not (
-            isinstance(offset, (int, float)) and math.isfinite(offset) and abs(offset) <= BOUNDS["t"]) or not \
-            isinstance(meta.get("quality_flags") or [], list):
+    base = meta.get("time_base") or {} if isinstance(meta, dict) else None
+    offset = base.get("t0_monotonic_s", 0.0) if isinstance(base, dict) else None
+    if not (isinstance(offset, (int, float)) and not isinstance(offset, bool) and math.isfinite(offset)
+            and abs(offset) <= BOUNDS["t"] and isinstance(meta.get("quality_flags") or [], list)):
         raise InputFileError(f"{side}: not a segment's sidecar (time_base.t0_monotonic_s a number, |t| ≤ 1e7 s; "
                              "quality_flags a list)")
     return meta

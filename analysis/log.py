@@ -259,12 +259,38 @@ def read_log(folder: Path | str) -> tuple[dict[str, Any], dict[str, np.ndarray]]
     arrays = {}
     for k, ex in examples.items():
         pieces = [part[k] if k in part else _blank(ex, len(next(iter(part.values())))) for part in loaded]
-        arrays[k] = np.concatenate(pieces)
+        try:
+            arrays[k] = np.concatenate(pieces)
+        except ValueError:  # chunks that disagree on a field's shape
+            raise LogError(f"{folder}: array {k!r} changes shape from one chunk to the next") from None
+    if arrays:
+        _check_fields(folder, arrays)
     return meta, arrays
 
 
 class LogError(ValueError):
     """A log folder that cannot be read (names the file and why)."""
+
+
+# What every reader of a log (metrics, plots, report, predict, identify) needs, with the
+# shape of one step: "N" is the number of robots (x_true's), as the simulator and flight write.
+REQUIRED_SHAPES = {"x_true": ("N", 2), "x_hat": ("N", 2), "u_cmd": ("N", 2), "human_true": (2,),
+                   "human_vel_true": (2,), "human_hat": ("N", 2), "human_vel_hat": ("N", 2), "goal_true": ("N", 2),
+                   "min_dist_robot": ("N",), "min_dist_human": ("N",), "max_radius": ("N",)}
+
+
+def _check_fields(folder: Path, arrays: dict[str, np.ndarray]) -> None:
+    """A log's steps hold every field its readers need, each of its step shape."""
+    missing = [k for k in REQUIRED_SHAPES if k not in arrays]
+    if missing:
+        raise LogError(f"{folder}: no array {missing[0]!r} in the steps: not a whole formsafe log")
+    x = arrays["x_true"]
+    n = x.shape[1] if x.ndim == 3 and x.shape[1] > 0 else None
+    for k, shape in REQUIRED_SHAPES.items():
+        want = tuple(n if d == "N" else d for d in shape)
+        if n is None or arrays[k].shape[1:] != want:
+            raise LogError(f"{folder}: array {k!r} has steps of shape {arrays[k].shape[1:]}, expected "
+                           f"{tuple('N' if d == 'N' else d for d in shape)} with N = {n} robots")
 
 
 def _check_chunk(path: Path, arrays: dict[str, np.ndarray]) -> None:

@@ -74,7 +74,7 @@ def run_fly(args: argparse.Namespace) -> int:
     except (ScenarioError, LeaderSpecError, ValueError, FileNotFoundError) as exc:
         print(f"formsafe fly: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
-    if not args.dry_run:  # --out checked (and --overwrite cleared) only now; a dry run writes nothing
+    if args.out is not None and not args.dry_run:  # --out checked (and --overwrite cleared) only now
         claim_out(args, scenario.files)
     result = fly(scenario, args.vehicle, leader, law=args.law, options=opts, out_dir=args.out,
                  dry_run=args.dry_run, force=args.force, seed=args.seed, progress=wants_progress(args))

@@ -99,6 +99,18 @@ SEGMENT = Path(__file__).resolve().parents[3] / "shared" / "px4-sih" / "run1" / 
 CELLS = ["nan", "inf", "-inf", "1e308", "-1e308", "", "text", "1" * 200, "0x10", "1e-320", "--1"]
 
 
+class Brief(tuple):
+    """A case's files, shown as what was done to them (hypothesis prints failing cases)."""
+
+    def __new__(cls, what: str, *parts):
+        obj = super().__new__(cls, parts)
+        obj.what = what
+        return obj
+
+    def __repr__(self) -> str:
+        return f"<{self.what}>"
+
+
 class Hung(BaseException):
     """A fuzz case that did not end."""
 
@@ -160,6 +172,7 @@ def broken_segment(draw):
                                      '{"time_base": {"t0_monotonic_s": 1e308}}', '{"quality_flags": 7}', "\xff"]))
     elif op == "truth":
         truth = draw(st.sampled_from(["t,n,e\n0,1\n", "t,n,e\n0,nan,0\n", "t,n,e\n", "\xff\xfe", "t,n,e\n0,1,1e308\n"]))
+    what = f"{op} at line {k + 1}: {lines[k][:60]!r}; sidecar {side[:40]!r}; truth {truth!r}"
     text = ("\n".join(lines) + "\n").encode()
     if op == "truncate":
         body = text[: draw(st.integers(0, len(text)))]
@@ -168,7 +181,7 @@ def broken_segment(draw):
         body = text[:at] + draw(st.sampled_from([b"\xff\xfe", b"\x00", b'"'])) + text[at:]
     elif op == "bom":
         body = draw(st.sampled_from([b"\xef\xbb\xbf", b"\xff\xfe"])) + text
-    return body if body is not None else text, side, truth
+    return Brief(what, body if body is not None else text, side, truth)
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
