@@ -120,12 +120,14 @@ def bounded():
     def hung(*_):
         raise Hung(f"a case ran past {GENEROUS} s")
     old = signal.signal(signal.SIGALRM, hung)
-    signal.alarm(GENEROUS)
+    outer = signal.alarm(GENEROUS)  # pytest-timeout's own alarm, if any: given back below
     try:
         yield
     finally:
-        signal.alarm(0)
+        left = signal.alarm(0)
         signal.signal(signal.SIGALRM, old)
+        if outer:
+            signal.alarm(max(1, outer - (GENEROUS - left)))
 
 
 def _run(argv: list[str]) -> int:
