@@ -22,7 +22,6 @@ per recording of command, measured and model velocity.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from dataclasses import replace
@@ -35,7 +34,7 @@ from estimation.identify import (AXES, Identification, IdentificationError, Reco
                                  filter_along, identify, residuals)
 from estimation.vehicle import VehicleModel
 
-from .inputfile import CSV_BYTES, TOML_BYTES, UnreadableInput, read_text
+from .inputfile import CSV_BYTES, TOML_BYTES, UnreadableInput, csv_rows, read_text
 from .log import read_log, write_json_atomic, write_text_atomic
 
 FLIGHT_MAX_SPEED = 2.0  # [m/s] formsafe fly's default horizontal setpoint limit (flight.runtime.FlightOptions)
@@ -61,9 +60,9 @@ def _read(path: Path, limit: int) -> str:
 
 def _rows(path: Path, text: str) -> list[list[str]]:
     try:
-        return list(csv.reader(text.splitlines()))
-    except csv.Error as exc:  # a field longer than csv's limit, a stray quote
-        raise InputFileError(f"{path}: not a readable CSV ({exc})") from None
+        return csv_rows(text, path)
+    except UnreadableInput as exc:
+        raise InputFileError(str(exc)) from None
 
 
 def _value(path: Path, lineno: int, name: str, text: str, bound: float) -> float:

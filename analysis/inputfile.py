@@ -18,6 +18,7 @@ one-line error (the file, the key that named it, the reason).
 from __future__ import annotations
 
 import codecs
+import csv
 import os
 import stat
 import tomllib
@@ -86,6 +87,14 @@ def decode_text(data: bytes, path: str | Path) -> str:
 def read_text(path: str | Path, limit: int) -> str:
     """A bounded regular file as UTF-8 text."""
     return decode_text(read_bytes(path, limit), path)
+
+
+def csv_rows(text: str, path: str | Path) -> list[list[str]]:
+    """The rows of a CSV text (a field past csv's limit or a stray quote: `UnreadableInput`)."""
+    try:
+        return list(csv.reader(text.splitlines()))
+    except csv.Error as exc:
+        raise UnreadableInput(path, f"not a readable CSV ({exc})") from None
 
 
 def _depth(value: Any) -> int:

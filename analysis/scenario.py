@@ -12,7 +12,6 @@ rule.  Nothing is corrected silently.
 from __future__ import annotations
 
 import copy
-import csv
 import dataclasses
 import hashlib
 import json
@@ -28,7 +27,7 @@ from numpy.typing import NDArray
 
 from safety import BarrierParams, rho1_from_sigma, robust_params
 
-from .inputfile import CSV_BYTES, TOML_BYTES, UnreadableInput, decode_text, parse_toml, read_bytes
+from .inputfile import CSV_BYTES, TOML_BYTES, UnreadableInput, csv_rows, decode_text, parse_toml, read_bytes
 
 if TYPE_CHECKING:
     from estimation.vehicle import VehicleModel
@@ -272,25 +271,29 @@ def _path_from_waypoints(start, waypoints, where: str) -> HumanPath:
 
 
 def load_trajectory_csv(path: Path, where: str) -> HumanPath:
-    """A t,x,y CSV (header optional): times strictly increasing, every value finite, ≥ 2 rows."""
+    """A t,x,y CSV (header optional): times strictly increasing, every value finite, ≥ 2 rows,
+    the human at most HUMAN_SPEED between two rows."""
     text = _read_text(path, where, "human.trajectory", CSV_BYTES)
     rows = []
-    if True:
-        for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
-            if not row or row[0].strip().startswith("#"):
-                continue
-            try:
-                vals = [float(c) for c in row]
-            except ValueError:
-                if lineno == 1:
-                    continue  # header
-                raise ScenarioError(str(path), f"line {lineno}", ",".join(row), "expected three numbers t,x,y")
-            if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
-                raise ScenarioError(str(path), f"line {lineno}", ",".join(row), "expected three finite numbers t,x,y")
-            if abs(vals[0]) > 1e6 or max(abs(vals[1]), abs(vals[2])) > COORD:
-                raise ScenarioError(str(path), f"line {lineno}", ",".join(row),
-                                    f"|t| ≤ 1e6 s and |x|, |y| ≤ {COORD:g} m")
-            rows.append(vals)
+    try:
+        records = csv_rows(text, path)
+    except UnreadableInput as exc:
+        raise ScenarioError(str(path), "human.trajectory", None, exc.reason) from None
+    for lineno, row in enumerate(records, start=1):
+        if not row or row[0].strip().startswith("#"):
+            continue
+        try:
+            vals = [float(c) for c in row]
+        except ValueError:
+            if lineno == 1:
+                continue  # header
+            raise ScenarioError(str(path), f"line {lineno}", ",".join(row), "expected three numbers t,x,y")
+        if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+            raise ScenarioError(str(path), f"line {lineno}", ",".join(row), "expected three finite numbers t,x,y")
+        if abs(vals[0]) > 1e6 or max(abs(vals[1]), abs(vals[2])) > COORD:
+            raise ScenarioError(str(path), f"line {lineno}", ",".join(row),
+                                f"|t| ≤ 1e6 s and |x|, |y| ≤ {COORD:g} m")
+        rows.append(vals)
     arr = np.asarray(rows, float).reshape(-1, 3)
     if len(arr) < 2:
         raise ScenarioError(str(path), "rows", len(arr), "a trajectory needs at least two rows")

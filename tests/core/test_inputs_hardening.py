@@ -104,6 +104,12 @@ def test_a_named_file_that_is_no_regular_small_file_is_refused_at_once(tmp_path,
     _one_line_error(capsys, "human.trajectory", reason)
 
 
+def test_a_trajectory_csv_the_csv_module_cannot_read_is_named(tmp_path, capsys):
+    scenario = _walker(tmp_path, 't,x,y\n0,0,0\n"' + "1" * 200_000 + "\n")  # past csv's field limit
+    assert _simulate(scenario, tmp_path / "o") == EXIT_INPUT
+    _one_line_error(capsys, "walk.csv", "human.trajectory", "not a readable CSV (field larger than field limit")
+
+
 # --- recorded human paths ---------------------------------------------------------------------
 def _path_rows(times: list[float]) -> str:
     x, y = _start()
