@@ -99,9 +99,10 @@ def _sidecar(path: Path) -> dict:
     side = path.with_suffix(".json")
     if not side.is_file():
         return {}
+    text = _read(side, TOML_BYTES)
     try:
-        meta = json.loads(_read(side, TOML_BYTES))
-    except ValueError:  # InputFileError is one too: its message names the reason
+        meta = json.loads(text)
+    except (ValueError, RecursionError):  # RecursionError: nested deeper than json reads
         raise InputFileError(f"{side}: not valid JSON") from None
     base = meta.get("time_base") or {} if isinstance(meta, dict) else None
     offset = base.get("t0_monotonic_s", 0.0) if isinstance(base, dict) else None

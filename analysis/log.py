@@ -29,6 +29,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .inputfile import CSV_BYTES, UnreadableInput, decode_text, read_bytes
+
 STANDARD_FIELDS = {
     "t": "time [s]",
     "x_true": "true positions (N,2) (flight: telemetry in the world frame)",
@@ -237,10 +239,12 @@ def read_log(folder: Path | str) -> tuple[dict[str, Any], dict[str, np.ndarray]]
     meta_path = folder / "meta.json"
     if not meta_path.is_file():
         raise FileNotFoundError(f"{folder}: not a formsafe log (no meta.json)")
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise LogError(f"{meta_path}: not valid JSON ({exc})") from None
+    try:  # bounded: a 1 GB (sparse, corrupted) meta.json is refused, not parsed
+        meta = json.loads(decode_text(read_bytes(meta_path, CSV_BYTES), meta_path))
+    except UnreadableInput as exc:
+        raise LogError(f"{meta_path}: not valid JSON ({exc.reason})") from None
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError; nesting deeper than json can read
+        raise LogError(f"{meta_path}: not valid JSON ({type(exc).__name__}: {str(exc)[:200]})") from None
     if not isinstance(meta, dict) or "scenario_data" not in meta or "law" not in meta:
         raise LogError(f"{meta_path}: not a formsafe log's meta.json (no scenario_data or law)")
     chunks = sorted((folder / "steps").glob("chunk-*.npz"))

@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Optional
 
+from .inputfile import CSV_BYTES, read_bytes
+
 MANIFEST = ".formsafe-manifest.json"
 MARKERS = ("log", "metrics.json", "report.html", "certificate.json", "campaign.json", "results", "summary.html",
            "summary.md", "summary.json", "compare.json", "compare.md", "compare.png", "identify.json", "vehicle.toml",
@@ -79,10 +81,10 @@ def read_manifest(folder: Path) -> tuple[dict[str, tuple[int, int]], set[str]]:
     """(file → (size, mtime_ns), folders) listed in folder's manifest (empty if none or unreadable)."""
     path = Path(folder) / MANIFEST
     try:
-        doc = json.loads(path.read_bytes()) if path.is_file() and not path.is_symlink() else {}
+        doc = json.loads(read_bytes(path, CSV_BYTES)) if path.is_file() and not path.is_symlink() else {}
         files = {str(k): (int(v[0]), int(v[1])) for k, v in doc.get("files", {}).items()}
         return files, {str(d) for d in doc.get("folders", [])}
-    except (ValueError, TypeError, AttributeError, IndexError, OSError):
+    except (ValueError, TypeError, AttributeError, IndexError, OSError, RecursionError):
         return {}, set()  # an unreadable manifest claims nothing: the folder is then refused, never cleared
 
 

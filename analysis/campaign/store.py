@@ -128,7 +128,7 @@ class ResultStore:
             return "is missing"
         try:
             stored = json.loads(path.read_bytes())
-        except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
+        except (ValueError, UnicodeDecodeError, RecursionError) as exc:  # JSONDecodeError is a ValueError
             return f"is unreadable (truncated or not JSON: {exc})"
         missing = [k for k in (*IDENTITY_FIELDS, "trials", "laws", "points") if not isinstance(stored, dict)
                    or k not in stored]

@@ -293,3 +293,18 @@ def test_identify_refuses_unreadable_recordings(tmp_path, capsys, kind):
     assert main(["identify", arg, "--out", str(tmp_path / "o")]) == EXIT_INPUT
     _one_line_error(capsys, *words)
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("kind", ["deep", "huge"])
+def test_a_deep_or_huge_meta_json_is_named(run_dir, tmp_path, capsys, kind):
+    import shutil
+
+    shutil.copytree(run_dir / "log", tmp_path / "r" / "log")
+    meta = tmp_path / "r" / "log" / "meta.json"
+    if kind == "deep":
+        meta.write_text("[" * 100_000 + "]" * 100_000)
+    else:
+        with open(meta, "r+b") as fh:  # 1 GB, sparse: refused on its size, not parsed
+            fh.truncate(2**30)
+    assert main(["report", str(tmp_path / "r"), "--out", str(tmp_path / "o")]) == EXIT_INPUT
+    _one_line_error(capsys, str(meta), "not valid JSON", "RecursionError" if kind == "deep" else "1073741824 bytes")
