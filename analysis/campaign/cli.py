@@ -39,13 +39,15 @@ from .runner import DEFAULT_BATCH, CampaignAborted, connect, run
 from .spec import CampaignError, parse_sweep, plan_campaign
 
 EXIT_OK, EXIT_INPUT, EXIT_FAILED_TRIALS = 0, 2, 3
+MAX_WORKERS = 256  # local processes (each warms for ~2 s of CPU and holds ~200 MB)
 EXIT_ABORTED = 3  # stopped early (a worker died): the command line's code for a run that stopped
 
 
 def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
     """The arguments of `formsafe campaign` (the lead's analysis/cli.py adds them to its subparser)."""
     p.add_argument("scenario", help="scenario file or preset name (see `formsafe scenarios`)")
-    p.add_argument("--trials", required=True, type=int, metavar="M", help="trials per law and sweep point")
+    p.add_argument("--trials", required=True, type=int, metavar="M",
+                   help="trials per law and sweep point (1 to 1000000; at most 10⁷ trials in all)")
     p.add_argument("--laws", nargs="+", metavar="LAW",
                    help="laws to compare (space- or comma-separated; default: the scenario's law)")
     p.add_argument("--sweep", action="append", metavar="KEY=V1,V2,...",
@@ -54,7 +56,7 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
                    help="override a scenario key for the whole campaign (repeatable), e.g. duration=30")
     p.add_argument("--out", required=True, type=Path, help="output folder (campaign.json, results/, summary.*)")
     p.add_argument("--workers", type=int, metavar="K",
-                   help="local worker processes (default: every core; 0: run in this process)")
+                   help=f"local worker processes (default: every core; 0: run in this process; at most {MAX_WORKERS})")
     p.add_argument("--scheduler", metavar="ADDR", help="Dask scheduler address, e.g. tcp://HOST:8786")
     p.add_argument("--scheduler-timeout", type=float, default=5.0, metavar="S",
                    help="seconds to wait for the scheduler to answer (default 5)")
@@ -91,8 +93,12 @@ def _plan(args: argparse.Namespace):
                          args.paired, args.own_estimator, args.estimator, overrides)
     if args.scheduler and args.workers is not None:
         raise CampaignError("--workers and --scheduler exclude each other (the cluster has its own workers)")
-    if args.scheduler_timeout <= 0:
-        raise CampaignError(f"--scheduler-timeout {args.scheduler_timeout}: must be > 0")
+    if not 0 < args.scheduler_timeout <= 3600:
+        raise CampaignError(f"--scheduler-timeout {args.scheduler_timeout}: must be > 0 and ≤ 3600 s")
+    if args.workers is not None and not 0 <= args.workers <= MAX_WORKERS:
+        raise CampaignError(f"--workers {args.workers}: must be from 0 (in this process) to {MAX_WORKERS}")
+    if not 1 <= args.batch_size <= 100_000:
+        raise CampaignError(f"--batch-size {args.batch_size}: must be from 1 to 100000")
     return spec
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import tomllib
 from dataclasses import dataclass, field
 from typing import Any, Optional
@@ -146,6 +147,10 @@ def _toml_or_word(raw: str) -> Any:
         return raw
 
 
+MAX_TRIALS = 1_000_000  # per law and sweep point
+MAX_CAMPAIGN = 10_000_000  # trials in all: every one is planned (and its row held) in memory
+
+
 def plan_campaign(scenario: Scenario, trials: int, laws: Optional[list[str]] = None,
                   sweep: Optional[list[tuple[str, list[Any]]]] = None, seed: int = 0, paired: bool = False,
                   own_estimator: Optional[str] = None, human_estimator: Optional[str] = None,
@@ -156,10 +161,10 @@ def plan_campaign(scenario: Scenario, trials: int, laws: Optional[list[str]] = N
     set_overrides: the ``--set`` overrides already applied to `scenario`, kept only to print
     the command that reproduces a trial.
     """
-    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
-        raise CampaignError(f"trials = {trials!r}: must be an integer ≥ 1")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise CampaignError(f"seed = {seed!r}: must be an integer ≥ 0")
+    if isinstance(trials, bool) or not isinstance(trials, int) or not 1 <= trials <= MAX_TRIALS:
+        raise CampaignError(f"trials = {trials!r}: must be an integer from 1 to {MAX_TRIALS}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise CampaignError(f"seed = {seed!r}: must be an integer, 0 ≤ seed < 2⁶³")
     laws = list(laws) if laws else [scenario.get("law")]
     for law in laws:
         if law not in LAWS:
@@ -176,6 +181,9 @@ def plan_campaign(scenario: Scenario, trials: int, laws: Optional[list[str]] = N
             raise CampaignError("--sweep seed: trials already draw their own seeds (use --trials and --seed)")
         if not values:
             raise CampaignError(f"--sweep {key}: no values")
+    size = trials * len(laws) * math.prod(len(v) for _, v in sweep)
+    if size > MAX_CAMPAIGN:  # before the points are built: a sweep's product can be astronomical
+        raise CampaignError(f"{size} trials (--trials × laws × sweep points): at most {MAX_CAMPAIGN} in one campaign")
     points = _points(scenario, sweep)
     _check_stacks(points, laws, own_estimator, human_estimator)
     return CampaignSpec(scenario, trials, tuple(laws), tuple((k, tuple(v)) for k, v in sweep), seed,

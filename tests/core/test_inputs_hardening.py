@@ -181,6 +181,32 @@ def test_seed_counts_are_bounded(tmp_path, capsys, argv):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("extra, words", [
+    (["--trials", "1000000000"], ["trials = 1000000000", "from 1 to 1000000"]),
+    (["--workers", "100000"], ["--workers 100000", "from 0 (in this process) to 256"]),
+    (["--batch-size", "0"], ["--batch-size 0", "from 1 to 100000"]),
+    (["--seed", str(2**63)], ["seed = 9223372036854775808"]),
+])
+def test_campaign_options_have_ranges_that_finish(tmp_path, capsys, extra, words):
+    out = tmp_path / "c"
+    argv = ["campaign", "paper-sim", "--trials", "2", "--workers", "0", "--no-progress", "--out", str(out)]
+    assert main([*argv, *extra]) == EXIT_INPUT
+    _one_line_error(capsys, *words)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("points, refused", [(10, False), (11, True)])
+def test_a_campaign_of_more_than_ten_million_trials_is_refused_and_one_of_ten_million_is_not(
+        tmp_path, capsys, points, refused):
+    # 10⁶ trials × 1 law × `points` sweep points; nominal on paper-sim-px4 is then refused by its
+    # stack (before any trial), which shows that the count let exactly 10⁷ through
+    values = ",".join(f"0.{k:02d}" for k in range(1, points + 1))
+    assert main(["campaign", "paper-sim-px4", "--trials", "1000000", "--laws", "nominal", "--sweep",
+                 f"noise.delta_p={values}", "--workers", "0", "--no-progress", "--out", str(tmp_path / "c")]) == 2
+    err = _one_line_error(capsys)
+    assert ("at most 10000000 in one campaign" in err) == refused and ("wander_compensation" in err) != refused, err
+
+
 def test_a_campaign_whose_law_cannot_run_is_refused_before_any_trial(tmp_path, capsys):
     out = tmp_path / "c"
     assert main(["campaign", "paper-sim-px4", "--laws", "nominal", "--trials", "1000", "--workers", "0",
