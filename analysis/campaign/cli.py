@@ -47,7 +47,7 @@ def add_campaign_arguments(p: argparse.ArgumentParser) -> None:
     """The arguments of `formsafe campaign` (the lead's analysis/cli.py adds them to its subparser)."""
     p.add_argument("scenario", help="scenario file or preset name (see `formsafe scenarios`)")
     p.add_argument("--trials", required=True, type=int, metavar="M",
-                   help="trials per law and sweep point (1 to 1000000; at most 10⁷ trials in all)")
+                   help="trials per law and sweep point (1 to 1000000; at most 10⁶ trials in all)")
     p.add_argument("--laws", nargs="+", metavar="LAW",
                    help="laws to compare (space- or comma-separated; default: the scenario's law)")
     p.add_argument("--sweep", action="append", metavar="KEY=V1,V2,...",

@@ -148,7 +148,7 @@ def _toml_or_word(raw: str) -> Any:
 
 
 MAX_TRIALS = 1_000_000  # per law and sweep point
-MAX_CAMPAIGN = 10_000_000  # trials in all: every one is planned (and its row held) in memory
+MAX_CAMPAIGN = 1_000_000  # trials in all: every one is planned (~300 B) and its row held in memory
 
 
 def plan_campaign(scenario: Scenario, trials: int, laws: Optional[list[str]] = None,

@@ -196,15 +196,15 @@ def test_campaign_options_have_ranges_that_finish(tmp_path, capsys, extra, words
 
 
 @pytest.mark.parametrize("points, refused", [(10, False), (11, True)])
-def test_a_campaign_of_more_than_ten_million_trials_is_refused_and_one_of_ten_million_is_not(
+def test_a_campaign_of_more_than_a_million_trials_is_refused_and_one_of_a_million_is_not(
         tmp_path, capsys, points, refused):
-    # 10⁶ trials × 1 law × `points` sweep points; nominal on paper-sim-px4 is then refused by its
-    # stack (before any trial), which shows that the count let exactly 10⁷ through
+    # 10⁵ trials × 1 law × `points` sweep points; nominal on paper-sim-px4 is then refused by its
+    # stack (before any trial), which shows that the count let exactly 10⁶ through
     values = ",".join(f"0.{k:02d}" for k in range(1, points + 1))
-    assert main(["campaign", "paper-sim-px4", "--trials", "1000000", "--laws", "nominal", "--sweep",
+    assert main(["campaign", "paper-sim-px4", "--trials", "100000", "--laws", "nominal", "--sweep",
                  f"noise.delta_p={values}", "--workers", "0", "--no-progress", "--out", str(tmp_path / "c")]) == 2
     err = _one_line_error(capsys)
-    assert ("at most 10000000 in one campaign" in err) == refused and ("wander_compensation" in err) != refused, err
+    assert ("at most 1000000 in one campaign" in err) == refused and ("wander_compensation" in err) != refused, err
 
 
 def test_a_campaign_whose_law_cannot_run_is_refused_before_any_trial(tmp_path, capsys):
