@@ -67,8 +67,8 @@ def run_simulate(args: argparse.Namespace) -> int:
     from .stack import check_stack
 
     scenario = _scenario_from_args(args)
-    if args.seed is not None and args.seed < 0:
-        raise InputError(f"--seed {args.seed}: must be ≥ 0")
+    if args.seed is not None and not 0 <= args.seed < 2**63:  # the scenario's own seed rule
+        raise InputError(f"--seed {args.seed}: must be ≥ 0 and < 2⁶³")
     check_stack(scenario, args.law, args.own_estimator, args.estimator)  # before --out is touched
     claim_out(args, scenario.files)
     result = simulate(scenario, law=args.law, seed=args.seed, out_dir=args.out, own=args.own_estimator,
