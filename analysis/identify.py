@@ -22,7 +22,6 @@ per recording of command, measured and model velocity.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from dataclasses import replace
@@ -35,7 +34,7 @@ from estimation.identify import (AXES, Identification, IdentificationError, Reco
                                  filter_along, identify, residuals)
 from estimation.vehicle import VehicleModel
 
-from .inputfile import CSV_BYTES, TOML_BYTES, UnreadableInput, read_text
+from .inputfile import CSV_BYTES, TOML_BYTES, UnreadableInput, csv_rows, read_text
 from .log import read_log, write_json_atomic, write_text_atomic
 
 FLIGHT_MAX_SPEED = 2.0  # [m/s] formsafe fly's default horizontal setpoint limit (flight.runtime.FlightOptions)
@@ -61,9 +60,9 @@ def _read(path: Path, limit: int) -> str:
 
 def _rows(path: Path, text: str) -> list[list[str]]:
     try:
-        return list(csv.reader(text.splitlines()))
-    except csv.Error as exc:  # a field longer than csv's limit, a stray quote
-        raise InputFileError(f"{path}: not a readable CSV ({exc})") from None
+        return csv_rows(text, path)
+    except UnreadableInput as exc:
+        raise InputFileError(str(exc)) from None
 
 
 def _value(path: Path, lineno: int, name: str, text: str, bound: float) -> float:
@@ -100,14 +99,15 @@ def _sidecar(path: Path) -> dict:
     side = path.with_suffix(".json")
     if not side.is_file():
         return {}
+    text = _read(side, TOML_BYTES)
     try:
-        meta = json.loads(_read(side, TOML_BYTES))
-    except ValueError:  # InputFileError is one too: its message names the reason
+        meta = json.loads(text)
+    except (ValueError, RecursionError):  # RecursionError: nested deeper than json reads
         raise InputFileError(f"{side}: not valid JSON") from None
-    offset = (meta.get("time_base") or {}).get("t0_monotonic_s", 0.0) if isinstance(meta, dict) else None
-    if not isinstance(meta, dict) or not isinstance(meta.get("time_base") or {}, dict) or not (
-            isinstance(offset, (int, float)) and math.isfinite(offset) and abs(offset) <= BOUNDS["t"]) or not \
-            isinstance(meta.get("quality_flags") or [], list):
+    base = meta.get("time_base") or {} if isinstance(meta, dict) else None
+    offset = base.get("t0_monotonic_s", 0.0) if isinstance(base, dict) else None
+    if not (isinstance(offset, (int, float)) and not isinstance(offset, bool) and math.isfinite(offset)
+            and abs(offset) <= BOUNDS["t"] and isinstance(meta.get("quality_flags") or [], list)):
         raise InputFileError(f"{side}: not a segment's sidecar (time_base.t0_monotonic_s a number, |t| ≤ 1e7 s; "
                              "quality_flags a list)")
     return meta
@@ -187,6 +187,9 @@ def load_flight_log(folder: Path) -> list[Recording]:
         raise InputFileError(f"{folder}: not a readable formsafe log ({exc})") from None
     if not a or "u_cmd" not in a or "x_true" not in a:
         raise InputFileError(f"{folder}: the log holds no commands (u_cmd) or no telemetry (x_true)")
+    for name, bound in (("u_cmd", BOUNDS["v"]), ("v_meas", BOUNDS["v"]), ("x_true", BOUNDS["p"]),
+                        ("telemetry_age", BOUNDS["t"])):
+        _check_log_values(folder, name, a.get(name), bound)
     keep = a["phase"] == 0 if "phase" in a else np.ones(len(a["t"]), bool)
     t = a["t"][keep]
     age = a["telemetry_age"][keep] if "telemetry_age" in a else np.zeros((len(t), a["x_true"].shape[1]))
@@ -200,6 +203,17 @@ def load_flight_log(folder: Path) -> list[Recording]:
         recs.append(Recording(f"{folder.name}:vehicle {i}", t[ok], a["u_cmd"][keep][ok, i], t_tel[order],
                               a["x_true"][keep][order, i], vel[order], []))
     return recs
+
+
+def _check_log_values(folder: Path, name: str, values: Optional[np.ndarray], bound: float) -> None:
+    """A logged array is a lost sample (NaN) or a number within its bound (inf, 1e308: corrupt)."""
+    if values is None:
+        return
+    bad = np.isinf(values) | (np.abs(np.nan_to_num(values)) > bound)
+    if bad.any():
+        k = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InputFileError(f"{folder}: log array {name}{list(k)} = {float(values[k])!r}: must be finite (NaN for "
+                             f"a lost sample), |{name}| ≤ {bound:g}")
 
 
 def load_inputs(paths: Sequence[str | Path]) -> tuple[list[Recording], list[str]]:

@@ -29,6 +29,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .inputfile import CSV_BYTES, UnreadableInput, decode_text, read_bytes
+
 STANDARD_FIELDS = {
     "t": "time [s]",
     "x_true": "true positions (N,2) (flight: telemetry in the world frame)",
@@ -243,10 +245,12 @@ def read_log(folder: Path | str) -> tuple[dict[str, Any], dict[str, np.ndarray]]
     meta_path = folder / "meta.json"
     if not meta_path.is_file():
         raise FileNotFoundError(f"{folder}: not a formsafe log (no meta.json)")
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise LogError(f"{meta_path}: not valid JSON ({exc})") from None
+    try:  # bounded: a 1 GB (sparse, corrupted) meta.json is refused, not parsed
+        meta = json.loads(decode_text(read_bytes(meta_path, CSV_BYTES), meta_path))
+    except UnreadableInput as exc:
+        raise LogError(f"{meta_path}: not valid JSON ({exc.reason})") from None
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError; nesting deeper than json can read
+        raise LogError(f"{meta_path}: not valid JSON ({type(exc).__name__}: {str(exc)[:200]})") from None
     if not isinstance(meta, dict) or "scenario_data" not in meta or "law" not in meta:
         raise LogError(f"{meta_path}: not a formsafe log's meta.json (no scenario_data or law)")
     chunks = sorted((folder / "steps").glob("chunk-*.npz"))
@@ -257,6 +261,7 @@ def read_log(folder: Path | str) -> tuple[dict[str, Any], dict[str, np.ndarray]]
                 loaded.append({k: z[k] for k in z.files})
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # truncated or foreign: named
             raise LogError(f"{c}: not a readable log chunk ({exc})") from None
+        _check_chunk(c, loaded[-1])
     examples: dict[str, np.ndarray] = {}
     for part in loaded:
         for k, v in part.items():
@@ -264,9 +269,51 @@ def read_log(folder: Path | str) -> tuple[dict[str, Any], dict[str, np.ndarray]]
     arrays = {}
     for k, ex in examples.items():
         pieces = [part[k] if k in part else _blank(ex, len(next(iter(part.values())))) for part in loaded]
-        arrays[k] = np.concatenate(pieces)
+        try:
+            arrays[k] = np.concatenate(pieces)
+        except ValueError:  # chunks that disagree on a field's shape
+            raise LogError(f"{folder}: array {k!r} changes shape from one chunk to the next") from None
+    if arrays:
+        _check_fields(folder, arrays)
     return meta, arrays
 
 
 class LogError(ValueError):
     """A log folder that cannot be read (names the file and why)."""
+
+
+# What every reader of a log (metrics, plots, report, predict, identify) needs, with the
+# shape of one step: "N" is the number of robots (x_true's), as the simulator and flight write.
+REQUIRED_SHAPES = {"x_true": ("N", 2), "x_hat": ("N", 2), "u_cmd": ("N", 2), "human_true": (2,),
+                   "human_vel_true": (2,), "human_hat": ("N", 2), "human_vel_hat": ("N", 2), "goal_true": ("N", 2),
+                   "min_dist_robot": ("N",), "min_dist_human": ("N",), "max_radius": ("N",)}
+
+
+def _check_fields(folder: Path, arrays: dict[str, np.ndarray]) -> None:
+    """A log's steps hold every field its readers need, each of its step shape."""
+    missing = [k for k in REQUIRED_SHAPES if k not in arrays]
+    if missing:
+        raise LogError(f"{folder}: no array {missing[0]!r} in the steps: not a whole formsafe log")
+    x = arrays["x_true"]
+    n = x.shape[1] if x.ndim == 3 and x.shape[1] > 0 else None
+    for k, shape in REQUIRED_SHAPES.items():
+        want = tuple(n if d == "N" else d for d in shape)
+        if n is None or arrays[k].shape[1:] != want:
+            raise LogError(f"{folder}: array {k!r} has steps of shape {arrays[k].shape[1:]}, expected "
+                           f"{tuple('N' if d == 'N' else d for d in shape)} with N = {n} robots")
+
+
+def _check_chunk(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """A chunk is one run of steps: every array as long as its time column ``t``, which is
+    1-D, finite and never decreasing; arrays are numbers or flags."""
+    t = arrays.get("t")
+    if t is None or t.ndim != 1 or t.dtype.kind not in "fiu":
+        raise LogError(f"{path}: not a log chunk (no 1-D time array t)")
+    if not np.isfinite(t).all() or np.any(np.diff(t) < 0):
+        k = int(np.flatnonzero(~np.isfinite(t))[0]) if not np.isfinite(t).all() else \
+            int(np.flatnonzero(np.diff(t) < 0)[0]) + 1
+        raise LogError(f"{path}: t[{k}] = {float(t[k])!r}: step times must be finite and never decrease")
+    for name, a in arrays.items():
+        if a.ndim == 0 or len(a) != len(t) or a.dtype.kind not in "biuf":
+            what = "a scalar" if a.ndim == 0 else f"{len(a)} steps of {a.dtype}"
+            raise LogError(f"{path}: array {name!r} holds {what}, t {len(t)} steps: a truncated or foreign chunk")

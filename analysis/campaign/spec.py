@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import tomllib
 from dataclasses import dataclass, field
 from typing import Any, Optional
@@ -178,6 +179,10 @@ def _toml_or_word(raw: str) -> Any:
         return raw
 
 
+MAX_TRIALS = 1_000_000  # per law and sweep point
+MAX_CAMPAIGN = 1_000_000  # trials in all: every one is planned (~300 B) and its row held in memory
+
+
 def plan_campaign(scenario: Scenario, trials: int, laws: Optional[list[str]] = None,
                   sweep: Optional[list[tuple[str, list[Any]]]] = None, seed: int = 0, paired: bool = False,
                   own_estimator: Optional[str] = None, human_estimator: Optional[str] = None,
@@ -188,10 +193,10 @@ def plan_campaign(scenario: Scenario, trials: int, laws: Optional[list[str]] = N
     set_overrides: the ``--set`` overrides already applied to `scenario`, kept only to print
     the command that reproduces a trial.
     """
-    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
-        raise CampaignError(f"trials = {trials!r}: must be an integer ≥ 1")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise CampaignError(f"seed = {seed!r}: must be an integer ≥ 0")
+    if isinstance(trials, bool) or not isinstance(trials, int) or not 1 <= trials <= MAX_TRIALS:
+        raise CampaignError(f"trials = {trials!r}: must be an integer from 1 to {MAX_TRIALS}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise CampaignError(f"seed = {seed!r}: must be an integer, 0 ≤ seed < 2⁶³")
     laws = list(laws) if laws else [scenario.get("law")]
     for law in laws:
         if law not in LAWS:
@@ -208,9 +213,13 @@ def plan_campaign(scenario: Scenario, trials: int, laws: Optional[list[str]] = N
             raise CampaignError("--sweep seed: trials already draw their own seeds (use --trials and --seed)")
         if not values:
             raise CampaignError(f"--sweep {key}: no values")
+    size = trials * len(laws) * math.prod(len(v) for _, v in sweep)
+    if size > MAX_CAMPAIGN:  # before the points are built: a sweep's product can be astronomical
+        raise CampaignError(f"{size} trials (--trials × laws × sweep points): at most {MAX_CAMPAIGN} in one campaign")
     points = _points(scenario, sweep)
     if human_estimator == "set-membership":
         _check_set_membership(points)
+    _check_stacks(points, laws, own_estimator, human_estimator)
     return CampaignSpec(scenario, trials, tuple(laws), tuple((k, tuple(v)) for k, v in sweep), seed,
                         tuple(points), paired, own_estimator, human_estimator,
                         tuple((set_overrides or {}).items()))
@@ -229,6 +238,20 @@ def _check_set_membership(points: list[SweepPoint]) -> None:
         except ConfigError as err:
             raise CampaignError(f"--estimator set-membership{'' if not p.overrides else ' at ' + p.label}: "
                                 f"{err}") from None
+
+
+def _check_stacks(points: list["SweepPoint"], laws: list[str], own: Optional[str], human: Optional[str]) -> None:
+    """Every law at every sweep point builds a stack (as `simulate` checks at start): a
+    campaign never runs a thousand trials into an error its first trial would raise."""
+    from ..stack import StackConfigError, check_stack
+
+    for p in points:
+        for law in laws:
+            try:
+                check_stack(p.scenario, law, own, human)
+            except StackConfigError as exc:
+                where = "" if p.label == "(base)" else f" at {p.label}"
+                raise CampaignError(f"--laws {law}{where}: {exc}") from None
 
 
 def _points(scenario: Scenario, sweep: list[tuple[str, list[Any]]]) -> list[SweepPoint]:
