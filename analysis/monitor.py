@@ -322,8 +322,21 @@ class AssumptionEpisode:
 
     def describe(self) -> str:
         end = "" if self.t_end is None else f" until t = {self.t_end:.2f} s"
-        return f"t = {self.t_start:.2f} s{end}: {self.name}: {self.worst:.4g} against {self.bound:.4g}" + (
-            f" ({self.detail})" if self.detail else "")
+        what = BREACH_WORDS.get(self.name, "{name}: {worst:.4g} against {bound:.4g}").format(
+            name=self.name, worst=self.worst, bound=self.bound)
+        return f"t = {self.t_start:.2f} s{end}: {what}" + (f" ({self.detail})" if self.detail else "")
+
+
+# What a breach of each bound means, in words (AssumptionEpisode.describe).
+BREACH_WORDS = {
+    "sensing": "Assumption 2 failed: {worst:.0f} robot(s) out of reach of the human's information",
+    "speed": "a command of {worst:.4g} m/s above the speed limit {bound:.4g} m/s the margins assume",
+    "rho_track": "a law's position {worst:.4g} m deep in a robust disc, beyond ρ_track = {bound:.4g} m",
+    "e_x": "human-position error {worst:.4g} m beyond e_x = {bound:.4g} m",
+    "e_v": "human-velocity error {worst:.4g} m/s beyond e_v = {bound:.4g} m/s",
+    "consistency": "the own-position filter over-confident: {worst:.4g} against χ² quantile {bound:.4g}",
+    "rho1": "own-position error beyond ρ₁ on a share {worst:.3%} of robot-steps, against 1 − P = {bound:.3%}",
+}
 
 
 def sensing_connected(x: NDArray, xh: NDArray, R_s: float) -> tuple[bool, int]:

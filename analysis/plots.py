@@ -132,6 +132,9 @@ def mark_events(ax, events: Sequence[dict], outcome: Optional[dict] = None) -> N
             ax.axvline(e["t_start"], color="tab:red", lw=1.5, label=label("violation of d_s / W_c"))
         elif e.get("event") == "stuck":
             ax.axvline(e["t"], color="tab:orange", lw=1.2, ls=":", label=label("deadlock (robot at rest)"))
+        elif e.get("event") == "assumption" and e.get("phase") != "start":
+            ax.axvspan(e["t_start"], max(e.get("t_end") or e["t_start"], e["t_start"] + 0.05), color="tab:purple",
+                       alpha=0.15, lw=0, label=label("assumption or bound breached"))
     fs = (outcome or {}).get("failsafe")
     if fs:
         ax.axvline(fs["t"], color="k", lw=1.2, ls="--", label=label(f"failsafe: {fs['reason']}"))
@@ -156,9 +159,10 @@ def plot_goal_distance(arrays: dict[str, NDArray], meta: dict, path: Path,
 
 
 def plot_critical_ratio(arrays: dict[str, NDArray], meta: dict, path: Path, d_s_robust: float,
-                        events: Sequence[dict] = ()) -> Path:
-    """max_{j≠i} d_s_robust / d_ij over time (Fig. 3 / Fig. 8); safe below 1."""
-    cr = critical_ratio(arrays, d_s_robust)
+                        events: Sequence[dict] = (), d_s_h_robust: Optional[float] = None) -> Path:
+    """max_{j≠i} d_s_robust / d_ij over time (Fig. 3 / Fig. 8), the human's distance against its
+    own robust distance when it differs; safe below 1."""
+    cr = critical_ratio(arrays, d_s_robust, d_s_h_robust)
     fig, ax = plt.subplots(figsize=(7, 3.6))
     mark_events(ax, events, meta.get("outcome"))
     for i in range(cr.shape[1]):
@@ -166,7 +170,9 @@ def plot_critical_ratio(arrays: dict[str, NDArray], meta: dict, path: Path, d_s_
     ax.axhline(1.0, color="tab:red", ls="--", lw=1, label="1 (contact with the robust disc)")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("max_j d_s,robust / d_ij")
-    ax.set_title(f"critical safety ratio (d_s,robust = {d_s_robust:.3g} m; robots and human)")
+    human = "" if d_s_h_robust is None or abs(d_s_h_robust - d_s_robust) < 1e-9 else \
+        f", d_s,h,robust = {d_s_h_robust:.3g} m for the human"
+    ax.set_title(f"critical safety ratio (d_s,robust = {d_s_robust:.3g} m{human}; robots and human)", fontsize=10)
     finite = cr[np.isfinite(cr)]
     ax.set_ylim(0, max(1.1, float(finite.max()) * 1.05 if finite.size else 1.1))
     ax.grid(alpha=0.3)

@@ -118,7 +118,8 @@ def run_plots(run: RunFiles) -> list[Path]:
                              position="x_hat" if flight and "x_hat" in a else "x_true",
                              faint="x_true" if flight and "x_hat" in a else None),
         plots.plot_goal_distance(a, run.meta, f / "goal_distance.png", events=ev),
-        plots.plot_critical_ratio(a, run.meta, f / "critical_ratio.png", law_params.d_s, events=ev),
+        plots.plot_critical_ratio(a, run.meta, f / "critical_ratio.png", law_params.d_s, events=ev,
+                                  d_s_h_robust=law_params.d_s_h),
         plots.plot_estimation_errors(a, run.meta, f / "estimation_errors.png", _bounds(run)),
     ]
     if "qp_barrier_deficit" in a and "qp_intervention" in a:
@@ -166,6 +167,9 @@ def run_section(run: RunFiles, pngs: Iterable[Path], base: Path, title: str) -> 
     if not m.get("safe", True):
         status += (f"<p class='bad'>UNSAFE: {m.get('violation_events')} violation(s) of the safety distance; first: "
                    f"{html.escape(str(m.get('first_violation')))}</p>")
+    if m.get("assumption_breaches"):
+        status += (f"<p class='bad'>GUARANTEE VOID: {m['assumption_breaches']} breach(es) of an assumption or bound the "
+                   f"guarantee rests on; first: {html.escape(str(m.get('first_assumption_breach')))}</p>")
     tags = [f'<img src="{html.escape(str(p.relative_to(base)))}" alt="{html.escape(p.stem)}">' for p in pngs]
     if not tags:
         status += "<p class='bad'>the log holds no steps: nothing to plot</p>"
@@ -175,7 +179,7 @@ def run_section(run: RunFiles, pngs: Iterable[Path], base: Path, title: str) -> 
     extra = f"<p>wall time {wall:.1f} s</p>" if isinstance(wall, (int, float)) else ""
     return (f"<section><h2>{html.escape(title)}</h2>{flight_header(run)}"
             f"<p>{html.escape(run.scenario.data.get('description', ''))}</p>"
-            f"{status}{extra}{imgs}{events_table(run.events)}"
+            f"{status}{extra}{imgs}{bounds_table(m.get('bounds') or {})}{events_table(run.events)}"
             f"<details><summary>metrics.json</summary>{metrics_table(m)}</details></section>")
 
 
@@ -204,13 +208,32 @@ def flight_header(run: RunFiles) -> str:
     return "".join(parts)
 
 
+def bounds_table(bounds: dict[str, Any]) -> str:
+    """Each bound the run's guarantee rests on beside the largest value measured for what it bounds
+    (analysis.monitor.AssumptionWatch): the share of steps it held, the worst ratio, breached or not."""
+    if not bounds:
+        return ""
+    rows = []
+    for name, b in bounds.items():
+        bad = b.get("breached")
+        held = b.get("held_fraction")
+        rows.append(f"<tr><td>{html.escape(name)}</td><td>{html.escape(str(b.get('what')))}</td>"
+                    f"<td>{_number(b.get('max_measured'))}</td><td>{_number(b.get('bound_at_max'))}</td>"
+                    f"<td>{html.escape(str(b.get('unit')))}</td>"
+                    f"<td>{'—' if held is None else f'{held:.2%}'}</td>"
+                    f"<td class='{'bad' if bad else 'ok'}'>{'breached' if bad else 'held'}</td></tr>")
+    return ("<h3>bounds beside what they bound</h3><table><tr><th>bound</th><th>what</th><th>largest measured</th>"
+            "<th>bound then</th><th>unit</th><th>steps within</th><th>verdict</th></tr>" + "".join(rows) + "</table>")
+
+
 def events_table(events: list) -> str:
-    """The run's events (violations with what the estimates said, deadlocks, failsafes)."""
+    """The run's events (violations with what the estimates said, assumption breaches, deadlocks,
+    failsafes)."""
     rows = []
     for e in events:
-        if e.get("event") == "violation" and e.get("phase") != "end":
-            continue  # an episode shows once, when it ended (with its worst distance)
-        kind = e.get("kind") or e.get("event")
+        if e.get("event") in ("violation", "assumption") and e.get("phase") == "start":
+            continue  # an episode shows once, when it ended (with its worst value)
+        kind = e.get("kind") or e.get("bound") or e.get("event")
         rows.append(f"<tr><td>{html.escape(str(e.get('event')))}</td><td>{html.escape(str(kind))}</td>"
                     f"<td>{html.escape(str(e.get('message', '')))}</td></tr>")
     open_ = [e for e in events if e.get("event") == "violation" and e.get("phase") == "start" and not any(
@@ -220,7 +243,7 @@ def events_table(events: list) -> str:
              f"<td>{html.escape(str(e.get('message', '')))} (episode still open when the log ends)</td></tr>"
              for e in open_]
     if not rows:
-        return "<p class='ok'>no events: no violation of d_s or W_c, no deadlock</p>"
+        return "<p class='ok'>no events: no violation of d_s or W_c, no assumption breach, no deadlock</p>"
     return ("<h3>events</h3><table><tr><th>event</th><th>kind</th><th>what</th></tr>" + "".join(rows)
             + "</table>")
 
@@ -232,7 +255,8 @@ SUMMARY_COLUMNS = (
     ("max_radius", "max ‖x_i − x0‖ [m]"), ("mean_goal_error_last_20pct", "goal error, last 20 % [m]"),
     ("safety_violations", "violation steps"), ("max_own_estimation_error", "max own-position error [m]"),
     ("max_human_position_error", "max e_x [m]"), ("max_human_velocity_error", "max e_v [m/s]"),
-    ("margin_held_fraction", "margin held (share of steps)"), ("real_time_factor", "× real time"))
+    ("margin_held_fraction", "margin held (share of steps)"), ("assumption_breaches", "assumption breaches"),
+    ("real_time_factor", "× real time"))
 SUMMARY_KEYS = tuple(key for key, _ in SUMMARY_COLUMNS)
 
 
