@@ -18,6 +18,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..progress import progress_bar
+from ..signals import Terminated, exit_code_of, interruption_of, is_interruption
 from .bounds import identity_test, rho1_bound, sphere_bounds
 from .checks import ROBUST_LAWS, Check, check_scenario, human_speed_max
 from .vehicle_checks import vehicle_checks
@@ -93,9 +94,13 @@ def _settings(scenario, law: str, i: int, xh: np.ndarray, eb: ErrorBounds, theor
 def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolution(),
             e_x: Optional[float] = None, e_v: Optional[float] = None,
             human_positions: Optional[np.ndarray] = None, seed: int = 0,
-            progress: Optional[Callable[[str], None]] = None, bar: bool = True, measure: bool = True) -> dict:
+            progress: Optional[Callable[[str], None]] = None, bar: bool = True, measure: bool = True,
+            human_source: Optional[str] = None) -> dict:
     """The certificate as a JSON-ready dict (see `formsafe certify`); also keeps the
-    DecreaseResults under the key "_results" for the report (not serialised)."""
+    DecreaseResults under the key "_results" for the report (not serialised).
+
+    Ctrl-C, SIGTERM and SIGHUP (turned into KeyboardInterrupt by the CLI) end the run with what
+    was finished: ``interrupted`` names the signal and its exit code, ``complete`` is false."""
     from analysis import __version__
 
     law = law or scenario.get("law")
@@ -107,29 +112,98 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
                                                         else f" (the other from: {eb.source})"))
     checks: list[Check] = check_scenario(scenario, law, e_x=eb.e_x) + vehicle_checks(scenario, law)
     r1 = rho1_bound(scenario.get("noise.sigma_x2"), scenario.get("noise.sigma_y2"))
-    H = default_human_positions(scenario) if human_positions is None else np.asarray(human_positions, float)
+    if human_positions is None:
+        H, human_source = default_human_positions(scenario), "the start and every task location of the path"
+    else:
+        H = np.asarray(human_positions, float).reshape(-1, 2)
     cert: dict = {
         "formsafe_version": __version__, "scenario": scenario.name, "scenario_source": scenario.source,
         "scenario_sha256": scenario.digest(), "law": law, "seed": seed,
+        "scope": scope(scenario, law, H, human_source or "given", eb),
         "resolution": asdict(resolution),
         "placement": __doc__.split("Placement:")[1].split("\n\n")[0].strip(),
         "checks": [c.to_dict() for c in checks],
         "choices": parameter_choices(scenario, law),
         "bounds": {"rho1": asdict(r1), "e_x": eb.e_x, "e_v": eb.e_v, "error_source": eb.source,
                    "v_max": human_speed_max(scenario), "tracking": tracking_bounds(scenario)},
-        "decrease": [], "sphere": [], "identity": None, "complete": False,
+        "decrease": [], "sphere": [], "identity": None, "complete": False, "interrupted": None,
     }
-    if measure:
-        cert["measured"] = measured_in_simulation(scenario, law, eb.e_x, eb.e_v, r1.rho1)
-    results = []
-    nominal_ok = all(c.passed for c in checks if c.name in ("bump radii ordered",))
-    if not nominal_ok:
-        cert["verdict"] = _verdict(cert, checks, law)
-        cert["_results"] = results
-        return cert
-    N = scenario.n_robots
-    d = scenario.offsets
-    xh0 = H[0]
+    results: list = []
+    finished = False
+    try:
+        if measure:
+            cert["measured"] = measured_in_simulation(scenario, law, eb.e_x, eb.e_v, r1.rho1)
+        if all(c.passed for c in checks if c.name in ("bump radii ordered",)):
+            _identity_and_spheres(cert, scenario, H[0], eb, rng)
+            _regions(cert, scenario, law, H, eb, resolution, rng, results, progress, bar)
+            _critical_points(cert, scenario, law, H, results, progress)
+        finished = True
+    except (KeyboardInterrupt, SystemError) as caught:
+        if not is_interruption(caught):
+            raise
+        exc = interruption_of(caught)  # a Ctrl-C inside compiled code arrives wrapped in a SystemError
+        cert["interrupted"] = {"signal": getattr(exc, "signal_name", "Ctrl-C"), "exit_code": exit_code_of(exc)}
+    exhausted = [e for e in cert["decrease"] if e.get("budget_exhausted")]
+    cert["complete"] = finished and not exhausted and len(cert["decrease"]) == _n_regions(law, scenario, H)
+    cert["_checks"] = checks
+    cert["verdict"] = _verdict(cert, checks, law)
+    cert["_results"] = results
+    return cert
+
+
+def refresh_verdict(cert: dict) -> None:
+    """The verdict again after the caller changed the certificate (a synthesis that a signal ended)."""
+    cert["verdict"] = _verdict(cert, cert["_checks"], cert["law"])
+
+
+def _theorems(law: str) -> tuple:
+    return (4, 1, THEOREM_1_AT_REST) if law in ROBUST_LAWS else (1, THEOREM_1_AT_REST)
+
+
+def _n_regions(law: str, scenario, H: np.ndarray) -> int:
+    return len(_theorems(law)) * scenario.n_robots * len(H)
+
+
+def scope(scenario, law: str, H: np.ndarray, source: str, eb: ErrorBounds) -> dict:
+    """What the certificate verifies, before anything it proves: the theorems, the human positions
+    (each one verified), the human's velocities, what the other robots are assumed to do, the
+    errors, and what is not verified."""
+    th = _theorems(law)
+    v_max = human_speed_max(scenario)
+    own = "exact" if law not in ROBUST_LAWS else f"‖x̂_i − x_i‖ ≤ ρ₁ = {scenario.rho1:.4g} m"
+    return {
+        "theorems": [f"Theorem {t}" for t in th],
+        "law": law,
+        "human_positions": H.tolist(),
+        "human_positions_source": source,
+        "human_velocity": f"any v_h with ‖v_h‖ ≤ v_max = {v_max:.4g} m/s (Theorem 1 at rest: v_h = 0)",
+        "neighbours": ("none (one robot)" if scenario.n_robots == 1 else
+                       "each other robot j exactly at its goal x_h + d_j, moving with the human (ẋ_j = v_h); "
+                       "its shared estimate within ρ₁ of it"),
+        "errors": (f"Theorem 4: own {own}, human ‖x̂_h − x_h‖ ≤ e_x = {eb.e_x:.4g} m, "
+                   f"‖v̂_h − v_h‖ ≤ e_v = {eb.e_v:.4g} m/s; Theorem 1: none"),
+        "not_verified": [
+            "human positions other than those listed (the path between them)",
+            "the interconnected system: each robot is verified with the others at their goals, so the "
+            "decrease of V_i is proved only once every other robot has reached its goal",
+            "cells meeting the edge of V_i's domain (status edge): counted as unproved"],
+    }
+
+
+def scope_lines(sc: dict) -> list[str]:
+    """The scope as printed lines (the CLI and the report print it before the verdict)."""
+    pos = ", ".join(f"({x:.4g}, {y:.4g})" for x, y in sc["human_positions"])
+    return [f"scope: {'; '.join(sc['theorems'])} for law {sc['law']!r}",
+            f"  human at {pos} ({sc['human_positions_source']}; {len(sc['human_positions'])} position(s) verified)",
+            f"  human velocity: {sc['human_velocity']}",
+            f"  other robots: {sc['neighbours']}",
+            f"  errors: {sc['errors']}",
+            "  not verified: " + "; ".join(sc["not_verified"])]
+
+
+def _identity_and_spheres(cert: dict, scenario, xh0: np.ndarray, eb: ErrorBounds, rng) -> None:
+    """The identity test of (16) and λ, ρ₂, ρ_max of (30)–(32) for each robot, human at xh0."""
+    N, d = scenario.n_robots, scenario.offsets
     try:
         it = identity_test(scenario.nominal_params(), d[0], xh0, [xh0 + d[j] for j in range(1, N)], rng)
         cert["identity"] = asdict(it)
@@ -146,8 +220,13 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
             cert["sphere"].append({"robot": i, "human": xh0.tolist(), **asdict(sb)})
         except Exception as exc:  # noqa: BLE001
             cert["sphere"].append({"robot": i, "error": str(exc)})
-    theorems = (4, 1, THEOREM_1_AT_REST) if law in ROBUST_LAWS else (1, THEOREM_1_AT_REST)
-    tasks = [(th, i, k) for th in theorems for i in range(N) for k in range(len(H))]
+
+
+def _regions(cert: dict, scenario, law: str, H: np.ndarray, eb: ErrorBounds, resolution: Resolution, rng,
+             results: list, progress, bar: bool) -> None:
+    """The decrease regions of every theorem, robot and human position (appended as they finish)."""
+    N = scenario.n_robots
+    tasks = [(th, i, k) for th in _theorems(law) for i in range(N) for k in range(len(H))]
     pbar = _bar(len(tasks), bar)
     try:
         for th, i, k in tasks:
@@ -169,16 +248,9 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
             entry = _decrease_entry(th, i, H[k], res, sphere.get("rho_max"))
             entry["dense_check"] = dense_cross_check(res, rng=rng)
             cert["decrease"].append(entry)
-        cert["complete"] = True
-        _critical_points(cert, scenario, law, H, results, progress)
-    except KeyboardInterrupt:
-        cert["interrupted"] = True
     finally:
         if pbar is not None:
             pbar.close()
-    cert["verdict"] = _verdict(cert, checks, law)
-    cert["_results"] = results
-    return cert
 
 
 def parameter_choices(scenario, law: str) -> list[str]:
@@ -242,9 +314,13 @@ def measured_in_simulation(scenario, law: str, e_x: float, e_v: float, rho1: flo
     from analysis.simulate import simulate
 
     try:
-        m = simulate(scenario, law=law).metrics
+        run = simulate(scenario, law=law)
     except Exception as exc:  # noqa: BLE001 - a scenario the simulator refuses is reported, not fatal
         return {"error": str(exc)}
+    if run.outcome.get("stop_reason") == "interrupted":  # the simulator keeps a signal's run: not a measurement
+        code = int(run.outcome.get("exit_code", 130))
+        raise KeyboardInterrupt() if code == 130 else Terminated(code - 128)
+    m = run.metrics
     d_s = scenario.nominal_params()
     rows = [
         ("‖x_i − x̂_i‖ (own estimate)", "≤ ρ₁", rho1, m.get("max_own_estimation_error"), "max"),
@@ -293,43 +369,107 @@ def _decrease_entry(th: int, i: int, xh: np.ndarray, res, rho_max: Optional[floa
          "cells": np.column_stack([res.boxes, res.status]).round(6).tolist(),
          "cell_columns": ["x_lo", "y_lo", "x_hi", "y_hi", "status (" + ", ".join(
              f"{k}={v}" for k, v in enumerate(STATUSES)) + ")"],
-         "counterexamples": [c.to_dict() for c in res.counterexamples[:50]]}
+         "counterexamples": [c.to_dict() for c in worst_first_spread(res.counterexamples, 50,
+                                                                     2 * res.resolution.cell)]}
     if th == 4:
         e["agrees_with_rho_max"] = None if rho_max is None else bool(res.rho_certified <= rho_max)
     return e
 
 
-def _where(e: dict) -> str:
+def worst_first_spread(cex: list, n: int, spacing: float) -> list:
+    """At most n counterexamples, worst (largest V̇) first, each at least ``spacing`` from those
+    kept before it (then the rest, worst first, if fewer than n are that far apart): the list
+    shows where the decrease fails, not the grid order in which it was found."""
+    order = sorted(cex, key=lambda c: -c.Vdot_fd)
+    kept, rest = [], []
+    for c in order:
+        far = all(math.dist(c.x, k.x) >= spacing for k in kept)
+        (kept if far and len(kept) < n else rest).append(c)
+    return (kept + rest)[:n]
+
+
+def where_certified(e: dict) -> str:
+    """Where V̇ < 0 is certified, in words: nowhere when the radius reaches the workspace's reach."""
     if e["rho_certified"] >= e["workspace_reach"]:
+        off = e.get("rho_certified_off_edge")
         return "V̇ < 0 is certified nowhere in the workspace" + (
-            f" (counterexample {e['rho_refuted']:.4g} m from the goal)" if e["counterexamples"] else "")
-    return f"V̇ < 0 certified only outside ρ = {e['rho_certified']:.4g}"
+            f" (counterexample {e['rho_refuted']:.4g} m from the goal)" if e["counterexamples"] else "") + (
+            f"; leaving out the {e['counts']['edge']} cells ({e['areas']['edge']:.3g} m²) that meet the edge of "
+            f"V_i's domain, where no enclosure stays bounded, it would be certified outside ρ = {off:.4g} m"
+            if off is not None and off < e["workspace_reach"] and e["counts"]["edge"] else "")
+    return f"V̇ < 0 certified only outside ρ = {e['rho_certified']:.4g} m"
 
 
 def _verdict(cert: dict, checks: list[Check], law: str) -> dict:
+    """certified only when every check Theorem 4 relies on passes and every region of the scope is
+    proved outside ρ_max (32), the run complete; each distinct reason once."""
     reasons = [c.line() for c in checks if c.theorem4 and not c.passed]
     if law not in ROBUST_LAWS:
         reasons.append(f"law {law!r} is not the robust law (27) that Theorem 4 is about")
-    th4 = [e for e in cert["decrease"] if e.get("theorem") == 4]
-    for e in th4:
-        if "error" in e:
-            reasons.append(f"robot {e['robot']}, human at {e['human']}: verification failed: {e['error']}")
-        elif e["rho_max_paper"] is None:
-            reasons.append(f"robot {e['robot']}, human at {e['human']}: ρ₂ of (30) does not exist, so ρ_max (32) "
-                           f"is undefined; {_where(e)}")
-        elif not e["agrees_with_rho_max"]:
-            reasons.append(f"robot {e['robot']}, human at {e['human']}: {_where(e)} > ρ_max = "
-                           f"{e['rho_max_paper']:.4g} (32)"
-                           + (f"; counterexample at {e['rho_refuted']:.4g} m" if e["counterexamples"] else ""))
-    if not cert.get("complete", False) and law in ROBUST_LAWS:
+    if cert.get("interrupted"):
+        reasons.append(f"interrupted by {cert['interrupted']['signal']}: a partial certificate (only the regions "
+                       "listed were verified)")
+    reasons += _region_reasons([e for e in cert["decrease"] if e.get("theorem") == 4])
+    reasons += _budget_reasons(cert)
+    if not cert.get("interrupted") and not cert.get("complete", False) and law in ROBUST_LAWS \
+            and not any(e.get("budget_exhausted") for e in cert["decrease"]):
         reasons.append("the decrease verification did not complete")
     meas = cert.get("measured") or {}
     if meas.get("completed") is False:  # the scenario's own run left the law's domain or stopped otherwise
         reasons.append(f"the scenario's own simulation stopped early: {meas.get('stop')}")
-    for c in deadlocks(cert, law):
-        x, y = c["centre"]
-        reasons.append(f"robot {c['robot']} can stop {c['distance_to_human']:.3g} m from the human, "
-                       f"{c['distance_to_goal']:.2g} m from its goal: a certified spurious minimum of V_i "
-                       f"({'the law' + chr(39) + 's parameters' if c['field'] == 'law' else 'nominal parameters'}) "
-                       f"at ({x:.3f}, {y:.3f}), human at rest at {c['human']}, the others at their goals")
+    reasons += _deadlock_reasons(deadlocks(cert, law))
     return {"certified": not reasons, "reasons": reasons}
+
+
+def _region_reasons(th4: list[dict]) -> list[str]:
+    out = []
+    for e in th4:
+        where = f"robot {e['robot']}, human at {e['human']}"
+        if "error" in e:
+            out.append(f"{where}: verification failed: {e['error']}")
+        elif e["rho_max_paper"] is None:
+            out.append(f"{where}: ρ₂ of (30) does not exist, so ρ_max (32) is undefined; {where_certified(e)}")
+        elif not e["agrees_with_rho_max"]:
+            nowhere = e["rho_certified"] >= e["workspace_reach"]
+            out.append(f"{where}: {where_certified(e)}"
+                       + (f"; Theorem 4 needs it outside ρ_max = {e['rho_max_paper']:.4g} m (32)" if nowhere else
+                          f" > ρ_max = {e['rho_max_paper']:.4g} m (32)"
+                          + (f"; counterexample at {e['rho_refuted']:.4g} m" if e["counterexamples"] else "")))
+    return out
+
+
+def _budget_reasons(cert: dict) -> list[str]:
+    """A region whose box budget ran out is not a result: its open boxes stayed at their coarse size."""
+    ex = [e for e in cert["decrease"] if e.get("budget_exhausted")]
+    if not ex:
+        return []
+    n = cert["resolution"]["max_boxes"]
+    area = sum(e["areas"]["undecided"] + e["areas"]["undefined"] for e in ex)
+    which = "; ".join(f"Theorem {e['theorem']} robot {e['robot']} human at {e['human']}" for e in ex)
+    return [f"the box budget ran out (--max-boxes {n}) in {len(ex)} region(s) ({which}): "
+            f"{area:.4g} m² left undecided or undefined at the size the budget reached; the certificate is not "
+            f"complete: raise --max-boxes or coarsen --resolution"]
+
+
+def _deadlock_reasons(mins: list[dict]) -> list[str]:
+    """The certified spurious minima, one line for all of them (the table is critical_points)."""
+    if not mins:
+        return []
+    if len(mins) == 1:
+        c = mins[0]
+        x, y = c["centre"]
+        return [f"robot {c['robot']} can stop {c['distance_to_human']:.3g} m from the human, "
+                f"{c['distance_to_goal']:.2g} m from its goal: a certified spurious minimum of V_i "
+                f"({'the law' + chr(39) + 's parameters' if c['field'] == 'law' else 'nominal parameters'}) "
+                f"at ({x:.3f}, {y:.3f}), human at rest at {c['human']}, the others at their goals"]
+    robots = sorted({c["robot"] for c in mins})
+    dg = [c["distance_to_goal"] for c in mins]
+    dh = [c["distance_to_human"] for c in mins]
+    field = "the law's parameters" if mins[0]["field"] == "law" else "nominal parameters"
+    first = mins[0]
+    return [f"{len(mins)} certified spurious minim{'um' if len(mins) == 1 else 'a'} of V_i ({field}; robot"
+            f"{'s' if len(robots) > 1 else ''} {', '.join(map(str, robots))}): a robot can stop "
+            f"{min(dg):.2g}–{max(dg):.2g} m from its goal, {min(dh):.3g}–{max(dh):.3g} m from the human "
+            f"(human at rest, the others at their goals; e.g. robot {first['robot']} at "
+            f"({first['centre'][0]:.3f}, {first['centre'][1]:.3f}), human at {first['human']}); "
+            "see critical_points"]

@@ -1,9 +1,11 @@
 """`formsafe certify SCENARIO --out DIR [--resolution M ...]` (wired by analysis/cli.py).
 
 Exit codes: 0 when everything Theorem 4 needs holds (every check it relies on passes and
-V̇_i < 0 is soundly certified outside ρ_max (32) for every robot and human position);
-4 when the scenario is not certifiable (the reasons are printed); 2 when the scenario
-cannot be loaded or an option is invalid.
+V̇_i < 0 is soundly certified outside ρ_max (32) for every robot and every human position of
+the scope, the run complete); 4 when the scenario is not certifiable (the reasons are
+printed; a box budget that runs out is one); 2 when the scenario cannot be loaded or an
+option is invalid (refused before any computation); 130 on Ctrl-C, 143 on SIGTERM, 129 on
+SIGHUP, with the partial certificate written and marked ``interrupted``.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from ..progress import add_progress_arguments, wants_progress
 
@@ -33,8 +37,11 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--e-x", type=float, default=None, help="bound on ‖x_h − x̂_h‖ [m] (default: from the estimator)")
     parser.add_argument("--e-v", type=float, default=None, help="bound on ‖v_h − v̂_h‖ [m/s] (default: from the estimator)")
     parser.add_argument("--human-at", action="append", default=None, metavar="X,Y",
-                        help="human position to verify at (repeatable; default: the start)")
-    parser.add_argument("--all-tasks", action="store_true", help="verify at the start and every task location")
+                        help="human position to verify at (repeatable; default: the start and every task)")
+    parser.add_argument("--start-only", action="store_true",
+                        help="verify with the human at its start only (the scope says so)")
+    parser.add_argument("--all-tasks", action="store_true",
+                        help="the start and every task location: the default (kept for older command lines)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the counterexample search")
     parser.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
     add_progress_arguments(parser)
@@ -84,6 +91,49 @@ def check_options(args: argparse.Namespace) -> None:
         if args.synthesize is None:
             raise ValueError(f"--range {args.range!r}: only with --synthesize gain or warmup")
         parse_range(args.range, args.synthesize)
+    if args.start_only and args.human_at:
+        raise ValueError("--start-only with --human-at: give one of them")
+
+
+# a budget this many times too small for the workspace's edge alone is refused, not run out
+BUDGET_FACTOR = 100
+
+
+def check_budget(resolution: float, max_boxes: int, R: float) -> None:
+    """Refuse a cell size whose box count would exceed the budget by orders of magnitude.
+
+    Theorem 1's region refines every cell that meets the edge of the workspace disc down to the
+    cell size (no enclosure stays bounded there), and a circle of length 2πR meets at least
+    2πR/(√2·cell) cells of side cell: that many evaluations at the least."""
+    import math
+
+    need = 2 * math.pi * R / (math.sqrt(2) * resolution)
+    if need > BUDGET_FACTOR * max_boxes:
+        raise ValueError(f"--resolution {resolution:g}: the workspace's edge alone (2πR = {2 * math.pi * R:.4g} m) "
+                         f"meets at least {need:.3g} cells of that side, more than {BUDGET_FACTOR} × --max-boxes "
+                         f"{max_boxes}: the budget would run out long before; coarsen --resolution or raise "
+                         "--max-boxes")
+
+
+def parse_human_at(texts: list[str], scenario) -> np.ndarray:
+    """--human-at X,Y values: finite pairs inside the workspace W_c (‖x_h − x0‖ < R)."""
+    import math
+
+    x0, R = np.asarray(scenario.nominal_params().x0, float), float(scenario.R)
+    out = []
+    for t in texts:
+        try:
+            x, y = (float(v) for v in t.split(","))
+        except ValueError:
+            raise ValueError(f"--human-at {t!r}: expected X,Y, two numbers in metres") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"--human-at {t!r}: both coordinates must be finite numbers")
+        if math.hypot(x - x0[0], y - x0[1]) >= R:
+            raise ValueError(f"--human-at {t!r}: outside the workspace W_c (‖x_h − x0‖ = "
+                             f"{math.hypot(x - x0[0], y - x0[1]):.4g} m ≥ R = {R:.4g} m around "
+                             f"({x0[0]:g}, {x0[1]:g}))")
+        out.append((x, y))
+    return np.array(out, float)
 
 
 def parse_range(text: str, mode: str) -> tuple[float, float]:
@@ -102,48 +152,67 @@ def parse_range(text: str, mode: str) -> tuple[float, float]:
 
 
 def run_certify(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from analysis.scenario import ScenarioError, load_scenario, parse_set
 
-    from .certify import certify, default_human_positions
-    from .report import write_certificate, write_report
+    from .certify import default_human_positions
     from .verify import Resolution
 
     try:
         check_options(args)
         scenario = load_scenario(args.scenario, parse_set(args.set or []))
+        check_budget(args.resolution, args.max_boxes, float(scenario.R))
         res = Resolution(cell=args.resolution, error=args.error_resolution, initial=args.initial_cell,
                          max_boxes=args.max_boxes)
-        H = None if args.all_tasks else default_human_positions(scenario)[:1]
+        H, source = None, None  # certify's default: the start and every task
+        if args.start_only:
+            H, source = default_human_positions(scenario)[:1], "the start only (--start-only)"
         if args.human_at:
-            try:
-                H = np.array([[float(v) for v in s.split(",")] for s in args.human_at]).reshape(-1, 2)
-            except ValueError:
-                raise ValueError(f"--human-at {args.human_at!r}: expected X,Y pairs in metres") from None
+            H, source = parse_human_at(args.human_at, scenario), "given with --human-at"
     except (ScenarioError, ValueError, FileNotFoundError) as exc:
-        print(f"formsafe certify: {exc}", file=sys.stderr)
+        print(f"formsafe certify: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    return _certify_and_write(args, scenario, res, H, source)
+
+
+def _certify_and_write(args: argparse.Namespace, scenario, res, H, source) -> int:
+    """Certify, synthesise if asked, write both files (also when a signal ended the run), print."""
+    from .certify import certify, scope_lines
+    from .report import write_certificate, write_report
+
     cert = certify(scenario, law=args.law, resolution=res, e_x=args.e_x, e_v=args.e_v, human_positions=H,
-                   seed=args.seed, bar=wants_progress(args), measure=not args.no_simulation)
-    if args.synthesize:
-        cert["synthesis"] = _synthesis(args, scenario, cert, res, H)
+                   seed=args.seed, bar=wants_progress(args), measure=not args.no_simulation, human_source=source)
+    if args.synthesize and not cert["interrupted"]:
+        try:
+            cert["synthesis"] = _synthesis(args, scenario, cert, res, np.asarray(cert["scope"]["human_positions"]))
+        except KeyboardInterrupt as exc:
+            from ..signals import exit_code_of
+            from .certify import refresh_verdict
+
+            cert["interrupted"] = {"signal": getattr(exc, "signal_name", "Ctrl-C"), "exit_code": exit_code_of(exc)}
+            cert["synthesis"] = {"mode": args.synthesize, "interrupted": True,
+                                 "statement": "interrupted before the synthesis finished", "table": []}
+            refresh_verdict(cert)
     cpath = write_certificate(cert, args.out)
     rpath = write_report(cert, args.out)
+    for line in scope_lines(cert["scope"]):
+        print(line)
     v = cert["verdict"]
     print(f"{scenario.name}: {'CERTIFIED' if v['certified'] else 'NOT CERTIFIABLE'}  ({cpath}, {rpath})")
     for r in v["reasons"]:
         print(f"  - {r}")
-    if args.synthesize:
+    if cert.get("synthesis"):
         print(synthesis_text(cert["synthesis"]))
+    if cert["interrupted"]:
+        print(f"formsafe certify: interrupted ({cert['interrupted']['signal']}); the partial certificate is in "
+              f"{cpath}", file=sys.stderr)
+        return int(cert["interrupted"]["exit_code"])
     return EXIT_CERTIFIED if v["certified"] else EXIT_NOT_CERTIFIABLE
 
 
 def _synthesis(args: argparse.Namespace, scenario, cert: dict, res, H) -> dict:
-    from .certify import ErrorBounds, default_human_positions
+    from .certify import ErrorBounds
     from .synthesis import synthesize_gain, synthesize_warmup
 
-    H = default_human_positions(scenario)[:1] if H is None else H
     law = cert["law"]
     b = cert["bounds"]
     eb = ErrorBounds(b["e_x"], b["e_v"], b["error_source"])

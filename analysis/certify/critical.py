@@ -81,7 +81,12 @@ class CriticalSearch:
     evaluated: int = 0
 
     def summary(self) -> dict:
-        return {"starts": self.evaluated, "certified": len(self.points), "uncertified": len(self.candidates)}
+        # Newton from starts is not exhaustive: a zero whose basin holds no start is missed
+        # (the ridge saddles of a human's bump ring, for one), so the list is never called complete
+        return {"starts": self.evaluated, "certified": len(self.points), "uncertified": len(self.candidates),
+                "method": "Levenberg–Marquardt from the starts, each zero certified by Krawczyk",
+                "complete": False,
+                "note": "not an exhaustive search: zeros whose basin holds no start may be missing"}
 
 
 def _box_dist(lo: NDArray, hi: NDArray, p: NDArray) -> tuple[NDArray, NDArray]:

@@ -29,7 +29,8 @@ still cover it).  Each box ends
   (the workspace edge ‖x_i − x0‖ = R or a safety disc d_s at the true state, where
   V_i → 1 and no enclosure stays bounded).  Only possible where the law's margins do
   not cover that edge (the nominal law (15)); such boxes are drawn and reported, and
-  not counted against ρ: Theorem 1's (ii)–(iii) are about staying away from that edge;
+  counted against ρ and the annuli like undecided ones (nothing is proved there); the
+  radius that leaves them out is reported apart (``rho_certified_off_edge``), never as ρ;
 * ``outside``: the whole box lies outside V_i's domain (dropped).  Points of a box that
   lie outside V_i's domain are not states: a box is proved on its part inside.
 
@@ -38,7 +39,7 @@ inside the farthest counterexample: the certified annuli and the areas need them
 stops refining there, for a claim refuted far out where only the refutation matters).
 
 The smallest certified ρ is the largest distance from x_id to a point of an
-undecided, refuted or undefined box: for every ρ at or above it, every box that meets
+undecided, refuted, undefined or edge box: for every ρ at or above it, every box that meets
 {‖x_i − x_id‖ > ρ} is proved.  The counterexamples give a lower bound: no ρ below the
 farthest counterexample can be certified.  Where that is the whole workspace (the law
 is undefined near its edge whenever ρ₁ > 0), the certified annuli say where the
@@ -162,13 +163,33 @@ class DecreaseResult:
     def count(self, status: str) -> int:
         return int(np.sum(self.status == STATUSES.index(status)))
 
-    @property
-    def rho_certified(self) -> float:
-        """Smallest ρ with every box outside the ρ-ball proved (see module doc)."""
+    def _unproved(self, edge: bool = True) -> NDArray[np.bool_]:
+        """Boxes that are not proved (refuted, undecided, undefined and, with ``edge``, edge)."""
         bad = (self.status == 1) | (self.status == 2) | (self.status == 3)
+        return bad | (self.status == 4) if edge else bad
+
+    def _rho(self, edge: bool) -> float:
+        bad = self._unproved(edge)
         if not bad.any():
             return self.resolution.inner
         return float(np.max(_far_dist(self.boxes[bad], self.setting.goal)))
+
+    @property
+    def rho_certified(self) -> float:
+        """Smallest ρ with every box outside the ρ-ball proved (see module doc)."""
+        return self._rho(edge=True)
+
+    @property
+    def rho_certified_off_edge(self) -> float:
+        """The same radius with the edge boxes left out: what would be certified if the band where
+        V_i's domain ends were excluded from the claim (reported beside ρ, never as ρ)."""
+        return self._rho(edge=False)
+
+    @property
+    def reach(self) -> float:
+        """Farthest distance from x_id of a point of the workspace disc."""
+        p = self.setting.params_V
+        return float(p.R + np.linalg.norm(self.setting.goal - np.asarray(p.x0)))
 
     def areas(self) -> dict:
         """Area [m²] of the cells of each status (the x-boxes cover the verified disc once)."""
@@ -177,13 +198,13 @@ class DecreaseResult:
 
     def annuli(self, min_width: Optional[float] = None) -> list[tuple[float, float]]:
         """Certified annuli: maximal open ranges (a, b) of ‖x_i − x_id‖, a ≥ ρ_min, over which
-        every box is proved (no refuted, undecided or undefined box meets them), at least
+        every box is proved (no refuted, undecided, undefined or edge box meets them), at least
         ``min_width`` wide (default: two cells); the last one ends at the workspace's reach."""
-        bad = (self.status == 1) | (self.status == 2) | (self.status == 3)
+        bad = self._unproved()
         g = self.setting.goal
         lo2, hi2 = self.boxes[bad, 0:2], self.boxes[bad, 2:4]
         spans = sorted(zip(_near_dist(lo2, hi2, g), _far_dist(self.boxes[bad], g)))
-        reach = float(self.setting.params_V.R + np.linalg.norm(g - np.asarray(self.setting.params_V.x0)))
+        reach = self.reach
         width = 2 * self.resolution.cell if min_width is None else min_width
         out, start = [], self.resolution.inner
         for a, b in spans + [(reach, reach)]:
@@ -200,6 +221,7 @@ class DecreaseResult:
     def summary(self) -> dict:
         return {
             "rho_certified": self.rho_certified,
+            "rho_certified_off_edge": self.rho_certified_off_edge,
             "annuli": [list(a) for a in self.annuli()],
             "areas": self.areas(),
             "rho_refuted": self.rho_refuted,
