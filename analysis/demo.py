@@ -131,9 +131,9 @@ def certify_section(out_dir: Path, progress: bool, quick: bool = False) -> str:
     # most of it the critical-point search from the unproved cells)
     for name in ("paper-sim-consistent",) if quick else DEMO_SCENARIOS:
         scenario = load_scenario(name, _short(quick))
-        # as `formsafe certify` without --all-tasks: the human at its start
+        # as `formsafe certify --start-only`: the human at its start (the certificate's scope says so)
         cert = certify(scenario, resolution=resolution, human_positions=default_human_positions(scenario)[:1],
-                       bar=progress)
+                       bar=progress, human_source="the start only (the demo's scope)")
         folder = out_dir / "certify" / name
         write_certificate(cert, folder)
         write_report(cert, folder)

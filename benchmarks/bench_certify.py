@@ -39,8 +39,15 @@ def region() -> tuple[float, object]:
     return _cpu(lambda: verify_decrease(st, Resolution(cell=1 / 64)))
 
 
+def _mark(fast: bool, complete: bool) -> str:
+    """PASS only for a complete result within the target: a budget that ran out is no result."""
+    if not complete:
+        return "INCOMPLETE (box budget ran out)"
+    return "PASS" if fast else "MISS"
+
+
 def main(names: list[str]) -> None:
-    from analysis.certify.certify import certify, default_human_positions
+    from analysis.certify.certify import certify, default_human_positions, where_certified
     from analysis.certify.verify import Resolution
     from analysis.scenario import load_scenario, preset_names
 
@@ -48,25 +55,28 @@ def main(names: list[str]) -> None:
     region()  # warm-up: Numba's kernels from its cache, CasADi's Functions built
     for name in names or preset_names():
         sc = load_scenario(name)
-        dt, cert = _cpu(lambda: certify(sc, resolution=Resolution(), human_positions=default_human_positions(sc)[:1],
-                                        bar=False))
+        # the scope `formsafe certify PRESET` verifies: the start and every task location
+        dt, cert = _cpu(lambda: certify(sc, resolution=Resolution(), bar=False))
         v = cert["verdict"]
-        print(f"{name}: {dt:.1f} s CPU  {'PASS' if dt <= PRESET_TARGET else 'MISS'} (target ≤ {PRESET_TARGET:g} s)  "
+        print(f"{name}: {dt:.1f} s CPU  {_mark(dt <= PRESET_TARGET, cert['complete'])} (target ≤ {PRESET_TARGET:g} s)  "
+              f"{len(default_human_positions(sc))} human position(s)  "
               f"{'CERTIFIED' if v['certified'] else 'NOT CERTIFIABLE'}  (e_x = {cert['bounds']['e_x']:.3g}, "
               f"e_v = {cert['bounds']['e_v']:.3g})")
         for e in cert["decrease"]:
             if "error" in e:
                 print(f"  Theorem {e['theorem']} robot {e['robot']}: error {e['error']}")
                 continue
-            print(f"  Theorem {e['theorem']} robot {e['robot']}: certified outside ρ = {e['rho_certified']:.3g} m, "
-                  f"annuli {[[round(a, 2) for a in x] for x in e['annuli']]}, cells {e['counts']}, "
-                  f"boxes {e['boxes_evaluated']}")
+            print(f"  Theorem {e['theorem']} robot {e['robot']} human at {e['human']}: {where_certified(e)}, "
+                  f"annuli {[[round(a, 2) for a in x] for x in e['annuli']]}, areas [m²] "
+                  f"{ {k: round(a, 1) for k, a in e['areas'].items()} }, boxes {e['boxes_evaluated']}"
+                  + (", BUDGET EXHAUSTED" if e["budget_exhausted"] else ""))
         mins = [c for c in cert.get("critical_points", []) if c["type"] == "minimum"]
         print(f"  critical points: {len(cert.get('critical_points', []))} certified ({len(mins)} spurious minima), "
               f"{len(cert.get('critical_candidates', []))} uncertified clusters")
     dt, res = region()
-    print(f"single-robot region at 1/64 m: {dt:.2f} s CPU  {'PASS' if dt <= REGION_TARGET else 'MISS'} "
-          f"(target ≤ {REGION_TARGET:g} s)  certified outside ρ = {res.rho_certified:.3g} m, boxes {res.n_evaluated}, "
+    print(f"single-robot region at 1/64 m: {dt:.2f} s CPU  {_mark(dt <= REGION_TARGET, not res.budget_exhausted)} "
+          f"(target ≤ {REGION_TARGET:g} s)  certified outside ρ = {res.rho_certified:.3g} m (without the edge "
+          f"cells {res.rho_certified_off_edge:.3g} m), boxes {res.n_evaluated}, "
           f"cells {res.summary()['counts']}{', budget exhausted' if res.budget_exhausted else ''}")
 
 

@@ -24,6 +24,7 @@ from .checks import ROBUST_LAWS, Check, check_scenario, human_speed_max
 from .vehicle_checks import vehicle_checks
 from .critical import find_critical_points
 from .verify import STATUSES, Resolution, Setting, dense_cross_check, verify_decrease
+from .worst import worst_cases
 
 
 @dataclass
@@ -95,10 +96,12 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
             e_x: Optional[float] = None, e_v: Optional[float] = None,
             human_positions: Optional[np.ndarray] = None, seed: int = 0,
             progress: Optional[Callable[[str], None]] = None, bar: bool = True, measure: bool = True,
-            human_source: Optional[str] = None) -> dict:
+            human_source: Optional[str] = None, worst_budget: int = 20_000) -> dict:
     """The certificate as a JSON-ready dict (see `formsafe certify`); also keeps the
     DecreaseResults under the key "_results" for the report (not serialised).
 
+    worst_budget: boxes per margin of the worst-case search (`worst`) of the regions of the theorem
+    the verdict is about (4 for the robust laws, else 1).
     Ctrl-C, SIGTERM and SIGHUP (turned into KeyboardInterrupt by the CLI) end the run with what
     was finished: ``interrupted`` names the signal and its exit code, ``complete`` is false."""
     from analysis import __version__
@@ -135,7 +138,7 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
             cert["measured"] = measured_in_simulation(scenario, law, eb.e_x, eb.e_v, r1.rho1)
         if all(c.passed for c in checks if c.name in ("bump radii ordered",)):
             _identity_and_spheres(cert, scenario, H[0], eb, rng)
-            _regions(cert, scenario, law, H, eb, resolution, rng, results, progress, bar)
+            _regions(cert, scenario, law, H, eb, resolution, rng, results, progress, bar, worst_budget)
             _critical_points(cert, scenario, law, H, results, progress)
         finished = True
     except (KeyboardInterrupt, SystemError) as caught:
@@ -223,7 +226,7 @@ def _identity_and_spheres(cert: dict, scenario, xh0: np.ndarray, eb: ErrorBounds
 
 
 def _regions(cert: dict, scenario, law: str, H: np.ndarray, eb: ErrorBounds, resolution: Resolution, rng,
-             results: list, progress, bar: bool) -> None:
+             results: list, progress, bar: bool, worst_budget: int) -> None:
     """The decrease regions of every theorem, robot and human position (appended as they finish)."""
     N = scenario.n_robots
     tasks = [(th, i, k) for th in _theorems(law) for i in range(N) for k in range(len(H))]
@@ -247,6 +250,8 @@ def _regions(cert: dict, scenario, law: str, H: np.ndarray, eb: ErrorBounds, res
             sphere = next((s for s in cert["sphere"] if s.get("robot") == i), {})
             entry = _decrease_entry(th, i, H[k], res, sphere.get("rho_max"))
             entry["dense_check"] = dense_cross_check(res, rng=rng)
+            if th == _theorems(law)[0]:  # the theorem the verdict is about: its worst case, bounded
+                entry["worst"] = worst_cases(st, resolution, rng, budget=worst_budget)
             cert["decrease"].append(entry)
     finally:
         if pbar is not None:

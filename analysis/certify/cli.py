@@ -32,6 +32,8 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--error-resolution", type=float, default=None,
                         help="smallest side of an estimation-error sub-box [m] (default: max(resolution, radius/2))")
     parser.add_argument("--max-boxes", type=int, default=15_000, help="box budget per region (default 15000)")
+    parser.add_argument("--worst-boxes", type=int, default=20_000,
+                        help="box budget per margin of the worst-case search of each region (default 20000)")
     parser.add_argument("--law", default=None, help=f"law to certify: one of {', '.join(_laws())} (default: the "
                         "scenario's)")
     parser.add_argument("--e-x", type=float, default=None, help="bound on ‖x_h − x̂_h‖ [m] (default: from the estimator)")
@@ -83,6 +85,8 @@ def check_options(args: argparse.Namespace) -> None:
     _finite("--error-resolution", args.error_resolution, 0.0, True, " m")
     if args.max_boxes < 1:
         raise ValueError(f"--max-boxes {args.max_boxes}: must be an integer ≥ 1")
+    if args.worst_boxes < 1:
+        raise ValueError(f"--worst-boxes {args.worst_boxes}: must be an integer ≥ 1")
     if args.seed < 0:
         raise ValueError(f"--seed {args.seed}: must be ≥ 0")
     if args.synthesize is not None and args.synthesize not in ("gain", "warmup"):
@@ -180,7 +184,8 @@ def _certify_and_write(args: argparse.Namespace, scenario, res, H, source) -> in
     from .report import write_certificate, write_report
 
     cert = certify(scenario, law=args.law, resolution=res, e_x=args.e_x, e_v=args.e_v, human_positions=H,
-                   seed=args.seed, bar=wants_progress(args), measure=not args.no_simulation, human_source=source)
+                   seed=args.seed, bar=wants_progress(args), measure=not args.no_simulation, human_source=source,
+                   worst_budget=args.worst_boxes)
     if args.synthesize and not cert["interrupted"]:
         try:
             cert["synthesis"] = _synthesis(args, scenario, cert, res, np.asarray(cert["scope"]["human_positions"]))

@@ -13,6 +13,8 @@ import numpy as np
 
 from analysis.log import write_text_atomic
 
+from .certify import scope_lines, where_certified
+
 COLOURS = {0: "#4caf50", 1: "#e53935", 2: "#ffb300", 3: "#8e24aa", 4: "#9e9e9e"}
 LABELS = {0: "proved V̇ < 0", 1: "refuted (counterexample)", 2: "undecided", 3: "law may be undefined",
           4: "edge of V's domain"}
@@ -179,7 +181,7 @@ def _dense_table(entries: list[dict]) -> str:
         sound = d["nonneg_in_proved_cells"] == 0
         rows.append([e["theorem"], e["robot"], d["samples"], d["nonneg"], _num(d["closest_nonneg"]),
                      _num(d["farthest_nonneg"]), _num(e.get("rho_refuted")), d["nonneg_beyond_certified_rho"],
-                     "<span class='ok'>0 (sound)</span>" if sound else
+                     "<span class='ok'>0 (none found: consistent, not a proof)</span>" if sound else
                      f"<span class='bad'>{d['nonneg_in_proved_cells']} (UNSOUND)</span>"])
     if not rows:
         return ""
@@ -187,6 +189,30 @@ def _dense_table(entries: list[dict]) -> str:
             + _table(rows, ["theorem", "robot", "samples", "V̇ ≥ 0", "closest V̇ ≥ 0 to the goal [m]",
                             "farthest [m]", "farthest counterexample (B&B) [m]", "V̇ ≥ 0 beyond the certified ρ",
                             "V̇ ≥ 0 in proved cells"]))
+
+
+def _worst_table(entries: list[dict]) -> str:
+    """The worst V̇_i of each region at each margin from the edge of the law's domain: the point found
+    (plain floats) and the sound upper bound (worst.py)."""
+    rows = []
+    for e in entries:
+        w = e.get("worst")
+        if not w:
+            continue
+        for r in w["by_margin"]:
+            at = "—" if r["at"] is None else f"({r['at'][0]:.3f}, {r['at'][1]:.3f})"
+            rows.append([e["theorem"], e["robot"], _num(e["human"]), _num(r["margin"]), _num(r["found"]),
+                         _num(r["confirmed"]), at, _num(r["upper_bound"]), _num(r["gap"]),
+                         "closed" if r["complete"] else "budget reached"])
+        rows.append(["", "", "", "", html.escape(w["toward_edge"]), "", "", "", "", ""])
+    if not rows:
+        return ""
+    return ("<h3>Worst case of V̇_i (branch and bound over position and every admissible error)</h3>"
+            "<p>At each margin m from where the law may be undefined and from the edge of V_i's domain: the largest "
+            "V̇_i found (closed-loop formula, and by central difference of safety.barriers' V_i), where, and a sound "
+            "upper bound over the whole region; the true worst case lies between them.</p>"
+            + _table(rows, ["theorem", "robot", "human at", "margin [m]", "worst V̇ found", "confirmed (FD)", "at",
+                            "upper bound", "gap", "search"]))
 
 
 def _choices(c: dict) -> str:
@@ -288,12 +314,27 @@ def _critical_section(c: dict) -> str:
     return "".join(out)
 
 
+def _scope_section(c: dict) -> str:
+    """What was verified, before what was proved (certify.scope)."""
+    sc = c.get("scope")
+    if not sc:
+        return ""
+    lines = scope_lines(sc)
+    items = "".join(f"<li>{html.escape(x.strip())}</li>" for x in lines[1:])
+    extra = ""
+    if c.get("interrupted"):
+        extra = (f"<p class='bad'><b>Interrupted</b> by {html.escape(c['interrupted']['signal'])}: a partial "
+                 "certificate, only the regions below were verified.</p>")
+    return f"<h2>Scope</h2><p>{html.escape(lines[0])}</p><ul>{items}</ul>{extra}"
+
+
 def render_html(cert: dict) -> str:
     c = _clean(cert)
     v = c["verdict"]
     parts = [f"<h1>Certification of {html.escape(c['scenario'])}</h1>",
              f"<p>formsafe {html.escape(str(c['formsafe_version']))}, law <b>{html.escape(c['law'])}</b>, "
              f"scenario SHA-256 <code>{c['scenario_sha256'][:16]}…</code>, source {html.escape(c['scenario_source'])}</p>",
+             _scope_section(c),
              f"<p class='{'ok' if v['certified'] else 'bad'}'>Verdict: "
              f"<b>{'CERTIFIED' if v['certified'] else 'NOT CERTIFIABLE'}</b></p>"]
     if v["reasons"]:
@@ -325,7 +366,9 @@ def render_html(cert: dict) -> str:
             rows.append([s["robot"], _num(s["lam"]), _num(s["rho2"]), _num(s["rho_max"]), _num(s["rho_direct"]),
                          html.escape("; ".join(s["notes"]))])
     parts.append("<h3>λ, ρ₂, ρ_max of (30)–(32) (ipopt over spheres, human at the start)</h3>")
-    parts.append(_table(rows, ["robot", "λ", "ρ₂", "ρ_max", "largest ρ with min‖∇V‖ ≤ e_v", "notes"]))
+    parts.append(_table(rows, ["robot", "λ [1/m]", "ρ₂ [m]", "ρ_max [m]",
+                               "largest ρ [m] with min k‖∇V_i‖ ≤ e_v + e_track (k‖∇V_i‖ and e_v in m/s)",
+                               "notes"]))
     parts.append(f"<img alt='sphere bounds' src='data:image/png;base64,{_sphere_figure(c['sphere'])}'>")
     it = c.get("identity")
     if it and "names" in it:
@@ -340,15 +383,18 @@ def render_html(cert: dict) -> str:
     rows = []
     for e in c["decrease"]:
         if "error" in e:
-            rows.append([e["theorem"], e["robot"], _num(e["human"]), "—", "—", "—", "—", html.escape(e["error"])])
+            rows.append([e["theorem"], e["robot"], _num(e["human"]), "—", "—", "—", "—", "—", html.escape(e["error"])])
             continue
-        cnt = e["counts"]
-        rows.append([e["theorem"], e["robot"], _num(e["human"]), _num(e["rho_certified"]), _num(e["rho_refuted"]),
-                     _num(e.get("rho_max_paper")),
-                     f"{cnt['proved']}/{cnt['refuted']}/{cnt['undecided']}/{cnt['undefined']}/{cnt['edge']}",
-                     "budget exhausted" if e["budget_exhausted"] else ""])
-    parts.append(_table(rows, ["theorem", "robot", "human at", "smallest certified ρ", "farthest counterexample",
-                               "ρ_max (32)", "cells proved/refuted/undecided/undefined/edge", ""]))
+        cnt, ar = e["counts"], e["areas"]
+        rows.append([e["theorem"], e["robot"], _num(e["human"]), html.escape(where_certified(e)),
+                     _num(e.get("rho_certified_off_edge")), _num(e["rho_refuted"]), _num(e.get("rho_max_paper")),
+                     " / ".join(f"{cnt[k]} ({ar[k]:.3g} m²)" for k in ("proved", "refuted", "undecided", "undefined",
+                                                                       "edge")),
+                     "<span class='bad'>budget exhausted: not complete</span>" if e["budget_exhausted"] else ""])
+    parts.append(_table(rows, ["theorem", "robot", "human at", "certified", "ρ without the edge cells [m]",
+                               "farthest counterexample [m]", "ρ_max (32) [m]",
+                               "cells (area) proved / refuted / undecided / undefined / edge", ""]))
+    parts.append(_worst_table(c["decrease"]))
     parts.append(_dense_table(c["decrease"]))
     parts.append(_critical_section(c))
     parts.append(_synthesis_section(c))
@@ -357,8 +403,7 @@ def render_html(cert: dict) -> str:
         if "error" in e or (e["theorem"], e["robot"]) in shown:
             continue
         shown.add((e["theorem"], e["robot"]))
-        title = (f"Theorem {e['theorem']}, robot {e['robot']}, human at {e['human']}: "
-                 f"certified outside ρ = {_num(e['rho_certified'])}")
+        title = f"Theorem {e['theorem']}, robot {e['robot']}, human at {e['human']}: {where_certified(e)}"
         parts.append(f"<figure><img alt='{html.escape(title)}' src='data:image/png;base64,{_map_figure(e, title, c)}'>"
                      f"<figcaption>{html.escape(title)}</figcaption></figure>")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}table{border-collapse:collapse;"
