@@ -19,12 +19,20 @@ import numpy as np
 
 from ..progress import progress_bar
 from ..signals import Terminated, exit_code_of, interruption_of, is_interruption
+from .advice import advice
 from .bounds import identity_test, rho1_bound, sphere_bounds
 from .checks import ROBUST_LAWS, Check, check_scenario, human_speed_max
 from .vehicle_checks import vehicle_checks
 from .critical import find_critical_points
 from .verify import STATUSES, Resolution, Setting, dense_cross_check, verify_decrease
 from .worst import worst_cases
+
+
+def _pass_interruption(exc: BaseException) -> None:
+    """A Ctrl-C (or the CLI's SIGTERM/SIGHUP) that compiled code handed back as a SystemError is
+    not a failure of the step that caught it: raise it on, so the run ends as interrupted."""
+    if is_interruption(exc):
+        raise interruption_of(exc) from exc
 
 
 @dataclass
@@ -59,6 +67,7 @@ def human_error_bounds(scenario) -> ErrorBounds:
         return ErrorBounds(float(b.e_x), float(b.e_v), "the active–passive estimator's certified worst-case error ("
                            "robots at the formation, the path's corners as accelerations over one sample)")
     except Exception as exc:  # noqa: BLE001 - reported, with the measurement bound used instead
+        _pass_interruption(exc)
         return ErrorBounds(math.sqrt(2) * dp, math.sqrt(2) * dv,
             f"estimator {kind!r}: its bound could not be computed ({exc}); measurement bound used")
 
@@ -149,14 +158,17 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
     exhausted = [e for e in cert["decrease"] if e.get("budget_exhausted")]
     cert["complete"] = finished and not exhausted and len(cert["decrease"]) == _n_regions(law, scenario, H)
     cert["_checks"] = checks
-    cert["verdict"] = _verdict(cert, checks, law)
+    cert["advice"] = advice(cert, checks, scenario)
     cert["_results"] = results
+    refresh_verdict(cert)
     return cert
 
 
 def refresh_verdict(cert: dict) -> None:
-    """The verdict again after the caller changed the certificate (a synthesis that a signal ended)."""
-    cert["verdict"] = _verdict(cert, cert["_checks"], cert["law"])
+    """The verdict (and what would pass) from the certificate as it stands (also after the caller
+    changed it: a synthesis that a signal ended)."""
+    cert["verdict"] = {**_verdict(cert, cert["_checks"], cert["law"]),
+                       "advice": [a["text"] for a in cert.get("advice", [])]}
 
 
 def _theorems(law: str) -> tuple:
@@ -197,7 +209,7 @@ def scope_lines(sc: dict) -> list[str]:
     """The scope as printed lines (the CLI and the report print it before the verdict)."""
     pos = ", ".join(f"({x:.4g}, {y:.4g})" for x, y in sc["human_positions"])
     return [f"scope: {'; '.join(sc['theorems'])} for law {sc['law']!r}",
-            f"  human at {pos} ({sc['human_positions_source']}; {len(sc['human_positions'])} position(s) verified)",
+            f"  human at: {pos} — {sc['human_positions_source']}; {len(sc['human_positions'])} position(s) verified",
             f"  human velocity: {sc['human_velocity']}",
             f"  other robots: {sc['neighbours']}",
             f"  errors: {sc['errors']}",
@@ -211,6 +223,7 @@ def _identity_and_spheres(cert: dict, scenario, xh0: np.ndarray, eb: ErrorBounds
         it = identity_test(scenario.nominal_params(), d[0], xh0, [xh0 + d[j] for j in range(1, N)], rng)
         cert["identity"] = asdict(it)
     except Exception as exc:  # noqa: BLE001 - a scenario the test cannot evaluate is reported
+        _pass_interruption(exc)
         cert["identity"] = {"error": str(exc)}
     for i in range(N):
         try:
@@ -222,6 +235,7 @@ def _identity_and_spheres(cert: dict, scenario, xh0: np.ndarray, eb: ErrorBounds
                                scenario.rho1, eb.e_x, e_v / float(scenario.get("control.gain")))
             cert["sphere"].append({"robot": i, "human": xh0.tolist(), **asdict(sb)})
         except Exception as exc:  # noqa: BLE001
+            _pass_interruption(exc)
             cert["sphere"].append({"robot": i, "error": str(exc)})
 
 
@@ -241,6 +255,7 @@ def _regions(cert: dict, scenario, law: str, H: np.ndarray, eb: ErrorBounds, res
                 # only its refutation matters, so cells inside its farthest counterexample are not refined
                 res = verify_decrease(st, resolution, rng, prune=th == 1)
             except Exception as exc:  # noqa: BLE001 - e.g. a parameter the barrier refuses
+                _pass_interruption(exc)
                 cert["decrease"].append({"theorem": th, "robot": i, "human": H[k].tolist(), "error": str(exc)})
                 continue
             finally:
@@ -300,6 +315,7 @@ def _critical_points(cert: dict, scenario, law: str, H: np.ndarray, results: lis
                 try:
                     cs = find_critical_points(params, i, d[i], xh, nb, starts=starts, field_name=name)
                 except Exception as exc:  # noqa: BLE001 - reported, the rest of the certificate stands
+                    _pass_interruption(exc)
                     cert["critical_search"].append({"robot": i, "human": xh.tolist(), "field": name, "error": str(exc)})
                     continue
                 cert["critical_points"] += [c.to_dict() for c in cs.points]
@@ -321,6 +337,7 @@ def measured_in_simulation(scenario, law: str, e_x: float, e_v: float, rho1: flo
     try:
         run = simulate(scenario, law=law)
     except Exception as exc:  # noqa: BLE001 - a scenario the simulator refuses is reported, not fatal
+        _pass_interruption(exc)
         return {"error": str(exc)}
     if run.outcome.get("stop_reason") == "interrupted":  # the simulator keeps a signal's run: not a measurement
         code = int(run.outcome.get("exit_code", 130))

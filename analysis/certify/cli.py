@@ -205,6 +205,10 @@ def _certify_and_write(args: argparse.Namespace, scenario, res, H, source) -> in
     print(f"{scenario.name}: {'CERTIFIED' if v['certified'] else 'NOT CERTIFIABLE'}  ({cpath}, {rpath})")
     for r in v["reasons"]:
         print(f"  - {r}")
+    if v.get("advice"):
+        print("what would pass (each with everything else as given):")
+        for a in v["advice"]:
+            print(f"  - {a}")
     if cert.get("synthesis"):
         print(synthesis_text(cert["synthesis"]))
     if cert["interrupted"]:

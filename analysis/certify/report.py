@@ -339,6 +339,9 @@ def render_html(cert: dict) -> str:
              f"<b>{'CERTIFIED' if v['certified'] else 'NOT CERTIFIABLE'}</b></p>"]
     if v["reasons"]:
         parts.append("<ul>" + "".join(f"<li>{html.escape(r)}</li>" for r in v["reasons"]) + "</ul>")
+    if v.get("advice"):
+        parts.append("<p>What would pass (each with everything else as given):</p><ul>"
+                     + "".join(f"<li>{html.escape(a)}</li>" for a in v["advice"]) + "</ul>")
     parts.append("<h2>Assumptions and standing conditions</h2>")
     parts.append(_choices(c))
     parts.append(_table([[("n/a" if not k.get("applicable", True) else

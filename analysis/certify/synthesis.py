@@ -9,9 +9,14 @@ law may become undefined near the workspace edge, or the workspace's reach) or, 
 annulus is certified, the best counterexample.  A log-spaced grid over the range is refined
 by bisection towards the smallest gain that reaches the smallest inner radius a.
 
-`synthesize_warmup`: the paper's filter (26), Σ̇ = −Σ Σ_ε⁻¹ Σ, Σ(0) = Σ_ε, read with the
-per-sample covariance Σ_ε as the intensity Σ_ε·dt (the reading of estimation/kalman.py), has
-Σ(t) = Σ_ε / (1 + t/dt), so ρ₁(t) = 3·sqrt(tr Σ(t)) = ρ₁(0)/sqrt(1 + t/dt).  With the law's
+`synthesize_warmup`: the paper's filter (26), Σ̇ = −Σ Σ_ε⁻¹ Σ, Σ(0) = Σ_ε, has two readings,
+and both are computed and stated:
+* intensity (used): Σ_ε in (26) is the per-sample covariance's intensity Σ_ε·dt, so
+  Σ(t) = Σ_ε / (1 + t/dt) and ρ₁(t) = 3·sqrt(tr Σ(t)) = ρ₁(0)/sqrt(1 + t/dt).  Used because it is
+  the filter the scenario runs: estimation/kalman.py's discrete filter without process noise has
+  Σ_k = Σ_ε/(k + 1) after k samples, i.e. exactly this Σ(k·dt);
+* literal: (26) as printed, Σ_ε a covariance [m²] and t in seconds (a unit time constant),
+  Σ(t) = Σ_ε / (1 + t) and ρ₁(t) = ρ₁(0)/sqrt(1 + t): slower by the factor 1/dt.  With the law's
 parameters fixed (R_robust, d_s_robust as designed for ρ₁(0)), the earliest t at which
 Assumption 3 (d_s_robust ≥ d_s + 2ρ₁(t)) and Assumption 4's need (R_robust + ρ₁(t) ≤ R) hold
 is solved in closed form, the earliest t at which every check Theorem 4 relies on holds by
@@ -117,9 +122,26 @@ def _gain_statement(chosen: Optional[float], best: float, runs: dict) -> str:
             f"{ann[0]:.3g} m < ‖x_i − x_id‖ < {ann[1]:.3g} m (the smallest inner radius over the range)")
 
 
-def rho1_at(scenario, t: float) -> float:
-    """ρ₁(t) = 3·sqrt(tr Σ(t)) of the paper's Kalman filter (26), Σ(t) = Σ_ε / (1 + t/dt) (module doc)."""
-    return scenario.rho1 / math.sqrt(1.0 + t / float(scenario.get("dt")))
+def rho1_at(scenario, t: float, reading: str = "intensity") -> float:
+    """ρ₁(t) = 3·sqrt(tr Σ(t)) of the paper's Kalman filter (26): Σ(t) = Σ_ε / (1 + t/dt) read as an
+    intensity (the filter the scenario runs), Σ_ε / (1 + t) read literally (module doc)."""
+    tau = float(scenario.get("dt")) if reading == "intensity" else 1.0
+    return scenario.rho1 / math.sqrt(1.0 + t / tau)
+
+
+WARMUP_READINGS = {
+    "intensity": ("Σ_ε in (26) as the intensity Σ_ε·dt of the per-sample covariance: "
+                  "ρ₁(t) = ρ₁(0)/√(1 + t/dt); used: it is the discrete filter the scenario runs "
+                  "(estimation/kalman.py: Σ_k = Σ_ε/(k + 1) after k samples)"),
+    "literal": "(26) as printed, Σ_ε a covariance and t in seconds: ρ₁(t) = ρ₁(0)/√(1 + t); not used",
+}
+
+
+def _t_assumptions_3_4(r0: float, target: float, tau: float) -> float:
+    """Earliest t with ρ₁(0)/√(1 + t/τ) ≤ target (ρ₁(0) ≤ target up to rounding: 0; no room: inf)."""
+    if r0 <= target * (1 + 1e-12):
+        return 0.0
+    return math.inf if target <= 0 else tau * ((r0 / target) ** 2 - 1.0)
 
 
 def synthesize_warmup(scenario, law: str, lo: float, hi: float, H: np.ndarray, eb, resolution: Resolution,
@@ -137,7 +159,12 @@ def synthesize_warmup(scenario, law: str, lo: float, hi: float, H: np.ndarray, e
     dt, r0 = float(scenario.get("dt")), scenario.rho1
     target = min((p.d_s - b["d_s"]) / 2.0, scenario.R - p.R)  # Assumption 3, Assumption 4's need
     # (ρ₁(0) ≤ target up to rounding: d_s_robust's default is d_s + 2ρ₁(0) itself)
-    t34 = 0.0 if r0 <= target * (1 + 1e-12) else (math.inf if target <= 0 else dt * ((r0 / target) ** 2 - 1.0))
+    t34 = _t_assumptions_3_4(r0, target, dt)
+    t_lit = _t_assumptions_3_4(r0, target, 1.0)
+    out["readings"] = [{"reading": "intensity", "used": True, "statement": WARMUP_READINGS["intensity"],
+                        "t_assumptions_3_4": t34 if math.isfinite(t34) else None},
+                       {"reading": "literal", "used": False, "statement": WARMUP_READINGS["literal"],
+                        "t_assumptions_3_4": t_lit if math.isfinite(t_lit) else None}]
     passes = lambda t: all(c.passed for c in check_scenario(scenario, law, e_x=eb.e_x, rho1=rho1_at(scenario, t))  # noqa: E731
                            if c.theorem4)
     t_all = None
@@ -169,8 +196,11 @@ def synthesize_warmup(scenario, law: str, lo: float, hi: float, H: np.ndarray, e
 
 def _warmup_statement(out: dict, target: float, r0: float) -> str:
     t34, ta = out["t_assumptions_3_4"], out["t_all_checks"]
+    lit = out["readings"][1]["t_assumptions_3_4"]
     s = (f"Assumptions 3–4 need ρ₁(t) ≤ {target:.4g} m (ρ₁(0) = {r0:.4g} m): "
-         + (f"from t = {t34:.4g} s" if t34 is not None else "never (the law's margins leave no room)"))
+         + (f"from t = {t34:.4g} s" if t34 is not None else "never (the law's margins leave no room)")
+         + " reading (26)'s Σ_ε as an intensity, ρ₁(t) = ρ₁(0)/√(1 + t/dt) (the filter the scenario runs)"
+         + (f"; read literally, ρ₁(t) = ρ₁(0)/√(1 + t), from t = {lit:.4g} s" if lit is not None else ""))
     s += "; every check Theorem 4 relies on holds " + (f"from t = {ta:.4g} s" if ta is not None else
                                                       "at no time in the range")
     cert = out.get("certificate")

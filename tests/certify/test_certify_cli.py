@@ -1,5 +1,6 @@
-"""`formsafe certify` through the command line on a scenario that certifies (exit 0,
-certified: true), its numbers against independent derivations, --e-x/--e-v, --all-tasks, and the
+"""`formsafe certify` through the command line on a scenario whose certificate holds everywhere but
+in the band of cells meeting W_c's edge (exit 4, and that is the only reason), its numbers against
+independent derivations, --e-x/--e-v, the scope (every task by default, printed first), and the
 report's claimed-vs-measured table.
 
 The scenario (tests/certify/scenarios/certifiable.toml, its comment says why it is built so):
@@ -64,14 +65,31 @@ def _reference(fn, pts):
     return np.array(out)
 
 
-def test_certify_exits_0_with_certified_true(certified):
+def test_certify_says_the_decrease_is_certified_nowhere_when_only_the_edge_band_is_unproved(certified):
+    """ρ_max = 5.5 m reaches into the band of cells that meet W_c's edge, which no enclosure bounds:
+    counted as unproved, they leave V̇ < 0 certified nowhere (exit 4), and that is the only reason;
+    without them the region would be certified outside ρ_max (what the certificate used to claim)."""
     r, out, cert = certified
-    assert r.returncode == 0, (r.stdout, r.stderr)
-    assert "CERTIFIED" in r.stdout and "NOT CERTIFIABLE" not in r.stdout
-    assert cert["verdict"] == {"certified": True, "reasons": []}
-    assert cert["complete"] and all(c["passed"] for c in cert["checks"])
+    assert r.returncode == 4, (r.stdout, r.stderr)
+    assert "NOT CERTIFIABLE" in r.stdout
+    assert all(c["passed"] for c in cert["checks"]) and cert["complete"] and cert["interrupted"] is None
     th4 = next(e for e in cert["decrease"] if e["theorem"] == 4)
-    assert th4["rho_certified"] <= th4["rho_max_paper"] and th4["agrees_with_rho_max"]
+    reach = math.dist(GOAL, (0.0, 0.0)) + R                             # 5.51: the farthest point of W_c
+    assert th4["workspace_reach"] == pytest.approx(reach, abs=1e-12)
+    assert th4["counts"]["edge"] > 0 and th4["areas"]["edge"] > 0
+    assert th4["rho_certified"] >= reach and not th4["agrees_with_rho_max"]
+    assert th4["rho_certified_off_edge"] <= th4["rho_max_paper"] < reach
+    [reason] = cert["verdict"]["reasons"]
+    assert "certified nowhere" in reason and "edge of V_i's domain" in reason and f"{th4['counts']['edge']} cells" in reason
+    assert reason in r.stdout
+    # the edge cells lie on W_c's circle or the human's safety circle
+    cells = np.asarray(th4["cells"])
+    edge = cells[cells[:, 4] == 4]
+    corners = [edge[:, [a, b]] for a in (0, 2) for b in (1, 3)]
+    r0 = np.stack([np.linalg.norm(c, axis=1) for c in corners])
+    rh = np.stack([np.linalg.norm(c - np.asarray(HUMAN), axis=1) for c in corners])
+    assert np.all(((r0.min(0) <= R) & (r0.max(0) >= R)) | ((rh.min(0) <= D_S + 1e-9) & (rh.max(0) >= D_S - 1e-9))
+                  | (np.abs(edge[:, 0]) < 1e-9) | (np.abs(edge[:, 2]) < 1e-9))
 
 
 def test_certificate_numbers_against_the_paper_formulas(certified):
@@ -135,15 +153,51 @@ def test_error_bounds_from_the_command_line(tmp_path):
     assert "ρ₂ of (30) does not exist" in r.stdout
 
 
-def test_all_tasks_verifies_at_the_start_and_every_task(tmp_path):
+def test_the_default_scope_is_the_start_and_every_task_and_is_printed_first(tmp_path):
+    """The human positions the scope names (printed first, and in certificate.json) are exactly those
+    verified: by default the start and every task; --start-only the start; --human-at the given ones."""
     waypoint = "human.waypoints=[{position = [0.0, -4.9], speed = 0.5}]"
-    humans = {}
-    for flag in ([], ["--all-tasks"]):
-        out = tmp_path / ("all" if flag else "start")
+    runs = {}
+    for name, flag in (("default", []), ("start", ["--start-only"]), ("all", ["--all-tasks"]),
+                       ("given", ["--human-at", "0.1,-4.8"])):
+        out = tmp_path / name
         r = run("certify", str(SCENARIO), "--out", str(out), "--no-progress", "--no-simulation",
-                "--set", waypoint, "--resolution", "0.5", *flag)
-        assert r.returncode in (0, 4), r.stderr
+                "--set", waypoint, "--resolution", "0.5", "--worst-boxes", "500", *flag)
+        assert r.returncode == 4, r.stderr
         cert = json.loads((out / "certificate.json").read_text())
-        humans[bool(flag)] = sorted({tuple(e["human"]) for e in cert["decrease"]})
-    assert humans[False] == [HUMAN]
-    assert humans[True] == sorted([HUMAN, (0.0, -4.9)])
+        verified = sorted({tuple(e["human"]) for e in cert["decrease"]})
+        assert sorted(map(tuple, cert["scope"]["human_positions"])) == verified
+        assert r.stdout.splitlines()[0].startswith("scope: Theorem 4")
+        printed = re.search(r"human at: (.*?) — (.*?); (\d+) position", r.stdout)
+        assert int(printed.group(3)) == len(verified)
+        assert [tuple(map(float, p.split(", "))) for p in re.findall(r"\(([-\d.e]+, [-\d.e]+)\)", printed.group(1))] \
+            == [tuple(p) for p in cert["scope"]["human_positions"]]
+        runs[name] = verified
+    assert runs["default"] == runs["all"] == sorted([HUMAN, (0.0, -4.9)])
+    assert runs["start"] == [HUMAN]
+    assert runs["given"] == [(0.1, -4.8)]
+
+
+def test_advice_names_the_largest_e_v_that_gives_30_a_solution_and_it_is_tight(tmp_path):
+    """--e-v 0.6 leaves (30) without a solution; the advice's largest e_v (kλ·min V_i on the last sphere)
+    gives it one just below and none just above (each a full run), and the smallest gain likewise."""
+    def cert_for(*extra):
+        out = tmp_path / f"o{len(list(tmp_path.iterdir()))}"
+        r = run("certify", str(SCENARIO), "--out", str(out), "--no-progress", "--no-simulation",
+                "--resolution", "0.5", "--worst-boxes", "200", *extra)
+        assert r.returncode == 4, r.stderr
+        return r, json.loads((out / "certificate.json").read_text())
+
+    r, cert = cert_for("--e-v", "0.6")
+    adv = {a["quantity"]: a for a in cert["advice"]}
+    e_v_max, k_min = adv["e_v"]["would_pass"], adv["gain k"]["would_pass"]
+    s = cert["sphere"][0]
+    assert e_v_max == pytest.approx(K * s["lam"] * s["min_V"][-1], rel=1e-12) and e_v_max < 0.6
+    assert k_min == pytest.approx(0.6 / (s["lam"] * s["min_V"][-1]), rel=1e-12) and k_min > K
+    assert "what would pass" in r.stdout and adv["e_v"]["text"] in r.stdout
+    assert all(a in cert["verdict"]["advice"] for a in (adv["e_v"]["text"], adv["gain k"]["text"]))
+    for e_v, exists in ((e_v_max * (1 - 1e-6), True), (e_v_max * (1 + 1e-6), False)):
+        _, c = cert_for("--e-v", repr(e_v))
+        assert (c["sphere"][0]["rho2"] is not None) == exists, e_v
+    _, c = cert_for("--e-v", "0.6", "--set", f"control.gain={k_min * (1 + 1e-6)!r}")
+    assert c["sphere"][0]["rho2"] is not None

@@ -23,7 +23,7 @@ def _args(*argv):
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("cert")
     code = run_certify(_args("paper-sim", "--out", str(out), "--resolution", "1.0", "--initial-cell", "4",
-                             "--max-boxes", "1500", "--no-progress"))
+                             "--max-boxes", "1500", "--no-progress", "--start-only", "--worst-boxes", "2000"))
     return code, out
 
 

@@ -127,3 +127,28 @@ def test_warmup_matches_the_discrete_kalman_recursion():
     # the goal check needs ρ₁ < ‖d_i‖ − d_s,robust − e_x < 0: it never holds, so no time passes every check
     assert out["t_all_checks"] is None
     assert out["certificate"]["t"] == pytest.approx(t) and out["certificate"]["rho1"] == pytest.approx(need)
+
+
+def test_warmup_states_both_readings_of_26_and_uses_the_filters():
+    """(26) read literally, Σ̇ = −Σ Σ_ε⁻¹ Σ in seconds, solves to Σ(t) = Σ_ε/(1 + t) (reference: the
+    scalar Riccati equation integrated by scipy), so Assumption 3's need ρ₁ = 3·sqrt(2Σ) is met 1/dt times
+    later than under the intensity reading, which the discrete filter follows (the test above)."""
+    from scipy.integrate import solve_ivp
+
+    sc = load_scenario("paper-sim").with_overrides({"robots.initial": [[0.0, 5.0]], "robots.offsets": [[0.0, 3.0]],
+                                                     "human.waypoints": []})
+    need = (2.5 - 2.1) / 2
+    hit = lambda t, y: 3 * math.sqrt(2 * y[0]) - need  # noqa: E731
+    hit.terminal = True
+    sol = solve_ivp(lambda t, y: [-y[0] ** 2 / 0.1], (0, 100), [0.1], events=hit, rtol=1e-12, atol=1e-15)
+    literal = float(sol.t_events[0][0])
+    eb = ErrorBounds(math.sqrt(2) * 0.5, math.sqrt(2) * 0.1, "test")
+    out = synthesize_warmup(sc, "robust", 0.0, 10.0, np.zeros((1, 2)), eb,
+                            Resolution(cell=1.0, initial=4.0, max_boxes=300))
+    used, lit = out["readings"]
+    assert used["used"] and not lit["used"] and used["reading"] == "intensity" and lit["reading"] == "literal"
+    assert used["t_assumptions_3_4"] == out["t_assumptions_3_4"]
+    assert lit["t_assumptions_3_4"] == pytest.approx(literal, rel=1e-6)
+    assert lit["t_assumptions_3_4"] == pytest.approx(used["t_assumptions_3_4"] / 0.05, rel=1e-9)
+    assert rho1_at(sc, literal, "literal") == pytest.approx(need, rel=1e-6)
+    assert f"from t = {lit['t_assumptions_3_4']:.4g} s" in out["statement"] and "read literally" in out["statement"]

@@ -44,7 +44,16 @@ def test_proves_decrease_for_one_robot_without_noise_or_motion():
     # width (0.5 m) of it.
     y_c = _critical_point_behind_the_human()
     assert -3.3 < y_c < -3.2
-    assert 4.0 - y_c <= r.rho_certified <= 4.0 - y_c + 0.5, (r.rho_certified, y_c)
+    assert 4.0 - y_c <= r.rho_certified_off_edge <= 4.0 - y_c + 0.5, (r.rho_certified_off_edge, y_c)
+    # the cells meeting W_c's edge are not proved: with them ρ reaches the workspace's reach
+    assert r.count("edge") > 0 and r.rho_certified >= r.reach
+    # no certified annulus runs through an unproved cell, edge cells included: between the critical
+    # point's undecided cells (out to ~7.5 m) and W_c's edge band (from 12 − 4 − 0.25 m) no gap is two
+    # cells wide, so there is none (leaving the edge cells out claimed one out to 16 m through them)
+    rim = r.boxes[(r.status == 4) & (np.linalg.norm(0.5 * (r.boxes[:, :2] + r.boxes[:, 2:]), axis=1) > 11.0)]
+    edge_near = np.linalg.norm(np.clip(st.goal, rim[:, :2], rim[:, 2:]) - st.goal, axis=1).min()
+    assert 12.0 - 4.0 - 2 * RES.cell <= edge_near <= 12.0 - 4.0 and edge_near - (4.0 - y_c) < 2 * RES.cell
+    assert r.annuli() == []
     # dense sampling of the proved cells: plain evaluation agrees, and W = −‖∇V‖² there
     ev = _Evaluator(st)
     rng = np.random.default_rng(0)
