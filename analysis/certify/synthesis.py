@@ -38,19 +38,23 @@ from .verify import Resolution, verify_decrease
 def _theorem4(scenario, law: str, H: np.ndarray, eb, resolution: Resolution, seed: int,
               rho1: Optional[float] = None) -> dict:
     """Theorem 4's decrease verification for every robot and human position; the common annulus,
-    the whole-workspace certified ρ and the best counterexample."""
+    the whole-workspace certified ρ, the best counterexample, whether a box budget ran out, the ring
+    where the law is defined for every error, and the gain-independent obstruction if one was found."""
     from .certify import _settings
 
     rng = np.random.default_rng(seed)
-    rows, best = [], None
+    rows, best, obstruction = [], None, None
     inner, outer, rho_all = 0.0, math.inf, 0.0
     areas: dict[str, float] = {}
+    exhausted = False
     for i in range(scenario.n_robots):
         for xh in H:
             res = verify_decrease(_settings(scenario, law, i, xh, eb, 4, rho1=rho1), resolution, rng)
             ann = max(res.annuli(), key=lambda a: a[1] - a[0], default=None)
             rows.append({"robot": i, "human": xh.tolist(), "rho_certified": res.rho_certified,
-                         "annulus": None if ann is None else list(ann), "counts": res.summary()["counts"]})
+                         "annulus": None if ann is None else list(ann), "counts": res.summary()["counts"],
+                         "budget_exhausted": res.budget_exhausted, "defined_rings": defined_rings(res)})
+            exhausted |= res.budget_exhausted
             for k, v in res.areas().items():
                 areas[k] = areas.get(k, 0.0) + v
             rho_all = max(rho_all, res.rho_certified)
@@ -59,13 +63,52 @@ def _theorem4(scenario, law: str, H: np.ndarray, eb, resolution: Resolution, see
             else:
                 inner, outer = max(inner, ann[0]), min(outer, ann[1])
             for c in res.counterexamples:
-                if best is None or c.W > best["W"]:
+                if best is None or c.Vdot_fd > best["Vdot_fd"]:
                     best = {"robot": i, **c.to_dict()}
+            ob = gain_free_obstruction(res)
+            if ob is not None and (obstruction is None or ob["floor"] > obstruction["floor"]):
+                obstruction = {"robot": i, "human": xh.tolist(), **ob}
     annulus = [inner, outer] if inner < outer else None
     total = sum(areas.values()) or 1.0
     share = {k: v / total for k, v in areas.items()}
     return {"annulus": annulus, "rho_certified": rho_all, "regions": rows, "best_counterexample": best,
-            "area_share": share}
+            "area_share": share, "budget_exhausted": exhausted, "obstruction": obstruction}
+
+
+def defined_rings(res) -> list[list[float]]:
+    """Ranges a < ‖x_i − x_id‖ < b that meet no box where the law may be undefined (status undefined)."""
+    from .verify import _far_dist, _near_dist
+
+    und = res.status == 3
+    g = res.setting.goal
+    spans = sorted(zip(_near_dist(res.boxes[und, 0:2], res.boxes[und, 2:4], g), _far_dist(res.boxes[und], g)))
+    out, start = [], res.resolution.inner
+    for a, b in spans + [(res.reach, res.reach)]:
+        if a > start:
+            out.append([float(start), float(a)])
+        start = max(start, b)
+    return out
+
+
+def gain_free_obstruction(res) -> Optional[dict]:
+    """A confirmed counterexample at which g·ĝ ≤ 0: there V̇ = −k g·ĝ + v_h·s + ε_v·g ≥ v_max‖s‖ + e_v‖g‖
+    for the worst v_h, ε_v, whatever the gain k > 0 (the floor, computed), so no gain certifies it."""
+    from .refute import PointModel
+
+    if not res.counterexamples:
+        return None
+    st = res.setting
+    z = np.array([c.x + c.e_i + c.e_h + [v for p in c.e_Y for v in p] for c in res.counterexamples])
+    g, gh, s = PointModel(st).values(z)
+    dot = np.sum(g * gh, axis=1)
+    floor = st.v_max * np.linalg.norm(s, axis=1) + st.e_v * np.linalg.norm(g, axis=1)
+    ok = np.isfinite(dot) & (dot <= 0) & (floor > 0)
+    if not ok.any():
+        return None
+    j = int(np.flatnonzero(ok)[np.argmax(floor[ok])])
+    c = res.counterexamples[j]
+    return {"x": c.x, "dist_to_goal": c.dist_to_goal, "e_i": c.e_i, "e_h": c.e_h, "g_dot_ghat": float(dot[j]),
+            "floor": float(floor[j])}
 
 
 def synthesize_gain(scenario, law: str, lo: float, hi: float, H: np.ndarray, eb, resolution: Resolution,
@@ -106,8 +149,8 @@ def synthesize_gain(scenario, law: str, lo: float, hi: float, H: np.ndarray, eb,
         r = runs[k]
         table.append({"gain": k, "annulus": r["annulus"], "rho_certified": r["rho_certified"],
                       "refuted": r["annulus"] is None, "best_counterexample": r["best_counterexample"],
-                      "area_share": r["area_share"],
-                      "regions": r["regions"]})
+                      "area_share": r["area_share"], "budget_exhausted": r["budget_exhausted"],
+                      "obstruction": r["obstruction"], "regions": r["regions"]})
     return {"mode": "gain", "range": [lo, hi], "law": law, "table": table, "chosen_gain": chosen,
             "smallest_inner_radius": best if math.isfinite(best) else None,
             "statement": _gain_statement(chosen, best, runs)}
@@ -115,11 +158,42 @@ def synthesize_gain(scenario, law: str, lo: float, hi: float, H: np.ndarray, eb,
 
 def _gain_statement(chosen: Optional[float], best: float, runs: dict) -> str:
     if chosen is None:
-        return ("no gain in the range certifies the robust law's decrease on any annulus around the goal "
-                "(refuted or undefined everywhere at every gain tried)")
+        return "no gain in the range certifies the robust law's decrease on any annulus around the goal: " + \
+            "; ".join(_why_no_gain(runs))
     ann = runs[float(f"{chosen:.4g}")]["annulus"]
     return (f"k = {chosen:.4g} is the smallest gain found that certifies V̇_i < 0 for every robot on "
             f"{ann[0]:.3g} m < ‖x_i − x_id‖ < {ann[1]:.3g} m (the smallest inner radius over the range)")
+
+
+def _why_no_gain(runs: dict) -> list[str]:
+    """The reasons found, computed from the runs: budgets that ran out, the gain-independent
+    obstruction, the rings where the law is defined, and why the undefined share moves with k."""
+    ks = sorted(runs)
+    out = []
+    short = [k for k in ks if runs[k]["budget_exhausted"]]
+    if short:
+        out.append("the box budget ran out at k = " + ", ".join(f"{k:.4g}" for k in short) + " (undecided "
+                   + ", ".join(f"{100 * runs[k]['area_share']['undecided']:.1f} %" for k in short)
+                   + " of the area): those gains are not decided, raise --max-boxes")
+    ob = next((runs[k]["obstruction"] for k in reversed(ks) if runs[k]["obstruction"]), None)
+    if ob:
+        out.append(f"robot {ob['robot']} at ({ob['x'][0]:.3f}, {ob['x'][1]:.3f}), {ob['dist_to_goal']:.3g} m from its "
+                   f"goal, with admissible errors e_i = {np.round(ob['e_i'], 3).tolist()}, e_h = "
+                   f"{np.round(ob['e_h'], 3).tolist()} makes g·ĝ = {ob['g_dot_ghat']:.3g} ≤ 0, so V̇ ≥ v_max‖s‖ + e_v‖g‖ "
+                   f"= {ob['floor']:.3g} > 0 there whatever the gain")
+    rings = [r["defined_rings"] for r in runs[ks[-1]]["regions"]]
+    if rings:
+        out.append("the law is defined for every admissible error only " + "; ".join(
+            f"for robot {r['robot']}, human at {r['human']}, on " + (", ".join(f"{a:.3g}–{b:.3g} m" for a, b in rr)
+                                                                   or "no ring") + " from the goal"
+            for r, rr in zip(runs[ks[-1]]["regions"], rings)))
+    und = [runs[k]["area_share"]["undefined"] for k in ks]
+    if max(und) - min(und) > 1e-9:
+        out.append("the undefined share (" + ", ".join(f"{100 * u:.1f} %" for u in und) + ") is geometric and moves "
+                   "with k only where a budget ran out (boxes left undefined at the size reached)"
+                   if short else "the undefined share moves with k (" + ", ".join(f"{100 * u:.1f} %" for u in und)
+                   + ") though it is geometric: the refinement order differs")
+    return out or ["every gain tried is refuted or left undecided"]
 
 
 def rho1_at(scenario, t: float, reading: str = "intensity") -> float:

@@ -152,3 +152,35 @@ def test_warmup_states_both_readings_of_26_and_uses_the_filters():
     assert lit["t_assumptions_3_4"] == pytest.approx(used["t_assumptions_3_4"] / 0.05, rel=1e-9)
     assert rho1_at(sc, literal, "literal") == pytest.approx(need, rel=1e-6)
     assert f"from t = {lit['t_assumptions_3_4']:.4g} s" in out["statement"] and "read literally" in out["statement"]
+
+
+def test_no_gain_statement_names_the_obstruction_it_computed(gain_run):
+    """Where no gain certifies, the statement says why, from the runs: the gains whose box budget ran
+    out, and a confirmed state where g·ĝ ≤ 0, so V̇ ≥ e_v‖g‖ > 0 for every k (v_h = 0 here) — checked
+    against the transcription's gradients (tests/paper_reference.py) at the reported errors."""
+    import mpmath as mp
+
+    import paper_reference as ref
+
+    _, d = gain_run
+    syn = json.loads((d / "certificate.json").read_text())["synthesis"]
+    assert syn["chosen_gain"] is None and "no gain in the range certifies" in syn["statement"]
+    short = [r["gain"] for r in syn["table"] if r["budget_exhausted"]]
+    if short:
+        assert "the box budget ran out at k = " + ", ".join(f"{k:.4g}" for k in short) in syn["statement"]
+    else:
+        assert "budget ran out" not in syn["statement"]
+    obs = [r["obstruction"] for r in syn["table"] if r["obstruction"]]
+    assert obs, "LONE's errors (ρ₁ = 1.34 m) turn ĝ against g somewhere"
+    ob = obs[-1]
+    sc = load_scenario(d / "lone.toml")
+    P, L = sc.nominal_params(), sc.law_params("robust")
+    x, e_i, e_h = np.asarray(ob["x"]), np.asarray(ob["e_i"]), np.asarray(ob["e_h"])
+    assert np.linalg.norm(e_i) <= sc.rho1 + 1e-12
+    g = ref.grad_V_i(x, (0.0, 0.0), (0.0, 3.0), [], P.R, P.x0, P.d_s, P.R_z, P.R_s, P.delta, P.d_s_h)
+    gh = ref.grad_V_i(x + e_i, e_h, (0.0, 3.0), [], L.R, L.x0, L.d_s, L.R_z, L.R_s, L.delta, L.d_s_h)
+    dot = float(g[0] * gh[0] + g[1] * gh[1])
+    assert dot <= 1e-12 and dot == pytest.approx(ob["g_dot_ghat"], rel=1e-4, abs=1e-12)
+    e_v = math.sqrt(2) * 0.1  # the measurement estimator's √2·Δ_v
+    assert ob["floor"] == pytest.approx(e_v * float(mp.sqrt(g[0] ** 2 + g[1] ** 2)), rel=1e-6)
+    assert f"= {ob['floor']:.3g} > 0 there whatever the gain" in syn["statement"]
