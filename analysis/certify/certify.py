@@ -85,14 +85,16 @@ THEOREM_1_AT_REST = "1 (human at rest)"
 
 
 def _settings(scenario, law: str, i: int, xh: np.ndarray, eb: ErrorBounds, theorem,
-              rho1: Optional[float] = None) -> Setting:
+              rho1: Optional[float] = None, tube: float = 0.0) -> Setting:
     """The verification problem of robot i, human at xh (rho1: the own-position error radius,
-    default the scenario's ρ₁; the law's parameters stay the scenario's)."""
+    default the scenario's ρ₁; the law's parameters stay the scenario's; tube: the radius around
+    its goal within which each other robot may be)."""
     d = scenario.offsets
     nb = tuple(tuple(map(float, xh + d[j])) for j in range(len(d)) if j != i)
     nominal = scenario.nominal_params()
     common = dict(offset=tuple(map(float, d[i])), human=tuple(map(float, xh)), neighbours=nb,
-                  v_max=human_speed_max(scenario), follow=True, gain=float(scenario.get("control.gain")))
+                  v_max=human_speed_max(scenario), follow=True, gain=float(scenario.get("control.gain")),
+                  neighbour_tube=float(tube) if len(d) > 1 else 0.0)
     if theorem == THEOREM_1_AT_REST:  # the case (16) covers exactly: v_h = 0, neighbours still
         return Setting(params_V=nominal, params_law=nominal, **{**common, "v_max": 0.0})
     if theorem == 1:
@@ -105,10 +107,13 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
             e_x: Optional[float] = None, e_v: Optional[float] = None,
             human_positions: Optional[np.ndarray] = None, seed: int = 0,
             progress: Optional[Callable[[str], None]] = None, bar: bool = True, measure: bool = True,
-            human_source: Optional[str] = None, worst_budget: int = 20_000) -> dict:
+            human_source: Optional[str] = None, worst_budget: int = 20_000,
+            neighbour_tube: Optional[float] = None) -> dict:
     """The certificate as a JSON-ready dict (see `formsafe certify`); also keeps the
     DecreaseResults under the key "_results" for the report (not serialised).
 
+    neighbour_tube: the radius τ around its goal within which every other robot may be (default: the
+    mean goal error over the last 20 % of the scenario's own simulation when ``measure``, else 0).
     worst_budget: boxes per margin of the worst-case search (`worst`) of the regions of the theorem
     the verdict is about (4 for the robust laws, else 1).
     Ctrl-C, SIGTERM and SIGHUP (turned into KeyboardInterrupt by the CLI) end the run with what
@@ -131,7 +136,6 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
     cert: dict = {
         "formsafe_version": __version__, "scenario": scenario.name, "scenario_source": scenario.source,
         "scenario_sha256": scenario.digest(), "law": law, "seed": seed,
-        "scope": scope(scenario, law, H, human_source or "given", eb),
         "resolution": asdict(resolution),
         "placement": __doc__.split("Placement:")[1].split("\n\n")[0].strip(),
         "checks": [c.to_dict() for c in checks],
@@ -142,12 +146,19 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
     }
     results: list = []
     finished = False
+    tube, tube_source = (0.0, "none: exactly at its goal") if neighbour_tube is None else \
+        (float(neighbour_tube), "given")
+    cert["scope"] = scope(scenario, law, H, human_source or "given", eb, tube, tube_source)
     try:
         if measure:
             cert["measured"] = measured_in_simulation(scenario, law, eb.e_x, eb.e_v, r1.rho1)
+            err = cert["measured"].get("mean_goal_error_last_20pct")
+            if neighbour_tube is None and err is not None and math.isfinite(err) and scenario.n_robots > 1:
+                tube, tube_source = float(err), "the mean goal error over the last 20 % of the scenario's simulation"
+                cert["scope"] = scope(scenario, law, H, human_source or "given", eb, tube, tube_source)
         if all(c.passed for c in checks if c.name in ("bump radii ordered",)):
             _identity_and_spheres(cert, scenario, H[0], eb, rng)
-            _regions(cert, scenario, law, H, eb, resolution, rng, results, progress, bar, worst_budget)
+            _regions(cert, scenario, law, H, eb, resolution, rng, results, progress, bar, worst_budget, tube)
             _critical_points(cert, scenario, law, H, results, progress)
         finished = True
     except (KeyboardInterrupt, SystemError) as caught:
@@ -179,7 +190,8 @@ def _n_regions(law: str, scenario, H: np.ndarray) -> int:
     return len(_theorems(law)) * scenario.n_robots * len(H)
 
 
-def scope(scenario, law: str, H: np.ndarray, source: str, eb: ErrorBounds) -> dict:
+def scope(scenario, law: str, H: np.ndarray, source: str, eb: ErrorBounds, tube: float = 0.0,
+          tube_source: str = "none: exactly at its goal") -> dict:
     """What the certificate verifies, before anything it proves: the theorems, the human positions
     (each one verified), the human's velocities, what the other robots are assumed to do, the
     errors, and what is not verified."""
@@ -193,14 +205,19 @@ def scope(scenario, law: str, H: np.ndarray, source: str, eb: ErrorBounds) -> di
         "human_positions_source": source,
         "human_velocity": f"any v_h with ‖v_h‖ ≤ v_max = {v_max:.4g} m/s (Theorem 1 at rest: v_h = 0)",
         "neighbours": ("none (one robot)" if scenario.n_robots == 1 else
-                       "each other robot j exactly at its goal x_h + d_j, moving with the human (ẋ_j = v_h); "
-                       "its shared estimate within ρ₁ of it"),
+                       f"each other robot j anywhere within τ = {tube:.4g} m of its goal x_h + d_j ({tube_source}), "
+                       "moving with the human (ẋ_j = v_h); its shared estimate within ρ₁ of it"),
+        "neighbour_tube": tube,
+        "team": ("one robot: the region is the whole claim" if scenario.n_robots == 1 else
+                 f"each robot's decrease is proved while every other robot is within τ = {tube:.4g} m of its goal; "
+                 "so once all robots are within their tubes each V_i decreases where its region is proved, and a "
+                 "robot outside its tube voids the others' guarantee (the transient of the whole team is not "
+                 "verified)"),
         "errors": (f"Theorem 4: own {own}, human ‖x̂_h − x_h‖ ≤ e_x = {eb.e_x:.4g} m, "
                    f"‖v̂_h − v_h‖ ≤ e_v = {eb.e_v:.4g} m/s; Theorem 1: none"),
         "not_verified": [
             "human positions other than those listed (the path between them)",
-            "the interconnected system: each robot is verified with the others at their goals, so the "
-            "decrease of V_i is proved only once every other robot has reached its goal",
+            "the interconnected system: each robot is verified with the others in their tubes (see team)",
             "cells meeting the edge of V_i's domain (status edge): counted as unproved"],
     }
 
@@ -212,6 +229,7 @@ def scope_lines(sc: dict) -> list[str]:
             f"  human at: {pos} — {sc['human_positions_source']}; {len(sc['human_positions'])} position(s) verified",
             f"  human velocity: {sc['human_velocity']}",
             f"  other robots: {sc['neighbours']}",
+            f"  team: {sc['team']}",
             f"  errors: {sc['errors']}",
             "  not verified: " + "; ".join(sc["not_verified"])]
 
@@ -240,7 +258,7 @@ def _identity_and_spheres(cert: dict, scenario, xh0: np.ndarray, eb: ErrorBounds
 
 
 def _regions(cert: dict, scenario, law: str, H: np.ndarray, eb: ErrorBounds, resolution: Resolution, rng,
-             results: list, progress, bar: bool, worst_budget: int) -> None:
+             results: list, progress, bar: bool, worst_budget: int, tube: float) -> None:
     """The decrease regions of every theorem, robot and human position (appended as they finish)."""
     N = scenario.n_robots
     tasks = [(th, i, k) for th in _theorems(law) for i in range(N) for k in range(len(H))]
@@ -250,7 +268,7 @@ def _regions(cert: dict, scenario, law: str, H: np.ndarray, eb: ErrorBounds, res
             if progress:
                 progress(f"Theorem {th}, robot {i}, human at {H[k].tolist()}")
             try:
-                st = _settings(scenario, law, i, H[k], eb, th)
+                st = _settings(scenario, law, i, H[k], eb, th, tube=tube)
                 # Theorem 1 with a moving human is refuted far from the goal (the identity of (16) fails):
                 # only its refutation matters, so cells inside its farthest counterexample are not refined
                 res = verify_decrease(st, resolution, rng, prune=th == 1)

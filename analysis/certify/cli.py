@@ -44,6 +44,10 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
                         help="verify with the human at its start only (the scope says so)")
     parser.add_argument("--all-tasks", action="store_true",
                         help="the start and every task location: the default (kept for older command lines)")
+    parser.add_argument("--neighbour-tube", type=float, default=None, metavar="M",
+                        help="radius [m] around its goal within which every other robot may be while a robot's "
+                             "decrease is verified (default: the mean goal error the scenario's simulation "
+                             "measures; 0 with --no-simulation)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the counterexample search")
     parser.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
     add_progress_arguments(parser)
@@ -82,6 +86,7 @@ def check_options(args: argparse.Namespace) -> None:
     _finite("--e-v", args.e_v, 0.0, False, " m/s")
     _finite("--resolution", args.resolution, 0.0, True, " m")
     _finite("--initial-cell", args.initial_cell, 0.0, True, " m")
+    _finite("--neighbour-tube", args.neighbour_tube, 0.0, False, " m")
     _finite("--error-resolution", args.error_resolution, 0.0, True, " m")
     if args.max_boxes < 1:
         raise ValueError(f"--max-boxes {args.max_boxes}: must be an integer ≥ 1")
@@ -185,7 +190,7 @@ def _certify_and_write(args: argparse.Namespace, scenario, res, H, source) -> in
 
     cert = certify(scenario, law=args.law, resolution=res, e_x=args.e_x, e_v=args.e_v, human_positions=H,
                    seed=args.seed, bar=wants_progress(args), measure=not args.no_simulation, human_source=source,
-                   worst_budget=args.worst_boxes)
+                   worst_budget=args.worst_boxes, neighbour_tube=args.neighbour_tube)
     if args.synthesize and not cert["interrupted"]:
         try:
             cert["synthesis"] = _synthesis(args, scenario, cert, res, np.asarray(cert["scope"]["human_positions"]))
@@ -226,11 +231,12 @@ def _synthesis(args: argparse.Namespace, scenario, cert: dict, res, H) -> dict:
     b = cert["bounds"]
     eb = ErrorBounds(b["e_x"], b["e_v"], b["error_source"])
     say = (lambda m: print(f"  {m}", file=sys.stderr)) if wants_progress(args) else None
+    tube = float(cert["scope"]["neighbour_tube"])  # the same scope as the certificate's regions
     if args.synthesize == "gain":
         lo, hi = parse_range(args.range, "gain") if args.range else (1.0, 100.0)
-        return synthesize_gain(scenario, law, lo, hi, H, eb, res, seed=args.seed, progress=say)
+        return synthesize_gain(scenario, law, lo, hi, H, eb, res, seed=args.seed, progress=say, tube=tube)
     lo, hi = parse_range(args.range, "warmup") if args.range else (0.0, float(scenario.get("duration")))
-    return synthesize_warmup(scenario, law, lo, hi, H, eb, res, seed=args.seed, progress=say)
+    return synthesize_warmup(scenario, law, lo, hi, H, eb, res, seed=args.seed, progress=say, tube=tube)
 
 
 def synthesis_text(syn: dict) -> str:

@@ -36,7 +36,7 @@ from .verify import Resolution, verify_decrease
 
 
 def _theorem4(scenario, law: str, H: np.ndarray, eb, resolution: Resolution, seed: int,
-              rho1: Optional[float] = None) -> dict:
+              rho1: Optional[float] = None, tube: float = 0.0) -> dict:
     """Theorem 4's decrease verification for every robot and human position; the common annulus,
     the whole-workspace certified ρ, the best counterexample, whether a box budget ran out, the ring
     where the law is defined for every error, and the gain-independent obstruction if one was found."""
@@ -49,7 +49,7 @@ def _theorem4(scenario, law: str, H: np.ndarray, eb, resolution: Resolution, see
     exhausted = False
     for i in range(scenario.n_robots):
         for xh in H:
-            res = verify_decrease(_settings(scenario, law, i, xh, eb, 4, rho1=rho1), resolution, rng)
+            res = verify_decrease(_settings(scenario, law, i, xh, eb, 4, rho1=rho1, tube=tube), resolution, rng)
             ann = max(res.annuli(), key=lambda a: a[1] - a[0], default=None)
             rows.append({"robot": i, "human": xh.tolist(), "rho_certified": res.rho_certified,
                          "annulus": None if ann is None else list(ann), "counts": res.summary()["counts"],
@@ -113,7 +113,7 @@ def gain_free_obstruction(res) -> Optional[dict]:
 
 def synthesize_gain(scenario, law: str, lo: float, hi: float, H: np.ndarray, eb, resolution: Resolution,
                     seed: int = 0, grid: int = 5, bisections: int = 3,
-                    progress: Optional[Callable[[str], None]] = None) -> dict:
+                    progress: Optional[Callable[[str], None]] = None, tube: float = 0.0) -> dict:
     """The table k → certified annulus (or refuted, with the best counterexample); see module doc."""
     runs: dict[float, dict] = {}
 
@@ -122,7 +122,7 @@ def synthesize_gain(scenario, law: str, lo: float, hi: float, H: np.ndarray, eb,
         if k not in runs:
             if progress:
                 progress(f"gain k = {k:.4g}")
-            runs[k] = _theorem4(scenario.with_overrides({"control.gain": k}), law, H, eb, resolution, seed)
+            runs[k] = _theorem4(scenario.with_overrides({"control.gain": k}), law, H, eb, resolution, seed, tube=tube)
         return runs[k]
 
     inner = lambda r: r["annulus"][0] if r["annulus"] else math.inf  # noqa: E731
@@ -219,7 +219,7 @@ def _t_assumptions_3_4(r0: float, target: float, tau: float) -> float:
 
 
 def synthesize_warmup(scenario, law: str, lo: float, hi: float, H: np.ndarray, eb, resolution: Resolution,
-                      seed: int = 0, progress: Optional[Callable[[str], None]] = None) -> dict:
+                      seed: int = 0, progress: Optional[Callable[[str], None]] = None, tube: float = 0.0) -> dict:
     """Earliest t (in [lo, hi]) at which Assumptions 3–4 hold with ρ₁(t), at which every check Theorem 4
     relies on holds, and the certificate at that time (module doc)."""
     own = scenario.get("estimation.own")
@@ -263,7 +263,8 @@ def synthesize_warmup(scenario, law: str, lo: float, hi: float, H: np.ndarray, e
         if progress:
             progress(f"certificate at t = {t_cert:.4g} s")
         out["certificate"] = {"t": t_cert, "rho1": rho1_at(scenario, t_cert),
-                              **_theorem4(scenario, law, H, eb, resolution, seed, rho1=rho1_at(scenario, t_cert))}
+                              **_theorem4(scenario, law, H, eb, resolution, seed, rho1=rho1_at(scenario, t_cert),
+                                          tube=tube)}
     out["statement"] = _warmup_statement(out, target, r0)
     return out
 

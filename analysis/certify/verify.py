@@ -75,6 +75,8 @@ class Setting:
     v_max: bound on ‖v_h‖; follow: neighbours move with v_h (True) or stand still;
     rho1, e_x, e_v: the error radii (all 0 for Theorem 1's law (15));
     neighbour_error: radius of the neighbours' shared-estimate errors (default ρ₁);
+    neighbour_tube: radius τ of the disc around each listed neighbour position in which the true
+    neighbour may be (0: exactly there); the estimates lie within neighbour_error of the true ones;
     gain: k of u_i = v̂_h − k∇V_i (the scenario's control.gain; 1 is the paper's law).
     """
 
@@ -89,6 +91,7 @@ class Setting:
     e_x: float = 0.0
     e_v: float = 0.0
     neighbour_error: Optional[float] = None
+    neighbour_tube: float = 0.0
     gain: float = 1.0
 
     def __post_init__(self) -> None:
@@ -96,7 +99,7 @@ class Setting:
             raise ValueError(f"delta: the law's δ = {self.params_law.delta} differs from V's δ = {self.params_V.delta}")
         if not (np.isfinite(self.gain) and self.gain > 0):
             raise ValueError(f"gain = {self.gain}: must be a finite number > 0")
-        for name in ("v_max", "rho1", "e_x", "e_v"):
+        for name in ("v_max", "rho1", "e_x", "e_v", "neighbour_tube"):
             v = float(getattr(self, name))
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} = {v}: must be a finite number ≥ 0")
@@ -270,12 +273,16 @@ class _Evaluator:
         xhat = I.add(I.Interval.of(lo[:, 0:2].T, hi[:, 0:2].T), I.Interval.of(lo[:, 2:4].T, hi[:, 2:4].T))
         xhh = I.add(I.Interval.of(xh), I.Interval.of(lo[:, 4:6].T, hi[:, 4:6].T))
         Yc = col(self.Yv) if st.K else np.zeros((0, B))
+        # the true neighbours anywhere in their tubes, also at the centres: the mean-value forms of g
+        # and s expand in x_i only, so their centre value must cover every neighbour position
+        Y = I.add(I.Interval.of(Yc), I.Interval.of(np.full_like(Yc, -st.neighbour_tube), np.full_like(Yc, st.neighbour_tube)))
         if point_neighbours or not st.K:
             Yh = I.Interval.of(Yc)
         else:
-            Yh = I.add(I.Interval.of(Yc), I.Interval.of(np.full_like(Yc, -st.ne), np.full_like(Yc, st.ne)))
+            r = st.ne + st.neighbour_tube
+            Yh = I.add(I.Interval.of(Yc), I.Interval.of(np.full_like(Yc, -r), np.full_like(Yc, r)))
         pt = lambda a: (col(a), col(a))  # noqa: E731
-        return [(lo[:, 0:2].T, hi[:, 0:2].T), (xh, xh), pt(st.offset), (Yc, Yc), (xhat.lo, xhat.hi),
+        return [(lo[:, 0:2].T, hi[:, 0:2].T), (xh, xh), pt(st.offset), (Y.lo, Y.hi), (xhat.lo, xhat.hi),
                 (xhh.lo, xhh.hi), (Yh.lo, Yh.hi), pt(self.PV), pt(self.PL), pt([float(st.follow)])]
 
     def upper_bound(self, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
@@ -350,9 +357,11 @@ def on_domain_edge(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
     p = st.params_V
     x0 = np.asarray(p.x0, float)
     out = (_near_dist(lo, hi, x0) < p.R) & (_far_dist_lohi(lo, hi, x0) >= p.R)
-    for y, d in [(np.asarray(st.human, float), p.d_s_h)] + [(y, p.d_s) for y in
-                                                           np.asarray(st.neighbours, float).reshape(st.K, 2)]:
-        out |= (_near_dist(lo, hi, y) <= d) & (_far_dist_lohi(lo, hi, y) > d)
+    out |= (_near_dist(lo, hi, np.asarray(st.human, float)) <= p.d_s_h) & \
+        (_far_dist_lohi(lo, hi, np.asarray(st.human, float)) > p.d_s_h)
+    tau = st.neighbour_tube  # a neighbour anywhere within τ: its safety circle sweeps d_s ± τ
+    for y in np.asarray(st.neighbours, float).reshape(st.K, 2):
+        out |= (_near_dist(lo, hi, y) <= p.d_s + tau) & (_far_dist_lohi(lo, hi, y) > p.d_s - tau)
     return out
 
 
@@ -361,7 +370,7 @@ def law_undefined(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
     admissible error: ‖x̂_i − x0‖ ≥ R_law, or an active barrier (distance < R_s) at or within its
     d_s (the human's and each neighbour's, of x̂_i and of the goal x̂_id = x̂_h + d_i) — see
     safety.barriers' domain.  Exact for the disc errors: ‖x̂_i − x0‖ ranges up to ‖x_i − x0‖ + ρ₁,
-    ‖x̂_i − x̂_h‖ down to ‖x_i − x_h‖ − ρ₁ − e_x, ‖x̂_i − x̂_j‖ down to ‖x_i − x_j‖ − ρ₁ − ρ₁."""
+    ‖x̂_i − x̂_h‖ down to ‖x_i − x_h‖ − ρ₁ − e_x, ‖x̂_i − x̂_j‖ down to ‖x_i − y_j‖ − ρ₁ − ρ₁ − τ (y_j the listed neighbour position, τ its tube)."""
     pv, pl = st.params_V, st.params_law
     x0, xh, goal = np.asarray(pv.x0, float), np.asarray(st.human, float), st.goal
     if np.linalg.norm(goal - x0) + st.e_x >= pl.R:  # the goal estimate can leave the law's disc
@@ -372,9 +381,9 @@ def law_undefined(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
         out |= _near_dist(lo, hi, xh) < pl.R_s + reach_h
     elif pl.d_s_h < pl.R_s:
         out |= _annulus_meets(lo, hi, xh, pv.d_s_h, pl.d_s_h + reach_h, closed_outer=True)
-    reach_j = st.rho1 + st.ne
+    reach_j = st.rho1 + st.ne + st.neighbour_tube
     for y in np.asarray(st.neighbours, float).reshape(st.K, 2):
-        if np.linalg.norm(goal - y) - st.e_x - st.ne <= pl.d_s:  # x̂_id within d_s of x̂_j
+        if np.linalg.norm(goal - y) - st.e_x - st.ne - st.neighbour_tube <= pl.d_s:  # x̂_id within d_s of x̂_j
             out |= _near_dist(lo, hi, y) < pl.R_s + reach_j
         elif pl.d_s < pl.R_s:
             out |= _annulus_meets(lo, hi, y, pv.d_s, pl.d_s + reach_j, closed_outer=True)
@@ -403,8 +412,8 @@ def _outside(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
     p = st.params_V
     out = _near_dist(lo[:, 0:2], hi[:, 0:2], np.asarray(p.x0)) >= p.R
     out |= _far_dist_lohi(lo[:, 0:2], hi[:, 0:2], np.asarray(st.human, float)) <= p.d_s_h
-    for y in np.asarray(st.neighbours, float).reshape(st.K, 2):
-        out |= _far_dist_lohi(lo[:, 0:2], hi[:, 0:2], y) <= p.d_s
+    for y in np.asarray(st.neighbours, float).reshape(st.K, 2):  # within d_s of every neighbour in its tube
+        out |= _far_dist_lohi(lo[:, 0:2], hi[:, 0:2], y) <= p.d_s - st.neighbour_tube
     return out
 
 

@@ -68,7 +68,7 @@ def near_edges(st: Setting, lo: NDArray, hi: NDArray, m: float) -> NDArray:
     out |= _annulus_meets(lo, hi, np.asarray(p.x0, float), p.R - m, p.R, closed_outer=False)
     out |= _near_dist(lo, hi, np.asarray(st.human, float)) < p.d_s_h + m
     for y in np.asarray(st.neighbours, float).reshape(st.K, 2):
-        out |= _near_dist(lo, hi, y) < p.d_s + m
+        out |= _near_dist(lo, hi, y) < p.d_s + st.neighbour_tube + m
     return out
 
 
