@@ -87,17 +87,28 @@ def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
         if len(c):
             polys = [[(a, b), (cx, b), (cx, d), (a, d)] for a, b, cx, d in c[:, :4]]
             ax.add_collection(PolyCollection(polys, facecolors=COLOURS[st], edgecolors="none"))
+    from matplotlib.lines import Line2D
+
+    marks = []
     cx = np.asarray([c["x"] for c in entry["counterexamples"]]).reshape(-1, 2)
-    if len(cx):
-        ax.plot(cx[:, 0], cx[:, 1], "kx", ms=5, label="counterexamples")
+    if len(cx):  # stored worst first: the five worst numbered
+        ax.plot(cx[:, 0], cx[:, 1], "kx", ms=5)
+        for n, (x, y) in enumerate(cx[:5], 1):
+            ax.annotate(str(n), (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        marks.append(Line2D([], [], marker="x", color="k", ls="none",
+                            label="counterexamples (1 = worst V̇, …)"))
     g, h = entry["goal"], entry["human"]
     ax.plot(*h, "b^", ms=8)
     ax.plot(*g, "k*", ms=10)
+    marks += [Line2D([], [], marker="^", color="b", ls="none", label="human"),
+              Line2D([], [], marker="*", color="k", ls="none", ms=10, label="goal x_id")]
     rc = entry["rho_certified"]
     if rc is not None and math.isfinite(rc) and rc < 100:
         ax.add_patch(Circle(g, rc, fill=False, ls="--", color="k"))
+        marks.append(Line2D([], [], ls="--", color="k", label=f"certified ρ = {rc:.3g} m"))
     if entry.get("rho_max_paper"):
         ax.add_patch(Circle(g, entry["rho_max_paper"], fill=False, ls=":", color="b"))
+        marks.append(Line2D([], [], ls=":", color="b", label=f"ρ_max (32) = {entry['rho_max_paper']:.3g} m"))
     if len(cells):
         ax.set_xlim(cells[:, 0].min(), cells[:, 2].max())
         ax.set_ylim(cells[:, 1].min(), cells[:, 3].max())
@@ -106,7 +117,7 @@ def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
     extra = _critical_on_map(ax, cert, entry) if cert else []
-    ax.legend(handles=[Patch(color=COLOURS[k], label=LABELS[k]) for k in COLOURS] + extra, fontsize=7,
+    ax.legend(handles=[Patch(color=COLOURS[k], label=LABELS[k]) for k in COLOURS] + marks + extra, fontsize=7,
               loc="lower left")
     return _png(fig)
 
