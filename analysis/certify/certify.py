@@ -122,11 +122,7 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
 
     law = law or scenario.get("law")
     rng = np.random.default_rng(seed)
-    eb = human_error_bounds(scenario)
-    if e_x is not None or e_v is not None:
-        eb = ErrorBounds(eb.e_x if e_x is None else float(e_x), eb.e_v if e_v is None else float(e_v),
-                         "given on the command line" + ("" if e_x is not None and e_v is not None
-                                                        else f" (the other from: {eb.source})"))
+    eb = _error_bounds(scenario, e_x, e_v)
     checks: list[Check] = check_scenario(scenario, law, e_x=eb.e_x) + vehicle_checks(scenario, law)
     r1 = rho1_bound(scenario.get("noise.sigma_x2"), scenario.get("noise.sigma_y2"))
     if human_positions is None:
@@ -135,7 +131,7 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
         H = np.asarray(human_positions, float).reshape(-1, 2)
     cert: dict = {
         "formsafe_version": __version__, "scenario": scenario.name, "scenario_source": scenario.source,
-        "scenario_sha256": scenario.digest(), "law": law, "seed": seed,
+        "scenario_sha256": scenario.digest(), "law": law, "seed": seed, "scope": None,  # what was verified, first
         "resolution": asdict(resolution),
         "placement": __doc__.split("Placement:")[1].split("\n\n")[0].strip(),
         "checks": [c.to_dict() for c in checks],
@@ -152,10 +148,11 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
     try:
         if measure:
             cert["measured"] = measured_in_simulation(scenario, law, eb.e_x, eb.e_v, r1.rho1)
-            err = cert["measured"].get("mean_goal_error_last_20pct")
-            if neighbour_tube is None and err is not None and math.isfinite(err) and scenario.n_robots > 1:
-                tube, tube_source = float(err), "the mean goal error over the last 20 % of the scenario's simulation"
-                cert["scope"] = scope(scenario, law, H, human_source or "given", eb, tube, tube_source)
+            if neighbour_tube is None and scenario.n_robots > 1:
+                tube = _measured_tube(cert["measured"])
+                cert["scope"] = scope(scenario, law, H, human_source or "given", eb, tube,
+                                      "the mean goal error over the last 20 % of the scenario's simulation"
+                                      if tube else tube_source)
         if all(c.passed for c in checks if c.name in ("bump radii ordered",)):
             _identity_and_spheres(cert, scenario, H[0], eb, rng)
             _regions(cert, scenario, law, H, eb, resolution, rng, results, progress, bar, worst_budget, tube)
@@ -180,6 +177,22 @@ def refresh_verdict(cert: dict) -> None:
     changed it: a synthesis that a signal ended)."""
     cert["verdict"] = {**_verdict(cert, cert["_checks"], cert["law"]),
                        "advice": [a["text"] for a in cert.get("advice", [])]}
+
+
+def _error_bounds(scenario, e_x: Optional[float], e_v: Optional[float]) -> ErrorBounds:
+    """The estimator's e_x, e_v, each replaced by the command line's where given."""
+    eb = human_error_bounds(scenario)
+    if e_x is None and e_v is None:
+        return eb
+    return ErrorBounds(eb.e_x if e_x is None else float(e_x), eb.e_v if e_v is None else float(e_v),
+                       "given on the command line" + ("" if e_x is not None and e_v is not None
+                                                      else f" (the other from: {eb.source})"))
+
+
+def _measured_tube(measured: dict) -> float:
+    """The neighbour tube's default: the simulation's mean goal error over its last 20 % (0 if none)."""
+    err = measured.get("mean_goal_error_last_20pct")
+    return float(err) if err is not None and math.isfinite(err) else 0.0
 
 
 def _theorems(law: str) -> tuple:
