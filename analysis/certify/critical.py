@@ -74,19 +74,102 @@ class CriticalPoint:
 
 @dataclass
 class CriticalSearch:
-    """What the search found: certified zeros, uncertified candidates (dicts), Newton starts."""
+    """What the search found: certified zeros, uncertified candidates (dicts), Newton starts, and
+    the exhaustive pass (`exhaust`) over the cells where no zero was excluded beforehand."""
 
     points: list[CriticalPoint] = field(default_factory=list)
     candidates: list[dict] = field(default_factory=list)
     evaluated: int = 0
+    exhaustion: Optional["Exhaustion"] = None
 
     def summary(self) -> dict:
-        # Newton from starts is not exhaustive: a zero whose basin holds no start is missed
-        # (the ridge saddles of a human's bump ring, for one), so the list is never called complete
-        return {"starts": self.evaluated, "certified": len(self.points), "uncertified": len(self.candidates),
-                "method": "Levenberg–Marquardt from the starts, each zero certified by Krawczyk",
-                "complete": False,
-                "note": "not an exhaustive search: zeros whose basin holds no start may be missing"}
+        out = {"starts": self.evaluated, "certified": len(self.points), "uncertified": len(self.candidates),
+               "method": "Levenberg–Marquardt from the starts, each zero certified by Krawczyk"}
+        if self.exhaustion is None:
+            # Newton from starts is not exhaustive: a zero whose basin holds no start is missed
+            return {**out, "complete": False,
+                    "note": "not an exhaustive search: zeros whose basin holds no start may be missing"}
+        return {**out, **self.exhaustion.summary()}
+
+
+@dataclass
+class Exhaustion:
+    """The exhaustive pass over a set of cells: every box either holds no zero of g (interval
+    test or Krawczyk), holds exactly one (Krawczyk: certified), or is left unresolved at the
+    smallest side (or when the box budget ran out).  ``goal``/``goal_radius``: unresolved boxes
+    within that ball hold the goal's own zero (degenerate: V_i is quartic there, no Krawczyk test
+    passes) and are reported apart."""
+
+    unique: list[tuple[NDArray, NDArray]]
+    unresolved: NDArray  # (n, 4) x_lo, y_lo, x_hi, y_hi
+    evaluated: int
+    budget_exhausted: bool
+    goal: NDArray
+    human: NDArray
+    goal_radius: float
+    searched_area: float
+    on_edge: NDArray  # per unresolved box: it meets the edge of V_i's domain
+
+    def _where(self, b: NDArray) -> Optional[dict]:
+        if not len(b):
+            return None
+        nh, fh = _box_dist(b[:, 0:2], b[:, 2:4], self.human)
+        ng, fg = _box_dist(b[:, 0:2], b[:, 2:4], self.goal)
+        return {"boxes": int(len(b)), "area": float(np.prod(b[:, 2:4] - b[:, 0:2], axis=1).sum()),
+                "distance_to_human": [float(nh.min()), float(fh.max())],
+                "distance_to_goal": [float(ng.min()), float(fg.max())]}
+
+    def summary(self) -> dict:
+        b = self.unresolved
+        at_goal = _box_dist(b[:, 0:2], b[:, 2:4], self.goal)[1] <= self.goal_radius
+        rest, edge = b[~at_goal & ~self.on_edge], b[~at_goal & self.on_edge]
+        area = float(np.prod(b[~at_goal, 2:4] - b[~at_goal, 0:2], axis=1).sum())
+        return {"complete": not (len(rest) or len(edge)), "exhaustive_area": self.searched_area,
+                "unresolved_area": area, "unresolved_where": self._where(rest),
+                "unresolved_edge_band": self._where(edge), "boxes_evaluated": self.evaluated,
+                "budget_exhausted": self.budget_exhausted,
+                "goal_ball": f"unresolved boxes within {self.goal_radius:g} m of the goal hold its own degenerate zero",
+                "note": "every box of the searched cells holds no zero, exactly one certified zero, or is "
+                        "unresolved (listed); the rest of the domain was excluded by the decrease region's "
+                        "proved cells (V̇ < 0 there implies ∇V ≠ 0)"}
+
+
+def exhaust(fld: "_Field", lo: NDArray, hi: NDArray, min_side: float, budget: int,
+            goal_radius: float = 0.25, edge_side: float = 0.25) -> Exhaustion:
+    """Branch and bound over the boxes (rows lo, hi): `_krawczyk` excludes a box (no zero) or proves
+    exactly one zero in it; other boxes are quartered down to ``min_side``, then left unresolved.
+    Boxes that meet the edge of V_i's domain, where no enclosure of ∇V_i stays bounded, stop at
+    ``edge_side`` (reported apart as the edge band): splitting them further cannot resolve them."""
+    area = float(np.prod(hi - lo, axis=1).sum()) if len(lo) else 0.0
+    unique: list[tuple[NDArray, NDArray]] = []
+    left: list[NDArray] = []
+    n, exhausted = 0, False
+    keep = ~fld.outside(lo, hi)
+    lo, hi = lo[keep], hi[keep]
+    while len(lo):
+        if n >= budget:
+            exhausted = True
+            left.append(np.hstack([lo, hi]))
+            break
+        blo, bhi, lo, hi = lo[:4096], hi[:4096], lo[4096:], hi[4096:]
+        n += len(blo)
+        none, one, klo, khi, _ = _krawczyk(fld, blo, bhi)
+        unique += [(klo[k], khi[k]) for k in np.flatnonzero(one & ~none)]
+        open_ = ~none & ~one
+        side = (bhi - blo).max(axis=1)
+        small = (side <= min_side) | ((side <= edge_side) & fld.on_edge(blo, bhi))
+        left.append(np.hstack([blo[open_ & small], bhi[open_ & small]]))
+        slo, shi = blo[open_ & ~small], bhi[open_ & ~small]
+        if len(slo):
+            mid = 0.5 * (slo + shi)
+            kids = [(np.where(m, mid, slo), np.where(m, shi, mid))
+                    for m in (np.array([a, b], bool) for a in (0, 1) for b in (0, 1))]
+            clo, chi = np.vstack([k[0] for k in kids]), np.vstack([k[1] for k in kids])
+            o = fld.outside(clo, chi)
+            lo, hi = np.vstack([clo[~o], lo]), np.vstack([chi[~o], hi])
+    unresolved = np.vstack(left) if left else np.zeros((0, 4))
+    edge = fld.on_edge(unresolved[:, 0:2], unresolved[:, 2:4])
+    return Exhaustion(unique, unresolved, n, exhausted, fld.goal, fld.human, goal_radius, area, edge)
 
 
 def _box_dist(lo: NDArray, hi: NDArray, p: NDArray) -> tuple[NDArray, NDArray]:
@@ -121,6 +204,16 @@ class _Field:
             out |= _box_dist(lo, hi, y)[1] <= d
         return out
 
+    def on_edge(self, lo: NDArray, hi: NDArray) -> NDArray:
+        """Boxes that meet the edge of V_i's domain (the circle R or a safety circle)."""
+        p = self.params
+        near, far = _box_dist(lo, hi, np.asarray(p.x0, float))
+        out = (near < p.R) & (far >= p.R)
+        for y, d in [(self.human, p.d_s_h)] + [(y, p.d_s) for y in self.Y]:
+            near, far = _box_dist(lo, hi, y)
+            out |= (near <= d) & (far > d)
+        return out
+
 
 def _row(iv: I.Interval, r: int) -> I.Interval:
     return I.Interval(iv.lo[r], iv.hi[r], iv.bad[r])
@@ -135,7 +228,8 @@ def _krawczyk(fld: _Field, lo: NDArray, hi: NDArray):
     bad = g.bad.any(0) | H.bad.any(0) | gc.bad.any(0)
     excluded = ~bad & (((g.lo[0] > 0) | (g.hi[0] < 0)) | ((g.lo[1] > 0) | (g.hi[1] < 0)))
     # Y ≈ mid(H)⁻¹ (any Y is sound; a good one makes K small)
-    Hm = np.where(np.isfinite(H.lo) & np.isfinite(H.hi), 0.5 * (H.lo + H.hi), 0.0)
+    with np.errstate(invalid="ignore"):  # an unbounded entry (both ends infinite) gives no midpoint
+        Hm = np.where(np.isfinite(H.lo) & np.isfinite(H.hi), 0.5 * (H.lo + H.hi), 0.0)
     det = Hm[0] * Hm[3] - Hm[2] * Hm[1]
     ok = ~bad & (np.abs(det) > 1e-300)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -181,9 +275,12 @@ def _classify(H: I.Interval, k: int) -> tuple[str, list[float], list[float]]:
 
 def find_critical_points(params: BarrierParams, robot: int, offset, human, neighbours,
                          starts: Optional[NDArray] = None, grid: float = 1.5, goal_radius: float = 0.25,
-                         field_name: str = "V") -> CriticalSearch:
+                         field_name: str = "V", cells: Optional[NDArray] = None, min_side: float = 1 / 256,
+                         budget: int = 20_000) -> CriticalSearch:
     """The certified zeros of ∇_{x_i}V_i (module doc) found from ``starts`` (rows: points, e.g. the
-    centres of unproved cells) and a grid of side ``grid`` over the workspace disc."""
+    centres of unproved cells) and a grid of side ``grid`` over the workspace disc; with ``cells``
+    (rows x_lo, y_lo, x_hi, y_hi: every cell where no zero was excluded beforehand) also the
+    exhaustive pass `exhaust` over them, whose zeros join the list."""
     fld = _Field(params, offset, human, neighbours)
     lo, hi = _grid(params, grid)
     pts = np.vstack([0.5 * (lo + hi), _band_starts(fld)] + ([] if starts is None else
@@ -201,8 +298,20 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
             out.points.append(cp)
         else:
             out.candidates.append(_candidate(fld, robot, field_name, x))
+    if cells is not None:
+        ex = exhaust(fld, cells[:, 0:2], cells[:, 2:4], min_side, budget, goal_radius)
+        for lo_k, hi_k in ex.unique:
+            cp = _certify_point(fld, robot, field_name, lo_k, hi_k)
+            if all(not _overlap(cp.enclosure, p.enclosure) for p in out.points):
+                out.points.append(cp)
+        out.exhaustion = ex
     out.candidates = _cluster(out.candidates)
     return out
+
+
+def _overlap(a: list[float], b: list[float]) -> bool:
+    """Two enclosures (x_lo, y_lo, x_hi, y_hi) that meet: by uniqueness, the same zero."""
+    return a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]
 
 
 def _band_starts(fld: _Field, n_angles: int = 48) -> NDArray:
