@@ -313,6 +313,21 @@ def _critical_section(c: dict) -> str:
              f"[{p['det'][0]:.3g}, {p['det'][1]:.3g}]"] for p in pts]
     out.append(_table(rows, ["robot", "field", "human at", "type", "centre", "to goal [m]", "to human [m]",
                              "enclosure side [m]", "det H"]) if rows else "<p>none certified</p>")
+    searches = [x for x in c.get("critical_search") or [] if "error" not in x]
+    if searches:
+        def where(w):
+            return "—" if not w else (f"{w['area']:.3g} m², {w['distance_to_human'][0]:.3g}–"
+                                      f"{w['distance_to_human'][1]:.3g} m from the human")
+        out.append("<p>Is the list complete? The decrease region's proved cells hold no zero; every other cell "
+                   "was searched exhaustively (interval exclusion and Krawczyk) down to a side of 1/256 m. "
+                   "Complete only when no box is left:</p>")
+        out.append(_table([[x["robot"], html.escape(x["field"]), _num(x["human"]),
+                            "yes" if x.get("complete") else "<span class='bad'>no</span>",
+                            html.escape(where(x.get("unresolved_where"))),
+                            html.escape(where(x.get("unresolved_edge_band"))),
+                            "budget reached" if x.get("budget_exhausted") else ""] for x in searches],
+                          ["robot", "field", "human at", "complete", "unresolved (interior)",
+                           "unresolved (edge band of the domain)", ""]))
     cand = c.get("critical_candidates") or []
     if cand:
         out.append("<p>Nearly critical points that no box certifies (Hessian nearly singular: a ring or ridge of "
