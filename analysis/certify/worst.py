@@ -17,12 +17,15 @@ R_m, so the true worst case lies in [found, upper_bound].
 V̇_i grows without bound toward the edge of the law's domain (an estimate at R_robust or at
 d_s_robust of the estimated human: the barrier's logarithms diverge) and toward the edge of
 V_i's own domain, so the worst case is stated at margins m from both: R_m is the union of the
-boxes of side ≤ ``cell`` none of whose points lies within m of where the law may be undefined
-(`verify.law_undefined` with every reach grown by m) or of the edge of V_i's domain (the
+boxes of side ≤ h = res.cell/2 none of whose points lies within m of where the law may be
+undefined (`verify.law_undefined` with every reach grown by m) or of the edge of V_i's domain (the
 workspace circle, the safety discs).  Every point of R_m is at least m from those edges, and R_m
-holds every point at least m + √2·cell from them.  The ball of radius ρ_min around the goal that
+holds every point at least m + √2·h from them.  The ball of radius ρ_min around the goal that
 the decrease verification leaves out is left out the same way (V̇_i → 0 there, and the enclosures
-of the δ-norm's S^(−(δ−1)/δ) diverge as every term vanishes).
+of the δ-norm's S^(−(δ−1)/δ) diverge as every term vanishes).  For the same reason a box whose
+estimates can put x̂_i on the estimated goal (within ρ₁ + e_x of the goal) keeps an unbounded
+enclosure however its errors are split: the upper bound is then +inf (null in the JSON), said, not
+hidden.
 """
 
 from __future__ import annotations
@@ -88,12 +91,16 @@ def _region_boxes(st: Setting, res: Resolution, m: float, cell: float) -> tuple[
 
 
 def worst_case(st: Setting, res: Resolution, margin: float, rng: np.random.Generator,
-               budget: int = 3000, rtol: float = 0.02, atol: float = 1e-4, refine: int = 16) -> WorstCase:
-    """Branch-and-bound maximisation of W over R_margin and every admissible error (module doc);
-    boxes are split down to res.cell/refine."""
-    cell = res.cell / refine
-    fine = replace(res, cell=cell)
-    new_lo, new_hi = _region_boxes(st, res, margin, cell)
+               budget: int = 4000, rtol: float = 0.02, atol: float = 1e-4, refine: int = 16) -> WorstCase:
+    """Branch-and-bound maximisation of W over R_margin and every admissible error (module doc):
+    the region's boxes (R_m built at the side res.cell/2), then ``budget`` more evaluations of their
+    children, split down to res.cell/refine (position) and the error side of ``res`` (an unbounded
+    box's errors down to 1/16 of the smaller radius)."""
+    fine = replace(res, cell=res.cell / refine)
+    radii = [r for r in (st.rho1, st.e_x) if r > 0]
+    loose = replace(res, cell=res.cell, error=min(radii) / 16 if radii else None)
+    new_lo, new_hi = _region_boxes(st, res, margin, res.cell / 2)
+    budget += len(new_lo)  # the region's first pass, then the refinements
     area = float(np.prod(new_hi[:, 0:2] - new_lo[:, 0:2], axis=1).sum()) if len(new_lo) else 0.0
     if not len(new_lo):
         return WorstCase(margin, None, None, None, None, -np.inf, None, 0, True, 0.0)
@@ -116,8 +123,13 @@ def worst_case(st: Setting, res: Resolution, margin: float, rng: np.random.Gener
         pick = np.argsort(-U)[:512]  # the largest bounds first
         rest = np.ones(len(U), bool)
         rest[pick] = False
-        new_lo, new_hi, final = _split(lo[pick], hi[pick], st, fine)
-        final_U = max(final_U, float(U[pick][final].max(initial=-np.inf)))
+        # an unbounded box is one whose covering error squares reach past the law's domain: split
+        # its errors (the discs stay inside it by the margin), not its position
+        inf = ~np.isfinite(U[pick])
+        parts = [_split(lo[pick][m], hi[pick][m], st, r) for m, r in ((~inf, fine), (inf, loose))]
+        new_lo, new_hi = np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts])
+        for m, p in zip((~inf, inf), parts):
+            final_U = max(final_U, float(U[pick][m][p[2]].max(initial=-np.inf)))
         lo, hi, U = lo[rest], hi[rest], U[rest]
     upper = max(best.W, final_U, float(U.max(initial=-np.inf)))
     return best.result(st, margin, upper, n_eval, upper - best.W <= atol + rtol * abs(best.W), area)
@@ -160,7 +172,7 @@ class _Best:
 
 
 def worst_cases(st: Setting, res: Resolution, rng: np.random.Generator, margins=MARGINS,
-                budget: int = 3000) -> dict:
+                budget: int = 4000) -> dict:
     """`decrease[].worst`: the worst case at each margin (the smallest first, its numbers also at the
     top level), and a sentence on how it grows toward the edge."""
     rows = [worst_case(st, res, m, rng, budget=budget).to_dict() for m in margins]

@@ -157,7 +157,7 @@ def test_worst_case_bound_holds_against_an_independent_search_with_a_moving_huma
     assert w.found is not None and w.found > 0 and w.found <= w.upper_bound
     assert w.confirmed == pytest.approx(w.found, rel=1e-6) and w.gap == pytest.approx(w.upper_bound - w.found)
     goal = np.asarray(st.goal)
-    h = res.cell / 16
+    h = res.cell / 2  # the side at which the region is built
     sure = m + math.sqrt(2) * h  # every point this far from the edges lies in the searched region
 
     def inside(x) -> bool:
