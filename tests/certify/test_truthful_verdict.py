@@ -151,6 +151,9 @@ def _reference_W(x) -> float:
 
 
 def test_worst_case_bound_holds_against_an_independent_search_with_a_moving_human():
+    """The region R_m lies in {dist ≥ m} and holds {dist ≥ m + √2·h} (h = res.cell/2, worst.py's
+    doc), and sup over R_m lies in [found, upper_bound]: so the transcription's maximum over the inner
+    set is ≤ upper_bound and its maximum over the outer set is ≥ found."""
     m, res = 0.5, Resolution(cell=0.25)
     st = Setting(params_V=P, params_law=P, **MOVING)
     w = worst_case(st, res, m, np.random.default_rng(0), budget=60_000)
@@ -158,19 +161,30 @@ def test_worst_case_bound_holds_against_an_independent_search_with_a_moving_huma
     assert w.confirmed == pytest.approx(w.found, rel=1e-6) and w.gap == pytest.approx(w.upper_bound - w.found)
     goal = np.asarray(st.goal)
     h = res.cell / 2  # the side at which the region is built
-    sure = m + math.sqrt(2) * h  # every point this far from the edges lies in the searched region
 
-    def inside(x) -> bool:
-        return (np.linalg.norm(x) <= P.R - sure and np.linalg.norm(x - MOVING["human"]) >= P.d_s + sure
-                and np.linalg.norm(x - goal) >= res.cell + math.sqrt(2) * h)
+    def region(margin):
+        def inside(x) -> bool:
+            return (np.linalg.norm(x) <= P.R - margin and np.linalg.norm(x - MOVING["human"]) >= P.d_s + margin
+                    and np.linalg.norm(x - goal) >= res.cell + margin - m)
+        return inside
 
-    a = np.arange(-P.R, P.R + 1e-9, 0.6)
-    grid = [np.array(p) for p in np.stack(np.meshgrid(a, a), -1).reshape(-1, 2) if inside(np.array(p))]
-    vals = [_reference_W(p) for p in grid]
-    best = -np.inf
-    for j in np.argsort(vals)[-3:]:
-        sol = minimize(lambda p: -_reference_W(p) if inside(p) else 1e3, grid[j], method="Nelder-Mead",
-                       options={"xatol": 1e-4, "fatol": 1e-9, "maxiter": 150})
-        best = max(best, -sol.fun, vals[j])
-    assert best <= w.upper_bound + 1e-12  # sound: nothing in the region beats the bound
-    assert abs(best - w.found) <= w.gap  # and the found worst case matches the search within the gap
+    def search(inside) -> float:
+        a = np.arange(-P.R, P.R + 1e-9, 0.6)
+        grid = [np.array(p) for p in np.stack(np.meshgrid(a, a), -1).reshape(-1, 2) if inside(np.array(p))]
+        # and the circle where W peaks: just inside the workspace's edge
+        th = np.linspace(0, 2 * math.pi, 240, endpoint=False)
+        grid += [p for p in (P.R - 0.5 - 1e-9) * np.column_stack([np.cos(th), np.sin(th)]) if inside(p)]
+        grid += [p for p in (P.R - 0.5 - math.sqrt(2) * h - 1e-9) * np.column_stack([np.cos(th), np.sin(th)])
+                 if inside(p)]
+        vals = [_reference_W(p) for p in grid]
+        best = max(vals)
+        for j in np.argsort(vals)[-3:]:
+            sol = minimize(lambda p: -_reference_W(p) if inside(p) else 1e3, grid[j], method="Nelder-Mead",
+                           options={"xatol": 1e-5, "fatol": 1e-10, "maxiter": 200})
+            best = max(best, -sol.fun)
+        return best
+
+    inner = search(region(m + math.sqrt(2) * h))
+    assert inner <= w.upper_bound + 1e-12  # sound: nothing in the region beats the bound
+    outer = search(region(m))
+    assert outer >= w.found - 1e-9  # the found value is attained in the region (the transcription agrees)
