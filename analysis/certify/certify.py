@@ -107,7 +107,7 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
             e_x: Optional[float] = None, e_v: Optional[float] = None,
             human_positions: Optional[np.ndarray] = None, seed: int = 0,
             progress: Optional[Callable[[str], None]] = None, bar: bool = True, measure: bool = True,
-            human_source: Optional[str] = None, worst_budget: int = 20_000,
+            human_source: Optional[str] = None, worst_budget: int = 4000,
             neighbour_tube: Optional[float] = None) -> dict:
     """The certificate as a JSON-ready dict (see `formsafe certify`); also keeps the
     DecreaseResults under the key "_results" for the report (not serialised).
@@ -156,7 +156,7 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
         if all(c.passed for c in checks if c.name in ("bump radii ordered",)):
             _identity_and_spheres(cert, scenario, H[0], eb, rng)
             _regions(cert, scenario, law, H, eb, resolution, rng, results, progress, bar, worst_budget, tube)
-            _critical_points(cert, scenario, law, H, results, progress)
+            _critical_points(cert, scenario, law, H, results, progress, critical_budget=resolution.max_boxes)
         finished = True
     except (KeyboardInterrupt, SystemError) as caught:
         if not is_interruption(caught):

@@ -31,9 +31,11 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--initial-cell", type=float, default=2.0, help="side of the initial grid [m] (default 2)")
     parser.add_argument("--error-resolution", type=float, default=None,
                         help="smallest side of an estimation-error sub-box [m] (default: max(resolution, radius/2))")
-    parser.add_argument("--max-boxes", type=int, default=15_000, help="box budget per region (default 15000)")
-    parser.add_argument("--worst-boxes", type=int, default=20_000,
-                        help="box budget per margin of the worst-case search of each region (default 20000)")
+    parser.add_argument("--max-boxes", type=int, default=15_000,
+                        help="box budget per region and per critical-point search (default 15000)")
+    parser.add_argument("--worst-boxes", type=int, default=4000,
+                        help="box budget per margin of the worst-case search of each region, beyond the "
+                             "region's first pass (default 4000)")
     parser.add_argument("--law", default=None, help=f"law to certify: one of {', '.join(_laws())} (default: the "
                         "scenario's)")
     parser.add_argument("--e-x", type=float, default=None, help="bound on ‖x_h − x̂_h‖ [m] (default: from the estimator)")

@@ -15,6 +15,7 @@ exact own and human positions, Δ_v = 0.35355, gain k = 5.  Independently:
 
 from __future__ import annotations
 
+import argparse
 import html
 import json
 import math
@@ -153,22 +154,28 @@ def test_error_bounds_from_the_command_line(tmp_path):
     assert "ρ₂ of (30) does not exist" in r.stdout
 
 
-def test_the_default_scope_is_the_start_and_every_task_and_is_printed_first(tmp_path):
+def test_the_default_scope_is_the_start_and_every_task_and_is_printed_first(tmp_path, capsys):
     """The human positions the scope names (printed first, and in certificate.json) are exactly those
     verified: by default the start and every task; --start-only the start; --human-at the given ones."""
+    from analysis.certify.cli import add_certify_arguments, run_certify
+
     waypoint = "human.waypoints=[{position = [0.0, -4.9], speed = 0.5}]"
     runs = {}
     for name, flag in (("default", []), ("start", ["--start-only"]), ("all", ["--all-tasks"]),
                        ("given", ["--human-at", "0.1,-4.8"])):
         out = tmp_path / name
-        r = run("certify", str(SCENARIO), "--out", str(out), "--no-progress", "--no-simulation",
-                "--set", waypoint, "--resolution", "0.5", "--worst-boxes", "500", *flag)
-        assert r.returncode == 4, r.stderr
+        p = argparse.ArgumentParser()
+        add_certify_arguments(p)
+        code = run_certify(p.parse_args([str(SCENARIO), "--out", str(out), "--no-progress", "--no-simulation",
+                                         "--set", waypoint, "--resolution", "0.5", "--worst-boxes", "200",
+                                         "--max-boxes", "3000", *flag]))
+        stdout = capsys.readouterr().out
+        assert code == 4
         cert = json.loads((out / "certificate.json").read_text())
         verified = sorted({tuple(e["human"]) for e in cert["decrease"]})
         assert sorted(map(tuple, cert["scope"]["human_positions"])) == verified
-        assert r.stdout.splitlines()[0].startswith("scope: Theorem 4")
-        printed = re.search(r"human at: (.*?) — (.*?); (\d+) position", r.stdout)
+        assert stdout.splitlines()[0].startswith("scope: Theorem 4")
+        printed = re.search(r"human at: (.*?) — (.*?); (\d+) position", stdout)
         assert int(printed.group(3)) == len(verified)
         assert [tuple(map(float, p.split(", "))) for p in re.findall(r"\(([-\d.e]+, [-\d.e]+)\)", printed.group(1))] \
             == [tuple(p) for p in cert["scope"]["human_positions"]]
@@ -180,15 +187,16 @@ def test_the_default_scope_is_the_start_and_every_task_and_is_printed_first(tmp_
 
 def test_advice_names_the_largest_e_v_that_gives_30_a_solution_and_it_is_tight(tmp_path):
     """--e-v 0.6 leaves (30) without a solution; the advice's largest e_v (kλ·min V_i on the last sphere)
-    gives it one just below and none just above (each a full run), and the smallest gain likewise."""
-    def cert_for(*extra):
-        out = tmp_path / f"o{len(list(tmp_path.iterdir()))}"
-        r = run("certify", str(SCENARIO), "--out", str(out), "--no-progress", "--no-simulation",
-                "--resolution", "0.5", "--worst-boxes", "200", *extra)
-        assert r.returncode == 4, r.stderr
-        return r, json.loads((out / "certificate.json").read_text())
+    gives it one just below and none just above, and the smallest gain likewise (each a certification)."""
+    from analysis.certify.certify import certify
+    from analysis.certify.verify import Resolution
+    from analysis.scenario import load_scenario
 
-    r, cert = cert_for("--e-v", "0.6")
+    out = tmp_path / "o"
+    r = run("certify", str(SCENARIO), "--out", str(out), "--no-progress", "--no-simulation",
+            "--resolution", "0.5", "--worst-boxes", "200", "--e-v", "0.6")
+    assert r.returncode == 4, r.stderr
+    cert = json.loads((out / "certificate.json").read_text())
     adv = {a["quantity"]: a for a in cert["advice"]}
     e_v_max, k_min = adv["e_v"]["would_pass"], adv["gain k"]["would_pass"]
     s = cert["sphere"][0]
@@ -196,8 +204,12 @@ def test_advice_names_the_largest_e_v_that_gives_30_a_solution_and_it_is_tight(t
     assert k_min == pytest.approx(0.6 / (s["lam"] * s["min_V"][-1]), rel=1e-12) and k_min > K
     assert "what would pass" in r.stdout and adv["e_v"]["text"] in r.stdout
     assert all(a in cert["verdict"]["advice"] for a in (adv["e_v"]["text"], adv["gain k"]["text"]))
-    for e_v, exists in ((e_v_max * (1 - 1e-6), True), (e_v_max * (1 + 1e-6), False)):
-        _, c = cert_for("--e-v", repr(e_v))
-        assert (c["sphere"][0]["rho2"] is not None) == exists, e_v
-    _, c = cert_for("--e-v", "0.6", "--set", f"control.gain={k_min * (1 + 1e-6)!r}")
-    assert c["sphere"][0]["rho2"] is not None
+    sc = load_scenario(SCENARIO)
+    coarse = Resolution(cell=2.0, initial=2.0, max_boxes=50)  # (30) is solved on spheres, not by the cells
+
+    def rho2(scenario, e_v):
+        c = certify(scenario, resolution=coarse, e_v=e_v, bar=False, measure=False, worst_budget=10)
+        return c["sphere"][0]["rho2"]
+
+    assert rho2(sc, e_v_max * (1 - 1e-6)) is not None and rho2(sc, e_v_max * (1 + 1e-6)) is None
+    assert rho2(sc.with_overrides({"control.gain": k_min * (1 + 1e-6)}), 0.6) is not None

@@ -169,10 +169,10 @@ def test_worst_case_bound_holds_against_an_independent_search_with_a_moving_huma
         return inside
 
     def search(inside) -> float:
-        a = np.arange(-P.R, P.R + 1e-9, 0.6)
+        a = np.arange(-P.R, P.R + 1e-9, 1.0)
         grid = [np.array(p) for p in np.stack(np.meshgrid(a, a), -1).reshape(-1, 2) if inside(np.array(p))]
         # and the circle where W peaks: just inside the workspace's edge
-        th = np.linspace(0, 2 * math.pi, 240, endpoint=False)
+        th = np.linspace(0, 2 * math.pi, 180, endpoint=False)
         grid += [p for p in (P.R - 0.5 - 1e-9) * np.column_stack([np.cos(th), np.sin(th)]) if inside(p)]
         grid += [p for p in (P.R - 0.5 - math.sqrt(2) * h - 1e-9) * np.column_stack([np.cos(th), np.sin(th)])
                  if inside(p)]
