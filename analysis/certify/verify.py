@@ -275,7 +275,8 @@ class _Evaluator:
         Yc = col(self.Yv) if st.K else np.zeros((0, B))
         # the true neighbours anywhere in their tubes, also at the centres: the mean-value forms of g
         # and s expand in x_i only, so their centre value must cover every neighbour position
-        Y = I.add(I.Interval.of(Yc), I.Interval.of(np.full_like(Yc, -st.neighbour_tube), np.full_like(Yc, st.neighbour_tube)))
+        tau = st.neighbour_tube
+        Y = I.add(I.Interval.of(Yc), I.Interval.of(np.full_like(Yc, -tau), np.full_like(Yc, tau)))
         if point_neighbours or not st.K:
             Yh = I.Interval.of(Yc)
         else:
@@ -370,7 +371,8 @@ def law_undefined(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
     admissible error: ‖x̂_i − x0‖ ≥ R_law, or an active barrier (distance < R_s) at or within its
     d_s (the human's and each neighbour's, of x̂_i and of the goal x̂_id = x̂_h + d_i) — see
     safety.barriers' domain.  Exact for the disc errors: ‖x̂_i − x0‖ ranges up to ‖x_i − x0‖ + ρ₁,
-    ‖x̂_i − x̂_h‖ down to ‖x_i − x_h‖ − ρ₁ − e_x, ‖x̂_i − x̂_j‖ down to ‖x_i − y_j‖ − ρ₁ − ρ₁ − τ (y_j the listed neighbour position, τ its tube)."""
+    ‖x̂_i − x̂_h‖ down to ‖x_i − x_h‖ − ρ₁ − e_x, ‖x̂_i − x̂_j‖ down to ‖x_i − y_j‖ − ρ₁ − ρ₁ − τ
+    (y_j the listed neighbour position, τ its tube)."""
     pv, pl = st.params_V, st.params_law
     x0, xh, goal = np.asarray(pv.x0, float), np.asarray(st.human, float), st.goal
     if np.linalg.norm(goal - x0) + st.e_x >= pl.R:  # the goal estimate can leave the law's disc
