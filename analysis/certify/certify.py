@@ -478,19 +478,51 @@ def _verdict(cert: dict, checks: list[Check], law: str) -> dict:
 
 
 def _region_reasons(th4: list[dict]) -> list[str]:
-    out = []
+    """One line per distinct reason, naming every robot and human position it holds for (a table of
+    sixteen near-identical lines says less than one line that lists them)."""
+    groups: dict[tuple, list[dict]] = {}
     for e in th4:
-        where = f"robot {e['robot']}, human at {e['human']}"
         if "error" in e:
-            out.append(f"{where}: verification failed: {e['error']}")
+            key = ("error", e["error"])
         elif e["rho_max_paper"] is None:
-            out.append(f"{where}: ρ₂ of (30) does not exist, so ρ_max (32) is undefined; {where_certified(e)}")
+            key = ("no_rho2", e["rho_certified"] >= e["workspace_reach"])
         elif not e["agrees_with_rho_max"]:
-            nowhere = e["rho_certified"] >= e["workspace_reach"]
-            out.append(f"{where}: {where_certified(e)}"
-                       + (f"; Theorem 4 needs it outside ρ_max = {e['rho_max_paper']:.4g} m (32)" if nowhere else
-                          f" > ρ_max = {e['rho_max_paper']:.4g} m (32)"
-                          + (f"; counterexample at {e['rho_refuted']:.4g} m" if e["counterexamples"] else "")))
+            key = ("above", e["rho_certified"] >= e["workspace_reach"])
+        else:
+            continue
+        groups.setdefault(key, []).append(e)
+    return [_group_line(key, es) for key, es in groups.items()]
+
+
+def _group_line(key: tuple, es: list[dict]) -> str:
+    where = "; ".join(f"robot {e['robot']}, human at {e['human']}" for e in es) if len(es) < 3 else (
+        f"{len(es)} regions (robots {', '.join(map(str, sorted({e['robot'] for e in es})))}, human at "
+        f"{', '.join(map(str, _unique([e['human'] for e in es])))})")
+    if key[0] == "error":
+        return f"{where}: verification failed: {key[1]}"
+    if len(es) == 1:
+        e = es[0]
+        if key[0] == "no_rho2":
+            return f"{where}: ρ₂ of (30) does not exist, so ρ_max (32) is undefined; {where_certified(e)}"
+        return (f"{where}: {where_certified(e)}" + (f"; Theorem 4 needs it outside ρ_max = {e['rho_max_paper']:.4g} m (32)"
+                if key[1] else f" > ρ_max = {e['rho_max_paper']:.4g} m (32)"
+                + (f"; counterexample at {e['rho_refuted']:.4g} m" if e["counterexamples"] else "")))
+    cex = [e["rho_refuted"] for e in es if e["counterexamples"]]
+    far = f" (counterexamples out to {min(cex):.4g}–{max(cex):.4g} m from the goal)" if cex else ""
+    rho = [e["rho_certified"] for e in es]
+    what = "V̇ < 0 is certified nowhere in the workspace" if key[1] else \
+        f"V̇ < 0 certified only outside ρ = {min(rho):.4g}–{max(rho):.4g} m"
+    if key[0] == "no_rho2":
+        return f"{where}: ρ₂ of (30) does not exist, so ρ_max (32) is undefined; {what}{far}"
+    rm = [e["rho_max_paper"] for e in es]
+    return f"{where}: {what}{far}; Theorem 4 needs it outside ρ_max = {min(rm):.4g}–{max(rm):.4g} m (32)"
+
+
+def _unique(xs: list) -> list:
+    out = []
+    for x in xs:
+        if x not in out:
+            out.append(x)
     return out
 
 

@@ -36,6 +36,14 @@ def test_paper_sim_is_not_certifiable_with_reasons(run, capsys):
     assert cert["scenario_sha256"] and cert["formsafe_version"]
     th4 = [e for e in cert["decrease"] if e["theorem"] == 4]
     assert len(th4) == 4 and all(e["cells"] for e in th4)
+    # one line per distinct reason: the four robots' identical region reasons are one line naming them all
+    region_lines = [r for r in cert["verdict"]["reasons"] if "(32)" in r]
+    kinds = {(e["rho_max_paper"] is None, e["rho_certified"] >= e["workspace_reach"]) for e in th4
+             if not e.get("agrees_with_rho_max")}
+    assert len(region_lines) == len(kinds) < len(th4)
+    for e in th4:
+        if not e.get("agrees_with_rho_max"):
+            assert any(str(e["robot"]) in line and str(e["human"]) in line for line in region_lines)
 
 
 def test_bad_scenario_is_an_input_error(tmp_path):
