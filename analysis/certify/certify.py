@@ -283,8 +283,10 @@ def _regions(cert: dict, scenario, law: str, H: np.ndarray, eb: ErrorBounds, res
             try:
                 st = _settings(scenario, law, i, H[k], eb, th, tube=tube)
                 # Theorem 1 with a moving human is refuted far from the goal (the identity of (16) fails):
-                # only its refutation matters, so cells inside its farthest counterexample are not refined
-                res = verify_decrease(st, resolution, rng, prune=th == 1)
+                # beside Theorem 4 only its refutation matters, so cells inside its farthest counterexample
+                # are not refined; where it is the verdict's theorem (the nominal law) its areas and
+                # annuli are the result, so every cell is refined
+                res = verify_decrease(st, resolution, rng, prune=th == 1 and _theorems(law)[0] != 1)
             except Exception as exc:  # noqa: BLE001 - e.g. a parameter the barrier refuses
                 _pass_interruption(exc)
                 cert["decrease"].append({"theorem": th, "robot": i, "human": H[k].tolist(), "error": str(exc)})
