@@ -92,6 +92,10 @@ def _estimator_bounds(scenario, kind: str, dp: float, dv: float) -> ErrorBounds:
         return ErrorBounds(float(b.e_x), float(b.e_v), "the active–passive estimator's certified worst-case error ("
                            "robots at the formation, the path's corners as accelerations over one sample)")
     except Exception as exc:  # noqa: BLE001 - reported, with the measurement bound used instead
+        from analysis.signals import interruption_of, is_interruption
+
+        if is_interruption(exc):  # a Ctrl-C that compiled code handed back as a SystemError
+            raise interruption_of(exc) from exc
         return ErrorBounds(math.sqrt(2) * dp, math.sqrt(2) * dv,
                            f"estimator {kind!r}: its bound could not be computed ({exc}); measurement bound used")
 

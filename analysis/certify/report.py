@@ -13,6 +13,8 @@ import numpy as np
 
 from analysis.log import write_text_atomic
 
+from .certify import scope_lines, where_certified
+
 COLOURS = {0: "#4caf50", 1: "#e53935", 2: "#ffb300", 3: "#8e24aa", 4: "#9e9e9e"}
 LABELS = {0: "proved V̇ < 0", 1: "refuted (counterexample)", 2: "undecided", 3: "law may be undefined",
           4: "edge of V's domain"}
@@ -85,17 +87,28 @@ def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
         if len(c):
             polys = [[(a, b), (cx, b), (cx, d), (a, d)] for a, b, cx, d in c[:, :4]]
             ax.add_collection(PolyCollection(polys, facecolors=COLOURS[st], edgecolors="none"))
+    from matplotlib.lines import Line2D
+
+    marks = []
     cx = np.asarray([c["x"] for c in entry["counterexamples"]]).reshape(-1, 2)
-    if len(cx):
-        ax.plot(cx[:, 0], cx[:, 1], "kx", ms=5, label="counterexamples")
+    if len(cx):  # stored worst first: the five worst numbered
+        ax.plot(cx[:, 0], cx[:, 1], "kx", ms=5)
+        for n, (x, y) in enumerate(cx[:5], 1):
+            ax.annotate(str(n), (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        marks.append(Line2D([], [], marker="x", color="k", ls="none",
+                            label="counterexamples (1 = worst V̇, …)"))
     g, h = entry["goal"], entry["human"]
     ax.plot(*h, "b^", ms=8)
     ax.plot(*g, "k*", ms=10)
+    marks += [Line2D([], [], marker="^", color="b", ls="none", label="human"),
+              Line2D([], [], marker="*", color="k", ls="none", ms=10, label="goal x_id")]
     rc = entry["rho_certified"]
     if rc is not None and math.isfinite(rc) and rc < 100:
         ax.add_patch(Circle(g, rc, fill=False, ls="--", color="k"))
+        marks.append(Line2D([], [], ls="--", color="k", label=f"certified ρ = {rc:.3g} m"))
     if entry.get("rho_max_paper"):
         ax.add_patch(Circle(g, entry["rho_max_paper"], fill=False, ls=":", color="b"))
+        marks.append(Line2D([], [], ls=":", color="b", label=f"ρ_max (32) = {entry['rho_max_paper']:.3g} m"))
     if len(cells):
         ax.set_xlim(cells[:, 0].min(), cells[:, 2].max())
         ax.set_ylim(cells[:, 1].min(), cells[:, 3].max())
@@ -104,7 +117,7 @@ def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
     extra = _critical_on_map(ax, cert, entry) if cert else []
-    ax.legend(handles=[Patch(color=COLOURS[k], label=LABELS[k]) for k in COLOURS] + extra, fontsize=7,
+    ax.legend(handles=[Patch(color=COLOURS[k], label=LABELS[k]) for k in COLOURS] + marks + extra, fontsize=7,
               loc="lower left")
     return _png(fig)
 
@@ -179,7 +192,7 @@ def _dense_table(entries: list[dict]) -> str:
         sound = d["nonneg_in_proved_cells"] == 0
         rows.append([e["theorem"], e["robot"], d["samples"], d["nonneg"], _num(d["closest_nonneg"]),
                      _num(d["farthest_nonneg"]), _num(e.get("rho_refuted")), d["nonneg_beyond_certified_rho"],
-                     "<span class='ok'>0 (sound)</span>" if sound else
+                     "<span class='ok'>0 (none found: consistent, not a proof)</span>" if sound else
                      f"<span class='bad'>{d['nonneg_in_proved_cells']} (UNSOUND)</span>"])
     if not rows:
         return ""
@@ -187,6 +200,30 @@ def _dense_table(entries: list[dict]) -> str:
             + _table(rows, ["theorem", "robot", "samples", "V̇ ≥ 0", "closest V̇ ≥ 0 to the goal [m]",
                             "farthest [m]", "farthest counterexample (B&B) [m]", "V̇ ≥ 0 beyond the certified ρ",
                             "V̇ ≥ 0 in proved cells"]))
+
+
+def _worst_table(entries: list[dict]) -> str:
+    """The worst V̇_i of each region at each margin from the edge of the law's domain: the point found
+    (plain floats) and the sound upper bound (worst.py)."""
+    rows = []
+    for e in entries:
+        w = e.get("worst")
+        if not w:
+            continue
+        for r in w["by_margin"]:
+            at = "—" if r["at"] is None else f"({r['at'][0]:.3f}, {r['at'][1]:.3f})"
+            rows.append([e["theorem"], e["robot"], _num(e["human"]), _num(r["margin"]), _num(r["found"]),
+                         _num(r["confirmed"]), at, _num(r["upper_bound"]), _num(r["gap"]),
+                         "closed" if r["complete"] else "budget reached"])
+        rows.append(["", "", "", "", html.escape(w["toward_edge"]), "", "", "", "", ""])
+    if not rows:
+        return ""
+    return ("<h3>Worst case of V̇_i (branch and bound over position and every admissible error)</h3>"
+            "<p>At each margin m from where the law may be undefined and from the edge of V_i's domain: the largest "
+            "V̇_i found (closed-loop formula, and by central difference of safety.barriers' V_i), where, and a sound "
+            "upper bound over the whole region; the true worst case lies between them.</p>"
+            + _table(rows, ["theorem", "robot", "human at", "margin [m]", "worst V̇ found", "confirmed (FD)", "at",
+                            "upper bound", "gap", "search"]))
 
 
 def _choices(c: dict) -> str:
@@ -276,6 +313,21 @@ def _critical_section(c: dict) -> str:
              f"[{p['det'][0]:.3g}, {p['det'][1]:.3g}]"] for p in pts]
     out.append(_table(rows, ["robot", "field", "human at", "type", "centre", "to goal [m]", "to human [m]",
                              "enclosure side [m]", "det H"]) if rows else "<p>none certified</p>")
+    searches = [x for x in c.get("critical_search") or [] if "error" not in x]
+    if searches:
+        def where(w):
+            return "—" if not w else (f"{w['area']:.3g} m², {w['distance_to_human'][0]:.3g}–"
+                                      f"{w['distance_to_human'][1]:.3g} m from the human")
+        out.append("<p>Is the list complete? The decrease region's proved cells hold no zero; every other cell "
+                   "was searched exhaustively (interval exclusion and Krawczyk) down to a side of 1/256 m. "
+                   "Complete only when no box is left:</p>")
+        out.append(_table([[x["robot"], html.escape(x["field"]), _num(x["human"]),
+                            "yes" if x.get("complete") else "<span class='bad'>no</span>",
+                            html.escape(where(x.get("unresolved_where"))),
+                            html.escape(where(x.get("unresolved_edge_band"))),
+                            "budget reached" if x.get("budget_exhausted") else ""] for x in searches],
+                          ["robot", "field", "human at", "complete", "unresolved (interior)",
+                           "unresolved (edge band of the domain)", ""]))
     cand = c.get("critical_candidates") or []
     if cand:
         out.append("<p>Nearly critical points that no box certifies (Hessian nearly singular: a ring or ridge of "
@@ -288,16 +340,34 @@ def _critical_section(c: dict) -> str:
     return "".join(out)
 
 
+def _scope_section(c: dict) -> str:
+    """What was verified, before what was proved (certify.scope)."""
+    sc = c.get("scope")
+    if not sc:
+        return ""
+    lines = scope_lines(sc)
+    items = "".join(f"<li>{html.escape(x.strip())}</li>" for x in lines[1:])
+    extra = ""
+    if c.get("interrupted"):
+        extra = (f"<p class='bad'><b>Interrupted</b> by {html.escape(c['interrupted']['signal'])}: a partial "
+                 "certificate, only the regions below were verified.</p>")
+    return f"<h2>Scope</h2><p>{html.escape(lines[0])}</p><ul>{items}</ul>{extra}"
+
+
 def render_html(cert: dict) -> str:
     c = _clean(cert)
     v = c["verdict"]
     parts = [f"<h1>Certification of {html.escape(c['scenario'])}</h1>",
              f"<p>formsafe {html.escape(str(c['formsafe_version']))}, law <b>{html.escape(c['law'])}</b>, "
              f"scenario SHA-256 <code>{c['scenario_sha256'][:16]}…</code>, source {html.escape(c['scenario_source'])}</p>",
+             _scope_section(c),
              f"<p class='{'ok' if v['certified'] else 'bad'}'>Verdict: "
              f"<b>{'CERTIFIED' if v['certified'] else 'NOT CERTIFIABLE'}</b></p>"]
     if v["reasons"]:
         parts.append("<ul>" + "".join(f"<li>{html.escape(r)}</li>" for r in v["reasons"]) + "</ul>")
+    if v.get("advice"):
+        parts.append("<p>What would pass (each with everything else as given):</p><ul>"
+                     + "".join(f"<li>{html.escape(a)}</li>" for a in v["advice"]) + "</ul>")
     parts.append("<h2>Assumptions and standing conditions</h2>")
     parts.append(_choices(c))
     parts.append(_table([[("n/a" if not k.get("applicable", True) else
@@ -325,7 +395,9 @@ def render_html(cert: dict) -> str:
             rows.append([s["robot"], _num(s["lam"]), _num(s["rho2"]), _num(s["rho_max"]), _num(s["rho_direct"]),
                          html.escape("; ".join(s["notes"]))])
     parts.append("<h3>λ, ρ₂, ρ_max of (30)–(32) (ipopt over spheres, human at the start)</h3>")
-    parts.append(_table(rows, ["robot", "λ", "ρ₂", "ρ_max", "largest ρ with min‖∇V‖ ≤ e_v", "notes"]))
+    parts.append(_table(rows, ["robot", "λ [1/m]", "ρ₂ [m]", "ρ_max [m]",
+                               "largest ρ [m] with min k‖∇V_i‖ ≤ e_v + e_track (k‖∇V_i‖ and e_v in m/s)",
+                               "notes"]))
     parts.append(f"<img alt='sphere bounds' src='data:image/png;base64,{_sphere_figure(c['sphere'])}'>")
     it = c.get("identity")
     if it and "names" in it:
@@ -340,15 +412,18 @@ def render_html(cert: dict) -> str:
     rows = []
     for e in c["decrease"]:
         if "error" in e:
-            rows.append([e["theorem"], e["robot"], _num(e["human"]), "—", "—", "—", "—", html.escape(e["error"])])
+            rows.append([e["theorem"], e["robot"], _num(e["human"]), "—", "—", "—", "—", "—", html.escape(e["error"])])
             continue
-        cnt = e["counts"]
-        rows.append([e["theorem"], e["robot"], _num(e["human"]), _num(e["rho_certified"]), _num(e["rho_refuted"]),
-                     _num(e.get("rho_max_paper")),
-                     f"{cnt['proved']}/{cnt['refuted']}/{cnt['undecided']}/{cnt['undefined']}/{cnt['edge']}",
-                     "budget exhausted" if e["budget_exhausted"] else ""])
-    parts.append(_table(rows, ["theorem", "robot", "human at", "smallest certified ρ", "farthest counterexample",
-                               "ρ_max (32)", "cells proved/refuted/undecided/undefined/edge", ""]))
+        cnt, ar = e["counts"], e["areas"]
+        rows.append([e["theorem"], e["robot"], _num(e["human"]), html.escape(where_certified(e)),
+                     _num(e.get("rho_certified_off_edge")), _num(e["rho_refuted"]), _num(e.get("rho_max_paper")),
+                     " / ".join(f"{cnt[k]} ({ar[k]:.3g} m²)" for k in ("proved", "refuted", "undecided", "undefined",
+                                                                       "edge")),
+                     "<span class='bad'>budget exhausted: not complete</span>" if e["budget_exhausted"] else ""])
+    parts.append(_table(rows, ["theorem", "robot", "human at", "certified", "ρ without the edge cells [m]",
+                               "farthest counterexample [m]", "ρ_max (32) [m]",
+                               "cells (area) proved / refuted / undecided / undefined / edge", ""]))
+    parts.append(_worst_table(c["decrease"]))
     parts.append(_dense_table(c["decrease"]))
     parts.append(_critical_section(c))
     parts.append(_synthesis_section(c))
@@ -357,8 +432,7 @@ def render_html(cert: dict) -> str:
         if "error" in e or (e["theorem"], e["robot"]) in shown:
             continue
         shown.add((e["theorem"], e["robot"]))
-        title = (f"Theorem {e['theorem']}, robot {e['robot']}, human at {e['human']}: "
-                 f"certified outside ρ = {_num(e['rho_certified'])}")
+        title = f"Theorem {e['theorem']}, robot {e['robot']}, human at {e['human']}: {where_certified(e)}"
         parts.append(f"<figure><img alt='{html.escape(title)}' src='data:image/png;base64,{_map_figure(e, title, c)}'>"
                      f"<figcaption>{html.escape(title)}</figcaption></figure>")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}table{border-collapse:collapse;"
