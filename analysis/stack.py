@@ -194,6 +194,7 @@ class ControlStack:
         self.human.reset(hp, hv, self.own.mean)
         self.started = True
         self._since_update = 0.0
+        self._update_margin()  # the margins of the first sample, not the design values
         self._use_human_set()
 
     def measure(self, z_own: NDArray, z_hpos: NDArray, z_hvel: NDArray, dt: float) -> None:

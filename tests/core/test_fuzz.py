@@ -130,6 +130,10 @@ def bounded():
             signal.alarm(max(1, outer - (GENEROUS - left)))
 
 
+# A long command's progress on a non-terminal stderr: one line per stage (analysis.progress)
+PROGRESS_LINE = re.compile(r"^.+: (started, .*|\d+/\d+ .*)\(\d+\.\d s\)$")
+
+
 def _run(argv: list[str]) -> int:
     """main's exit code, argparse's own refusals (SystemExit 2) included, within GENEROUS s."""
     with bounded():
@@ -143,7 +147,8 @@ def _ends_cleanly(capsys, code: int, allowed: tuple[int, ...]) -> str:
     captured = capsys.readouterr()
     assert code in allowed, captured.err
     assert "Traceback" not in captured.err and "internal error" not in captured.err, captured.err
-    lines = [line for line in captured.err.strip().splitlines() if not line.startswith(("usage:", " "))]
+    lines = [line for line in captured.err.strip().splitlines()
+             if not line.startswith(("usage:", " ")) and not PROGRESS_LINE.match(line)]
     if code == 2:  # one line naming what is wrong (argparse's follows its usage lines)
         assert len(lines) == 1 and "error:" in lines[0], captured.err
     return captured.out

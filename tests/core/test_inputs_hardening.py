@@ -5,6 +5,8 @@ recordings and logs, and recorded human paths (jittered rows, rows 1e-300 s apar
 
 from __future__ import annotations
 
+import re
+
 import json
 import math
 import os
@@ -21,8 +23,12 @@ EXIT_OK, EXIT_INPUT, EXIT_STOPPED = 0, 2, 3
 PX4_RUN = Path(__file__).resolve().parents[3] / "shared" / "px4-sih" / "run1"
 
 
+# A long command's progress on a non-terminal stderr: one line per stage (analysis.progress)
+PROGRESS_LINE = re.compile(r"^.+: (started, .*|\d+/\d+ .*)\(\d+\.\d s\)$")
+
+
 def _one_line_error(capsys, *words: str) -> str:
-    err = capsys.readouterr().err
+    err = "\n".join(line for line in capsys.readouterr().err.splitlines() if not PROGRESS_LINE.match(line))
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert "error:" in err and all(w in err for w in words), err
     return err
