@@ -283,6 +283,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     try:
         if args.command in FRESH_OUT and getattr(args, "out", None) is not None and not getattr(args, "dry_run", False):
+            args.out_created = not Path(args.out).exists()  # a command that writes nothing removes it (fly)
             prepare_out(args.out, args.overwrite, getattr(args, "resume", False))
         return int(args.func(args))
     except (ScenarioError, InputError, FileNotFoundError, OutDirError, LogError, ParameterError,

@@ -22,12 +22,12 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "hold_time": (0.0, 3600.0, True), "connect_timeout": (0.0, 3600.0, True), "health_timeout": (0.0, 3600.0, True),
     "arm_timeout": (0.0, 3600.0, True), "takeoff_timeout": (0.0, 3600.0, True), "offboard_timeout": (0.0, 3600.0, True),
     "land_timeout": (0.0, 3600.0, True), "duration": (0.0, 86400.0, True), "yaw_deg": (-360.0, 360.0, False),
-    "telemetry_rate": (0.0, 500.0, True),
+    "telemetry_rate": (0.0, 500.0, True), "discovery_window": (0.0, 60.0, False),
 }
 UNITS = {"rate": "Hz", "altitude": "m", "max_speed": "m/s", "altitude_gain": "1/s", "max_climb": "m/s",
          "telemetry_timeout": "s", "hold_time": "s", "connect_timeout": "s", "health_timeout": "s", "arm_timeout": "s",
          "takeoff_timeout": "s", "offboard_timeout": "s", "land_timeout": "s", "duration": "s", "yaw_deg": "deg",
-         "telemetry_rate": "Hz"}
+         "telemetry_rate": "Hz", "discovery_window": "s"}
 
 
 class FlightOptionError(ValueError):
@@ -55,6 +55,11 @@ class FlightOptions:
     apart; holding would leave a robot in the way of a walking human), "hold" (brake and
     hold hold_time, then land) or "land" (land at once); in every case the event is
     logged and the flight exits 6.
+    system_ids: the MAVLink system id each vehicle must answer with (default k + 1 for
+    vehicle k, as PX4 SITL instance k and `formsafe sim-vehicles`); leader_system_id: the
+    leader vehicle's (default N + 1); discovery_window [s]: after a URL's first system,
+    how long `fly` listens for a second one on the same URL (longer than the vehicles'
+    heartbeat period: PX4 sends one a second) before it takes the next URL.
     """
 
     rate: float = 20.0
@@ -79,6 +84,9 @@ class FlightOptions:
     yaw_deg: float = 0.0
     telemetry_rate: Optional[float] = None
     on_violation: str = "continue"
+    system_ids: Optional[list] = None
+    leader_system_id: Optional[int] = None
+    discovery_window: float = 1.5
 
     def __post_init__(self) -> None:
         for name, (lo, hi, open_lo) in RANGES.items():
@@ -96,9 +104,35 @@ class FlightOptions:
                 raise FlightOptionError(f"flight.{name}", getattr(self, name), f"must be one of {', '.join(allowed)}")
         if self.origin is not None:
             check_origin(self.origin)
+        _check_system_ids(self.system_ids, self.leader_system_id)
         for name in ("offsets", "leader_offset"):
             if getattr(self, name) is not None and not isinstance(getattr(self, name), (list, tuple)):
                 raise FlightOptionError(f"flight.{name}", getattr(self, name), "a list of [x, y] metres")
+
+
+def _is_system_id(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 254
+
+
+def _check_system_ids(ids: Any, leader: Any) -> None:
+    """MAVLink system ids are integers 1..254, one per vehicle, all different."""
+    if ids is not None and (not isinstance(ids, (list, tuple)) or not all(_is_system_id(v) for v in ids)
+                            or len(set(ids)) != len(ids)):
+        raise FlightOptionError("flight.system_ids", ids, "a list of distinct MAVLink system ids 1..254, one per "
+                                                          "vehicle")
+    if leader is not None and (not _is_system_id(leader) or leader in (ids or [])):
+        raise FlightOptionError("flight.leader_system_id", leader, "a MAVLink system id 1..254 no vehicle uses")
+
+
+def expected_system_ids(opts: "FlightOptions", n: int) -> tuple[list[int], int]:
+    """(one id per vehicle, the leader's): the configured ones, else PX4 SITL's k + 1 and N + 1."""
+    ids = list(opts.system_ids) if opts.system_ids is not None else list(range(1, n + 1))
+    if len(ids) != n:
+        raise FlightOptionError("flight.system_ids", opts.system_ids, f"expected {n} ids, one per vehicle")
+    leader = opts.leader_system_id if opts.leader_system_id is not None else max(ids) + 1
+    if leader in ids or leader > 254:
+        raise FlightOptionError("flight.leader_system_id", leader, "a MAVLink system id 1..254 no vehicle uses")
+    return ids, leader
 
 
 def check_origin(value: Any) -> tuple[float, float, float]:
@@ -140,6 +174,8 @@ def schema_lines() -> list[str]:
         else:
             rule = {"failsafe_action": " | ".join(FAILSAFE_ACTIONS), "frame": " | ".join(FRAMES),
                     "on_violation": " | ".join(VIOLATION_REACTIONS), "origin": "[lat, lon, alt]",
-                    "offsets": "[[x, y], ...] m, one per vehicle", "leader_offset": "[x, y] m"}[f.name]
+                    "offsets": "[[x, y], ...] m, one per vehicle", "leader_offset": "[x, y] m",
+                    "system_ids": "[id, ...] 1..254, one per vehicle (default k+1)",
+                    "leader_system_id": "1..254 (default N+1)"}[f.name]
         out.append(f"  {f.name:<20} default {str(f.default):<10} {rule}")
     return out

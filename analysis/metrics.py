@@ -6,6 +6,7 @@ substeps are used, so a violation between two samples is counted.
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import numpy as np
@@ -85,19 +86,62 @@ def qp_metrics(arrays: dict[str, NDArray]) -> dict[str, Any]:
 
 
 def safety_summary(outcome: dict[str, Any]) -> dict[str, Any]:
-    """The runtime monitor's verdict (analysis.monitor) as it is in the run's outcome."""
+    """The runtime monitor's verdict (analysis.monitor) as it is in the run's outcome;
+    `stuck_robots` counts robots (one robot stuck twice is one), `stuck` lists the episodes."""
     stuck = outcome.get("stuck") or []
+    robots = {int(m.group(1)) for m in (re.match(r"robot (\d+) ", str(e)) for e in stuck) if m}
     return {"safe": bool(outcome.get("safe", True)), "violation_events": int(outcome.get("violations", 0)),
             "first_violation_t": outcome.get("first_violation_t"), "first_violation": outcome.get("first_violation"),
-            "stuck_robots": len(stuck), "stuck": stuck}
+            "stuck_robots": len(robots), "stuck": stuck}
+
+
+def _max_finite(v: NDArray) -> Any:
+    """The largest finite value (a step without an estimate, e.g. a failsafe's, is NaN), or None."""
+    f = np.asarray(v, float)[np.isfinite(v)]
+    return float(f.max()) if f.size else None
 
 
 def estimation_metrics(arrays: dict[str, NDArray]) -> dict[str, Any]:
-    """Errors of the estimates against the truth (simulation) and how often ‖x_i − x̂_i‖ ≤ ρ₁."""
+    """Errors of the estimates against the truth (simulation) and how often ‖x_i − x̂_i‖ ≤ ρ₁,
+    over the steps that had an estimate (a step whose control failed has none: its NaN
+    would hide the error of every step before it)."""
     own = np.linalg.norm(arrays["x_true"] - arrays["x_hat"], axis=-1)
     hp = np.linalg.norm(arrays["human_hat"] - arrays["human_true"][:, None, :], axis=-1)
     hv = np.linalg.norm(arrays["human_vel_hat"] - arrays["human_vel_true"][:, None, :], axis=-1)
-    return {"max_own_estimation_error": float(own.max()),
-            "max_human_position_error": float(hp.max()),
-            "max_human_velocity_error": float(hv.max()),
-            "margin_held_fraction": float((own <= arrays["rho1"]).mean())}
+    seen = np.isfinite(own)
+    return {"max_own_estimation_error": _max_finite(own),
+            "max_human_position_error": _max_finite(hp),
+            "max_human_velocity_error": _max_finite(hv),
+            "margin_held_fraction": float((own[seen] <= np.broadcast_to(arrays["rho1"], own.shape)[seen]).mean())
+            if seen.any() else None}
+
+
+# quantities of every step of a flight, the failsafe phase included (a hold is a phase of the flight)
+SAFETY_KEYS = ("min_interrobot_distance", "min_human_distance", "max_critical_ratio", "max_radius",
+               "safety_violations")
+NO_TRUTH = ("a flight has no true position: its x_true is the vehicle's reported (telemetry) position, so an "
+            "error against the truth cannot be measured")
+
+
+def flight_metrics(scenario: Scenario, law: str, seed: int, arrays: dict[str, NDArray],
+                   outcome: dict[str, Any]) -> dict[str, Any]:
+    """The metrics of a flight log: the goal and estimation numbers on the formation phase
+    (phase 0), the distances and `safety_violations` on every step (the failsafe's too),
+    and, since telemetry is not the truth, the own-position error against the truth left
+    out (None, with the reason in `null_reasons`), its difference from telemetry given
+    instead."""
+    phase = np.asarray(arrays.get("phase", np.zeros(len(arrays.get("t", [])))))
+    formation = {k: v[phase == 0] for k, v in arrays.items()}
+    m = compute_metrics(scenario, law, seed, formation, outcome)
+    reasons: dict[str, str] = dict(m.get("null_reasons", {}))
+    if len(arrays.get("t", [])):
+        every = compute_metrics(scenario, law, seed, arrays, outcome)
+        m.update({k: every.get(k) for k in SAFETY_KEYS})
+        m["failsafe_steps"] = int((phase != 0).sum())
+    if "max_own_estimation_error" in m:
+        m["max_own_estimate_telemetry_difference"] = m["max_own_estimation_error"]
+        m["max_own_estimation_error"] = m["margin_held_fraction"] = None
+        reasons["max_own_estimation_error"] = reasons["margin_held_fraction"] = NO_TRUTH
+    if reasons:
+        m["null_reasons"] = reasons
+    return m

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import signal
 import sys
 import time
@@ -32,7 +33,18 @@ EXIT_UNSAFE = 6
 LAW_CHOICES = ("nominal", "robust", "robust+qp", "qp")
 
 
+# "-33.86,151.2,0" is a value, not an option: argparse takes a word starting with "-" for an option
+# unless it is one number, so a southern or western --origin/--homes would need "--origin=..."
+_NEGATIVE_VALUE = re.compile(r"^-\d+$|^-\d*\.\d+$|^-?\d*\.?\d+(?:[eE][-+]?\d+)?(?:[,;]-?\d*\.?\d+(?:[eE][-+]?\d+)?)+$")
+
+
+def allow_negative_values(p: argparse.ArgumentParser) -> None:
+    """Let option values such as ``-33.86,151.2,0`` (lat,lon,alt lists) start with a minus."""
+    p._negative_number_matcher = _NEGATIVE_VALUE  # argparse's own hook for what counts as a negative number
+
+
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
+    allow_negative_values(p)
     p.add_argument("scenario", help="scenario file or preset name")
     p.add_argument("--vehicle", action="append", required=True, metavar="URL",
                    help="MAVSDK URL of one vehicle, in robot order (repeat; PX4 SITL instance k: "
@@ -76,9 +88,14 @@ def run_fly(args: argparse.Namespace) -> int:
     result = fly(scenario, args.vehicle, leader, law=args.law, options=opts, out_dir=args.out,
                  dry_run=args.dry_run, force=args.force, seed=args.seed, progress=wants_progress(args))
     out = result.outcome
+    if result.log_dir is None:
+        _remove_if_created_empty(args)
     if result.exit_code not in (0,):
         print(f"formsafe fly: {STOP_WORDS.get(out.get('stop_reason'), 'stopped')}: {out.get('message', '')}",
               file=sys.stderr)
+    elif args.dry_run:
+        print(f"dry run passed: {len(args.vehicle)} vehicles connected and healthy, every pre-flight check holds; "
+              "nothing armed (run without --dry-run to fly)")
     if result.metrics:
         keys = ("completed", "safe", "violation_events", "min_interrobot_distance", "min_human_distance",
                 "max_critical_ratio", "mean_goal_error_last_20pct", "safety_violations", "stuck_robots")
@@ -89,6 +106,19 @@ def run_fly(args: argparse.Namespace) -> int:
     if result.log_dir is not None:
         print(f"wrote {result.log_dir} (formsafe report {args.out})")
     return _exit_code(result.exit_code)
+
+
+def _remove_if_created_empty(args: argparse.Namespace) -> None:
+    """A fly that wrote nothing leaves no --out behind: the folder the CLI created for it
+    (``args.out_created``, set before it was made) is removed when it is still empty; a
+    folder that existed before, or holds anything, is left as it is."""
+    out = getattr(args, "out", None)
+    if out is None or not getattr(args, "out_created", False):
+        return
+    try:
+        Path(out).rmdir()  # fails (and is left) unless empty
+    except OSError:
+        pass
 
 
 # how a flight ended, in words (the outcome's stop_reason is for programs)
@@ -107,6 +137,7 @@ def _exit_code(code: int) -> int:
 
 # --- sim-vehicles ------------------------------------------------------------------------
 def add_sim_vehicles_arguments(p: argparse.ArgumentParser) -> None:
+    allow_negative_values(p)
     p.add_argument("n", type=int, help="number of simulated vehicles")
     p.add_argument("--base-port", type=int, default=14540,
                    help="vehicle k sends to 127.0.0.1:<base+k>, system id k+1 (default 14540, like PX4 SITL)")
@@ -134,6 +165,8 @@ def run_sim_vehicles(args: argparse.Namespace) -> int:
             raise ValueError(f"N = {args.n}: need at least one vehicle")
         if not (1 <= args.base_port and args.base_port + args.n - 1 <= 65535):
             raise ValueError(f"--base-port {args.base_port}: ports base..base+N−1 must be within 1..65535")
+        if args.seed < 0:
+            raise ValueError(f"--seed {args.seed}: must be ≥ 0 (a numpy.random.Generator seed)")
         if args.duration is not None and not (args.duration > 0 and args.duration < 1e7):
             raise ValueError(f"--duration {args.duration}: must be a positive number of seconds")
         homes, scenario = None, None
@@ -214,6 +247,7 @@ def _sim_model(args: argparse.Namespace, scenario) -> tuple:
 
 # --- px4-homes ------------------------------------------------------------------------------
 def add_px4_homes_arguments(p: argparse.ArgumentParser) -> None:
+    allow_negative_values(p)
     p.add_argument("scenario", help="scenario file or preset name: one PX4 instance per robot, at robots.initial")
     p.add_argument("--origin", required=True, metavar="LAT,LON,ALT",
                    help="the world origin (the same --origin as formsafe fly's)")
@@ -222,23 +256,27 @@ def add_px4_homes_arguments(p: argparse.ArgumentParser) -> None:
                         "the instances there and records their PIDs")
     p.add_argument("--model", default="sihsim_quadx", help="PX4_SIM_MODEL of the instances (default sihsim_quadx)")
     p.add_argument("--pids", default="formsafe-px4.pids", help="file the script appends the PIDs to")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a scenario key (repeatable), as for the fly that follows")
 
 
 def run_px4_homes(args: argparse.Namespace) -> int:
     """PX4_HOME_LAT/LON/ALT per instance (and, with --build, the commands that start them)."""
     import shlex
 
-    from analysis.scenario import ScenarioError, load_scenario
+    from analysis.scenario import ScenarioError, load_scenario, parse_set
 
     from .frames import FrameError, GeodeticOrigin, homes_for_positions
 
     try:
-        scenario = load_scenario(args.scenario)
+        scenario = load_scenario(args.scenario, parse_set(args.set or []))
         origin = GeodeticOrigin.parse(args.origin)
+        if args.build is not None:
+            _check_px4_build(Path(args.build))
+        homes = homes_for_positions(origin, scenario.initial_positions)
     except (ScenarioError, FrameError, ValueError) as exc:
         print(f"formsafe px4-homes: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
-    homes = homes_for_positions(origin, scenario.initial_positions)
     print(f"# {scenario.name}: {len(homes)} PX4 instances at robots.initial around the origin "
           f"{origin.lat},{origin.lon},{origin.alt}; instance k is MAV_SYS_ID k+1 at udpin://127.0.0.1:<14540+k>")
     for k, ((lat, lon, alt), x) in enumerate(zip(homes, scenario.initial_positions)):
@@ -255,3 +293,14 @@ def run_px4_homes(args: argparse.Namespace) -> int:
         print(f"# stop exactly these instances (and no other px4): kill $(cat {shlex.quote(args.pids)}) && "
               f"rm {shlex.quote(args.pids)}")
     return EXIT_OK
+
+
+def _check_px4_build(build: Path) -> None:
+    """--build must be a PX4 SITL build folder: the script runs its bin/px4 with its etc/."""
+    if not build.is_dir():
+        raise ValueError(f"--build {build}: no such folder (PX4 at b765769f builds into "
+                         "PX4-Autopilot/build/px4_sitl_default with `make px4_sitl sihsim_quadx`)")
+    for part in ("bin/px4", "etc"):
+        if not (build / part).exists():
+            raise ValueError(f"--build {build}: no {part} in it: not a PX4 SITL build folder (build it first: "
+                             "`make px4_sitl sihsim_quadx` in PX4-Autopilot)")

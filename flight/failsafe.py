@@ -8,12 +8,16 @@
 * `preflight_checks`: before arming, the scenario's assumption checks for the law it
   will fly (Assumptions 2–4 on the measured start, the offsets and the leader path),
   each with its numbers; `fly` refuses a failing scenario unless ``--force``.
+* `retreat_command`: during a failsafe, a robot whose measured distance to the human is
+  inside the law's robust safety distance moves straight away from the human at the speed
+  limit until it is outside, then holds (a braked robot would stay in a walking human's way).
 * `Failsafe`: why a run ended early (link lost, stale telemetry, leaving W_c, the
   estimates leaving the barriers' domain), what the others do about it.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -51,6 +55,26 @@ def sanitize_command(u: NDArray, max_speed: float) -> tuple[NDArray[np.float64],
     over = (m > 0) & (m > max_speed / np.where(norm_unit > 0, norm_unit, 1.0))
     u[over] = unit[over] * (max_speed / norm_unit[over])[:, None]
     return u, bad
+
+
+def retreat_command(x: NDArray, z_h: NDArray, d_s_h: float, speed: float,
+                    fallback: NDArray) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """(u, retreating) of the failsafe phase: robot i with a finite measured distance
+    ‖x_i − z_h,i‖ < d_s_h (the law's robust robot–human distance, the d_s,robust of (10))
+    gets u_i = speed · (x_i − z_h,i)/‖x_i − z_h,i‖, straight away from the human as it
+    measures it; every other robot 0 (brake and hold).  A robot exactly on the human's
+    measurement leaves along `fallback` (N, 2), e.g. its formation offset."""
+    x, z_h = np.asarray(x, float), np.asarray(z_h, float)
+    away = x - z_h
+    dist = np.linalg.norm(away, axis=1)
+    retreating = np.isfinite(dist) & (dist < d_s_h)
+    fb = np.asarray(fallback, float)
+    fb_norm = np.linalg.norm(fb, axis=1)
+    direction = np.where((dist > 0)[:, None], away / np.where(dist > 0, dist, 1.0)[:, None],
+                         np.where((fb_norm > 0)[:, None], fb / np.where(fb_norm > 0, fb_norm, 1.0)[:, None],
+                                  [1.0, 0.0]))
+    u = np.where(retreating[:, None], speed * direction, 0.0)
+    return u, retreating
 
 
 def altitude_command(z_h: float, altitude: NDArray, gain: float, vz_max: float) -> NDArray[np.float64]:
@@ -99,6 +123,24 @@ def _connected(x: NDArray, R_s: float) -> bool:
     return connected_components(_pairwise(x) <= R_s, directed=False)[0] == 1
 
 
+def leader_speed_check(leader: HumanPath, speed_limit: Optional[float]) -> Check:
+    """The leader path's fastest segment against the flight's speed limit: followers limited
+    to u_max cannot keep a formation around a leader moving faster (the goals x_h + d_i of
+    (6) move at the leader's speed), and a jump of metres in one sample is a broken file,
+    not a walk.  No limit: the check reports the speed and passes."""
+    t, p = np.asarray(leader.times, float), np.asarray(leader.points, float)
+    if len(t) < 2:
+        return Check("leader path no faster than the speed limit", True, "a single point: the leader stands")
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    speed = step / np.diff(t)
+    k = int(np.argmax(speed))
+    limit = math.inf if speed_limit is None else float(speed_limit)
+    detail = (f"fastest segment {step[k]:.3g} m in {t[k + 1] - t[k]:.3g} s from t = {t[k]:.3g} s "
+              f"({speed[k]:.3g} m/s), speed limit u_max = {limit:g} m/s")
+    return Check("leader path no faster than the speed limit (followers keep up, (6))", bool(speed[k] <= limit),
+                 detail)
+
+
 def preflight_checks(scenario: Scenario, law: str, x_start: NDArray, leader: Optional[HumanPath],
                      qp_filter: Optional[object] = None) -> PreflightReport:
     """Before arming: the certification's assumption and consistency checks on the
@@ -137,6 +179,7 @@ def preflight_checks(scenario: Scenario, law: str, x_start: NDArray, leader: Opt
                                 f"max ‖x_h − x0‖ = {rh:.3f} m, R0 = {R0} m"))
         rep.checks.append(Check("goals x_h + d_i along the leader path inside the law's disc ((2), (6))", rg < p.R,
                                 f"max ‖x_h + d_i − x0‖ = {rg:.3f} m, R used = {p.R:.3f} m"))
+        rep.checks.append(leader_speed_check(leader, scenario.speed_limit))
         dstart = float(np.linalg.norm(x_start - leader.points[0], axis=1).min())
         rep.checks.append(Check("measured: vehicles start clear of the leader (domain of (10))", dstart > p.d_s_h,
                                 f"min ‖x_i − x_h(0)‖ = {dstart:.3f} m, d_s_h used = {p.d_s_h:.3f} m"))

@@ -39,10 +39,12 @@ class GeodeticOrigin:
     alt: float
 
     def __post_init__(self) -> None:
+        # the altitude bounds are flight.origin's (analysis.flight_options.check_origin): beyond them the
+        # ECEF conversions overflow (an altitude of 1e308 m gives NaN homes, not an error)
         if not (np.isfinite([self.lat, self.lon, self.alt]).all() and -90 <= self.lat <= 90
-                and -180 <= self.lon <= 180):
+                and -180 <= self.lon <= 180 and -1e4 < self.alt < 1e5):
             raise FrameError(f"origin = ({self.lat}, {self.lon}, {self.alt}): latitude must be in [-90, 90], "
-                             "longitude in [-180, 180], all finite")
+                             "longitude in [-180, 180], altitude in (-1e4, 1e5) m, all finite")
 
     @classmethod
     def parse(cls, text: str | Sequence[float]) -> "GeodeticOrigin":

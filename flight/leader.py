@@ -39,7 +39,7 @@ class LeaderSpec:
         if self.kind == "vehicle":
             return f"MAVLink vehicle at {self.url}"
         t_end = float(self.path.times[-1]) if self.path is not None else float("nan")
-        return f"trajectory {self.source} ({len(self.path.times)} knots, {t_end:.1f} s)"
+        return f"trajectory {self.source}: {len(self.path.times)} points over {t_end:.1f} s"
 
 
 def parse_leader(text: Optional[str], scenario: Scenario) -> LeaderSpec:

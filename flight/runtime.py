@@ -25,6 +25,7 @@ at once (``"land"``), then all are commanded to land.  A vehicle leaving W_c
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import time
@@ -36,8 +37,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from analysis import __version__
-from analysis.flight_options import FlightOptions, check_origin, options_from_table
-from analysis.log import LogWriter, MemoryLog, read_log, write_json_atomic
+from analysis.flight_options import FlightOptions, check_origin, expected_system_ids, options_from_table
+from analysis.log import LogWriter, MemoryLog, read_log, write_text_atomic
 from analysis.monitor import RunWatch
 from analysis.progress import progress_bar
 from analysis.scenario import Scenario
@@ -45,11 +46,12 @@ from analysis.signals import StopFlag
 from analysis.stack import ControlStack
 from safety import BarrierDomainError, constraint_value
 
-from .failsafe import Failsafe, PreflightReport, altitude_command, preflight_checks, sanitize_command
+from .failsafe import (Failsafe, PreflightReport, altitude_command, preflight_checks, retreat_command,
+                       sanitize_command)
 from .frames import FrameError, GeodeticOrigin, OffsetFrame, parse_offsets
 from .leader import LeaderSpec, human_measurements
 from .vehicles import (FlightError, FlightMode, LandedState, Sample, VehicleLink, connect, new_mavsdk, parallel,
-                       raise_first, url_problem, wait_until)
+                       raise_first, unclaimed_systems, url_problem, wait_until)
 
 MeasurementHook = Callable[[float, NDArray, NDArray, NDArray], tuple[NDArray, NDArray, NDArray]]
 PHASE_FORMATION, PHASE_HOLD = 0, 1
@@ -151,6 +153,7 @@ def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Option
     law = law or scenario.get("law")
     try:
         scenario = flown_scenario(scenario, opts)
+        expected_system_ids(opts, len(urls))  # refused here, before anything connects
         stack = ControlStack(scenario, law, qp_filter=qp_filter)
     except ValueError as exc:
         return FlightResult(2, {"completed": False, "stop_reason": "bad_input", "message": str(exc)})
@@ -227,8 +230,8 @@ class _Flight:
                                pre, plan, x_start=x_start)
         if not pre.ok and not force:
             return FlightResult(4, {"completed": False, "stop_reason": "preflight", "message":
-                                    "pre-flight checks failed (" + "; ".join(pre.failures()) + "); use --force to fly "
-                                    "anyway"}, pre, plan, x_start=x_start)
+                                    "; ".join(pre.failures()) + " (use --force to fly anyway)"},
+                                pre, plan, x_start=x_start)
         try:
             self._arm_takeoff_offboard()
         except FlightError as exc:
@@ -249,7 +252,9 @@ class _Flight:
 
     def _connect_and_check(self) -> None:
         o = self.o
-        self.links, self.leader = connect(self.mavsdk, self.urls, o.connect_timeout, self.leader_spec.url)
+        ids, leader_id = expected_system_ids(o, len(self.urls))
+        self.links, self.leader = connect(self.mavsdk, self.urls, o.connect_timeout, self.leader_spec.url,
+                                          expected=ids + [leader_id], window=o.discovery_window)
         everyone = self.links + ([self.leader] if self.leader else [])
         rate = o.telemetry_rate or min(50.0, 2.0 * o.rate)
         # A refused rate request is not fatal: PX4 may already stream faster (telemetry is checked below).
@@ -262,7 +267,18 @@ class _Flight:
         needs = (lambda s: np.isfinite(s.lat)) if o.frame == "geodetic" else (lambda s: np.isfinite(s.ned[0]))
         wait_until(everyone, lambda lk: needs(lk.sample()), o.health_timeout, "telemetry",
                    lambda lk: "no position telemetry")
+        self._refuse_late_systems(everyone)
         self.world = _World(o, self.links, self.leader)
+
+    def _refuse_late_systems(self, everyone: list[VehicleLink]) -> None:
+        """A system that spoke up after its URL's discovery window (on one of the URLs: all
+        connections are this run's) is refused before anything arms, naming every URL."""
+        extra = unclaimed_systems(self.mavsdk, {lk.system_id for lk in everyone})
+        if extra:
+            raise FlightError(-1, ", ".join(lk.url for lk in everyone), "connect",
+                              f"system id(s) {', '.join(map(str, extra))} also speak on these URLs besides the "
+                              f"vehicles' ({', '.join(f'{lk.name}: {lk.system_id}' for lk in everyone)}); "
+                              "refusing to fly")
 
     def _plan(self, x_start: NDArray, pre: PreflightReport) -> str:
         o = self.o
@@ -386,8 +402,9 @@ class _Flight:
                     # d_s and W_c (leaving W_c is a violation, exit 6, with "land" as with "hold")
                     self._observe(loop, t, x, self._leader_truth(t)[0], None)
                     return
-            if loop.hold_until is not None and t >= loop.hold_until:
-                return
+            if loop.hold_until is not None and t >= loop.hold_until and not (
+                    loop.retreating and t < loop.hold_until + o.hold_time):
+                return  # a robot still backing away from the human gets up to hold_time more
             if loop.failsafe is None and t >= duration:
                 loop.stop_reason = "duration"
                 return
@@ -418,10 +435,18 @@ class _Flight:
         if err is not None and loop.failsafe is None:
             self._raise_failsafe(loop, t, Failsafe(err[0], err[1], t, err[2]))
             u = np.zeros_like(u)
+        retreat = np.zeros(len(x), bool)
+        if phase == PHASE_HOLD:
+            u, retreat = retreat_command(z_own, z_hp, self.stack.params.d_s_h, self.max_speed, s.offsets)
+            unreachable = _unreachable(loop.failsafe)
+            if unreachable is not None:  # nothing is sent to it (`_send`): its record says so
+                u[unreachable], retreat[unreachable] = 0.0, False
+            loop.retreating = bool(retreat.any())
         self._monitor(loop, t, x, xh, rec, u)
         vz = altitude_command(o.altitude, alt, o.altitude_gain, o.max_climb)
         sent, latency = self._send(u, vz, loop.failsafe, stamps)
-        log.append(self._record(t, phase, x, z_own, xh, vh, rec, u, alt, stamps, now, latency, sent, samples))
+        record = self._record(t, phase, x, z_own, xh, vh, rec, u, alt, stamps, now, latency, sent, samples)
+        log.append({**record, "retreat": retreat})
         loop.u_prev, loop.t_control = (u if rec is not None else None), t
 
     def _monitor(self, loop: "_Loop", t: float, x: NDArray, xh: NDArray, rec: Any, u: NDArray) -> None:
@@ -447,6 +472,7 @@ class _Flight:
         if fs is None or loop.failsafe is not None:
             return
         loop.failsafe = fs
+        loop.retreating = True  # until the first failsafe step has measured who is inside d_s,robust
         self.echo(f"FAILSAFE at t = {t:.2f} s: {fs.message}")
         if land if land is not None else self.o.failsafe_action == "land":
             loop.hold_until = t  # land at once
@@ -508,7 +534,7 @@ class _Flight:
         sent = np.zeros(len(u), bool)
         latency = np.full(len(u), np.nan)
         for i, lk in enumerate(self.links):
-            if failsafe is not None and failsafe.vehicle == i and failsafe.reason in ("link_lost", "telemetry_stale"):
+            if i == _unreachable(failsafe):
                 continue  # nothing reaches it; PX4's own offboard-loss failsafe holds it
             north, east = float(u[i, 1]), float(u[i, 0])
             try:
@@ -552,13 +578,17 @@ class _Flight:
         infos = {lk.name: info for lk, info in
                  ((lk, res if isinstance(res, dict) else {"url": lk.url, "error": str(res), "landed": False})
                   for lk, res in parallel(self.links, lambda lk: self._command_landing(lk, lost)))}
+        for lk in self.links:
+            if lk.index in lost:
+                infos[lk.name].update(landed=False, link_lost=True)  # nothing can confirm where it is
         waiting = [lk for lk in self.links if not infos[lk.name].get("landed") and lk.index not in lost
                    and "error" not in infos[lk.name]]
         signals_before = self.stop.count if signals is None else signals
+        disarming: list[VehicleLink] = []  # landed, PX4's disarm (COM_DISARM_LAND, ~2 s later) not yet seen
         t0 = time.monotonic()
-        while waiting and time.monotonic() - t0 < self.o.land_timeout:
+        while (waiting or disarming) and time.monotonic() - t0 < self.o.land_timeout:
             if self.stop.count > signals_before:
-                for lk in waiting:
+                for lk in waiting + disarming:
                     infos[lk.name]["wait_interrupted"] = True
                 self.echo("landing wait interrupted: every vehicle was commanded to land; PX4 finishes it")
                 break
@@ -566,8 +596,13 @@ class _Flight:
                 s = lk.sample()
                 if s.landed == LandedState.ON_GROUND and self.world_altitude(s) < 0.3:
                     infos[lk.name].update(landed=True, time_to_land=time.monotonic() - t0,
-                                          final_altitude=float(self.world_altitude(s)), disarmed=not s.armed)
+                                          final_altitude=float(self.world_altitude(s)), disarmed=False)
                     waiting.remove(lk)
+                    disarming.append(lk)
+            for lk in list(disarming):
+                if not lk.sample().armed:
+                    infos[lk.name].update(disarmed=True, time_to_disarm=time.monotonic() - t0)
+                    disarming.remove(lk)
             time.sleep(0.05)
         return infos
 
@@ -623,9 +658,9 @@ class _Flight:
                 "preflight": [{"name": c.name, "ok": c.ok, "detail": c.detail} for c in pre.checks]}
 
     def _outcome(self, failsafe: Optional[Failsafe], stop_reason: Optional[str], landing: dict, steps: int) -> dict:
-        lost = failsafe.vehicle if failsafe is not None else None
-        landed_ok = all(v.get("landed") for name, v in landing.items()
-                        if not (lost is not None and name == f"vehicle {lost}"))
+        # a vehicle whose link was lost is not known to be down (it may hover where PX4's own failsafe
+        # holds it): its landing is not confirmed, whatever the others did
+        landed_ok = all(v.get("landed") for v in landing.values())
         out: dict[str, Any] = {"completed": failsafe is None and stop_reason == "duration",
                                "stop_reason": failsafe.reason if failsafe else stop_reason, "steps": steps,
                                "landing": landing, "all_landed": landed_ok}
@@ -654,18 +689,58 @@ class _Flight:
             _, arrays = read_log(log_dir)
             metrics = _metrics(self.s, self.law, self.seed, arrays, outcome)
             if metrics is not None:
-                write_json_atomic(Path(out_dir) / "metrics.json", metrics)
+                write_metrics(Path(out_dir) / "metrics.json", metrics)
         elif arrays:
             metrics = _metrics(self.s, self.law, self.seed, arrays, outcome)
         return FlightResult(code, outcome, pre, plan, log_dir, metrics, arrays, self.x_start)
 
 
-def _metrics(scenario: Scenario, law: str, seed: int, arrays: dict, outcome: dict) -> Optional[dict]:
-    """The simulator's metrics on the formation phase of the flight log."""
-    from analysis.metrics import compute_metrics
+def _unreachable(failsafe: Optional[Failsafe]) -> Optional[int]:
+    """The vehicle a lost-link failsafe is about (no setpoint reaches it), or None."""
+    if failsafe is not None and failsafe.reason in ("link_lost", "telemetry_stale"):
+        return failsafe.vehicle
+    return None
 
-    keep = arrays["phase"] == PHASE_FORMATION if "phase" in arrays else slice(None)
-    return compute_metrics(scenario, law, seed, {k: v[keep] for k, v in arrays.items()}, outcome)
+
+def _metrics(scenario: Scenario, law: str, seed: int, arrays: dict, outcome: dict) -> Optional[dict]:
+    """The flight's metrics (`analysis.metrics.flight_metrics`), every value JSON can hold:
+    a non-finite number becomes None with its reason in ``null_reasons``."""
+    from analysis.metrics import flight_metrics
+
+    metrics = flight_metrics(scenario, law, seed, arrays, outcome)
+    reasons = metrics.setdefault("null_reasons", {})
+    clean = _json_safe(metrics, "", reasons)
+    if not reasons:
+        clean.pop("null_reasons")
+    return clean
+
+
+def _json_safe(value: Any, key: str, reasons: dict) -> Any:
+    """`value` with numpy scalars and arrays as Python numbers and lists, and every NaN or
+    inf replaced by None, its key and value noted in `reasons` (JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {k: (_json_safe(v, f"{key}.{k}" if key else str(k), reasons) if k != "null_reasons" else v)
+                for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_json_safe(v, f"{key}[{i}]", reasons) for i, v in enumerate(np.asarray(value, object).tolist()
+                                                                              if isinstance(value, np.ndarray)
+                                                                              else value)]
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer, int)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        if not math.isfinite(value):
+            reasons.setdefault(key, f"{float(value)} (not a number JSON can hold)")
+            return None
+        return float(value)
+    return value
+
+
+def write_metrics(path: Path, metrics: dict) -> None:
+    """metrics.json through `analysis.log.write_text_atomic`, refusing NaN (``allow_nan=False``:
+    `_metrics` has replaced each non-finite value by null and a reason)."""
+    write_text_atomic(path, json.dumps(metrics, indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
 def _open_log(out_dir: Optional[Path | str], meta: dict) -> Any:
@@ -685,5 +760,6 @@ class _Loop:
     stop_reason: Optional[str] = None
     hold_until: Optional[float] = None
     initialised: bool = False
+    retreating: bool = False  # a robot backing away from the human in the failsafe phase (failsafe.retreat_command)
     u_prev: Optional[NDArray] = None  # the command in force since t_control (None: no estimate to propagate)
     t_control: Optional[float] = None

@@ -156,6 +156,8 @@ class VehicleConfig:
             raise ValueError(f"ack_delay = {self.ack_delay}: must be in [0, 0.5) s (MAVSDK resends after 0.5 s)")
         if not math.isfinite(self.sink_rate):
             raise ValueError(f"sink_rate = {self.sink_rate}: must be finite")
+        if self.seed is not None and not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ValueError(f"seed = {self.seed}: must be an integer ≥ 0 (a numpy.random.Generator seed)")
         if not (math.isfinite(self.position_noise) and self.position_noise >= 0):
             raise ValueError(f"position_noise = {self.position_noise}: must be a finite number ≥ 0")
         if self.model is None:

@@ -38,7 +38,8 @@ class FlightError(RuntimeError):
 
     def __init__(self, vehicle: Optional[int], url: str, stage: str, reason: str):
         self.vehicle, self.url, self.stage, self.reason = vehicle, url, stage, reason
-        who = "leader" if vehicle is None else f"vehicle {vehicle}"
+        # vehicle None is the leader, a negative index the whole team
+        who = "leader" if vehicle is None else ("vehicles" if vehicle < 0 else f"vehicle {vehicle}")
         super().__init__(f"{who} ({url}): {stage}: {reason}")
 
 
@@ -149,18 +150,25 @@ def new_mavsdk() -> Mavsdk:
 
 
 def connect(mavsdk: Mavsdk, urls: Sequence[str], timeout: float, leader_url: Optional[str] = None,
-            poll: float = 0.02) -> tuple[list[VehicleLink], Optional[VehicleLink]]:
+            poll: float = 0.02, expected: Optional[Sequence[Optional[int]]] = None,
+            window: float = 0.0) -> tuple[list[VehicleLink], Optional[VehicleLink]]:
     """Add one connection per URL and claim the MAVLink system that appears on it.
 
-    Raises `FlightError` naming the URL when the connection cannot be added or no new
-    system sends a heartbeat within `timeout` seconds."""
+    `expected`: the system id each URL must answer with (vehicles in order, then the
+    leader; None: any).  After a URL's system appears, the URL is listened to for `window`
+    seconds more: a second system there is refused (two autopilots on one URL would be
+    flown as one robot, or one of them not at all).  Raises `FlightError` naming the URL
+    (and the ids) when the connection cannot be added, no new system sends a heartbeat
+    within `timeout` seconds, the id is not the expected one, or more than one system
+    speaks."""
     links: list[VehicleLink] = []
     claimed: set[int] = set()
     entries: list[tuple[Optional[int], str]] = [(i, u) for i, u in enumerate(urls)]
     if leader_url is not None:
         entries.append((None, leader_url))
+    wanted = list(expected) if expected is not None else [None] * len(entries)
     leader = None
-    for index, url in entries:
+    for (index, url), want in zip(entries, wanted):
         try:
             mavsdk.add_any_connection(url)
         except Exception as exc:  # MAVSDK raises its own ConnectionError with the result code
@@ -170,6 +178,8 @@ def connect(mavsdk: Mavsdk, urls: Sequence[str], timeout: float, leader_url: Opt
             raise FlightError(index, url, "connect",
                               f"no new MAVLink autopilot sent a heartbeat within {timeout:g} s (unreachable URL, "
                               "wrong port, or a system id already used by another vehicle)")
+        heard = [system.get_system_id()] + _other_systems(mavsdk, claimed | {system.get_system_id()}, window, poll)
+        _check_heard(index, url, heard, want)
         link = VehicleLink(index, url, system)
         claimed.add(link.system_id)
         if index is None:
@@ -177,6 +187,32 @@ def connect(mavsdk: Mavsdk, urls: Sequence[str], timeout: float, leader_url: Opt
         else:
             links.append(link)
     return links, leader
+
+
+def _check_heard(index: Optional[int], url: str, heard: list[int], want: Optional[int]) -> None:
+    """One system on the URL, with the expected id; else the refusal naming URL and ids."""
+    if len(heard) > 1:
+        raise FlightError(index, url, "connect", f"more than one MAVLink system speaks on this URL (system ids "
+                          f"{', '.join(map(str, sorted(heard)))}): another program's vehicles, or two autopilots "
+                          "sending to one port; refusing to fly either")
+    if want is not None and heard[0] != want:
+        raise FlightError(index, url, "connect", f"system id {heard[0]} answered, expected {want} "
+                          "(flight.system_ids; PX4 SITL instance k is k + 1): not the vehicle this robot is")
+
+
+def unclaimed_systems(mavsdk: Mavsdk, claimed: set[int]) -> list[int]:
+    """Ids of the systems MAVSDK knows that no link claimed (a vehicle that spoke up late)."""
+    return sorted(s.get_system_id() for s in mavsdk.get_systems() if s.get_system_id() not in claimed)
+
+
+def _other_systems(mavsdk: Mavsdk, claimed: set[int], window: float, poll: float) -> list[int]:
+    """Ids of the systems beyond `claimed` heard within `window` seconds."""
+    deadline = time.monotonic() + window
+    while True:
+        extra = unclaimed_systems(mavsdk, claimed) if mavsdk.system_count() > len(claimed) else []
+        if extra or time.monotonic() >= deadline:
+            return extra
+        time.sleep(poll)
 
 
 def _wait_new_system(mavsdk: Mavsdk, claimed: set[int], timeout: float, poll: float) -> Optional[object]:

@@ -22,6 +22,9 @@ PORT_LOW, PORT_BAND, PORT_STRIDE = 24100, 800, 17  # a stride above the 5 ports 
 # vehicles' threads can stall for a second; the tests of the 0.5 s rules themselves set
 # their own numbers.
 ROOMY = 5.0
+# The test vehicles send heartbeats at 10 Hz and positions at 30 Hz (fast_configs): a second system on a
+# URL is heard within this (PX4's 1 Hz heartbeat is why flight.discovery_window defaults to 1.5 s).
+DISCOVERY = 0.25
 
 
 def _worker_index() -> int:
@@ -77,7 +80,7 @@ def fast_configs(n: int, base: int, homes, **kw):
 def flight_options(scenario, **kw) -> FlightOptions:
     base = dict(origin=ORIGIN, altitude=1.5, max_climb=1.5, connect_timeout=30.0, health_timeout=30.0,
                 arm_timeout=30.0, takeoff_timeout=30.0, offboard_timeout=30.0, land_timeout=30.0, hold_time=1.0,
-                telemetry_timeout=ROOMY)
+                telemetry_timeout=ROOMY, discovery_window=DISCOVERY)
     base.update(kw)
     return options_from_scenario(scenario, **base)
 
@@ -89,7 +92,7 @@ def homes_at(scenario) -> list:
 # The same room for `formsafe fly` run from its command line on the test scenario.
 ROOMY_FLAGS = ("--set", f"flight.telemetry_timeout={ROOMY}", "--set", "flight.connect_timeout=30",
                "--set", "flight.health_timeout=30", "--set", "flight.offboard_timeout=30",
-               "--set", "flight.land_timeout=30")
+               "--set", "flight.land_timeout=30", "--set", f"flight.discovery_window={DISCOVERY}")
 
 WAIT = 120.0  # a bound on every wait for an event (a hung flight fails the test), never a speed requirement
 

@@ -132,7 +132,15 @@ def test_estimates_leaving_the_domain_mid_flight_exit_3_naming_robot_and_constra
     assert meta["outcome"]["failsafe"]["message"] == msg
     last = a["phase"] == PHASE_FORMATION
     assert a["t"][last].max() == fs["t"] and np.all(a["u_cmd"][a["t"] == fs["t"]] == 0.0)  # braked at once
-    _hold_rows_end_by_hold_time(a, fs["t"], 1.0)
+    # the human's measurement stays 0.5 m from robot 0: the failsafe backs robot 0 away from it for the
+    # hold and as long again (it follows the robot), the others brake and hold
+    hold = a["phase"] == PHASE_HOLD
+    assert np.all(a["retreat"][hold, 0]) and not a["retreat"][:, 1:].any()
+    np.testing.assert_allclose(np.linalg.norm(a["u_cmd"][hold, 0], axis=1), scenario.get("flight.max_speed"))
+    np.testing.assert_allclose(a["u_cmd"][hold, 0], np.broadcast_to([-1.5, 0.0], a["u_cmd"][hold, 0].shape),
+                               atol=1e-12)  # west, away from a measurement put east of it
+    assert np.all(a["u_cmd"][hold][:, 1:] == 0.0) and np.all(a["t"][hold] < fs["t"] + 2 * 1.0 + 1e-9)
+    assert a["t"][hold].max() >= fs["t"] + 1.0  # a retreat does not end with the hold time
     assert res.outcome["all_landed"]
     _landed_and_disarmed(fleet)
 
@@ -307,4 +315,62 @@ def test_force_flies_a_scenario_failing_a_preflight_check(scenario, fleet_factor
     assert len(failed) == 1 and "Assumption 3′" in failed[0]
     assert meta["outcome"]["completed"] and meta["outcome"]["all_landed"] and len(a["t"]) > 0
     assert all(v.commands.count(400) >= 1 for v in fleet.vehicles)  # armed this time
+    _landed_and_disarmed(fleet)
+
+
+# --- a human inside a robot's safety distance: the failsafe backs the robot away ------------------------
+def test_the_failsafe_backs_a_robot_away_from_a_human_inside_its_safety_distance(scenario, fleet_factory, tmp_path):
+    """The leader runs at 4.2 m/s at robot 0 and stops 1 m short of robot 0's start, while robot 0 is
+    held up (PX4's speed limit 0.05 m/s) until t = 3.5 s: the failsafe (the estimates leave the
+    barriers' domain, or the violation) brakes the others, and robot 0, with the human inside the
+    law's robust distance d_s_h, is sent straight away from the human's measurement at the speed
+    limit until it is outside d_s_h, then holds; everyone lands and disarms.  The records: every
+    step below d_s counts, the failsafe's too; metrics.json is JSON (no NaN); disarmed is PX4's."""
+    import json
+
+    base = free_ports(4)
+    configs = fast_configs(4, base, homes_at(scenario))
+    fleet = fleet_factory(configs)
+    start, human0 = scenario.initial_positions[0], np.array([-10.0, 0.0])
+    stop = start - 1.0 * (start - human0) / np.linalg.norm(start - human0)
+    traj = tmp_path / "run.csv"
+    traj.write_text(f"t,x,y\n0,{human0[0]},{human0[1]}\n1,{human0[0]},{human0[1]}\n3,{stop[0]:.4f},{stop[1]:.4f}\n"
+                    f"60,{stop[0]:.4f},{stop[1]:.4f}\n")
+
+    def held_up_until_3_5_s(t, z_own, z_hp, z_hv):
+        fleet[0].cfg.max_speed = 0.05 if t < 3.5 else 5.0
+        return z_own, z_hp, z_hv
+
+    limit, hold_time = scenario.get("flight.max_speed"), 6.0
+    res = fly(scenario, urls(base, 4), parse_leader(f"trajectory:{traj}", scenario), force=True, echo=_quiet,
+              measurement_hook=held_up_until_3_5_s, out_dir=tmp_path / "out",
+              options=flight_options(scenario, duration=60.0, hold_time=hold_time, on_violation="hold"))
+    assert res.exit_code == 6, res.outcome  # a distance fell below d_s
+    fs = res.outcome["failsafe"]
+    assert fs["reason"] in ("barrier_domain", "violation") and fs["vehicle"] == 0
+    meta, a = read_log(tmp_path / "out" / "log")
+    hold = a["phase"] == PHASE_HOLD
+    away = a["x_true"][:, 0] - a["human_true"]
+    dist = np.linalg.norm(away, axis=1)
+    d_s_h = scenario.law_params("robust").d_s_h
+    back = hold & a["retreat"][:, 0]
+    assert back.any() and not a["retreat"][:, 1:].any() and not a["retreat"][~hold].any()
+    # at the speed limit, straight away from the human (its measurement is within ±Δ_p = 0.05 m of the truth)
+    np.testing.assert_allclose(np.linalg.norm(a["u_cmd"][back, 0], axis=1), limit, rtol=1e-12)
+    cos = np.sum(a["u_cmd"][back, 0] * away[back], axis=1) / (limit * dist[back])
+    assert cos.min() > 0.98
+    assert np.all(a["u_cmd"][hold][:, 1:] == 0.0)  # the others brake and hold
+    # inside d_s_h (by more than the measurement's error) it retreats, and it retreats until it is outside
+    assert np.all(a["retreat"][hold & (dist < d_s_h - 0.1), 0])
+    held = hold & ~a["retreat"][:, 0] & (a["t"] > a["t"][back].max())
+    assert held.any() and np.all(a["u_cmd"][held, 0] == 0.0) and dist[held].min() > d_s_h - 0.1
+    assert dist[hold].min() < scenario.get("barrier.d_s")  # the human did reach it: the failsafe phase is unsafe
+    # the records: every step below d_s counts, whatever the phase
+    below = ((a["min_dist_human"] < scenario.get("barrier.d_s")) | (a["min_dist_robot"] < scenario.get("barrier.d_s")))
+    text = (tmp_path / "out" / "metrics.json").read_text()
+    metrics = json.loads(text, parse_constant=lambda c: pytest.fail(f"metrics.json holds {c}"))
+    assert metrics["safety_violations"] == int(below.any(axis=1).sum()) > int(below[~hold].any(axis=1).sum())
+    assert meta["outcome"]["all_landed"]
+    for name, v in meta["outcome"]["landing"].items():
+        assert v["landed"] and v["disarmed"] and v["time_to_disarm"] >= v["time_to_land"], (name, v)
     _landed_and_disarmed(fleet)

@@ -70,7 +70,9 @@ def test_link_cut_mid_flight_holds_and_lands_the_others(scenario, fleet_factory)
     # the failsafe ends the flight (the ROOMY telemetry timeout, or MAVSDK's own link loss); 60 s bounds it
     res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario, duration=60.0),
               measurement_hook=cut_link, echo=lambda s: None)
-    assert res.exit_code == 3
+    assert res.exit_code == 5  # stopped by a failsafe, and one vehicle's landing cannot be confirmed
+    assert not res.outcome["all_landed"] and res.outcome["landing"]["vehicle 2"] == {
+        **res.outcome["landing"]["vehicle 2"], "landed": False, "link_lost": True}
     fs = res.outcome["failsafe"]
     assert fs["vehicle"] == 2 and fs["reason"] in ("telemetry_stale", "link_lost") and fs["t"] > cut["t"]
     a = res.arrays

@@ -37,6 +37,39 @@ def test_unreachable_url_names_the_vehicle(scenario, fleet_factory):
     assert not any(v.armed for v in fleet.vehicles)
 
 
+def test_two_vehicles_sending_to_one_url_are_refused_naming_url_and_ids(scenario, fleet_factory):
+    """Another program's vehicle (system 7) sends to vehicle 1's port beside it: `fly` refuses
+    that URL at connect, naming it and both ids, and nothing arms."""
+    base = free_ports(4)
+    ours = fleet_factory(fast_configs(4, base, homes_at(scenario)))
+    stranger = fast_configs(1, base + 1, homes_at(scenario)[1:2])[0]
+    stranger.system_id = 7
+    theirs = fleet_factory([stranger])
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario), echo=_quiet)
+    assert res.exit_code == 3, res.outcome
+    msg = res.outcome["message"]
+    assert msg.startswith(f"vehicle 1 (udpin://127.0.0.1:{base + 1}): connect: more than one MAVLink system speaks "
+                          "on this URL (system ids 2, 7)"), msg
+    assert not any(v.armed for v in ours.vehicles + theirs.vehicles)
+
+
+def test_a_system_id_other_than_the_expected_one_is_refused(scenario, fleet_factory):
+    """Vehicle 2's port answers with system id 9 (PX4 SITL instance 2 is system 3): refused at
+    connect naming the URL and both ids; flight.system_ids names the ids a team really has."""
+    base = free_ports(4)
+    configs = fast_configs(4, base, homes_at(scenario))
+    configs[2].system_id = 9
+    fleet = fleet_factory(configs)
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario), echo=_quiet)
+    assert res.exit_code == 3, res.outcome
+    assert res.outcome["message"].startswith(f"vehicle 2 (udpin://127.0.0.1:{base + 2}): connect: system id 9 "
+                                             "answered, expected 3"), res.outcome["message"]
+    assert not any(v.armed for v in fleet.vehicles)
+    named = fly(scenario, urls(base, 4), parse_leader(None, scenario), dry_run=True, echo=_quiet,
+                options=flight_options(scenario, system_ids=[1, 2, 9, 4]))
+    assert named.exit_code == 0, named.outcome
+
+
 @pytest.mark.parametrize("url,rule", [("udpin://127.0.0.1:notaport", "HOST:PORT"), ("bogus://x", "schemes"),
                                       ("127.0.0.1:14540", "schemes"), ("serial://", "DEVICE")])
 def test_malformed_url_is_refused_before_connecting(scenario, url, rule):
