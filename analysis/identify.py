@@ -191,7 +191,16 @@ def load_inputs(paths: Sequence[str | Path]) -> tuple[list[Recording], list[str]
 
 
 # --- outputs -------------------------------------------------------------------------------------------------
-def vehicle_toml(model: VehicleModel, header: Sequence[str] = ()) -> str:
+def unidentified_keys(ident: Identification) -> tuple[str, ...]:
+    """Keys of the model the recordings could not identify: without a true position (a flight
+    folder, a segment without *_truth.csv) the reported position's own error is unknown, and a
+    table saying 0.0 would claim it was measured."""
+    if all(p is None for p in ident.position_error):
+        return ("position_error_std", "position_error_tau")
+    return ()
+
+
+def vehicle_toml(model: VehicleModel, header: Sequence[str] = (), omit: Sequence[str] = ()) -> str:
     """The ``[vehicle]`` table as TOML text (appendable to a scenario file as it is)."""
     def fmt(v: Any) -> str:
         if isinstance(v, str):
@@ -201,7 +210,7 @@ def vehicle_toml(model: VehicleModel, header: Sequence[str] = ()) -> str:
         return repr(float(v))
 
     lines = [f"# {h}" for h in header] + ["[vehicle]"]
-    lines += [f"{k} = {fmt(v)}" for k, v in model.to_table().items()]
+    lines += [f"{k} = {fmt(v)}" for k, v in model.to_table().items() if k not in omit]
     return "\n".join(lines) + "\n"
 
 
@@ -213,7 +222,7 @@ def _fit_dict(f) -> dict:
 
 def summary(ident: Identification, checks: list[dict], filters: list) -> dict:
     """identify.json's content."""
-    return {"model": ident.model.to_table(),
+    return {"model": {k: v for k, v in ident.model.to_table().items() if k not in unidentified_keys(ident)},
             "fits": [_fit_dict(f) for f in ident.axes],
             "first_order_fits": [_fit_dict(f) for f in ident.first_order],
             "wander": [{"axis": w.axis, "sigma_w": w.sigma_w, "tau_w": w.tau_w, "sigma_p": w.sigma_p,
@@ -277,7 +286,9 @@ def run(paths: Sequence[str | Path], out: Path, check_paths: Sequence[str | Path
         "The vehicle model identified by formsafe identify (see identify.json): append this table to a",
         "scenario file, e.g.  cat scenarios/paper-sim-consistent.toml vehicle.toml > px4.toml",
         "With it, estimation.own = \"kalman\" runs the Kalman filter of this model (estimation.kalman).",
-        f"max_speed is not identified: it is formsafe fly's default setpoint limit ({FLIGHT_MAX_SPEED:g} m/s)."]))
+        f"max_speed is not identified: it is formsafe fly's default setpoint limit ({FLIGHT_MAX_SPEED:g} m/s)."]
+        + (["position_error_std/tau are left out: no true position in the recordings to measure them against."]
+           if unidentified_keys(ident) else []), omit=unidentified_keys(ident)))
     write_json_atomic(out / "identify.json", result)
     plots = []
     for r in recs + [r for _, rs in checks_in for r in rs]:

@@ -7,7 +7,7 @@ substeps are used, so a violation between two samples is counted.
 from __future__ import annotations
 
 import re
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 from numpy.typing import NDArray
@@ -138,6 +138,13 @@ def flight_metrics(scenario: Scenario, law: str, seed: int, arrays: dict[str, ND
         every = compute_metrics(scenario, law, seed, arrays, outcome)
         m.update({k: every.get(k) for k in SAFETY_KEYS})
         m["failsafe_steps"] = int((phase != 0).sum())
+    return without_truth(m, reasons)
+
+
+def without_truth(m: dict[str, Any], reasons: Optional[dict[str, str]] = None) -> dict[str, Any]:
+    """Flight metrics `m` with the errors against the truth (which a flight cannot measure) set
+    to None, the reason in ``null_reasons``, and their difference from telemetry kept."""
+    reasons = dict(m.get("null_reasons", {})) if reasons is None else reasons
     if "max_own_estimation_error" in m:
         m["max_own_estimate_telemetry_difference"] = m["max_own_estimation_error"]
         m["max_own_estimation_error"] = m["margin_held_fraction"] = None

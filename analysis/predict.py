@@ -65,15 +65,18 @@ def flown_scenario_data(meta: dict, arrays: dict, vehicle: Optional[Path], folde
 def predict_flight(flight_dir: Path | str, vehicle: Optional[Path | str] = None, seeds: int = 5,
                    distance_tol: float = 0.5, goal_factor: float = 2.0) -> dict[str, Any]:
     """Simulate the flight `seeds` times and compare (returns the comparison as a dict)."""
-    from .metrics import compute_metrics
+    from .metrics import compute_metrics, without_truth
     from .simulate import simulate
 
     log_dir = find_log(Path(flight_dir))
     meta, arrays = read_log(log_dir)
     if not arrays:
         raise ValueError(f"{flight_dir}: the flight log holds no steps")
+    # the formation phase, as simulated; the own-position error only where both sides have a truth
     flight = compute_metrics(_scenario(meta, log_dir), meta["law"], meta.get("seed", 0), _formation(arrays),
                              meta.get("outcome", {}))
+    if meta.get("source") == "flight":
+        flight = without_truth(flight)
     with tempfile.TemporaryDirectory() as tmp:
         data = flown_scenario_data(meta, arrays, Path(vehicle) if vehicle else None, Path(tmp))
         scenario = validate(data, f"{flight_dir} (as flown)", Path(tmp))
@@ -101,6 +104,8 @@ def compare(flight: dict, sims: list[dict], distance_tol: float, goal_factor: fl
         lo, hi = (min(values), max(values)) if values else (None, None)
         row: dict[str, Any] = {"flight": f, "sim_min": lo, "sim_max": hi,
                                "sim_mean": float(np.mean(values)) if values else None}
+        if f is None and key in flight.get("null_reasons", {}):
+            row["not_compared"] = flight["null_reasons"][key]  # said, not left to look like a missing number
         if f is not None and lo is not None:
             if key.startswith("min_"):
                 row["predicted"] = bool(lo - distance_tol <= f <= hi + distance_tol)
@@ -122,5 +127,8 @@ def markdown(result: dict) -> str:
     for key, r in result["rows"].items():
         fmt = (lambda v: "—" if v is None else f"{v:.3g}")
         verdict = {True: "yes", False: "**no**"}.get(r.get("predicted"), "")
+        if "not_compared" in r:
+            verdict = "not compared"
         lines.append(f"| {key} | {fmt(r['flight'])} | {fmt(r['sim_min'])} – {fmt(r['sim_max'])} | {verdict} |")
-    return "\n".join(lines) + "\n"
+    notes = sorted({r["not_compared"] for r in result["rows"].values() if "not_compared" in r})
+    return "\n".join(lines + [""] + [f"Not compared: {n}." for n in notes]) + "\n"

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from .log import read_events, read_log, write_json_atomic, write_text_atomic
-from .metrics import compute_metrics
+from .metrics import compute_metrics, flight_metrics
 from .scenario import Scenario, validate
 
 HEAD = """<!doctype html><html lang="en"><head><meta charset="utf-8"><title>{title}</title>
@@ -59,7 +59,10 @@ def load_run(folder: Path | str) -> RunFiles:
     scenario = validate(meta["scenario_data"], source, Path(source).parent)
     events = read_events(log_dir) or _events_from_steps(scenario, arrays, meta)
     outcome = meta.get("outcome") or _unfinished(events)
-    metrics = compute_metrics(scenario, meta["law"], meta["seed"], _formation(arrays), outcome)
+    if meta.get("source") == "flight":  # the same metrics as `fly` wrote (every phase's distances, no truth)
+        metrics = flight_metrics(scenario, meta["law"], meta["seed"], arrays, outcome)
+    else:
+        metrics = compute_metrics(scenario, meta["law"], meta["seed"], _formation(arrays), outcome)
     return RunFiles(folder, meta, arrays, scenario, metrics, events)
 
 

@@ -385,7 +385,7 @@ def identify(recs: Sequence[Recording], source: str = "") -> Identification:
     with_truth = [truth_recording(r) for r in usable if r.truth is not None]
     if not with_truth:
         notes.append("no true position in the recordings: the reported position's own error (position_error_std) "
-                     "cannot be identified and is left at 0; the wander is fitted on the reported position")
+                     "cannot be identified and is left out of the model's table; the wander is fitted on the reported position")
     for axis in range(2):
         flat = [n for r in usable for n in r.excitation(axis)]
         notes += flat

@@ -173,14 +173,14 @@ def run_sim_vehicles(args: argparse.Namespace) -> int:
         if args.homes and args.scenario:
             raise ValueError("give --homes or --scenario, not both")
         if args.homes:
-            homes = [tuple(GeodeticOrigin.parse(h).__dict__.values()) for h in args.homes.split(";")]
+            homes = [tuple(_origin_arg(h, "--homes").__dict__.values()) for h in args.homes.split(";")]
         elif args.scenario:
             from analysis.scenario import load_scenario
 
             scenario = load_scenario(args.scenario)
             if scenario.n_robots != args.n:
                 raise ValueError(f"--scenario {args.scenario} has {scenario.n_robots} robots, N = {args.n}")
-            homes = homes_for_positions(GeodeticOrigin.parse(args.origin), scenario.initial_positions)
+            homes = homes_for_positions(_origin_arg(args.origin, "--origin"), scenario.initial_positions)
         model, noise = _sim_model(args, scenario)
         configs = fleet_configs(args.n, args.base_port, homes, model=model, sink_rate=args.sink_rate,
                                 position_noise=noise, seed=args.seed)
@@ -270,7 +270,7 @@ def run_px4_homes(args: argparse.Namespace) -> int:
 
     try:
         scenario = load_scenario(args.scenario, parse_set(args.set or []))
-        origin = GeodeticOrigin.parse(args.origin)
+        origin = _origin_arg(args.origin, "--origin")
         if args.build is not None:
             _check_px4_build(Path(args.build))
         homes = homes_for_positions(origin, scenario.initial_positions)
@@ -293,6 +293,16 @@ def run_px4_homes(args: argparse.Namespace) -> int:
         print(f"# stop exactly these instances (and no other px4): kill $(cat {shlex.quote(args.pids)}) && "
               f"rm {shlex.quote(args.pids)}")
     return EXIT_OK
+
+
+def _origin_arg(text: str, flag: str):
+    """A geodetic point given on the command line; a bad one is refused naming the flag."""
+    from .frames import FrameError, GeodeticOrigin
+
+    try:
+        return GeodeticOrigin.parse(text)
+    except FrameError as exc:
+        raise ValueError(f"{flag} {text}: {exc}") from None
 
 
 def _check_px4_build(build: Path) -> None:

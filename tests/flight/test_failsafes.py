@@ -146,7 +146,7 @@ def test_estimates_leaving_the_domain_mid_flight_exit_3_naming_robot_and_constra
 
 
 # --- a failed control step ---------------------------------------------------------------------------------
-def test_a_failed_control_step_brakes_holds_and_lands(scenario, fleet_factory, monkeypatch):
+def test_a_failed_control_step_brakes_holds_and_lands(scenario, fleet_factory, monkeypatch, tmp_path):
     """README: "the control step fails": the same reaction as a domain error; the message
     carries the exception.  The 15th evaluation of the real stack raises what a numerical
     routine raises when it breaks."""
@@ -162,7 +162,7 @@ def test_a_failed_control_step_brakes_holds_and_lands(scenario, fleet_factory, m
 
     monkeypatch.setattr(ControlStack, "command", breaks)
     res = fly(scenario, urls(base, 4), parse_leader(None, scenario), echo=_quiet,
-              options=flight_options(scenario, duration=60.0))
+              options=flight_options(scenario, duration=60.0), out_dir=tmp_path / "out")
     assert res.exit_code == 3, res.outcome
     fs = res.outcome["failsafe"]
     assert fs == {**fs, "reason": "control_error", "vehicle": None,
@@ -170,6 +170,13 @@ def test_a_failed_control_step_brakes_holds_and_lands(scenario, fleet_factory, m
     a = res.arrays
     assert (a["phase"] == PHASE_FORMATION).sum() == 15 and calls["n"] == 15  # no step after the failure
     assert np.all(a["u_cmd"][14] == 0.0) and np.all(np.isnan(a["u_law"][14]))
+    # metrics.json is JSON (no NaN from the failed step's missing estimate), the 14 steps before it kept
+    import json
+
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text(),
+                         parse_constant=lambda c: pytest.fail(f"metrics.json holds {c}"))
+    before = np.linalg.norm(a["x_true"][:14] - a["x_hat"][:14], axis=-1).max()
+    assert np.isfinite(before) and metrics["max_own_estimate_telemetry_difference"] == before
     _hold_rows_end_by_hold_time(a, fs["t"], 1.0)
     assert res.outcome["all_landed"]
     _landed_and_disarmed(fleet)
@@ -304,7 +311,7 @@ def test_force_flies_a_scenario_failing_a_preflight_check(scenario, fleet_factor
     weak = ("--set", "barrier.d_s_robust=5.0", "--duration", "1")
     assert run_fly(fly_args(scenario, base, 4, *weak)) == 4
     err = capsys.readouterr().err
-    assert "pre-flight checks failed" in err and "Assumption 3′" in err and "--force" in err
+    assert err.count("pre-flight checks failed") == 1 and "Assumption 3′" in err and "--force" in err, err
     assert not any(v.armed for v in fleet.vehicles) and all(v.commands.count(400) == 0 for v in fleet.vehicles)
     out = tmp_path / "out"
     assert run_fly(fly_args(scenario, base, 4, *weak, "--force", "--out", str(out))) == 0

@@ -36,6 +36,9 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
 
     prediction = predict_flight(tmp_path / "out", seeds=16)
     assert prediction["predicted"], {k: r for k, r in prediction["rows"].items() if r.get("predicted") is False}
+    # telemetry is not the truth: the own-position error is not compared (the simulations' is against the truth)
+    own = prediction["rows"]["max_own_estimation_error"]
+    assert own["flight"] is None and "no true position" in own["not_compared"] and "predicted" not in own
     d_s = scenario.get("barrier.d_s")
     assert a["min_dist_robot"].min() > d_s and a["min_dist_human"].min() > d_s  # Problem 1 (iii)
     assert np.all(np.isfinite(a["u_cmd"])) and np.all(a["setpoint_sent"])
@@ -47,8 +50,12 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
     for v in meta["outcome"]["landing"].values():
         assert v["landed"] and v["final_altitude"] < 0.3
     assert all_on_ground(fleet)
-    metrics = (tmp_path / "out" / "metrics.json").read_text()
-    assert "max_critical_ratio" in metrics
+    import json
+
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text(), parse_constant=lambda c: 1 / 0)
+    assert metrics["max_critical_ratio"] > 0 and metrics["max_own_estimation_error"] is None
+    diff = np.linalg.norm(a["x_true"] - a["x_hat"], axis=-1).max()  # the estimate against telemetry
+    assert metrics["max_own_estimate_telemetry_difference"] == diff
     from analysis.report import write_run_report  # `formsafe report` works on a flight folder
 
     assert write_run_report(tmp_path / "out").is_file()

@@ -129,12 +129,20 @@ def test_preflight_refuses_a_scenario_failing_assumption_3(fleet_factory):
     assert dry.exit_code == 4 and "[FAIL] scenario: robust safety distance covers the own-position error" in dry.plan
 
 
-def test_dry_run_prints_the_plan_without_arming(scenario, fleet_factory, capsys):
+def test_dry_run_prints_the_plan_without_arming(scenario, fleet_factory, capsys, tmp_path):
     base = free_ports(4)
     fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
     assert run_fly(fly_args(scenario, base, 4, "--dry-run")) == 0
     out = capsys.readouterr().out
     assert "pre-flight checks:" in out and "FAIL" not in out and f"udpin://127.0.0.1:{base + 2}" in out
+    assert out.rstrip().splitlines()[-1].startswith("dry run passed: 4 vehicles connected and healthy")
+    # a leader file that jumps 10.5 m in 0.05 s (210 m/s) is a failing check, not a walk
+    jump = tmp_path / "jump.csv"
+    jump.write_text("t,x,y\n0,-10,0\n3,-10,0\n3.05,0.5,0\n9,0.5,0\n")
+    assert run_fly(fly_args(scenario, base, 4, "--dry-run", "--leader", f"trajectory:{jump}")) == 4
+    printed = capsys.readouterr()
+    assert "[FAIL] leader path no faster than the speed limit" in printed.out and "(210 m/s)" in printed.out
+    assert "dry run passed" not in printed.out and "leader path no faster" in printed.err
     assert not any(v.armed for v in fleet.vehicles) and not any(v.commands.count(400) for v in fleet.vehicles)
 
 

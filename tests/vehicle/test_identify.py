@@ -162,3 +162,21 @@ def test_the_shipped_model_predicts_both_shared_runs():
             rms = check_rms(model, rec)
             assert rms["e"] < 1.2 * 0.083 and rms["n"] < 1.2 * 0.037, (rec.name, rms)
     assert math.isclose(float(model.axes().sigma_w[0]), 0.285, rel_tol=1e-3)
+
+
+def test_without_a_true_position_the_table_leaves_the_position_error_out(tmp_path):
+    """Recordings without a true position (run1's segments, a flight folder's telemetry) cannot
+    measure the reported position's own error: vehicle.toml and identify.json leave
+    position_error_std/tau out instead of claiming 0.0."""
+    seg = tmp_path / "rec"
+    seg.mkdir()
+    for name in ("03_step_n_1.0", "04_step_e_1.0"):
+        for suffix in (".csv", ".json"):
+            (seg / (name + suffix)).write_bytes((SHARED / "run1" / (name + suffix)).read_bytes())
+    assert not list(seg.glob("*_truth.csv"))
+    out = tmp_path / "id"
+    assert main(["identify", str(seg), "--out", str(out)]) == 0
+    table = tomllib.loads((out / "vehicle.toml").read_text())["vehicle"]
+    assert "gain" in table and "position_error_std" not in table and "position_error_tau" not in table
+    model = json.loads((out / "identify.json").read_text())["model"]
+    assert "gain" in model and "position_error_std" not in model
