@@ -48,6 +48,7 @@ from safety import BarrierDomainError, constraint_value
 
 from .failsafe import (Failsafe, PreflightReport, altitude_command, preflight_checks, retreat_command,
                        sanitize_command)
+from .clock import Clock, default_clock
 from .frames import FrameError, GeodeticOrigin, OffsetFrame, parse_offsets
 from .leader import LeaderSpec, human_measurements
 from .vehicles import (FlightError, FlightMode, LandedState, Sample, VehicleLink, connect, new_mavsdk, parallel,
@@ -136,11 +137,14 @@ class _World:
 def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Optional[str] = None,
         options: Optional[FlightOptions] = None, out_dir: Optional[Path | str] = None, dry_run: bool = False,
         force: bool = False, seed: Optional[int] = None, measurement_hook: Optional[MeasurementHook] = None,
-        qp_filter: Any = None, echo: Callable[[str], None] = print, progress: bool = False) -> FlightResult:
+        qp_filter: Any = None, echo: Callable[[str], None] = print, progress: bool = False,
+        clock: Optional[Clock] = None) -> FlightResult:
     """Fly the scenario's formation with one vehicle per URL around `leader` (see the module
     docstring).  Returns a `FlightResult`; setup failures come back as exit codes 2/3 with
     a message naming the vehicle, never as a traceback.  `measurement_hook(t, z_own, z_hp,
-    z_hv)` may replace the measurements of a step (fault injection for tests)."""
+    z_hv)` may replace the measurements of a step (fault injection for tests).  `clock`:
+    real time (default: `flight.clock.DEFAULT_CLOCK`), or the lockstep clock of simulated
+    vehicles in the same process (`flight.clock.LockstepClock`)."""
     opts = with_origin(options) if options is not None else options_from_scenario(scenario)
     if len(urls) != scenario.n_robots:
         return FlightResult(2, {"completed": False, "stop_reason": "bad_input", "message":
@@ -163,6 +167,7 @@ def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Option
         try:
             flight = _Flight(scenario, urls, leader, law, opts, stack, mavsdk, echo, seed, measurement_hook, stop)
             flight.progress = progress
+            flight.clock = clock if clock is not None else default_clock()
             return flight.run(out_dir, dry_run, force)
         finally:
             mavsdk.destroy()
@@ -254,7 +259,7 @@ class _Flight:
         o = self.o
         ids, leader_id = expected_system_ids(o, len(self.urls))
         self.links, self.leader = connect(self.mavsdk, self.urls, o.connect_timeout, self.leader_spec.url,
-                                          expected=ids + [leader_id], window=o.discovery_window)
+                                          expected=ids + [leader_id], window=o.discovery_window, clock=self.clock)
         everyone = self.links + ([self.leader] if self.leader else [])
         rate = o.telemetry_rate or min(50.0, 2.0 * o.rate)
         # A refused rate request is not fatal: PX4 may already stream faster (telemetry is checked below).
@@ -383,12 +388,20 @@ class _Flight:
                 bar.close()
 
     def _loop_ticks(self, log: Any, loop: "_Loop", bar: Any) -> None:
-        o = self.o
+        o, clock = self.o, self.clock
         period, duration = 1.0 / o.rate, self._duration()
-        t_start = time.monotonic()
+        clock.start_lockstep()  # a lockstep clock moves from here only when a tick asks it to
+        try:
+            self._ticks(log, loop, bar, clock, period, duration)
+        finally:
+            clock.stop_lockstep()
+
+    def _ticks(self, log: Any, loop: "_Loop", bar: Any, clock: Clock, period: float, duration: float) -> None:
+        o = self.o
+        t_start = clock.now()
         while True:
-            time.sleep(max(0.0, t_start + loop.k * period - time.monotonic()))
-            now = time.monotonic()
+            clock.sleep_until(t_start + loop.k * period)
+            now = clock.now()
             loop.t = t = now - t_start
             if self.stop.requested is not None:
                 loop.stop_reason = "interrupted"
@@ -412,8 +425,8 @@ class _Flight:
             if bar is not None:
                 bar.update(round(min(t, duration), 1) - bar.n)
             loop.k += 1
-            if time.monotonic() - t_start > (loop.k + 2) * period:  # fell behind: drop missed ticks
-                loop.k = int((time.monotonic() - t_start) / period) + 1
+            if clock.now() - t_start > (loop.k + 2) * period:  # fell behind: drop missed ticks
+                loop.k = int((clock.now() - t_start) / period) + 1
 
     def _step(self, log: Any, loop: "_Loop", t: float, now: float, period: float, x: NDArray, alt: NDArray,
               stamps: NDArray, samples: list[Sample]) -> None:
@@ -540,7 +553,7 @@ class _Flight:
             try:
                 lk.send_velocity(north, east, float(vz[i]), self.o.yaw_deg)
                 sent[i] = True
-                latency[i] = time.monotonic() - stamps[i]
+                latency[i] = self.clock.now() - stamps[i]
             except Exception:  # a failed set on one vehicle is logged (sent = False), not fatal
                 pass
         return sent, latency

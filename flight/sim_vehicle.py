@@ -36,7 +36,6 @@ import os
 import selectors
 import socket
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Iterable, Optional, Sequence
 
@@ -46,6 +45,8 @@ from pymavlink.dialects.v20 import common as mav
 
 from analysis.scenario import PRESET_DIR
 from estimation.vehicle import VehicleDynamics, VehicleModel
+
+from .clock import Clock, RealClock
 
 DEFAULT_MODEL_FILE = PRESET_DIR / "vehicles" / "px4-sih.toml"
 # PX4 SIH's vertical response (../shared/px4-sih README, alt_hold): FOPDT K 1.03–1.13,
@@ -73,6 +74,7 @@ _SENSORS = (
     | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_SENSOR_BATTERY
 )
 _VEL_ONLY_MASK_BITS = 0b111  # position x,y,z ignored: a velocity setpoint
+_POSITION_KIND = {"LOCAL_POSITION_NED": "ned", "GLOBAL_POSITION_INT": "global"}  # flight.clock.POSITION_KINDS
 
 # Default stream rates in Hz (PX4's onboard link streams these and more).
 DEFAULT_RATES = {
@@ -169,8 +171,9 @@ class VehicleConfig:
 class SimVehicle:
     """State machine and dynamics of one simulated PX4 multicopter (driven by `SimFleet`)."""
 
-    def __init__(self, config: VehicleConfig):
+    def __init__(self, config: VehicleConfig, clock: Optional[Clock] = None):
         self.cfg = config
+        self.clock = clock if clock is not None else RealClock()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
@@ -178,7 +181,7 @@ class SimVehicle:
         self.mav.robust_parsing = True
         self.peer: Optional[tuple[str, int]] = None  # where replies go once MAVSDK has spoken
         self.lock = threading.Lock()
-        self.t0 = time.monotonic()
+        self.t0 = self.clock.now()
         self.rng = np.random.default_rng(config.seed)
         start = np.array(config.start_ned, dtype=float)
         self.horizontal = VehicleDynamics(config.model, [[start[1], start[0]]], self.rng)  # world x east, y north
@@ -221,7 +224,10 @@ class SimVehicle:
         try:
             self.sock.sendto(msg.pack(self.mav), self.peer or ("127.0.0.1", self.cfg.port))
         except OSError:
-            pass  # nobody listening yet (ICMP port unreachable): PX4 keeps sending too
+            return  # nobody listening yet (ICMP port unreachable): PX4 keeps sending too
+        kind = _POSITION_KIND.get(msg.get_type())
+        if kind is not None:  # a lockstep clock waits until the runtime has read it
+            self.clock.sent(self.cfg.system_id, kind)
 
     def poll(self, now: float) -> None:
         """Read and handle every datagram waiting on the socket."""
@@ -284,7 +290,7 @@ class SimVehicle:
     def _ack(self, command: int, result: int) -> None:
         ack = mav.MAVLink_command_ack_message(command, result, 0, 0, 0, 0)
         if self.cfg.ack_delay > 0.0:  # acted on now, answered later (sent by send_due)
-            self.pending_acks.append((time.monotonic() + self.cfg.ack_delay, ack))
+            self.pending_acks.append((self.clock.now() + self.cfg.ack_delay, ack))
         else:
             self._send(ack)
 
@@ -598,11 +604,14 @@ class SimFleet:
     """Many `SimVehicle`s stepped by one background thread (a context manager).
 
     tick: physics and polling period in seconds; incoming datagrams wake the thread at
-    once, so a setpoint is applied without waiting for the next tick.
+    once, so a setpoint is applied without waiting for the next tick.  clock: real time
+    (default), or a `flight.clock.LockstepClock` shared with the runtime of the same
+    process, which then decides when the vehicles step (see that module).
     """
 
-    def __init__(self, configs: Iterable[VehicleConfig], tick: float = 0.01):
-        self.vehicles = [SimVehicle(c) for c in configs]
+    def __init__(self, configs: Iterable[VehicleConfig], tick: float = 0.01, clock: Optional[Clock] = None):
+        self.clock = clock if clock is not None else RealClock()
+        self.vehicles = [SimVehicle(c, self.clock) for c in configs]
         ids = [v.cfg.system_id for v in self.vehicles]
         ports = [v.cfg.port for v in self.vehicles]
         if len(set(ports)) != len(ports):
@@ -623,6 +632,7 @@ class SimFleet:
         return len(self.vehicles)
 
     def start(self) -> "SimFleet":
+        self.clock.fleet_start()
         self._thread = threading.Thread(target=self._run, name="formsafe-sim-vehicles", daemon=True)
         self._thread.start()
         return self
@@ -642,21 +652,20 @@ class SimFleet:
         self.stop()
 
     def _run(self) -> None:
-        last = time.monotonic()
-        next_tick = last
+        clock = self.clock
         while not self._stop.is_set():
-            for key, _ in self._selector.select(timeout=max(0.0, next_tick - time.monotonic())):
+            for key, _ in self._selector.select(timeout=clock.poll_timeout(self.tick)):
                 with key.data.lock:
-                    key.data.poll(time.monotonic())
-            now = time.monotonic()
-            if now < next_tick:
+                    key.data.poll(clock.now())
+            step = clock.fleet_step(self.tick, self.vehicles)
+            if step is None:
                 continue
-            dt, last = now - last, now
-            next_tick = now + self.tick
+            now, dt = step
             for v in self.vehicles:
                 with v.lock:
                     v.step(now, dt)
                     v.send_due(now)
+            clock.fleet_done(now)
 
 
 def fleet_configs(n: int, base_port: int, homes: Optional[Sequence[tuple[float, float, float]]] = None,

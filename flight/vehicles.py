@@ -11,8 +11,9 @@ Facts of MAVSDK-Python 4.1 and PX4 respected here:
   offboard is confirmed by the flight mode in telemetry, which can lag about 1 s.
 
 Telemetry arrives on MAVSDK's callback thread; each `VehicleLink` keeps the latest
-sample with its arrival time (`time.monotonic()`), which is what the staleness
-failsafe and the telemetry-to-setpoint latency are measured against.
+sample with its arrival time on the flight's clock (`flight.clock`: real time, or the
+lockstep time of the flight tests), which is what the staleness failsafe and the
+telemetry-to-setpoint latency are measured against.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from mavsdk import ComponentType, Configuration, LogLevel, Mavsdk, log_subscribe
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Offboard, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
+
+from .clock import Clock, RealClock
 
 T = TypeVar("T")
 HEALTH_FLAGS = ("is_local_position_ok", "is_global_position_ok", "is_home_position_ok", "is_armable")
@@ -63,8 +66,9 @@ class Sample:
 class VehicleLink:
     """One vehicle: its MAVSDK system, plugins and latest telemetry."""
 
-    def __init__(self, index: Optional[int], url: str, system: object):
+    def __init__(self, index: Optional[int], url: str, system: object, clock: Optional[Clock] = None):
         self.index, self.url, self.system = index, url, system
+        self.clock = clock if clock is not None else RealClock()
         self.system_id = system.get_system_id()
         self.telemetry = Telemetry(system)
         self.action = Action(system)
@@ -92,13 +96,15 @@ class VehicleLink:
                 setattr(self._s, k, v)
 
     def _on_position(self, p: object, _ud: object) -> None:
-        self._set(t_global=time.monotonic(), lat=p.latitude_deg, lon=p.longitude_deg,
+        self._set(t_global=self.clock.now(), lat=p.latitude_deg, lon=p.longitude_deg,
                   abs_alt=p.absolute_altitude_m, rel_alt=p.relative_altitude_m)
+        self.clock.delivered(self.system_id, "global")
 
     def _on_ned(self, pv: object, _ud: object) -> None:
         pos, vel = pv.position, pv.velocity
-        self._set(t_ned=time.monotonic(), ned=(pos.north_m, pos.east_m, pos.down_m),
+        self._set(t_ned=self.clock.now(), ned=(pos.north_m, pos.east_m, pos.down_m),
                   vel_ned=(vel.north_m_s, vel.east_m_s, vel.down_m_s))
+        self.clock.delivered(self.system_id, "ned")
 
     def sample(self) -> Sample:
         with self._lock:
@@ -113,6 +119,7 @@ class VehicleLink:
         return [f for f in HEALTH_FLAGS if not getattr(h, f)]
 
     def send_velocity(self, north: float, east: float, down: float, yaw_deg: float) -> None:
+        self.clock.command(self.system_id, (north, east, down))  # a lockstep clock waits for it to arrive
         self.offboard.set_velocity_ned(VelocityNedYaw(north, east, down, yaw_deg))
 
     def error(self, stage: str, reason: object) -> FlightError:
@@ -151,7 +158,7 @@ def new_mavsdk() -> Mavsdk:
 
 def connect(mavsdk: Mavsdk, urls: Sequence[str], timeout: float, leader_url: Optional[str] = None,
             poll: float = 0.02, expected: Optional[Sequence[Optional[int]]] = None,
-            window: float = 0.0) -> tuple[list[VehicleLink], Optional[VehicleLink]]:
+            window: float = 0.0, clock: Optional[Clock] = None) -> tuple[list[VehicleLink], Optional[VehicleLink]]:
     """Add one connection per URL and claim the MAVLink system that appears on it.
 
     `expected`: the system id each URL must answer with (vehicles in order, then the
@@ -180,7 +187,7 @@ def connect(mavsdk: Mavsdk, urls: Sequence[str], timeout: float, leader_url: Opt
                               "wrong port, or a system id already used by another vehicle)")
         heard = [system.get_system_id()] + _other_systems(mavsdk, claimed | {system.get_system_id()}, window, poll)
         _check_heard(index, url, heard, want)
-        link = VehicleLink(index, url, system)
+        link = VehicleLink(index, url, system, clock)
         claimed.add(link.system_id)
         if index is None:
             leader = link

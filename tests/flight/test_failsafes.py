@@ -224,6 +224,7 @@ def test_replaced_and_saturated_commands_are_logged(scenario, fleet_factory, mon
 
 
 # --- exit 5: landing not confirmed ------------------------------------------------------------------------
+@pytest.mark.real_time  # land_timeout is real time: on the lockstep clock's free-running 4× the wander lands it
 def test_a_landing_not_confirmed_in_time_exits_5(scenario, fleet_factory, tmp_path, capsys):
     """Vehicle 1 descends at 2 cm/s (75 s from 1.5 m) against a land_timeout of 3 s: the
     flight completed, but its landing is not confirmed, exit 5; it was commanded to land
@@ -274,6 +275,7 @@ def test_ctrl_c_mid_flight_lands_every_vehicle_and_exits_130(scenario, fleet_fac
     _landed_and_disarmed(fleet)
 
 
+@pytest.mark.real_time  # a signal racing the take-off requests' real-time answers
 def test_ctrl_c_during_take_off_lands_every_vehicle_and_exits_130(scenario, fleet_factory):
     """Before the formation a signal cuts the stage short: every vehicle is told to land.  The
     signal comes as the first take-off command arrives, while the take-off requests are still

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from analysis.log import read_log
 from flight.cli import run_fly
@@ -162,6 +163,7 @@ def test_qp_law_flies_with_its_filter_logged(scenario, fleet_factory):
     assert all_on_ground(fleet)
 
 
+@pytest.mark.real_time  # a loop held up in real time is what it is about
 def test_a_stalled_loop_propagates_the_estimates_over_the_time_that_passed(scenario, fleet_factory, monkeypatch):
     """A busy machine stalls the control loop (injected: 0.3 s, six periods, inside step 10's
     measurement): the loop drops the missed ticks, and the filter is propagated from one control

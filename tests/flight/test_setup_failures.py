@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from analysis.scenario import load_scenario
 from estimation.vehicle import VehicleModel
+from flight.clock import RealClock
 from flight.cli import add_fly_arguments, run_fly
 from flight.leader import LeaderSpecError, parse_leader
 from flight.runtime import fly
@@ -44,7 +45,7 @@ def test_two_vehicles_sending_to_one_url_are_refused_naming_url_and_ids(scenario
     ours = fleet_factory(fast_configs(4, base, homes_at(scenario)))
     stranger = fast_configs(1, base + 1, homes_at(scenario)[1:2])[0]
     stranger.system_id = 7
-    theirs = fleet_factory([stranger])
+    theirs = fleet_factory([stranger], own_clock=RealClock())  # another program's: its own time
     res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario), echo=_quiet)
     assert res.exit_code == 3, res.outcome
     msg = res.outcome["message"]

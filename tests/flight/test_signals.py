@@ -19,6 +19,9 @@ from flight_helpers import ORIGIN, ROOMY_FLAGS, WAIT, all_on_ground, fast_config
 from analysis.log import read_events, read_log
 from analysis.report import write_run_report
 
+# `formsafe fly` in its own process against this process's vehicles: real time on both sides
+pytestmark = pytest.mark.real_time
+
 def _fly(scenario, base: int, out: Path, *extra: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "analysis.cli", "fly", str(scenario.source), "--out", str(out),
            "--origin", f"{ORIGIN.lat},{ORIGIN.lon},{ORIGIN.alt}", "--altitude", "1.5", *ROOMY_FLAGS, *extra]
