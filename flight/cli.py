@@ -8,7 +8,8 @@ Exit codes of `fly` (same meanings as the rest of the CLI):
      barriers' domain) or a vehicle that failed to connect, become healthy, arm, take off
      or start offboard (the message names the vehicle and the reason; the others landed)
   4  pre-flight assumption checks failed (printed) and --force was not given; nothing armed
-  5  landing not confirmed for some vehicle within the landing timeout
+  5  landing not confirmed for some vehicle within the landing timeout (a vehicle whose
+     link was lost is never confirmed)
   6  unsafe: a measured distance fell below d_s (robot–robot or robot–leader) or a vehicle
      left W_c; the events are in OUT/log/events.jsonl; 6 wins over every other code
   130 interrupted (Ctrl-C): every vehicle was commanded to land; SIGTERM (143) and SIGHUP

@@ -20,7 +20,14 @@ Failsafes (checked every step): a vehicle whose link is lost (MAVSDK reports it
 disconnected) or whose position telemetry is older than `telemetry_timeout` ends the
 run: the others brake and hold for `hold_time` (``failsafe_action = "hold"``) or land
 at once (``"land"``), then all are commanded to land.  A vehicle leaving W_c
-(‖x_i − x0‖ ≥ R0), or estimates leaving the barriers' domain, do the same.
+(‖x_i − x0‖ ≥ R0), or estimates leaving the barriers' domain, do the same.  In the
+failsafe phase a robot whose measured distance to the human is below the law's robust
+d_s_h backs away from the human at the speed limit (`flight.failsafe.retreat_command`)
+until it is outside, then holds; the phase lasts up to `hold_time` longer while one does.
+
+Connecting, each URL must answer with one MAVLink system, of the expected id
+(`[flight] system_ids`, default k + 1); time is a `flight.clock` clock: real, or the
+lockstep time shared with simulated vehicles in the same process (the flight tests).
 """
 
 from __future__ import annotations
@@ -94,7 +101,7 @@ EXIT_CODES = {
     3: "stopped early: a failsafe, or a vehicle failed to connect, become healthy, arm, take off or start "
        "offboard (the message names it); every reachable vehicle was commanded to land",
     4: "pre-flight assumption checks failed and force was not given; nothing armed",
-    5: "landing not confirmed for some vehicle within land_timeout",
+    5: "landing not confirmed for some vehicle within land_timeout (a vehicle whose link was lost: never)",
     6: "a measured distance fell below d_s (or a vehicle left W_c): the events are in LOG/events.jsonl",
     130: "interrupted (Ctrl-C; 143 SIGTERM, 129 SIGHUP); every vehicle was commanded to land",
 }
@@ -409,12 +416,9 @@ class _Flight:
                 return
             x, alt, stamps, samples = self._world_positions()
             if loop.failsafe is None:
+                # with "land" too one failsafe step follows: it decides whether a robot must first back away
+                # from the human, and checks the positions that ended the flight against d_s and W_c
                 self._raise_failsafe(loop, t, self._check_links(now, stamps, t) or self._check_workspace(x, t))
-                if loop.failsafe is not None and o.failsafe_action == "land":
-                    # no step follows: the positions that ended the flight are still checked against
-                    # d_s and W_c (leaving W_c is a violation, exit 6, with "land" as with "hold")
-                    self._observe(loop, t, x, self._leader_truth(t)[0], None)
-                    return
             if loop.hold_until is not None and t >= loop.hold_until and not (
                     loop.retreating and t < loop.hold_until + o.hold_time):
                 return  # a robot still backing away from the human gets up to hold_time more

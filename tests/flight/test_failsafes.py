@@ -95,8 +95,10 @@ def test_leaving_w_c_holds_or_lands_the_others_and_exits_6(scenario, fleet_facto
     assert ev and 3 in ev[0]["robots"]
     if action == "hold":
         _hold_rows_end_by_hold_time(a, fs["t"], hold_time)
-    else:
-        assert not (a["phase"] == PHASE_HOLD).any()  # land at once: no braking phase is flown
+    else:  # land at once: one braked step decides that nobody must back away from the human first
+        hold = a["phase"] == PHASE_HOLD
+        assert hold.sum() == 1 and a["t"][hold][0] == fs["t"] and np.all(a["u_cmd"][hold] == 0.0)
+        assert not a["retreat"].any()
     assert meta["outcome"]["all_landed"]
     _landed_and_disarmed(fleet)
 

@@ -29,6 +29,10 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
     meta, a = read_log(tmp_path / "out" / "log")
     assert meta["outcome"]["completed"] and meta["outcome"]["all_landed"] and meta["outcome"]["safe"]
     assert np.all(a["phase"] == PHASE_FORMATION)
+    # the lockstep clock: every tick flown (none dropped), each after the first (whose telemetry comes from
+    # the free-running take-off) on the telemetry of its instant: one message at 30 Hz is at most 1/30 s old
+    np.testing.assert_allclose(np.diff(a["t"]), 1.0 / 20.0, rtol=1e-9)
+    assert a["telemetry_age"][1:].max() <= 1.0 / 30.0 + 1e-9
     # the formation closes on the moving leader as the simulator predicts (the same start, leader path and
     # vehicle model, 16 seeds of the wander: a single 9 s flight of this vehicle may end a robot metres off,
     # as SIH's east wander of 0.29 m/s does in simulate too; the flight is one more draw, below all 16
@@ -196,4 +200,33 @@ def test_a_stalled_loop_propagates_the_estimates_over_the_time_that_passed(scena
     assert gaps[9] >= 0.3 > 3 * (1.0 / 20.0)  # the stall is in the log: ticks were dropped
     np.testing.assert_array_equal(calls["advance"], gaps)  # step k+1 propagates over t[k+1] − t[k]
     np.testing.assert_array_equal(calls["measure"], gaps)
+    assert all_on_ground(fleet)
+
+
+def test_on_the_lockstep_clock_a_stalled_loop_loses_no_tick(scenario, fleet_factory, clock):
+    """The same stall as above (0.3 s of real time inside step 10) on the lockstep clock: the
+    vehicles wait for the loop, so no tick is dropped, the telemetry is as fresh as ever and the
+    filter is propagated over exactly 1/rate: what a flight does does not depend on the machine's load."""
+    import time
+
+    base = free_ports(4)
+    fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
+    steps = []
+
+    def stall(t, z_own, z_hp, z_hv):
+        steps.append((t, fleet[0].clock.now()))
+        if len(steps) == 10:
+            time.sleep(0.3)  # the machine holds the loop up
+        return z_own, z_hp, z_hv
+
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario, duration=2.0),
+              measurement_hook=stall, echo=lambda s: None)
+    assert res.exit_code == 0, res.outcome
+    a = res.arrays
+    assert len(a["t"]) == 40
+    np.testing.assert_allclose(np.diff(a["t"]), 1.0 / 20.0, rtol=1e-9)
+    # the vehicles' time stood still while the loop computed: each step saw the instant it was for
+    t_vehicles = np.array([v for _, v in steps])
+    np.testing.assert_allclose(np.diff(t_vehicles), 1.0 / 20.0, rtol=1e-9)
+    assert a["telemetry_age"][1:].max() <= 1.0 / 30.0 + 1e-9 and clock.late_deliveries == 0
     assert all_on_ground(fleet)
