@@ -19,10 +19,13 @@ the call returns once
 and a vehicle steps past a tick only after the velocity setpoint the runtime sent at that
 tick has reached it (`command` / the vehicle's last setpoint, compared in float32, the
 type MAVLink carries).  A step then sees the telemetry of its instant and its setpoint acts
-from its instant, whatever the machine's load: a 30 s flight takes as long as its
-computation, and the same seeds give the same flight.  Each wait is bounded in real time
-(`delivery_timeout`): a message lost on the loopback only costs that bound once, and what
-the runtime sees then is a stale telemetry (its failsafe), never a hang.
+from its instant, whatever the machine's load: a 30 s formation takes as long as its
+computation, and no tick is dropped or delayed.  (The set-up runs freely, so where the
+vehicles are, and their random streams' state, when the formation starts still depend on
+scheduling: a prediction starts from there.)  Each wait is bounded in real time
+(`delivery_timeout`, counted in `late_deliveries`): a datagram lost on the loopback costs
+that bound once, and what the runtime sees then is a stale telemetry (its failsafe),
+never a hang.
 """
 
 from __future__ import annotations
@@ -38,11 +41,32 @@ POSITION_KINDS = ("ned", "global")  # LOCAL_POSITION_NED, GLOBAL_POSITION_INT: w
 
 
 class Clock(Protocol):
-    """What the runtime and the simulated vehicles ask of a clock."""
+    """What the runtime (now, sleep_until, the lockstep bracket, delivered, command) and the
+    simulated vehicles (sent, and the fleet_* steps of `SimFleet`'s thread) ask of a clock."""
+
+    lockstep_active: bool
 
     def now(self) -> float: ...
 
     def sleep_until(self, t: float) -> None: ...
+
+    def start_lockstep(self) -> None: ...
+
+    def stop_lockstep(self) -> None: ...
+
+    def sent(self, system_id: int, kind: str) -> None: ...
+
+    def delivered(self, system_id: int, kind: str) -> None: ...
+
+    def command(self, system_id: int, ned: Sequence[float]) -> None: ...
+
+    def fleet_start(self) -> None: ...
+
+    def poll_timeout(self, tick: float) -> float: ...
+
+    def fleet_step(self, tick: float, vehicles: Iterable[object]) -> Optional[tuple[float, float]]: ...
+
+    def fleet_done(self, t: float) -> None: ...
 
 
 class RealClock:
@@ -73,6 +97,9 @@ class RealClock:
 
     # --- the fleet's side -----------------------------------------------------------------------
     def fleet_start(self) -> None:
+        """The tick of one `SimFleet` (each fleet takes its own RealClock, its default)."""
+        if hasattr(self, "_next"):
+            raise RuntimeError("a RealClock keeps the tick of one SimFleet; give a second fleet its own clock")
         self._last = time.monotonic()
         self._next = self._last
 
@@ -95,7 +122,7 @@ class RealClock:
 class LockstepClock:
     """A simulated time shared by one runtime and its simulated vehicles (module docstring)."""
 
-    def __init__(self, speedup: float = 4.0, delivery_timeout: float = 1.0, start: float = 1000.0):
+    def __init__(self, speedup: float = 4.0, delivery_timeout: float = 5.0, start: float = 1000.0):
         if not (speedup > 0 and delivery_timeout > 0):
             raise ValueError(f"speedup = {speedup}, delivery_timeout = {delivery_timeout}: must be > 0")
         self.speedup, self.delivery_timeout = float(speedup), float(delivery_timeout)
@@ -220,10 +247,10 @@ class LockstepClock:
             self._cv.notify_all()
 
 
-DEFAULT_CLOCK: Optional[object] = None  # None: real time; a test fixture sets a LockstepClock here
+DEFAULT_CLOCK: Optional[Clock] = None  # None: real time; a test fixture sets a LockstepClock here
 
 
-def default_clock() -> "RealClock | LockstepClock":
+def default_clock() -> Clock:
     """The clock `flight.runtime.fly` uses when it is given none: real time, unless a test has
     put the lockstep clock of its simulated vehicles here (its `fly` then runs on that time)."""
     return DEFAULT_CLOCK if DEFAULT_CLOCK is not None else RealClock()

@@ -14,7 +14,7 @@ from flight_helpers import HERE
 
 import flight.clock
 from analysis.scenario import load_scenario
-from flight.clock import LockstepClock, RealClock
+from flight.clock import LockstepClock
 from flight.sim_vehicle import SimFleet
 
 
@@ -29,9 +29,10 @@ def scenario():
 
 @pytest.fixture
 def clock(request, monkeypatch):
-    """The test's clock: a fresh LockstepClock that `fly` uses by default, or real time."""
+    """The test's clock: a fresh LockstepClock that `fly` uses by default, or None (real time:
+    every fleet its own RealClock)."""
     if request.node.get_closest_marker("real_time"):
-        return RealClock()
+        return None
     lockstep = LockstepClock()
     monkeypatch.setattr(flight.clock, "DEFAULT_CLOCK", lockstep)
     return lockstep
