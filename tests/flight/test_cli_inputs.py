@@ -23,6 +23,12 @@ SCENARIO = str(HERE / "formation4.toml")
     (["px4-homes", SCENARIO, "--origin", "47,8,488", "--build", "{tmp}"], "no bin/px4 in it"),
     (["sim-vehicles", "1", "--seed", "-1"], "--seed -1: must be ≥ 0"),
     (["fly", SCENARIO, "--origin", "47,8,1e308", "--vehicle", "udpin://127.0.0.1:24990"], "flight.origin"),
+    (["fly", SCENARIO, "--set", "flight.system_ids=[1, 1, 2, 3]"] + ["--vehicle", "udpin://127.0.0.1:24990"] * 4,
+     "flight.system_ids = [1, 1, 2, 3]: a list of distinct MAVLink system ids"),
+    (["fly", SCENARIO, "--set", "flight.system_ids=[1, 2]"] + ["--vehicle", "udpin://127.0.0.1:24990"] * 4,
+     "flight.system_ids = [1, 2]: expected 4 ids, one per vehicle"),
+    (["fly", SCENARIO, "--set", "flight.leader_system_id=2"] + ["--vehicle", "udpin://127.0.0.1:24990"] * 4,
+     "flight.leader_system_id = 2: a MAVLink system id 1..254 no vehicle uses"),
 ])
 def test_flight_command_lines_are_exit_2_naming_the_argument(argv, words, tmp_path, capsys):
     code = cli.main([a.replace("{tmp}", str(tmp_path)) for a in argv])
