@@ -9,7 +9,9 @@ several seeds (the wander and the noise are random), and puts the flight's headl
 numbers beside the simulations':
 
 * minimum robot–robot and robot–leader distances: predicted when the flight's value is
-  within ``distance_tol`` (0.5 m) of the simulations' range;
+  within ``distance_tol`` (0.5 m) of the simulations' range; both between measured
+  positions (telemetry in flight, the simulated own measurement in the simulations: a
+  flight has no true position, and a noisy distance's minimum lies below the true one);
 * goal error over the last 20 %: predicted when the flight's is within a factor
   ``goal_factor`` (2) of the simulations' range;
 * violations of d_s, and the largest own-position error.
@@ -80,9 +82,29 @@ def predict_flight(flight_dir: Path | str, vehicle: Optional[Path | str] = None,
     with tempfile.TemporaryDirectory() as tmp:
         data = flown_scenario_data(meta, arrays, Path(vehicle) if vehicle else None, Path(tmp))
         scenario = validate(data, f"{flight_dir} (as flown)", Path(tmp))
-        sims = [simulate(scenario, seed=int(data["seed"]) + k).metrics for k in range(seeds)]
+        sims = [_measured_like_a_flight(simulate(scenario, seed=int(data["seed"]) + k))
+                for k in range(seeds)]
     return compare(flight, sims, distance_tol, goal_factor) | {"scenario": scenario.name, "law": meta["law"],
                                                                  "vehicle": scenario.vehicle.to_table(), "seeds": seeds}
+
+
+def measured_min_distances(x: np.ndarray, xh: np.ndarray) -> dict[str, Optional[float]]:
+    """Minimum robot–robot and robot–leader distances of positions x (T, N, 2) and the
+    leader's xh (T, 2), over the steps where they are finite."""
+    diff = x[:, :, None, :] - x[:, None, :, :]
+    d = np.sqrt(np.einsum("tijk,tijk->tij", diff, diff))
+    d[:, np.arange(x.shape[1]), np.arange(x.shape[1])] = np.inf
+    h = np.linalg.norm(x - xh[:, None, :], axis=-1)
+    fin = lambda v: float(v[np.isfinite(v)].min()) if np.isfinite(v).any() else None  # noqa: E731
+    return {"min_interrobot_distance": fin(d), "min_human_distance": fin(h)}
+
+
+def _measured_like_a_flight(sim: Any) -> dict:
+    """A simulation's metrics with its distances taken, as a flight's are, between measured
+    positions (the simulated own measurement x_meas: the reported position plus Σ_ε, which is
+    what a flight's telemetry is), not between the true ones: the minimum of a noisy distance
+    lies below the true minimum, and a flight has no other."""
+    return sim.metrics | measured_min_distances(sim.arrays["x_meas"], sim.arrays["human_true"])
 
 
 def _scenario(meta: dict, log_dir: Path) -> Scenario:

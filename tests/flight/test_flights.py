@@ -36,7 +36,9 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
     # the formation closes on the moving leader as the simulator predicts (the same start, leader path and
     # vehicle model, 16 seeds of the wander: a single 9 s flight of this vehicle may end a robot metres off,
     # as SIH's east wander of 0.29 m/s does in simulate too; the flight is one more draw, below all 16
-    # simulations with chance 1/17 and 0.5 m below them far more rarely: 8 seeds missed it once in ~20 runs)
+    # simulations with chance 1/17 and 0.5 m below them far more rarely). Like with like: the lockstep clock
+    # takes the machine's load out of the flight, and predict measures the simulations' distances between
+    # measured positions as the flight's are (the minimum of a noisy distance lies ~0.6 m below the true one)
     from analysis.predict import predict_flight
 
     prediction = predict_flight(tmp_path / "out", seeds=16)
