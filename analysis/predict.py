@@ -9,9 +9,9 @@ several seeds (the wander and the noise are random), and puts the flight's headl
 numbers beside the simulations':
 
 * minimum robot–robot and robot–leader distances: predicted when the flight's value is
-  within ``distance_tol`` (0.5 m) of the simulations' range; both between measured
-  positions (telemetry in flight, the simulated own measurement in the simulations: a
-  flight has no true position, and a noisy distance's minimum lies below the true one);
+  within ``distance_tol`` (0.5 m) of the simulations' range; the simulations' distances
+  are taken between positions with the white noise the flight's telemetry shows (a flight
+  has no true position, and a noisy distance's minimum lies below the true one);
 * goal error over the last 20 %: predicted when the flight's is within a factor
   ``goal_factor`` (2) of the simulations' range;
 * violations of d_s, and the largest own-position error.
@@ -82,7 +82,8 @@ def predict_flight(flight_dir: Path | str, vehicle: Optional[Path | str] = None,
     with tempfile.TemporaryDirectory() as tmp:
         data = flown_scenario_data(meta, arrays, Path(vehicle) if vehicle else None, Path(tmp))
         scenario = validate(data, f"{flight_dir} (as flown)", Path(tmp))
-        sims = [_measured_like_a_flight(simulate(scenario, seed=int(data["seed"]) + k))
+        sigma = telemetry_noise(_formation(arrays)["x_true"])
+        sims = [_measured_like_a_flight(simulate(scenario, seed=int(data["seed"]) + k), sigma, int(data["seed"]) + k)
                 for k in range(seeds)]
     return compare(flight, sims, distance_tol, goal_factor) | {"scenario": scenario.name, "law": meta["law"],
                                                                  "vehicle": scenario.vehicle.to_table(), "seeds": seeds}
@@ -99,12 +100,26 @@ def measured_min_distances(x: np.ndarray, xh: np.ndarray) -> dict[str, Optional[
     return {"min_interrobot_distance": fin(d), "min_human_distance": fin(h)}
 
 
-def _measured_like_a_flight(sim: Any) -> dict:
-    """A simulation's metrics with its distances taken, as a flight's are, between measured
-    positions (the simulated own measurement x_meas: the reported position plus Σ_ε, which is
-    what a flight's telemetry is), not between the true ones: the minimum of a noisy distance
-    lies below the true minimum, and a flight has no other."""
-    return sim.metrics | measured_min_distances(sim.arrays["x_meas"], sim.arrays["human_true"])
+def telemetry_noise(x: np.ndarray) -> float:
+    """The white noise σ of logged positions x (T, N, 2), from their second differences
+    (x[k+1] − 2x[k] + x[k−1] = a·dt² + noise of std √6·σ; a·dt² is millimetres at 20 Hz),
+    through the median absolute deviation (a manoeuvre's few large values do not count)."""
+    d2 = (x[2:] - 2.0 * x[1:-1] + x[:-2]).ravel()
+    d2 = d2[np.isfinite(d2)]
+    if d2.size < 10:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
+
+
+def _measured_like_a_flight(sim: Any, sigma: float, seed: int) -> dict:
+    """A simulation's metrics with its distances taken as a flight's are: between positions
+    carrying the white noise σ of the flight's telemetry (`telemetry_noise`: the project's
+    vehicles add the scenario's σ, PX4's estimate has next to none), not between true ones,
+    since the minimum of a noisy distance lies below the true minimum and a flight has no
+    other.  (The reported position's slow error σ_b is left out on both sides' account.)"""
+    x = sim.arrays["x_true"]
+    noisy = x + np.random.default_rng(seed).standard_normal(x.shape) * sigma
+    return sim.metrics | measured_min_distances(noisy, sim.arrays["human_true"])
 
 
 def _scenario(meta: dict, log_dir: Path) -> Scenario:
