@@ -53,9 +53,9 @@ from analysis.signals import StopFlag
 from analysis.stack import ControlStack
 from safety import BarrierDomainError, constraint_value
 
+from .clock import Clock, default_clock
 from .failsafe import (Failsafe, PreflightReport, altitude_command, preflight_checks, retreat_command,
                        sanitize_command)
-from .clock import Clock, default_clock
 from .frames import FrameError, GeodeticOrigin, OffsetFrame, parse_offsets
 from .leader import LeaderSpec, human_measurements
 from .vehicles import (FlightError, FlightMode, LandedState, Sample, VehicleLink, connect, new_mavsdk, parallel,
@@ -172,9 +172,9 @@ def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Option
     with StopFlag() as stop:
         stop.raising = True  # until the formation loop: a signal ends a setup stage like Ctrl-C
         try:
-            flight = _Flight(scenario, urls, leader, law, opts, stack, mavsdk, echo, seed, measurement_hook, stop)
+            flight = _Flight(scenario, urls, leader, law, opts, stack, mavsdk, echo, seed, measurement_hook, stop,
+                             clock if clock is not None else default_clock())
             flight.progress = progress
-            flight.clock = clock if clock is not None else default_clock()
             return flight.run(out_dir, dry_run, force)
         finally:
             mavsdk.destroy()
@@ -213,8 +213,9 @@ def flown_scenario(scenario: Scenario, opts: FlightOptions) -> Scenario:
 class _Flight:
     def __init__(self, scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: str, opts: FlightOptions,
                  stack: ControlStack, mavsdk: Any, echo: Callable[[str], None], seed: Optional[int],
-                 hook: Optional[MeasurementHook], stop: StopFlag):
+                 hook: Optional[MeasurementHook], stop: StopFlag, clock: Clock):
         self.s, self.urls, self.leader_spec, self.law, self.o = scenario, list(urls), leader, law, opts
+        self.clock = clock
         self.stack, self.mavsdk, self.echo, self.hook, self.stop = stack, mavsdk, echo, hook, stop
         self.seed = scenario.get("seed") if seed is None else int(seed)
         self.rng = np.random.default_rng(self.seed)
@@ -705,8 +706,7 @@ class _Flight:
             log_dir = Path(out_dir) / "log"
             _, arrays = read_log(log_dir)
             metrics = _metrics(self.s, self.law, self.seed, arrays, outcome)
-            if metrics is not None:
-                write_metrics(Path(out_dir) / "metrics.json", metrics)
+            write_metrics(Path(out_dir) / "metrics.json", metrics)
         elif arrays:
             metrics = _metrics(self.s, self.law, self.seed, arrays, outcome)
         return FlightResult(code, outcome, pre, plan, log_dir, metrics, arrays, self.x_start)
@@ -719,7 +719,7 @@ def _unreachable(failsafe: Optional[Failsafe]) -> Optional[int]:
     return None
 
 
-def _metrics(scenario: Scenario, law: str, seed: int, arrays: dict, outcome: dict) -> Optional[dict]:
+def _metrics(scenario: Scenario, law: str, seed: int, arrays: dict, outcome: dict) -> dict:
     """The flight's metrics (`analysis.metrics.flight_metrics`), every value JSON can hold:
     a non-finite number becomes None with its reason in ``null_reasons``."""
     from analysis.metrics import flight_metrics
@@ -738,10 +738,10 @@ def _json_safe(value: Any, key: str, reasons: dict) -> Any:
     if isinstance(value, dict):
         return {k: (_json_safe(v, f"{key}.{k}" if key else str(k), reasons) if k != "null_reasons" else v)
                 for k, v in value.items()}
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return [_json_safe(v, f"{key}[{i}]", reasons) for i, v in enumerate(np.asarray(value, object).tolist()
-                                                                              if isinstance(value, np.ndarray)
-                                                                              else value)]
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v, f"{key}[{i}]", reasons) for i, v in enumerate(value)]
     if isinstance(value, (np.bool_, bool)):
         return bool(value)
     if isinstance(value, (np.integer, int)):

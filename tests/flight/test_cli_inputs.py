@@ -113,3 +113,22 @@ def test_the_retreat_leaves_along_the_measured_direction_only_inside_the_distanc
     assert back.tolist() == [True, False, False, True]
     u, back = retreat_command(x, np.full((4, 2), np.nan), 5.0, 2.0, np.zeros((4, 2)))
     assert not back.any() and np.all(u == 0.0)  # no human measurement: brake, do not guess
+
+
+def test_a_non_finite_metric_is_written_as_null_with_its_reason(tmp_path):
+    """The flight's metrics writer: NaN/inf anywhere (nested too) become null, each named in
+    null_reasons, and the file is strict JSON (JavaScript's JSON.parse reads it)."""
+    import json
+
+    from flight.runtime import _json_safe, write_metrics
+
+    reasons: dict = {}
+    clean = _json_safe({"max_x": np.float64("nan"), "per_robot": np.array([1.5, np.inf]), "ok": np.bool_(True),
+                        "n": np.int64(3)}, "", reasons)
+    assert clean == {"max_x": None, "per_robot": [1.5, None], "ok": True, "n": 3}
+    assert set(reasons) == {"max_x", "per_robot[1]"} and "nan" in reasons["max_x"]
+    write_metrics(tmp_path / "metrics.json", clean | {"null_reasons": reasons})
+    json.loads((tmp_path / "metrics.json").read_text(), parse_constant=lambda c: pytest.fail(c))
+    with pytest.raises(ValueError):  # the writer refuses what slipped past: never a NaN on disk
+        write_metrics(tmp_path / "bad.json", {"x": float("nan")})
+    assert not (tmp_path / "bad.json").exists()
