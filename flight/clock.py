@@ -25,7 +25,9 @@ vehicles are, and their random streams' state, when the formation starts still d
 scheduling: a prediction starts from there.)  Each wait is bounded in real time
 (`delivery_timeout`, counted in `late_deliveries`): a datagram lost on the loopback costs
 that bound once, and what the runtime sees then is a stale telemetry (its failsafe),
-never a hang.
+never a hang.  The bound stays below MAVSDK's 3 s heartbeat timeout, and while simulated
+time stands still the vehicles keep sending heartbeats in real time
+(`SimVehicle.keep_alive`): a pause of the lockstep is not a lost link.
 """
 
 from __future__ import annotations
@@ -122,7 +124,7 @@ class RealClock:
 class LockstepClock:
     """A simulated time shared by one runtime and its simulated vehicles (module docstring)."""
 
-    def __init__(self, speedup: float = 4.0, delivery_timeout: float = 5.0, start: float = 1000.0):
+    def __init__(self, speedup: float = 4.0, delivery_timeout: float = 1.0, start: float = 1000.0):
         if not (speedup > 0 and delivery_timeout > 0):
             raise ValueError(f"speedup = {speedup}, delivery_timeout = {delivery_timeout}: must be > 0")
         self.speedup, self.delivery_timeout = float(speedup), float(delivery_timeout)
@@ -136,6 +138,7 @@ class LockstepClock:
         self._waiting_since: Optional[float] = None
         self.lockstep_active = False
         self.late_deliveries = 0  # waits that ended by delivery_timeout (a lost datagram), for tests
+        self.late: list[str] = []  # what each of them waited for
 
     def now(self) -> float:
         return self._now
@@ -166,13 +169,15 @@ class LockstepClock:
         with self._cv:
             self._target = max(t, self._now)
             self._cv.notify_all()
-            self._wait(lambda: self._now >= self._target)
-            self._wait(self._all_delivered)
+            self._wait(lambda: self._now >= self._target, "the vehicles' step")
+            self._wait(self._all_delivered, "position messages")
 
-    def _wait(self, ready) -> None:
+    def _wait(self, ready, what: str) -> None:
         """Wait for ready() (under the lock), at most delivery_timeout of real time."""
         if not self._cv.wait_for(ready, timeout=self.delivery_timeout):
             self.late_deliveries += 1
+            pending = {k: self._sent[k] - self._delivered[k] - self._base.get(k, 0) for k in self._sent}
+            self.late.append(f"t = {self._now:.3f}: {what} (undelivered {dict((k, v) for k, v in pending.items() if v > 0)})")
 
     def _all_delivered(self) -> bool:
         return all(self._sent[k] - self._delivered[k] <= self._base.get(k, 0) for k in list(self._sent))
@@ -226,6 +231,7 @@ class LockstepClock:
                 if real - self._waiting_since < self.delivery_timeout:
                     return None
                 self.late_deliveries += 1
+                self.late.append(f"t = {self._now:.3f}: setpoints")
             self._waiting_since = None
             left = self._target - self._now
             return (self._target, left) if left <= tick * (1 + 1e-9) else (self._now + tick, tick)

@@ -36,6 +36,7 @@ import os
 import selectors
 import socket
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Iterable, Optional, Sequence
 
@@ -65,6 +66,7 @@ def default_vehicle_model() -> VehicleModel:
 MAIN_MANUAL, MAIN_POSCTL, MAIN_AUTO, MAIN_OFFBOARD = 1, 3, 4, 6
 SUB_AUTO_READY, SUB_AUTO_TAKEOFF, SUB_AUTO_LOITER, SUB_AUTO_LAND = 1, 2, 3, 6
 OFFBOARD_LOSS_S = 0.5  # PX4 COM_OF_LOSS_T as stated in the brief: hold after 0.5 s without setpoints
+KEEP_ALIVE_S = 0.5  # real seconds: MAVSDK reports a system lost after 3 s of real time without a heartbeat
 
 _SENSORS = (
     mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
@@ -228,6 +230,15 @@ class SimVehicle:
         kind = _POSITION_KIND.get(msg.get_type())
         if kind is not None:  # a lockstep clock waits until the runtime has read it
             self.clock.sent(self.cfg.system_id, kind)
+        elif msg.get_type() == "HEARTBEAT":
+            self.heartbeat_real = time.monotonic()
+
+    def keep_alive(self) -> None:
+        """A heartbeat when none went out for KEEP_ALIVE_S of real time: while a lockstep clock
+        waits for the runtime, simulated time stands still, and MAVSDK (which counts real time)
+        must not take the pause for a lost link."""
+        if time.monotonic() - getattr(self, "heartbeat_real", -math.inf) > KEEP_ALIVE_S:
+            self._send(self._build("HEARTBEAT", self.clock.now()))
 
     def poll(self, now: float) -> None:
         """Read and handle every datagram waiting on the socket."""
@@ -659,6 +670,10 @@ class SimFleet:
                     key.data.poll(clock.now())
             step = clock.fleet_step(self.tick, self.vehicles)
             if step is None:
+                if clock.lockstep_active:
+                    for v in self.vehicles:
+                        with v.lock:
+                            v.keep_alive()
                 continue
             now, dt = step
             for v in self.vehicles:
