@@ -178,6 +178,9 @@ class LockstepClock:
             self.late_deliveries += 1
             pending = {k: self._sent[k] - self._delivered[k] - self._base.get(k, 0) for k in self._sent}
             self.late.append(f"t = {self._now:.3f}: {what} (undelivered {dict((k, v) for k, v in pending.items() if v > 0)})")
+            # a datagram that never arrives is written off: the counts start again from here (else every
+            # later tick would wait for it too)
+            self._base = {k: self._sent[k] - self._delivered[k] for k in set(self._sent) | set(self._delivered)}
 
     def _all_delivered(self) -> bool:
         return all(self._sent[k] - self._delivered[k] <= self._base.get(k, 0) for k in list(self._sent))

@@ -339,8 +339,11 @@ def test_the_failsafe_backs_a_robot_away_from_a_human_inside_its_safety_distance
     step below d_s counts, the failsafe's too; metrics.json is JSON (no NaN); disarmed is PX4's."""
     import json
 
+    from estimation.vehicle import VehicleModel
+
     base = free_ports(4)
     configs = fast_configs(4, base, homes_at(scenario))
+    configs[0].model = VehicleModel()  # no wander: robot 0 is where the leader's path expects it at the start
     fleet = fleet_factory(configs)
     start, human0 = scenario.initial_positions[0], np.array([-10.0, 0.0])
     stop = start - 1.0 * (start - human0) / np.linalg.norm(start - human0)
