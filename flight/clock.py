@@ -143,6 +143,11 @@ class LockstepClock:
     def now(self) -> float:
         return self._now
 
+    @property
+    def target(self) -> Optional[float]:
+        """The tick the runtime waits for (None: running freely)."""
+        return self._target
+
     # --- the runtime's side ----------------------------------------------------------------------
     def start_lockstep(self) -> None:
         """From here time moves only through `sleep_until`; messages in flight count as delivered."""
