@@ -174,7 +174,8 @@ class LockstepClock:
         with self._cv:
             self._target = max(t, self._now)
             self._cv.notify_all()
-            self._wait(lambda: self._now >= self._target, "the vehicles' step")
+            # (a stop_lockstep meanwhile, target None, ends the wait: time runs freely again)
+            self._wait(lambda: self._target is None or self._now >= self._target, "the vehicles' step")
             self._wait(self._all_delivered, "position messages")
 
     def _wait(self, ready, what: str) -> None:
