@@ -9,7 +9,9 @@ several seeds (the wander and the noise are random), and puts the flight's headl
 numbers beside the simulations':
 
 * minimum robot–robot and robot–leader distances: predicted when the flight's value is
-  within ``distance_tol`` (0.5 m) of the simulations' range;
+  within ``distance_tol`` (0.5 m) of the simulations' range; the simulations' distances
+  are taken between positions with the white noise the flight's telemetry shows (a flight
+  has no true position, and a noisy distance's minimum lies below the true one);
 * goal error over the last 20 %: predicted when the flight's is within a factor
   ``goal_factor`` (2) of the simulations' range;
 * violations of d_s, and the largest own-position error.
@@ -68,7 +70,7 @@ def predict_flight(flight_dir: Path | str, vehicle: Optional[Path | str] = None,
     """Simulate the flight `seeds` times and compare (returns the comparison as a dict);
     `log`: the flight's (meta, arrays) when already read; progress (`analysis.progress`): a bar
     or a line per simulation."""
-    from .metrics import compute_metrics
+    from .metrics import compute_metrics, without_truth
     from .progress import inner, progress_bar
     from .simulate import simulate
 
@@ -76,21 +78,59 @@ def predict_flight(flight_dir: Path | str, vehicle: Optional[Path | str] = None,
     meta, arrays = log if log is not None else read_log(log_dir)
     if not arrays:
         raise ValueError(f"{flight_dir}: the flight log holds no steps")
+    # the formation phase, as simulated; the own-position error only where both sides have a truth
     flight = compute_metrics(_scenario(meta, log_dir), meta["law"], meta.get("seed", 0), _formation(arrays),
                              meta.get("outcome", {}))
+    if meta.get("source") == "flight":
+        flight = without_truth(flight)
     with tempfile.TemporaryDirectory() as tmp:
         data = flown_scenario_data(meta, arrays, Path(vehicle) if vehicle else None, Path(tmp))
         scenario = validate(data, f"{flight_dir} (as flown)", Path(tmp))
+        sigma = telemetry_noise(_formation(arrays)["x_true"])
         bar = progress_bar(progress, seeds, f"predict {scenario.name}", "simulation")
         sims = []
         for k in range(seeds):
-            sims.append(simulate(scenario, seed=int(data["seed"]) + k, progress=inner(progress)).metrics)
+            seed = int(data["seed"]) + k
+            sims.append(_measured_like_a_flight(simulate(scenario, seed=seed, progress=inner(progress)), sigma, seed))
             if bar is not None:
                 bar.update(1)
         if bar is not None:
             bar.close()
     return compare(flight, sims, distance_tol, goal_factor) | {"scenario": scenario.name, "law": meta["law"],
                                                                  "vehicle": scenario.vehicle.to_table(), "seeds": seeds}
+
+
+def measured_min_distances(x: np.ndarray, xh: np.ndarray) -> dict[str, Optional[float]]:
+    """Minimum robot–robot and robot–leader distances of positions x (T, N, 2) and the
+    leader's xh (T, 2), over the steps where they are finite."""
+    diff = x[:, :, None, :] - x[:, None, :, :]
+    d = np.sqrt(np.einsum("tijk,tijk->tij", diff, diff))
+    d[:, np.arange(x.shape[1]), np.arange(x.shape[1])] = np.inf
+    h = np.linalg.norm(x - xh[:, None, :], axis=-1)
+    fin = lambda v: float(v[np.isfinite(v)].min()) if np.isfinite(v).any() else None  # noqa: E731
+    return {"min_interrobot_distance": fin(d), "min_human_distance": fin(h)}
+
+
+def telemetry_noise(x: np.ndarray) -> float:
+    """The white noise σ of logged positions x (T, N, 2), from their second differences
+    (x[k+1] − 2x[k] + x[k−1] = a·dt² + noise of std √6·σ; a·dt² is millimetres at 20 Hz),
+    through the median absolute deviation (a manoeuvre's few large values do not count)."""
+    d2 = (x[2:] - 2.0 * x[1:-1] + x[:-2]).ravel()
+    d2 = d2[np.isfinite(d2)]
+    if d2.size < 10:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
+
+
+def _measured_like_a_flight(sim: Any, sigma: float, seed: int) -> dict:
+    """A simulation's metrics with its distances taken as a flight's are: between positions
+    carrying the white noise σ of the flight's telemetry (`telemetry_noise`: the project's
+    vehicles add the scenario's σ, PX4's estimate has next to none), not between true ones,
+    since the minimum of a noisy distance lies below the true minimum and a flight has no
+    other.  (The reported position's slow error σ_b is left out on both sides' account.)"""
+    x = sim.arrays["x_true"]
+    noisy = x + np.random.default_rng(seed).standard_normal(x.shape) * sigma
+    return sim.metrics | measured_min_distances(noisy, sim.arrays["human_true"])
 
 
 def _scenario(meta: dict, log_dir: Path) -> Scenario:
@@ -112,6 +152,8 @@ def compare(flight: dict, sims: list[dict], distance_tol: float, goal_factor: fl
         lo, hi = (min(values), max(values)) if values else (None, None)
         row: dict[str, Any] = {"flight": f, "sim_min": lo, "sim_max": hi,
                                "sim_mean": float(np.mean(values)) if values else None}
+        if f is None and key in flight.get("null_reasons", {}):
+            row["not_compared"] = flight["null_reasons"][key]  # said, not left to look like a missing number
         if f is not None and lo is not None:
             if key.startswith("min_"):
                 row["predicted"] = bool(lo - distance_tol <= f <= hi + distance_tol)
@@ -133,5 +175,8 @@ def markdown(result: dict) -> str:
     for key, r in result["rows"].items():
         fmt = (lambda v: "—" if v is None else f"{v:.3g}")
         verdict = {True: "yes", False: "**no**"}.get(r.get("predicted"), "")
+        if "not_compared" in r:
+            verdict = "not compared"
         lines.append(f"| {key} | {fmt(r['flight'])} | {fmt(r['sim_min'])} – {fmt(r['sim_max'])} | {verdict} |")
-    return "\n".join(lines) + "\n"
+    notes = sorted({r["not_compared"] for r in result["rows"].values() if "not_compared" in r})
+    return "\n".join(lines + [""] + [f"Not compared: {n}." for n in notes]) + "\n"

@@ -39,6 +39,8 @@ class GeodeticOrigin:
     alt: float
 
     def __post_init__(self) -> None:
+        # the altitude bounds are flight.origin's (analysis.flight_options.check_origin): beyond them the
+        # ECEF conversions overflow (an altitude of 1e308 m gives NaN homes, not an error)
         if not (np.isfinite([self.lat, self.lon, self.alt]).all() and -90 <= self.lat <= 90
                 and -180 <= self.lon <= 180 and -1000 <= self.alt <= 20000):  # 1e308 m: NaN homes
             raise FrameError(f"origin = ({self.lat}, {self.lon}, {self.alt}): latitude must be in [-90, 90], "

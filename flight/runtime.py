@@ -20,11 +20,19 @@ Failsafes (checked every step): a vehicle whose link is lost (MAVSDK reports it
 disconnected) or whose position telemetry is older than `telemetry_timeout` ends the
 run: the others brake and hold for `hold_time` (``failsafe_action = "hold"``) or land
 at once (``"land"``), then all are commanded to land.  A vehicle leaving W_c
-(‖x_i − x0‖ ≥ R0), or estimates leaving the barriers' domain, do the same.
+(‖x_i − x0‖ ≥ R0), or estimates leaving the barriers' domain, do the same.  In the
+failsafe phase a robot whose measured distance to the human is below the law's robust
+d_s_h backs away from the human at the speed limit (`flight.failsafe.retreat_command`)
+until it is outside, then holds; the phase lasts up to `hold_time` longer while one does.
+
+Connecting, each URL must answer with one MAVLink system, of the expected id
+(`[flight] system_ids`, default k + 1); time is a `flight.clock` clock: real, or the
+lockstep time shared with simulated vehicles in the same process (the flight tests).
 """
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import time
@@ -36,8 +44,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from analysis import __version__
-from analysis.flight_options import FlightOptions, check_origin, options_from_table
-from analysis.log import LogWriter, MemoryLog, read_log, write_json_atomic
+from analysis.flight_options import FlightOptions, check_origin, expected_system_ids, options_from_table
+from analysis.log import LogWriter, MemoryLog, read_log, write_text_atomic
 from analysis.monitor import RunWatch
 from analysis.progress import progress_bar
 from analysis.scenario import Scenario
@@ -45,11 +53,13 @@ from analysis.signals import StopFlag
 from analysis.stack import ControlStack
 from safety import BarrierDomainError, constraint_value
 
-from .failsafe import Failsafe, PreflightReport, altitude_command, preflight_checks, sanitize_command
+from .clock import Clock, default_clock
+from .failsafe import (Failsafe, PreflightReport, altitude_command, preflight_checks, retreat_command,
+                       sanitize_command)
 from .frames import FrameError, GeodeticOrigin, OffsetFrame, parse_offsets
 from .leader import LeaderSpec, human_measurements
 from .vehicles import (FlightError, FlightMode, LandedState, Sample, VehicleLink, connect, new_mavsdk, parallel,
-                       raise_first, url_problem, wait_until)
+                       raise_first, unclaimed_systems, url_problem, wait_until)
 
 MeasurementHook = Callable[[float, NDArray, NDArray, NDArray], tuple[NDArray, NDArray, NDArray]]
 PHASE_FORMATION, PHASE_HOLD = 0, 1
@@ -91,7 +101,7 @@ EXIT_CODES = {
     3: "stopped early: a failsafe, or a vehicle failed to connect, become healthy, arm, take off or start "
        "offboard (the message names it); every reachable vehicle was commanded to land",
     4: "pre-flight assumption checks failed and force was not given; nothing armed",
-    5: "landing not confirmed for some vehicle within land_timeout",
+    5: "landing not confirmed for some vehicle within land_timeout (a vehicle whose link was lost: never)",
     6: "a measured distance fell below d_s (or a vehicle left W_c): the events are in LOG/events.jsonl",
     130: "interrupted (Ctrl-C; 143 SIGTERM, 129 SIGHUP); every vehicle was commanded to land",
 }
@@ -134,11 +144,14 @@ class _World:
 def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Optional[str] = None,
         options: Optional[FlightOptions] = None, out_dir: Optional[Path | str] = None, dry_run: bool = False,
         force: bool = False, seed: Optional[int] = None, measurement_hook: Optional[MeasurementHook] = None,
-        qp_filter: Any = None, echo: Callable[[str], None] = print, progress: bool = False) -> FlightResult:
+        qp_filter: Any = None, echo: Callable[[str], None] = print, progress: bool = False,
+        clock: Optional[Clock] = None) -> FlightResult:
     """Fly the scenario's formation with one vehicle per URL around `leader` (see the module
     docstring).  Returns a `FlightResult`; setup failures come back as exit codes 2/3 with
     a message naming the vehicle, never as a traceback.  `measurement_hook(t, z_own, z_hp,
-    z_hv)` may replace the measurements of a step (fault injection for tests)."""
+    z_hv)` may replace the measurements of a step (fault injection for tests).  `clock`:
+    real time (default: `flight.clock.DEFAULT_CLOCK`), or the lockstep clock of simulated
+    vehicles in the same process (`flight.clock.LockstepClock`)."""
     opts = with_origin(options) if options is not None else options_from_scenario(scenario)
     if len(urls) != scenario.n_robots:
         return FlightResult(2, {"completed": False, "stop_reason": "bad_input", "message":
@@ -151,6 +164,7 @@ def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Option
     law = law or scenario.get("law")
     try:
         scenario = flown_scenario(scenario, opts)
+        expected_system_ids(opts, len(urls))  # refused here, before anything connects
         stack = ControlStack(scenario, law, qp_filter=qp_filter)
     except ValueError as exc:
         return FlightResult(2, {"completed": False, "stop_reason": "bad_input", "message": str(exc)})
@@ -158,7 +172,8 @@ def fly(scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: Option
     with StopFlag() as stop:
         stop.raising = True  # until the formation loop: a signal ends a setup stage like Ctrl-C
         try:
-            flight = _Flight(scenario, urls, leader, law, opts, stack, mavsdk, echo, seed, measurement_hook, stop)
+            flight = _Flight(scenario, urls, leader, law, opts, stack, mavsdk, echo, seed, measurement_hook, stop,
+                             clock if clock is not None else default_clock())
             flight.progress = progress
             return flight.run(out_dir, dry_run, force)
         finally:
@@ -198,8 +213,9 @@ def flown_scenario(scenario: Scenario, opts: FlightOptions) -> Scenario:
 class _Flight:
     def __init__(self, scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: str, opts: FlightOptions,
                  stack: ControlStack, mavsdk: Any, echo: Callable[[str], None], seed: Optional[int],
-                 hook: Optional[MeasurementHook], stop: StopFlag):
+                 hook: Optional[MeasurementHook], stop: StopFlag, clock: Clock):
         self.s, self.urls, self.leader_spec, self.law, self.o = scenario, list(urls), leader, law, opts
+        self.clock = clock
         self.stack, self.mavsdk, self.echo, self.hook, self.stop = stack, mavsdk, echo, hook, stop
         self.seed = scenario.get("seed") if seed is None else int(seed)
         self.rng = np.random.default_rng(self.seed)
@@ -227,8 +243,8 @@ class _Flight:
                                pre, plan, x_start=x_start)
         if not pre.ok and not force:
             return FlightResult(4, {"completed": False, "stop_reason": "preflight", "message":
-                                    "pre-flight checks failed (" + "; ".join(pre.failures()) + "); use --force to fly "
-                                    "anyway"}, pre, plan, x_start=x_start)
+                                    "; ".join(pre.failures()) + " (use --force to fly anyway)"},
+                                pre, plan, x_start=x_start)
         try:
             self._arm_takeoff_offboard()
         except FlightError as exc:
@@ -249,7 +265,9 @@ class _Flight:
 
     def _connect_and_check(self) -> None:
         o = self.o
-        self.links, self.leader = connect(self.mavsdk, self.urls, o.connect_timeout, self.leader_spec.url)
+        ids, leader_id = expected_system_ids(o, len(self.urls))
+        self.links, self.leader = connect(self.mavsdk, self.urls, o.connect_timeout, self.leader_spec.url,
+                                          expected=ids + [leader_id], window=o.discovery_window, clock=self.clock)
         everyone = self.links + ([self.leader] if self.leader else [])
         rate = o.telemetry_rate or min(50.0, 2.0 * o.rate)
         # A refused rate request is not fatal: PX4 may already stream faster (telemetry is checked below).
@@ -262,7 +280,18 @@ class _Flight:
         needs = (lambda s: np.isfinite(s.lat)) if o.frame == "geodetic" else (lambda s: np.isfinite(s.ned[0]))
         wait_until(everyone, lambda lk: needs(lk.sample()), o.health_timeout, "telemetry",
                    lambda lk: "no position telemetry")
+        self._refuse_late_systems(everyone)
         self.world = _World(o, self.links, self.leader)
+
+    def _refuse_late_systems(self, everyone: list[VehicleLink]) -> None:
+        """A system that spoke up after its URL's discovery window (on one of the URLs: all
+        connections are this run's) is refused before anything arms, naming every URL."""
+        extra = unclaimed_systems(self.mavsdk, {lk.system_id for lk in everyone})
+        if extra:
+            raise FlightError(-1, ", ".join(lk.url for lk in everyone), "connect",
+                              f"system id(s) {', '.join(map(str, extra))} also speak on these URLs besides the "
+                              f"vehicles' ({', '.join(f'{lk.name}: {lk.system_id}' for lk in everyone)}); "
+                              "refusing to fly")
 
     def _plan(self, x_start: NDArray, pre: PreflightReport) -> str:
         o = self.o
@@ -367,12 +396,20 @@ class _Flight:
                 bar.close()
 
     def _loop_ticks(self, log: Any, loop: "_Loop", bar: Any) -> None:
-        o = self.o
+        o, clock = self.o, self.clock
         period, duration = 1.0 / o.rate, self._duration()
-        t_start = time.monotonic()
+        clock.start_lockstep()  # a lockstep clock moves from here only when a tick asks it to
+        try:
+            self._ticks(log, loop, bar, clock, period, duration)
+        finally:
+            clock.stop_lockstep()
+
+    def _ticks(self, log: Any, loop: "_Loop", bar: Any, clock: Clock, period: float, duration: float) -> None:
+        o = self.o
+        t_start = clock.now()
         while True:
-            time.sleep(max(0.0, t_start + loop.k * period - time.monotonic()))
-            now = time.monotonic()
+            clock.sleep_until(t_start + loop.k * period)
+            now = clock.now()
             loop.t = t = now - t_start
             if self.stop.requested is not None:
                 loop.stop_reason = "interrupted"
@@ -380,14 +417,12 @@ class _Flight:
                 return
             x, alt, stamps, samples = self._world_positions()
             if loop.failsafe is None:
+                # with "land" too one failsafe step follows: it decides whether a robot must first back away
+                # from the human, and checks the positions that ended the flight against d_s and W_c
                 self._raise_failsafe(loop, t, self._check_links(now, stamps, t) or self._check_workspace(x, t))
-                if loop.failsafe is not None and o.failsafe_action == "land":
-                    # no step follows: the positions that ended the flight are still checked against
-                    # d_s and W_c (leaving W_c is a violation, exit 6, with "land" as with "hold")
-                    self._observe(loop, t, x, self._leader_truth(t)[0], None)
-                    return
-            if loop.hold_until is not None and t >= loop.hold_until:
-                return
+            if loop.hold_until is not None and t >= loop.hold_until and not (
+                    loop.retreating and t < loop.hold_until + o.hold_time):
+                return  # a robot still backing away from the human gets up to hold_time more
             if loop.failsafe is None and t >= duration:
                 loop.stop_reason = "duration"
                 return
@@ -395,8 +430,8 @@ class _Flight:
             if bar is not None:
                 bar.update(round(min(t, duration), 1) - bar.n)
             loop.k += 1
-            if time.monotonic() - t_start > (loop.k + 2) * period:  # fell behind: drop missed ticks
-                loop.k = int((time.monotonic() - t_start) / period) + 1
+            if clock.now() - t_start > (loop.k + 2) * period:  # fell behind: drop missed ticks
+                loop.k = int((clock.now() - t_start) / period) + 1
 
     def _step(self, log: Any, loop: "_Loop", t: float, now: float, period: float, x: NDArray, alt: NDArray,
               stamps: NDArray, samples: list[Sample]) -> None:
@@ -418,10 +453,18 @@ class _Flight:
         if err is not None and loop.failsafe is None:
             self._raise_failsafe(loop, t, Failsafe(err[0], err[1], t, err[2]))
             u = np.zeros_like(u)
+        retreat = np.zeros(len(x), bool)
+        if phase == PHASE_HOLD:
+            u, retreat = retreat_command(z_own, z_hp, self.stack.params.d_s_h, self.max_speed, s.offsets)
+            unreachable = _unreachable(loop.failsafe)
+            if unreachable is not None:  # nothing is sent to it (`_send`): its record says so
+                u[unreachable], retreat[unreachable] = 0.0, False
+            loop.retreating = bool(retreat.any())
         self._monitor(loop, t, x, xh, rec, u)
         vz = altitude_command(o.altitude, alt, o.altitude_gain, o.max_climb)
         sent, latency = self._send(u, vz, loop.failsafe, stamps)
-        log.append(self._record(t, phase, x, z_own, xh, vh, rec, u, alt, stamps, now, latency, sent, samples))
+        record = self._record(t, phase, x, z_own, xh, vh, rec, u, alt, stamps, now, latency, sent, samples)
+        log.append({**record, "retreat": retreat})
         loop.u_prev, loop.t_control = (u if rec is not None else None), t
 
     def _monitor(self, loop: "_Loop", t: float, x: NDArray, xh: NDArray, rec: Any, u: NDArray) -> None:
@@ -447,6 +490,7 @@ class _Flight:
         if fs is None or loop.failsafe is not None:
             return
         loop.failsafe = fs
+        loop.retreating = True  # until the first failsafe step has measured who is inside d_s,robust
         self.echo(f"FAILSAFE at t = {t:.2f} s: {fs.message}")
         if land if land is not None else self.o.failsafe_action == "land":
             loop.hold_until = t  # land at once
@@ -508,13 +552,13 @@ class _Flight:
         sent = np.zeros(len(u), bool)
         latency = np.full(len(u), np.nan)
         for i, lk in enumerate(self.links):
-            if failsafe is not None and failsafe.vehicle == i and failsafe.reason in ("link_lost", "telemetry_stale"):
+            if i == _unreachable(failsafe):
                 continue  # nothing reaches it; PX4's own offboard-loss failsafe holds it
             north, east = float(u[i, 1]), float(u[i, 0])
             try:
                 lk.send_velocity(north, east, float(vz[i]), self.o.yaw_deg)
                 sent[i] = True
-                latency[i] = time.monotonic() - stamps[i]
+                latency[i] = self.clock.now() - stamps[i]
             except Exception:  # a failed set on one vehicle is logged (sent = False), not fatal
                 pass
         return sent, latency
@@ -552,13 +596,17 @@ class _Flight:
         infos = {lk.name: info for lk, info in
                  ((lk, res if isinstance(res, dict) else {"url": lk.url, "error": str(res), "landed": False})
                   for lk, res in parallel(self.links, lambda lk: self._command_landing(lk, lost)))}
+        for lk in self.links:
+            if lk.index in lost:
+                infos[lk.name].update(landed=False, link_lost=True)  # nothing can confirm where it is
         waiting = [lk for lk in self.links if not infos[lk.name].get("landed") and lk.index not in lost
                    and "error" not in infos[lk.name]]
         signals_before = self.stop.count if signals is None else signals
+        disarming: list[VehicleLink] = []  # landed, PX4's disarm (COM_DISARM_LAND, ~2 s later) not yet seen
         t0 = time.monotonic()
-        while waiting and time.monotonic() - t0 < self.o.land_timeout:
+        while (waiting or disarming) and time.monotonic() - t0 < self.o.land_timeout:
             if self.stop.count > signals_before:
-                for lk in waiting:
+                for lk in waiting + disarming:
                     infos[lk.name]["wait_interrupted"] = True
                 self.echo("landing wait interrupted: every vehicle was commanded to land; PX4 finishes it")
                 break
@@ -566,8 +614,13 @@ class _Flight:
                 s = lk.sample()
                 if s.landed == LandedState.ON_GROUND and self.world_altitude(s) < 0.3:
                     infos[lk.name].update(landed=True, time_to_land=time.monotonic() - t0,
-                                          final_altitude=float(self.world_altitude(s)), disarmed=not s.armed)
+                                          final_altitude=float(self.world_altitude(s)), disarmed=False)
                     waiting.remove(lk)
+                    disarming.append(lk)
+            for lk in list(disarming):
+                if not lk.sample().armed:
+                    infos[lk.name].update(disarmed=True, time_to_disarm=time.monotonic() - t0)
+                    disarming.remove(lk)
             time.sleep(0.05)
         return infos
 
@@ -623,9 +676,9 @@ class _Flight:
                 "preflight": [{"name": c.name, "ok": c.ok, "detail": c.detail} for c in pre.checks]}
 
     def _outcome(self, failsafe: Optional[Failsafe], stop_reason: Optional[str], landing: dict, steps: int) -> dict:
-        lost = failsafe.vehicle if failsafe is not None else None
-        landed_ok = all(v.get("landed") for name, v in landing.items()
-                        if not (lost is not None and name == f"vehicle {lost}"))
+        # a vehicle whose link was lost is not known to be down (it may hover where PX4's own failsafe
+        # holds it): its landing is not confirmed, whatever the others did
+        landed_ok = all(v.get("landed") for v in landing.values())
         out: dict[str, Any] = {"completed": failsafe is None and stop_reason == "duration",
                                "stop_reason": failsafe.reason if failsafe else stop_reason, "steps": steps,
                                "landing": landing, "all_landed": landed_ok}
@@ -653,19 +706,58 @@ class _Flight:
             log_dir = Path(out_dir) / "log"
             _, arrays = read_log(log_dir)
             metrics = _metrics(self.s, self.law, self.seed, arrays, outcome)
-            if metrics is not None:
-                write_json_atomic(Path(out_dir) / "metrics.json", metrics)
+            write_metrics(Path(out_dir) / "metrics.json", metrics)
         elif arrays:
             metrics = _metrics(self.s, self.law, self.seed, arrays, outcome)
         return FlightResult(code, outcome, pre, plan, log_dir, metrics, arrays, self.x_start)
 
 
-def _metrics(scenario: Scenario, law: str, seed: int, arrays: dict, outcome: dict) -> Optional[dict]:
-    """The simulator's metrics on the formation phase of the flight log."""
-    from analysis.metrics import compute_metrics
+def _unreachable(failsafe: Optional[Failsafe]) -> Optional[int]:
+    """The vehicle a lost-link failsafe is about (no setpoint reaches it), or None."""
+    if failsafe is not None and failsafe.reason in ("link_lost", "telemetry_stale"):
+        return failsafe.vehicle
+    return None
 
-    keep = arrays["phase"] == PHASE_FORMATION if "phase" in arrays else slice(None)
-    return compute_metrics(scenario, law, seed, {k: v[keep] for k, v in arrays.items()}, outcome)
+
+def _metrics(scenario: Scenario, law: str, seed: int, arrays: dict, outcome: dict) -> dict:
+    """The flight's metrics (`analysis.metrics.flight_metrics`), every value JSON can hold:
+    a non-finite number becomes None with its reason in ``null_reasons``."""
+    from analysis.metrics import flight_metrics
+
+    metrics = flight_metrics(scenario, law, seed, arrays, outcome)
+    reasons = metrics.setdefault("null_reasons", {})
+    clean = _json_safe(metrics, "", reasons)
+    if not reasons:
+        clean.pop("null_reasons")
+    return clean
+
+
+def _json_safe(value: Any, key: str, reasons: dict) -> Any:
+    """`value` with numpy scalars and arrays as Python numbers and lists, and every NaN or
+    inf replaced by None, its key and value noted in `reasons` (JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {k: (_json_safe(v, f"{key}.{k}" if key else str(k), reasons) if k != "null_reasons" else v)
+                for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v, f"{key}[{i}]", reasons) for i, v in enumerate(value)]
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer, int)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        if not math.isfinite(value):
+            reasons.setdefault(key, f"{float(value)} (not a number JSON can hold)")
+            return None
+        return float(value)
+    return value
+
+
+def write_metrics(path: Path, metrics: dict) -> None:
+    """metrics.json through `analysis.log.write_text_atomic`, refusing NaN (``allow_nan=False``:
+    `_metrics` has replaced each non-finite value by null and a reason)."""
+    write_text_atomic(path, json.dumps(metrics, indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
 def _open_log(out_dir: Optional[Path | str], meta: dict) -> Any:
@@ -685,5 +777,6 @@ class _Loop:
     stop_reason: Optional[str] = None
     hold_until: Optional[float] = None
     initialised: bool = False
+    retreating: bool = False  # a robot backing away from the human in the failsafe phase (failsafe.retreat_command)
     u_prev: Optional[NDArray] = None  # the command in force since t_control (None: no estimate to propagate)
     t_control: Optional[float] = None

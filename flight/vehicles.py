@@ -11,8 +11,9 @@ Facts of MAVSDK-Python 4.1 and PX4 respected here:
   offboard is confirmed by the flight mode in telemetry, which can lag about 1 s.
 
 Telemetry arrives on MAVSDK's callback thread; each `VehicleLink` keeps the latest
-sample with its arrival time (`time.monotonic()`), which is what the staleness
-failsafe and the telemetry-to-setpoint latency are measured against.
+sample with its arrival time on the flight's clock (`flight.clock`: real time, or the
+lockstep time of the flight tests), which is what the staleness failsafe and the
+telemetry-to-setpoint latency are measured against.
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Offboard, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
+from .clock import Clock, RealClock
+
 T = TypeVar("T")
 HEALTH_FLAGS = ("is_local_position_ok", "is_global_position_ok", "is_home_position_ok", "is_armable")
 
@@ -38,7 +41,8 @@ class FlightError(RuntimeError):
 
     def __init__(self, vehicle: Optional[int], url: str, stage: str, reason: str):
         self.vehicle, self.url, self.stage, self.reason = vehicle, url, stage, reason
-        who = "leader" if vehicle is None else f"vehicle {vehicle}"
+        # vehicle None is the leader, a negative index the whole team
+        who = "leader" if vehicle is None else ("vehicles" if vehicle < 0 else f"vehicle {vehicle}")
         super().__init__(f"{who} ({url}): {stage}: {reason}")
 
 
@@ -62,8 +66,9 @@ class Sample:
 class VehicleLink:
     """One vehicle: its MAVSDK system, plugins and latest telemetry."""
 
-    def __init__(self, index: Optional[int], url: str, system: object):
+    def __init__(self, index: Optional[int], url: str, system: object, clock: Optional[Clock] = None):
         self.index, self.url, self.system = index, url, system
+        self.clock = clock if clock is not None else RealClock()
         self.system_id = system.get_system_id()
         self.telemetry = Telemetry(system)
         self.action = Action(system)
@@ -91,13 +96,15 @@ class VehicleLink:
                 setattr(self._s, k, v)
 
     def _on_position(self, p: object, _ud: object) -> None:
-        self._set(t_global=time.monotonic(), lat=p.latitude_deg, lon=p.longitude_deg,
+        self._set(t_global=self.clock.now(), lat=p.latitude_deg, lon=p.longitude_deg,
                   abs_alt=p.absolute_altitude_m, rel_alt=p.relative_altitude_m)
+        self.clock.delivered(self.system_id, "global")
 
     def _on_ned(self, pv: object, _ud: object) -> None:
         pos, vel = pv.position, pv.velocity
-        self._set(t_ned=time.monotonic(), ned=(pos.north_m, pos.east_m, pos.down_m),
+        self._set(t_ned=self.clock.now(), ned=(pos.north_m, pos.east_m, pos.down_m),
                   vel_ned=(vel.north_m_s, vel.east_m_s, vel.down_m_s))
+        self.clock.delivered(self.system_id, "ned")
 
     def sample(self) -> Sample:
         with self._lock:
@@ -112,6 +119,7 @@ class VehicleLink:
         return [f for f in HEALTH_FLAGS if not getattr(h, f)]
 
     def send_velocity(self, north: float, east: float, down: float, yaw_deg: float) -> None:
+        self.clock.command(self.system_id, (north, east, down))  # a lockstep clock waits for it to arrive
         self.offboard.set_velocity_ned(VelocityNedYaw(north, east, down, yaw_deg))
 
     def error(self, stage: str, reason: object) -> FlightError:
@@ -149,18 +157,25 @@ def new_mavsdk() -> Mavsdk:
 
 
 def connect(mavsdk: Mavsdk, urls: Sequence[str], timeout: float, leader_url: Optional[str] = None,
-            poll: float = 0.02) -> tuple[list[VehicleLink], Optional[VehicleLink]]:
+            poll: float = 0.02, expected: Optional[Sequence[Optional[int]]] = None,
+            window: float = 0.0, clock: Optional[Clock] = None) -> tuple[list[VehicleLink], Optional[VehicleLink]]:
     """Add one connection per URL and claim the MAVLink system that appears on it.
 
-    Raises `FlightError` naming the URL when the connection cannot be added or no new
-    system sends a heartbeat within `timeout` seconds."""
+    `expected`: the system id each URL must answer with (vehicles in order, then the
+    leader; None: any).  After a URL's system appears, the URL is listened to for `window`
+    seconds more: a second system there is refused (two autopilots on one URL would be
+    flown as one robot, or one of them not at all).  Raises `FlightError` naming the URL
+    (and the ids) when the connection cannot be added, no new system sends a heartbeat
+    within `timeout` seconds, the id is not the expected one, or more than one system
+    speaks."""
     links: list[VehicleLink] = []
     claimed: set[int] = set()
     entries: list[tuple[Optional[int], str]] = [(i, u) for i, u in enumerate(urls)]
     if leader_url is not None:
         entries.append((None, leader_url))
+    wanted = list(expected) if expected is not None else [None] * len(entries)
     leader = None
-    for index, url in entries:
+    for (index, url), want in zip(entries, wanted):
         try:
             mavsdk.add_any_connection(url)
         except Exception as exc:  # MAVSDK raises its own ConnectionError with the result code
@@ -170,13 +185,41 @@ def connect(mavsdk: Mavsdk, urls: Sequence[str], timeout: float, leader_url: Opt
             raise FlightError(index, url, "connect",
                               f"no new MAVLink autopilot sent a heartbeat within {timeout:g} s (unreachable URL, "
                               "wrong port, or a system id already used by another vehicle)")
-        link = VehicleLink(index, url, system)
+        heard = [system.get_system_id()] + _other_systems(mavsdk, claimed | {system.get_system_id()}, window, poll)
+        _check_heard(index, url, heard, want)
+        link = VehicleLink(index, url, system, clock)
         claimed.add(link.system_id)
         if index is None:
             leader = link
         else:
             links.append(link)
     return links, leader
+
+
+def _check_heard(index: Optional[int], url: str, heard: list[int], want: Optional[int]) -> None:
+    """One system on the URL, with the expected id; else the refusal naming URL and ids."""
+    if len(heard) > 1:
+        raise FlightError(index, url, "connect", f"more than one MAVLink system speaks on this URL (system ids "
+                          f"{', '.join(map(str, sorted(heard)))}): another program's vehicles, or two autopilots "
+                          "sending to one port; refusing to fly either")
+    if want is not None and heard[0] != want:
+        raise FlightError(index, url, "connect", f"system id {heard[0]} answered, expected {want} "
+                          "(flight.system_ids; PX4 SITL instance k is k + 1): not the vehicle this robot is")
+
+
+def unclaimed_systems(mavsdk: Mavsdk, claimed: set[int]) -> list[int]:
+    """Ids of the systems MAVSDK knows that no link claimed (a vehicle that spoke up late)."""
+    return sorted(s.get_system_id() for s in mavsdk.get_systems() if s.get_system_id() not in claimed)
+
+
+def _other_systems(mavsdk: Mavsdk, claimed: set[int], window: float, poll: float) -> list[int]:
+    """Ids of the systems beyond `claimed` heard within `window` seconds."""
+    deadline = time.monotonic() + window
+    while True:
+        extra = unclaimed_systems(mavsdk, claimed) if mavsdk.system_count() > len(claimed) else []
+        if extra or time.monotonic() >= deadline:
+            return extra
+        time.sleep(poll)
 
 
 def _wait_new_system(mavsdk: Mavsdk, claimed: set[int], timeout: float, poll: float) -> Optional[object]:

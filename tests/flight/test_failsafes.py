@@ -95,8 +95,10 @@ def test_leaving_w_c_holds_or_lands_the_others_and_exits_6(scenario, fleet_facto
     assert ev and 3 in ev[0]["robots"]
     if action == "hold":
         _hold_rows_end_by_hold_time(a, fs["t"], hold_time)
-    else:
-        assert not (a["phase"] == PHASE_HOLD).any()  # land at once: no braking phase is flown
+    else:  # land at once: one braked step decides that nobody must back away from the human first
+        hold = a["phase"] == PHASE_HOLD
+        assert hold.sum() == 1 and a["t"][hold][0] == fs["t"] and np.all(a["u_cmd"][hold] == 0.0)
+        assert not a["retreat"].any()
     assert meta["outcome"]["all_landed"]
     _landed_and_disarmed(fleet)
 
@@ -132,13 +134,21 @@ def test_estimates_leaving_the_domain_mid_flight_exit_3_naming_robot_and_constra
     assert meta["outcome"]["failsafe"]["message"] == msg
     last = a["phase"] == PHASE_FORMATION
     assert a["t"][last].max() == fs["t"] and np.all(a["u_cmd"][a["t"] == fs["t"]] == 0.0)  # braked at once
-    _hold_rows_end_by_hold_time(a, fs["t"], 1.0)
+    # the human's measurement stays 0.5 m from robot 0: the failsafe backs robot 0 away from it for the
+    # hold and as long again (it follows the robot), the others brake and hold
+    hold = a["phase"] == PHASE_HOLD
+    assert np.all(a["retreat"][hold, 0]) and not a["retreat"][:, 1:].any()
+    np.testing.assert_allclose(np.linalg.norm(a["u_cmd"][hold, 0], axis=1), scenario.get("flight.max_speed"))
+    np.testing.assert_allclose(a["u_cmd"][hold, 0], np.broadcast_to([-1.5, 0.0], a["u_cmd"][hold, 0].shape),
+                               atol=1e-12)  # west, away from a measurement put east of it
+    assert np.all(a["u_cmd"][hold][:, 1:] == 0.0) and np.all(a["t"][hold] < fs["t"] + 2 * 1.0 + 1e-9)
+    assert a["t"][hold].max() >= fs["t"] + 1.0  # a retreat does not end with the hold time
     assert res.outcome["all_landed"]
     _landed_and_disarmed(fleet)
 
 
 # --- a failed control step ---------------------------------------------------------------------------------
-def test_a_failed_control_step_brakes_holds_and_lands(scenario, fleet_factory, monkeypatch):
+def test_a_failed_control_step_brakes_holds_and_lands(scenario, fleet_factory, monkeypatch, tmp_path):
     """README: "the control step fails": the same reaction as a domain error; the message
     carries the exception.  The 15th evaluation of the real stack raises what a numerical
     routine raises when it breaks."""
@@ -154,7 +164,7 @@ def test_a_failed_control_step_brakes_holds_and_lands(scenario, fleet_factory, m
 
     monkeypatch.setattr(ControlStack, "command", breaks)
     res = fly(scenario, urls(base, 4), parse_leader(None, scenario), echo=_quiet,
-              options=flight_options(scenario, duration=60.0))
+              options=flight_options(scenario, duration=60.0), out_dir=tmp_path / "out")
     assert res.exit_code == 3, res.outcome
     fs = res.outcome["failsafe"]
     assert fs == {**fs, "reason": "control_error", "vehicle": None,
@@ -162,6 +172,13 @@ def test_a_failed_control_step_brakes_holds_and_lands(scenario, fleet_factory, m
     a = res.arrays
     assert (a["phase"] == PHASE_FORMATION).sum() == 15 and calls["n"] == 15  # no step after the failure
     assert np.all(a["u_cmd"][14] == 0.0) and np.all(np.isnan(a["u_law"][14]))
+    # metrics.json is JSON (no NaN from the failed step's missing estimate), the 14 steps before it kept
+    import json
+
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text(),
+                         parse_constant=lambda c: pytest.fail(f"metrics.json holds {c}"))
+    before = np.linalg.norm(a["x_true"][:14] - a["x_hat"][:14], axis=-1).max()
+    assert np.isfinite(before) and metrics["max_own_estimate_telemetry_difference"] == before
     _hold_rows_end_by_hold_time(a, fs["t"], 1.0)
     assert res.outcome["all_landed"]
     _landed_and_disarmed(fleet)
@@ -209,6 +226,7 @@ def test_replaced_and_saturated_commands_are_logged(scenario, fleet_factory, mon
 
 
 # --- exit 5: landing not confirmed ------------------------------------------------------------------------
+@pytest.mark.real_time  # land_timeout is real time: on the lockstep clock's free-running 4× the wander lands it
 def test_a_landing_not_confirmed_in_time_exits_5(scenario, fleet_factory, tmp_path, capsys):
     """Vehicle 1 descends at 2 cm/s (75 s from 1.5 m) against a land_timeout of 3 s: the
     flight completed, but its landing is not confirmed, exit 5; it was commanded to land
@@ -259,6 +277,7 @@ def test_ctrl_c_mid_flight_lands_every_vehicle_and_exits_130(scenario, fleet_fac
     _landed_and_disarmed(fleet)
 
 
+@pytest.mark.real_time  # a signal racing the take-off requests' real-time answers
 def test_ctrl_c_during_take_off_lands_every_vehicle_and_exits_130(scenario, fleet_factory):
     """Before the formation a signal cuts the stage short: every vehicle is told to land.  The
     signal comes as the first take-off command arrives, while the take-off requests are still
@@ -296,7 +315,7 @@ def test_force_flies_a_scenario_failing_a_preflight_check(scenario, fleet_factor
     weak = ("--set", "barrier.d_s_robust=5.0", "--duration", "1")
     assert run_fly(fly_args(scenario, base, 4, *weak)) == 4
     err = capsys.readouterr().err
-    assert "pre-flight checks failed" in err and "Assumption 3′" in err and "--force" in err
+    assert err.count("pre-flight checks failed") == 1 and "Assumption 3′" in err and "--force" in err, err
     assert not any(v.armed for v in fleet.vehicles) and all(v.commands.count(400) == 0 for v in fleet.vehicles)
     out = tmp_path / "out"
     assert run_fly(fly_args(scenario, base, 4, *weak, "--force", "--out", str(out))) == 0
@@ -307,4 +326,65 @@ def test_force_flies_a_scenario_failing_a_preflight_check(scenario, fleet_factor
     assert len(failed) == 1 and "Assumption 3′" in failed[0]
     assert meta["outcome"]["completed"] and meta["outcome"]["all_landed"] and len(a["t"]) > 0
     assert all(v.commands.count(400) >= 1 for v in fleet.vehicles)  # armed this time
+    _landed_and_disarmed(fleet)
+
+
+# --- a human inside a robot's safety distance: the failsafe backs the robot away ------------------------
+def test_the_failsafe_backs_a_robot_away_from_a_human_inside_its_safety_distance(scenario, fleet_factory, tmp_path):
+    """The leader runs at 4.2 m/s at robot 0 and stops 1 m short of robot 0's start, while robot 0 is
+    held up (PX4's speed limit 0.05 m/s) until t = 3.5 s: the failsafe (the estimates leave the
+    barriers' domain, or the violation) brakes the others, and robot 0, with the human inside the
+    law's robust distance d_s_h, is sent straight away from the human's measurement at the speed
+    limit until it is outside d_s_h, then holds; everyone lands and disarms.  The records: every
+    step below d_s counts, the failsafe's too; metrics.json is JSON (no NaN); disarmed is PX4's."""
+    import json
+
+    from estimation.vehicle import VehicleModel
+
+    base = free_ports(4)
+    configs = fast_configs(4, base, homes_at(scenario))
+    configs[0].model = VehicleModel()  # no wander: robot 0 is where the leader's path expects it at the start
+    fleet = fleet_factory(configs)
+    start, human0 = scenario.initial_positions[0], np.array([-10.0, 0.0])
+    stop = start - 1.0 * (start - human0) / np.linalg.norm(start - human0)
+    traj = tmp_path / "run.csv"
+    traj.write_text(f"t,x,y\n0,{human0[0]},{human0[1]}\n1,{human0[0]},{human0[1]}\n3,{stop[0]:.4f},{stop[1]:.4f}\n"
+                    f"60,{stop[0]:.4f},{stop[1]:.4f}\n")
+
+    def held_up_until_3_5_s(t, z_own, z_hp, z_hv):
+        fleet[0].cfg.max_speed = 0.05 if t < 3.5 else 5.0
+        return z_own, z_hp, z_hv
+
+    limit, hold_time = scenario.get("flight.max_speed"), 6.0
+    res = fly(scenario, urls(base, 4), parse_leader(f"trajectory:{traj}", scenario), force=True, echo=_quiet,
+              measurement_hook=held_up_until_3_5_s, out_dir=tmp_path / "out",
+              options=flight_options(scenario, duration=60.0, hold_time=hold_time, on_violation="hold"))
+    assert res.exit_code == 6, res.outcome  # a distance fell below d_s
+    fs = res.outcome["failsafe"]
+    assert fs["reason"] in ("barrier_domain", "violation") and fs["vehicle"] == 0
+    meta, a = read_log(tmp_path / "out" / "log")
+    hold = a["phase"] == PHASE_HOLD
+    away = a["x_true"][:, 0] - a["human_true"]
+    dist = np.linalg.norm(away, axis=1)
+    d_s_h = scenario.law_params("robust").d_s_h
+    back = hold & a["retreat"][:, 0]
+    assert back.any() and not a["retreat"][:, 1:].any() and not a["retreat"][~hold].any()
+    # at the speed limit, straight away from the human (its measurement is within ±Δ_p = 0.05 m of the truth)
+    np.testing.assert_allclose(np.linalg.norm(a["u_cmd"][back, 0], axis=1), limit, rtol=1e-12)
+    cos = np.sum(a["u_cmd"][back, 0] * away[back], axis=1) / (limit * dist[back])
+    assert cos.min() > 0.98
+    assert np.all(a["u_cmd"][hold][:, 1:] == 0.0)  # the others brake and hold
+    # inside d_s_h (by more than the measurement's error) it retreats, and it retreats until it is outside
+    assert np.all(a["retreat"][hold & (dist < d_s_h - 0.1), 0])
+    held = hold & ~a["retreat"][:, 0] & (a["t"] > a["t"][back].max())
+    assert held.any() and np.all(a["u_cmd"][held, 0] == 0.0) and dist[held].min() > d_s_h - 0.1
+    assert dist[hold].min() < scenario.get("barrier.d_s")  # the human did reach it: the failsafe phase is unsafe
+    # the records: every step below d_s counts, whatever the phase
+    below = ((a["min_dist_human"] < scenario.get("barrier.d_s")) | (a["min_dist_robot"] < scenario.get("barrier.d_s")))
+    text = (tmp_path / "out" / "metrics.json").read_text()
+    metrics = json.loads(text, parse_constant=lambda c: pytest.fail(f"metrics.json holds {c}"))
+    assert metrics["safety_violations"] == int(below.any(axis=1).sum()) > int(below[~hold].any(axis=1).sum())
+    assert meta["outcome"]["all_landed"]
+    for name, v in meta["outcome"]["landing"].items():
+        assert v["landed"] and v["disarmed"] and v["time_to_disarm"] >= v["time_to_land"], (name, v)
     _landed_and_disarmed(fleet)

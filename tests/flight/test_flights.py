@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from analysis.log import read_log
 from flight.cli import run_fly
@@ -28,14 +29,25 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
     meta, a = read_log(tmp_path / "out" / "log")
     assert meta["outcome"]["completed"] and meta["outcome"]["all_landed"] and meta["outcome"]["safe"]
     assert np.all(a["phase"] == PHASE_FORMATION)
+    # the lockstep clock: every tick flown (none dropped), each after the first (whose telemetry comes from
+    # the free-running take-off) on the telemetry of its instant: a message at 30 Hz is at most 1/30 s old,
+    # two periods where the loopback dropped one (the clock writes a lost datagram off after 1 s)
+    np.testing.assert_allclose(np.diff(a["t"]), 1.0 / 20.0, rtol=1e-9)
+    age = a["telemetry_age"][1:]
+    assert age.max() <= 2.0 / 30.0 + 1e-9 and np.mean(age <= 1.0 / 30.0 + 1e-9) >= 0.99
     # the formation closes on the moving leader as the simulator predicts (the same start, leader path and
     # vehicle model, 16 seeds of the wander: a single 9 s flight of this vehicle may end a robot metres off,
     # as SIH's east wander of 0.29 m/s does in simulate too; the flight is one more draw, below all 16
-    # simulations with chance 1/17 and 0.5 m below them far more rarely: 8 seeds missed it once in ~20 runs)
+    # simulations with chance 1/17 and 0.5 m below them far more rarely). Like with like: the lockstep clock
+    # takes the machine's load out of the flight, and predict measures the simulations' distances between
+    # measured positions as the flight's are (the minimum of a noisy distance lies ~0.6 m below the true one)
     from analysis.predict import predict_flight
 
     prediction = predict_flight(tmp_path / "out", seeds=16)
     assert prediction["predicted"], {k: r for k, r in prediction["rows"].items() if r.get("predicted") is False}
+    # telemetry is not the truth: the own-position error is not compared (the simulations' is against the truth)
+    own = prediction["rows"]["max_own_estimation_error"]
+    assert own["flight"] is None and "no true position" in own["not_compared"] and "predicted" not in own
     d_s = scenario.get("barrier.d_s")
     assert a["min_dist_robot"].min() > d_s and a["min_dist_human"].min() > d_s  # Problem 1 (iii)
     assert np.all(np.isfinite(a["u_cmd"])) and np.all(a["setpoint_sent"])
@@ -47,8 +59,12 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
     for v in meta["outcome"]["landing"].values():
         assert v["landed"] and v["final_altitude"] < 0.3
     assert all_on_ground(fleet)
-    metrics = (tmp_path / "out" / "metrics.json").read_text()
-    assert "max_critical_ratio" in metrics
+    import json
+
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text(), parse_constant=lambda c: 1 / 0)
+    assert metrics["max_critical_ratio"] > 0 and metrics["max_own_estimation_error"] is None
+    diff = np.linalg.norm(a["x_true"] - a["x_hat"], axis=-1).max()  # the estimate against telemetry
+    assert metrics["max_own_estimate_telemetry_difference"] == diff
     from analysis.report import write_run_report  # `formsafe report` works on a flight folder
 
     assert write_run_report(tmp_path / "out").is_file()
@@ -70,7 +86,9 @@ def test_link_cut_mid_flight_holds_and_lands_the_others(scenario, fleet_factory)
     # the failsafe ends the flight (the ROOMY telemetry timeout, or MAVSDK's own link loss); 60 s bounds it
     res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario, duration=60.0),
               measurement_hook=cut_link, echo=lambda s: None)
-    assert res.exit_code == 3
+    assert res.exit_code == 5  # stopped by a failsafe, and one vehicle's landing cannot be confirmed
+    assert not res.outcome["all_landed"] and res.outcome["landing"]["vehicle 2"] == {
+        **res.outcome["landing"]["vehicle 2"], "landed": False, "link_lost": True}
     fs = res.outcome["failsafe"]
     assert fs["vehicle"] == 2 and fs["reason"] in ("telemetry_stale", "link_lost") and fs["t"] > cut["t"]
     a = res.arrays
@@ -153,6 +171,7 @@ def test_qp_law_flies_with_its_filter_logged(scenario, fleet_factory):
     assert all_on_ground(fleet)
 
 
+@pytest.mark.real_time  # a loop held up in real time is what it is about
 def test_a_stalled_loop_propagates_the_estimates_over_the_time_that_passed(scenario, fleet_factory, monkeypatch):
     """A busy machine stalls the control loop (injected: 0.3 s, six periods, inside step 10's
     measurement): the loop drops the missed ticks, and the filter is propagated from one control
@@ -185,4 +204,35 @@ def test_a_stalled_loop_propagates_the_estimates_over_the_time_that_passed(scena
     assert gaps[9] >= 0.3 > 3 * (1.0 / 20.0)  # the stall is in the log: ticks were dropped
     np.testing.assert_array_equal(calls["advance"], gaps)  # step k+1 propagates over t[k+1] − t[k]
     np.testing.assert_array_equal(calls["measure"], gaps)
+    assert all_on_ground(fleet)
+
+
+def test_on_the_lockstep_clock_a_stalled_loop_loses_no_tick(scenario, fleet_factory, clock):
+    """The same stall as above (0.3 s of real time inside step 10) on the lockstep clock: the
+    vehicles wait for the loop, so no tick is dropped, the telemetry is as fresh as ever and the
+    filter is propagated over exactly 1/rate: what a flight does does not depend on the machine's load."""
+    import time
+
+    base = free_ports(4)
+    fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
+    steps = []
+
+    def stall(t, z_own, z_hp, z_hv):
+        steps.append((t, fleet[0].clock.now()))
+        if len(steps) == 10:
+            time.sleep(0.3)  # the machine holds the loop up
+        return z_own, z_hp, z_hv
+
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario, duration=2.0),
+              measurement_hook=stall, echo=lambda s: None)
+    assert res.exit_code == 0, res.outcome
+    a = res.arrays
+    assert len(a["t"]) == 40
+    np.testing.assert_allclose(np.diff(a["t"]), 1.0 / 20.0, rtol=1e-9)
+    # the vehicles' time stood still while the loop computed: each step saw the instant it was for
+    t_vehicles = np.array([v for _, v in steps])
+    np.testing.assert_allclose(np.diff(t_vehicles), 1.0 / 20.0, rtol=1e-9)
+    age = a["telemetry_age"][1:]
+    assert age.max() <= 2.0 / 30.0 + 1e-9 and np.mean(age <= 1.0 / 30.0 + 1e-9) >= 0.95
+    assert clock.late_deliveries <= 1, clock.late  # the stall itself waits for nothing: at most a lost datagram
     assert all_on_ground(fleet)

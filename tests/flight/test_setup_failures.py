@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from analysis.scenario import load_scenario
 from estimation.vehicle import VehicleModel
+from flight.clock import RealClock
 from flight.cli import add_fly_arguments, run_fly
 from flight.leader import LeaderSpecError, parse_leader
 from flight.runtime import fly
@@ -35,6 +36,39 @@ def test_unreachable_url_names_the_vehicle(scenario, fleet_factory):
     msg = res.outcome["message"]
     assert msg.startswith(f"vehicle 0 (udpin://127.0.0.1:{base}): connect:") and "heartbeat within 1.5 s" in msg
     assert not any(v.armed for v in fleet.vehicles)
+
+
+def test_two_vehicles_sending_to_one_url_are_refused_naming_url_and_ids(scenario, fleet_factory):
+    """Another program's vehicle (system 7) sends to vehicle 1's port beside it: `fly` refuses
+    that URL at connect, naming it and both ids, and nothing arms."""
+    base = free_ports(4)
+    ours = fleet_factory(fast_configs(4, base, homes_at(scenario)))
+    stranger = fast_configs(1, base + 1, homes_at(scenario)[1:2])[0]
+    stranger.system_id = 7
+    theirs = fleet_factory([stranger], own_clock=RealClock())  # another program's: its own time
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario), echo=_quiet)
+    assert res.exit_code == 3, res.outcome
+    msg = res.outcome["message"]
+    assert msg.startswith(f"vehicle 1 (udpin://127.0.0.1:{base + 1}): connect: more than one MAVLink system speaks "
+                          "on this URL (system ids 2, 7)"), msg
+    assert not any(v.armed for v in ours.vehicles + theirs.vehicles)
+
+
+def test_a_system_id_other_than_the_expected_one_is_refused(scenario, fleet_factory):
+    """Vehicle 2's port answers with system id 9 (PX4 SITL instance 2 is system 3): refused at
+    connect naming the URL and both ids; flight.system_ids names the ids a team really has."""
+    base = free_ports(4)
+    configs = fast_configs(4, base, homes_at(scenario))
+    configs[2].system_id = 9
+    fleet = fleet_factory(configs)
+    res = fly(scenario, urls(base, 4), parse_leader(None, scenario), options=flight_options(scenario), echo=_quiet)
+    assert res.exit_code == 3, res.outcome
+    assert res.outcome["message"].startswith(f"vehicle 2 (udpin://127.0.0.1:{base + 2}): connect: system id 9 "
+                                             "answered, expected 3"), res.outcome["message"]
+    assert not any(v.armed for v in fleet.vehicles)
+    named = fly(scenario, urls(base, 4), parse_leader(None, scenario), dry_run=True, echo=_quiet,
+                options=flight_options(scenario, system_ids=[1, 2, 9, 4]))
+    assert named.exit_code == 0, named.outcome
 
 
 @pytest.mark.parametrize("url,rule", [("udpin://127.0.0.1:notaport", "HOST:PORT"), ("bogus://x", "schemes"),
@@ -96,12 +130,20 @@ def test_preflight_refuses_a_scenario_failing_assumption_3(fleet_factory):
     assert dry.exit_code == 4 and "[FAIL] scenario: robust safety distance covers the own-position error" in dry.plan
 
 
-def test_dry_run_prints_the_plan_without_arming(scenario, fleet_factory, capsys):
+def test_dry_run_prints_the_plan_without_arming(scenario, fleet_factory, capsys, tmp_path):
     base = free_ports(4)
     fleet = fleet_factory(fast_configs(4, base, homes_at(scenario)))
     assert run_fly(fly_args(scenario, base, 4, "--dry-run")) == 0
     out = capsys.readouterr().out
     assert "pre-flight checks:" in out and "FAIL" not in out and f"udpin://127.0.0.1:{base + 2}" in out
+    assert out.rstrip().splitlines()[-1].startswith("dry run passed: 4 vehicles connected and healthy")
+    # a leader file that jumps 10.5 m in 0.05 s (210 m/s) is a failing check, not a walk
+    jump = tmp_path / "jump.csv"
+    jump.write_text("t,x,y\n0,-10,0\n3,-10,0\n3.05,0.5,0\n9,0.5,0\n")
+    assert run_fly(fly_args(scenario, base, 4, "--dry-run", "--leader", f"trajectory:{jump}")) == 4
+    printed = capsys.readouterr()
+    assert "[FAIL] leader path no faster than the speed limit" in printed.out and "(210 m/s)" in printed.out
+    assert "dry run passed" not in printed.out and "leader path no faster" in printed.err
     assert not any(v.armed for v in fleet.vehicles) and not any(v.commands.count(400) for v in fleet.vehicles)
 
 
