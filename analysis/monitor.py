@@ -392,6 +392,7 @@ class AssumptionWatch:
             self._bound("e_x", "‖x_h − x̂_h‖ against e_x(t)", "m")
             self._bound("e_v", "‖v_h − v̂_h‖ against e_v(t)", "m/s")
         self._nis: list[NDArray] = []
+        self.fresh: list[AssumptionEpisode] = []  # opened since the caller last took them (flight reacts)
 
     def _bound(self, name: str, what: str, unit: str, p: Optional[float] = None, corr: float = 1.0) -> None:
         self.bounds[name] = BoundRecord(name, what, unit, p, corr)
@@ -406,6 +407,7 @@ class AssumptionWatch:
             if ep is None:
                 ep = AssumptionEpisode(name, t, float(values[k]), float(bounds[k]), detail=detail)
                 self.open[name] = ep
+                self.fresh.append(ep)
                 self.sink({"event": "assumption", "phase": "start", "bound": name, "t_start": t,
                            "value": ep.worst, "limit": ep.bound, "message": ep.describe()})
             elif values[k] / max(bounds[k], 1e-300) > ep.worst / max(ep.bound, 1e-300):
@@ -488,8 +490,14 @@ class AssumptionWatch:
         """A breach the caller detected itself (an empty human set, an inconsistent filter)."""
         ep = AssumptionEpisode(name, t, float(value), float(bound), t, detail)
         self.episodes.append(ep)
+        self.fresh.append(ep)
         self.sink({"event": "assumption", "phase": "point", "bound": name, "t_start": t, "t_end": t,
                    "value": ep.worst, "limit": ep.bound, "message": ep.describe()})
+
+    def take_fresh(self) -> list[AssumptionEpisode]:
+        """The episodes opened since the last call (a flight reacts to each as on_violation says)."""
+        out, self.fresh = self.fresh, []
+        return out
 
     def finish(self, t: float) -> dict[str, Any]:
         """Close what is open, judge the probabilistic bounds; the outcome's assurance part."""

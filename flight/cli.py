@@ -12,6 +12,9 @@ Exit codes of `fly` (same meanings as the rest of the CLI):
      link was lost is never confirmed)
   6  unsafe: a measured distance fell below d_s (robot–robot or robot–leader) or a vehicle
      left W_c; the events are in OUT/log/events.jsonl; 6 wins over every other code
+  7  a guarantee's assumption failed while it flew (runtime assurance: sensing connectivity,
+     the speed limit, e_x(t)/e_v(t) against the leader, ρ_track, the own filter's
+     consistency), over 0 and 3; [flight] on_violation says whether the flight went on
   130 interrupted (Ctrl-C): every vehicle was commanded to land; SIGTERM (143) and SIGHUP
      (129) end the flight the same way
 `sim-vehicles` returns 0 after Ctrl-C, 2 on bad input.
@@ -32,6 +35,7 @@ from analysis.progress import add_progress_arguments, wants_progress
 
 EXIT_OK, EXIT_INPUT, EXIT_STOPPED, EXIT_PREFLIGHT, EXIT_NOT_LANDED, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 130
 EXIT_UNSAFE = 6
+EXIT_ASSUMPTION = 7  # a guarantee's assumption failed while it flew
 LAW_CHOICES = ("nominal", "robust", "robust+qp", "qp")
 
 
@@ -87,6 +91,7 @@ def run_fly(args: argparse.Namespace) -> int:
     except (ScenarioError, LeaderSpecError, ValueError, FileNotFoundError) as exc:
         print(f"formsafe fly: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    _name_weakening_sets(args)
     if args.out is not None and not args.dry_run:  # --out checked (and --overwrite cleared) only now
         args.out_created = not Path(args.out).exists()  # a fly that writes nothing removes it again
         claim_out(args, scenario.files)
@@ -113,6 +118,18 @@ def run_fly(args: argparse.Namespace) -> int:
     return _exit_code(result.exit_code)
 
 
+def _name_weakening_sets(args: argparse.Namespace) -> None:
+    """Each --set that makes a margin term smaller than the scenario's own (a fitted vehicle
+    term, the noise) is allowed, and named before anything connects (`analysis.budget`)."""
+    if not args.set:
+        return
+    from analysis.budget import weakened_terms
+    from analysis.scenario import load_scenario, parse_set
+
+    for line in weakened_terms(load_scenario(args.scenario), parse_set(args.set), args.law):
+        print(f"formsafe fly: warning: {line}", file=sys.stderr)
+
+
 def _remove_if_created_empty(args: argparse.Namespace) -> None:
     """A fly that wrote nothing leaves no --out behind: the folder the CLI created for it
     (``args.out_created``, set before it was made) is removed when it is still empty; a
@@ -131,13 +148,13 @@ STOP_WORDS = {"bad_input": "bad input", "setup": "setup failed", "preflight": "p
               "dry_run": "dry run", "interrupted": "interrupted", "duration": "completed", "link_lost": "link lost",
               "telemetry_stale": "telemetry stale", "left_workspace": "left W_c", "barrier_domain": "stopped",
               "control_error": "control step failed", "violation": "safety distance violated",
-              "internal_error": "internal error"}
+              "assumption": "a guarantee's assumption failed", "internal_error": "internal error"}
 
 
 def _exit_code(code: int) -> int:
     """Runtime codes → CLI codes (flight.runtime.EXIT_CODES and this module's docstring agree)."""
     return {0: EXIT_OK, 2: EXIT_INPUT, 3: EXIT_STOPPED, 4: EXIT_PREFLIGHT, 5: EXIT_NOT_LANDED, 6: EXIT_UNSAFE,
-            129: 129, 130: EXIT_INTERRUPTED, 143: 143}.get(code, EXIT_STOPPED)
+            7: EXIT_ASSUMPTION, 129: 129, 130: EXIT_INTERRUPTED, 143: 143}.get(code, EXIT_STOPPED)
 
 
 # --- sim-vehicles ------------------------------------------------------------------------

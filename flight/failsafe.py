@@ -32,7 +32,7 @@ from analysis.scenario import HumanPath, Scenario
 class Failsafe:
     """A failsafe that ended the run: reason, vehicle (index or None), time and message."""
 
-    reason: str  # link_lost | telemetry_stale | left_workspace | barrier_domain | control_error
+    reason: str  # link_lost | telemetry_stale | left_workspace | barrier_domain | control_error | violation | assumption
     vehicle: Optional[int]
     t: float
     message: str
@@ -155,7 +155,9 @@ def preflight_checks(scenario: Scenario, law: str, x_start: NDArray, leader: Opt
     from analysis.certify.vehicle_checks import vehicle_checks
 
     rep = PreflightReport()
-    for c in check_scenario(scenario, law) + vehicle_checks(scenario, law, flight=True):
+    # with the human estimator's e_x the law's own domain at every goal is checked too
+    e_x = scenario.human_error().e_x if law in ("robust", "robust+qp") else None
+    for c in check_scenario(scenario, law, e_x=e_x) + vehicle_checks(scenario, law, flight=True):
         rep.checks.append(Check(f"scenario: {c.name} ({c.reference})", c.passed,
                                 f"{c.lhs:.6g} {c.relation} {c.rhs:.6g}" + (f" — {c.detail}" if c.detail else "")))
     x0 = np.asarray(scenario.get("workspace.x0"), float)

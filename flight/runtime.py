@@ -305,6 +305,9 @@ class _Flight:
         for lk, x in zip(self.links, x_start):
             lines.append(f"  {lk.name}: {lk.url} (system {lk.system_id}) at x = ({x[0]:.2f}, {x[1]:.2f}) m, "
                          f"goal offset {self.s.offsets[lk.index].tolist()}")
+        from analysis.budget import preflight_budget_text
+
+        lines.append(preflight_budget_text(self.s, self.law))
         lines.append("pre-flight checks:")
         lines.append(pre.text())
         return "\n".join(lines)
@@ -367,6 +370,7 @@ class _Flight:
         least every second and closed on every path, before the landing is awaited."""
         log = _open_log(out_dir, self._meta(pre))
         self.watch = RunWatch(self.s, self.stack.params, lambda e: self._event(log, e))
+        self.watch.attach(self.s, self.stack, flight=True)
         self.t_wall0 = time.time()
         loop = _Loop()
         try:
@@ -460,18 +464,40 @@ class _Flight:
             if unreachable is not None:  # nothing is sent to it (`_send`): its record says so
                 u[unreachable], retreat[unreachable] = 0.0, False
             loop.retreating = bool(retreat.any())
-        self._monitor(loop, t, x, xh, rec, u)
+        self._monitor(loop, t, x, xh, rec, u, vh)
         vz = altitude_command(o.altitude, alt, o.altitude_gain, o.max_climb)
         sent, latency = self._send(u, vz, loop.failsafe, stamps)
         record = self._record(t, phase, x, z_own, xh, vh, rec, u, alt, stamps, now, latency, sent, samples)
         log.append({**record, "retreat": retreat})
         loop.u_prev, loop.t_control = (u if rec is not None else None), t
 
-    def _monitor(self, loop: "_Loop", t: float, x: NDArray, xh: NDArray, rec: Any, u: NDArray) -> None:
+    def _monitor(self, loop: "_Loop", t: float, x: NDArray, xh: NDArray, rec: Any, u: NDArray,
+                 vh: Optional[NDArray] = None) -> None:
         """Measured distances against d_s (analysis.monitor) and the configured reaction."""
         self._observe(loop, t, x, xh, rec)
         vh_hat = np.zeros_like(u) if rec is None else rec.human_vel_hat
         self.watch.sample(t, t, u, vh_hat, np.linalg.norm(x - (xh + self.s.offsets), axis=1))
+        if rec is not None and loop.failsafe is None:
+            self._assure(loop, t, x, xh, vh, rec, u)
+
+    def _assure(self, loop: "_Loop", t: float, x: NDArray, xh: NDArray, vh: Optional[NDArray], rec: Any,
+                u: NDArray) -> None:
+        """Runtime assurance in the formation (analysis.monitor.AssumptionWatch, flight mode): the
+        telemetry for sensing connectivity, the sent command for the speed limit, the leader's
+        truth for e_x(t), e_v(t), the law's positions for ρ_track, the own filter's normalised
+        innovations for its consistency; a breach is echoed and met as on_violation says."""
+        from analysis.monitor import estimate_depths
+
+        a = self.watch.assurance
+        x_law = rec.extras.get("x_pred", rec.x_hat)
+        depth = estimate_depths(x_law, rec.human_hat, self.stack.params) if a.rho_track > 0 else None
+        a.sample(t, x, xh, u, None, None, rec.human_hat, rec.human_vel_hat, vh, self.stack.e_x, self.stack.e_v, depth)
+        a.sample_nis(t, getattr(self.stack.own, "nis", None))
+        for ep in a.take_fresh():
+            self.echo(f"GUARANTEE'S ASSUMPTION BROKEN: {ep.describe()}")
+            if self.o.on_violation != "continue" and loop.failsafe is None:
+                self._raise_failsafe(loop, t, Failsafe("assumption", None, t, ep.describe()),
+                                     land=self.o.on_violation == "land")
 
     def _observe(self, loop: "_Loop", t: float, x: NDArray, xh: NDArray, rec: Any) -> None:
         """The runtime monitor on measured positions: each new violation is echoed and, unless
@@ -699,6 +725,8 @@ class _Flight:
             code = 3
         if not outcome["all_landed"] and code in (0, 3):
             code = 5
+        if outcome.get("assumption_breaches") and code in (0, 3):
+            code = 7  # a guarantee's assumption failed while it flew (6 still wins)
         if not outcome.get("safe", True):
             code = 6  # a violated safety distance wins over every other ending
         metrics, arrays, log_dir = None, getattr(log, "arrays", lambda: {})(), None
