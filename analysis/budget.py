@@ -251,3 +251,15 @@ def weakened_terms(base, overrides: dict[str, Any], law: Optional[str] = None) -
         if smaller:
             out.append(f"--set {key}={value!r} (was {old!r}) weakens the margins: " + ", ".join(smaller))
     return out
+
+
+def preflight_budget_text(scenario, law: Optional[str] = None, overrides: Optional[dict[str, Any]] = None,
+                          base=None) -> str:
+    """What `fly --dry-run` prints of the margins: the budget's table, then one line per ``--set``
+    that weakens a term against the scenario as given (`weakened_terms`; base: the scenario
+    before the overrides)."""
+    lines = [margin_budget(scenario, law).table()]
+    if overrides and base is not None:
+        weak = weakened_terms(base, overrides, law)
+        lines += [f"warning: {w}" for w in weak] or ["no --set weakens a margin term"]
+    return "\n".join(lines)

@@ -199,9 +199,9 @@ class RunWatch:
         self.assurance: Optional[AssumptionWatch] = None
         self._sink = sink
 
-    def attach(self, scenario: Any, stack: Any) -> "AssumptionWatch":
+    def attach(self, scenario: Any, stack: Any, flight: bool = False) -> "AssumptionWatch":
         """The runtime-assurance watch of this run's control stack (`AssumptionWatch`)."""
-        self.assurance = assumption_watch(scenario, stack, self._sink)
+        self.assurance = assumption_watch(scenario, stack, self._sink, flight)
         return self.assurance
 
     def substep(self, t: float, x: NDArray, xh: NDArray, nearest: NDArray, human: NDArray, radius: NDArray,
@@ -528,7 +528,7 @@ def estimate_depths(x_hat: NDArray, human_hat: NDArray, params: Any) -> tuple[ND
     return pair, human, disc
 
 
-def assumption_watch(scenario: Any, stack: Any, sink: EventSink) -> AssumptionWatch:
+def assumption_watch(scenario: Any, stack: Any, sink: EventSink, flight: bool = False) -> AssumptionWatch:
     """The watch for a run of `stack` on `scenario`: what the law it runs relies on.
 
     The own-position bound ρ₁ is watched when an estimator stands between the measurement and
@@ -536,7 +536,10 @@ def assumption_watch(scenario: Any, stack: Any, sink: EventSink) -> AssumptionWa
     error model (the reported position's error and the wander), one step for white noise.  The
     human bounds are watched for the estimators that certify one (not the low-pass filter, not
     'truth').  Sensing connectivity matters to every estimator that relies on the network.
-    ρ_track is watched when the law's margins include it (barrier.lag_margins)."""
+    ρ_track is watched when the law's margins include it (barrier.lag_margins).  In flight
+    (``flight``) nothing knows the vehicles' true positions: ρ₁ is left to the filter's consistency
+    (`AssumptionWatch.sample_nis`), the positions are the telemetry, the human's truth is the
+    leader's (its path, or its own telemetry)."""
     robust = stack.law != "nominal"
     p_own = getattr(getattr(stack.own, "config", None), "margin_probability", None)
     if getattr(getattr(stack.own, "config", None), "margin", "paper") == "paper":
@@ -549,7 +552,7 @@ def assumption_watch(scenario: Any, stack: Any, sink: EventSink) -> AssumptionWa
     rho_track = scenario.tracking_margin().rho if lag else 0.0
     return AssumptionWatch(sink, scenario.get("barrier.R_s"), scenario.speed_limit,
                            rho_track if math.isfinite(rho_track) else 0.0,
-                           watch_own=stack.own_kind != "truth" and robust,
+                           watch_own=stack.own_kind != "truth" and robust and not flight,
                            watch_human=stack.human_kind not in ("truth", "lowpass") and stack.e_x is not None,
                            rho1_probability=p_own, own_correlation_steps=corr,
                            watch_sensing=stack.human_kind != "truth")
