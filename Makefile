@@ -5,8 +5,8 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.formsafe-installed
 OUT    ?= demo-out
-# pytest-xdist workers for make test: one per core plus one, because the flight tests wait about half
-# their time on vehicles flying in real time (2 quiet cores: 151 s with 3 workers, 185-197 s with 2)
+# pytest-xdist workers for make test: one per core plus one: the subprocess tests (the README tour, the
+# CLI) and the few real-time flight tests wait on other processes (the lockstep flights do not)
 JOBS   ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
 
 .PHONY: demo test bench install clean chromium kernels
