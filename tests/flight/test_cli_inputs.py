@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from analysis.scenario import ScenarioError
+
 import analysis.cli as cli
 from analysis.metrics import safety_summary
 from analysis.scenario import load_scenario, load_trajectory_csv
@@ -83,11 +85,18 @@ def test_the_leader_line_names_points_and_duration_not_a_speed(tmp_path):
     assert text == f"trajectory {f}: 7 points over 97.1 s"
 
 
-def test_a_leader_path_jumping_10_5_m_in_0_05_s_fails_the_preflight_check(tmp_path):
+def test_a_leader_path_jumping_10_5_m_in_0_05_s_is_refused_and_a_fast_one_fails_the_preflight_check(tmp_path):
+    """A jump of 10.5 m in 0.05 s (210 m/s) is a broken file, refused where it is read, naming the
+    rows and the speed; a path merely faster than the followers' speed limit is a failing check."""
     f = tmp_path / "jump.csv"
     f.write_text("t,x,y\n0,-10,0\n3,-10,0\n3.05,0.5,0\n9,0.5,0\n")
-    check = leader_speed_check(load_trajectory_csv(f, "--leader"), 1.5)
-    assert not check.ok and "10.5 m in 0.05 s from t = 3 s (210 m/s)" in check.detail, check.detail
+    with pytest.raises(ScenarioError) as err:
+        load_trajectory_csv(f, "--leader")
+    assert "rows 2–3" in str(err.value) and "210 m/s" in str(err.value)
+    run = tmp_path / "run.csv"
+    run.write_text("t,x,y\n0,-10,0\n3,-10,0\n6,0.5,0\n9,0.5,0\n")  # 10.5 m in 3 s: 3.5 m/s
+    check = leader_speed_check(load_trajectory_csv(run, "--leader"), 1.5)
+    assert not check.ok and "10.5 m in 3 s from t = 3 s (3.5 m/s)" in check.detail, check.detail
     walk = tmp_path / "walk.csv"
     walk.write_text("t,x,y\n0,-10,0\n7,0.5,0\n")  # 1.5 m/s: the followers can keep up, exactly
     assert leader_speed_check(load_trajectory_csv(walk, "--leader"), 1.5).ok

@@ -361,7 +361,10 @@ def test_the_failsafe_backs_a_robot_away_from_a_human_inside_its_safety_distance
               options=flight_options(scenario, duration=60.0, hold_time=hold_time, on_violation="hold"))
     assert res.exit_code == 6, res.outcome  # a distance fell below d_s
     fs = res.outcome["failsafe"]
-    assert fs["reason"] in ("barrier_domain", "violation") and fs["vehicle"] == 0
+    # whichever the runtime sees first: the estimates leaving the domain, the violation, or a guarantee's
+    # assumption broken as the human walks in (runtime assurance, met as on_violation says)
+    assert fs["reason"] in ("barrier_domain", "violation", "assumption")
+    assert fs["vehicle"] == 0 or fs["reason"] == "assumption"
     meta, a = read_log(tmp_path / "out" / "log")
     hold = a["phase"] == PHASE_HOLD
     away = a["x_true"][:, 0] - a["human_true"]

@@ -137,12 +137,12 @@ def test_dry_run_prints_the_plan_without_arming(scenario, fleet_factory, capsys,
     out = capsys.readouterr().out
     assert "pre-flight checks:" in out and "FAIL" not in out and f"udpin://127.0.0.1:{base + 2}" in out
     assert out.rstrip().splitlines()[-1].startswith("dry run passed: 4 vehicles connected and healthy")
-    # a leader file that jumps 10.5 m in 0.05 s (210 m/s) is a failing check, not a walk
+    # a leader file faster than the followers can keep up with (10.5 m in 3 s: 3.5 m/s) is a failing check
     jump = tmp_path / "jump.csv"
-    jump.write_text("t,x,y\n0,-10,0\n3,-10,0\n3.05,0.5,0\n9,0.5,0\n")
+    jump.write_text("t,x,y\n0,-10,0\n3,-10,0\n6,0.5,0\n9,0.5,0\n")
     assert run_fly(fly_args(scenario, base, 4, "--dry-run", "--leader", f"trajectory:{jump}")) == 4
     printed = capsys.readouterr()
-    assert "[FAIL] leader path no faster than the speed limit" in printed.out and "(210 m/s)" in printed.out
+    assert "[FAIL] leader path no faster than the speed limit" in printed.out and "(3.5 m/s)" in printed.out
     assert "dry run passed" not in printed.out and "leader path no faster" in printed.err
     assert not any(v.armed for v in fleet.vehicles) and not any(v.commands.count(400) for v in fleet.vehicles)
 
