@@ -68,7 +68,9 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--altitude", type=float, help="formation altitude z_h above home in metres (default 2.5)")
     p.add_argument("--max-speed", type=float, help="horizontal speed limit in m/s (default 2)")
     p.add_argument("--origin", metavar="LAT,LON,ALT", help="geodetic world origin (default: vehicle 0's home)")
-    p.add_argument("--failsafe", choices=("hold", "land"), help="after a failsafe: brake and hold, then land "
+    p.add_argument("--failsafe-action", "--failsafe", dest="failsafe", choices=("hold", "land"),
+                   help="the scenario's [flight] failsafe_action (--failsafe: the old spelling, kept for one "
+                        "release): after a failsafe brake and hold, then land "
                                                                  "(default), or land at once")
     p.add_argument("--seed", type=int, help="seed of the measurement noise (default: the scenario's)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (repeatable)")
@@ -161,15 +163,18 @@ def _exit_code(code: int) -> int:
 def add_sim_vehicles_arguments(p: argparse.ArgumentParser) -> None:
     allow_negative_values(p)
     p.add_argument("n", type=int, help="number of simulated vehicles")
+    p.add_argument("scenario_pos", nargs="?", metavar="SCENARIO",
+                   help="place the vehicles at this scenario's robots.initial around --origin (and fly its "
+                        "[vehicle], its noise), as every other command takes a scenario")
     p.add_argument("--base-port", type=int, default=14540,
                    help="vehicle k sends to 127.0.0.1:<base+k>, system id k+1 (default 14540, like PX4 SITL)")
     p.add_argument("--homes", metavar="LAT,LON,ALT[;LAT,LON,ALT...]",
                    help="one home for all, or one per vehicle separated by ';'")
-    p.add_argument("--scenario", help="place the vehicles at this scenario's robots.initial around --origin")
+    p.add_argument("--scenario", help="the same as the positional SCENARIO (the old spelling, kept for one release)")
     p.add_argument("--origin", metavar="LAT,LON,ALT", default="42.2936,-83.7101,270.0",
                    help="world origin used with --scenario (default: 42.2936,-83.7101,270)")
-    p.add_argument("--model", metavar="FILE",
-                   help="a TOML file with a [vehicle] table (formsafe identify's vehicle.toml, or a scenario); "
+    p.add_argument("--vehicle-model", "--model", dest="model", metavar="FILE",
+                   help="(--model: the old spelling, kept for one release) a TOML file with a [vehicle] table (formsafe identify's vehicle.toml, or a scenario); "
                         "default: the scenario's [vehicle] with --scenario when it has one, else the model "
                         "identified from real PX4 SIH data (scenarios/vehicles/px4-sih.toml)")
     p.add_argument("--ideal", action="store_true", help="ideal vehicles: velocity = setpoint at once, no wander")
@@ -192,6 +197,9 @@ def run_sim_vehicles(args: argparse.Namespace) -> int:
         if args.duration is not None and not (args.duration > 0 and args.duration < 1e7):
             raise ValueError(f"--duration {args.duration}: must be a positive number of seconds")
         homes, scenario = None, None
+        if args.scenario_pos and args.scenario and args.scenario_pos != args.scenario:
+            raise ValueError(f"SCENARIO {args.scenario_pos} and --scenario {args.scenario}: give one")
+        args.scenario = args.scenario or args.scenario_pos
         if args.homes and args.scenario:
             raise ValueError("give --homes or --scenario, not both")
         if args.homes:
@@ -278,7 +286,9 @@ def add_px4_homes_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--build", metavar="DIR",
                    help="a PX4 build folder (e.g. PX4-Autopilot/build/px4_sitl_sih): print a script that starts "
                         "the instances there and records their PIDs")
-    p.add_argument("--model", default="sihsim_quadx", help="PX4_SIM_MODEL of the instances (default sihsim_quadx)")
+    p.add_argument("--sim-model", "--model", dest="model", default="sihsim_quadx",
+                   help="PX4_SIM_MODEL of the instances (default sihsim_quadx; --model: the old spelling, kept for "
+                        "one release; not a [vehicle] model)")
     p.add_argument("--pids", default="formsafe-px4.pids", help="file the script appends the PIDs to")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario key (repeatable), as for the fly that follows")

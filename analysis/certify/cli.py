@@ -37,8 +37,7 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--worst-boxes", type=int, default=4000,
                         help="box budget per margin of the worst-case search of each region, beyond the "
                              "region's first pass (default 4000)")
-    parser.add_argument("--law", default=None, help=f"law to certify: one of {', '.join(_laws())} (default: the "
-                        "scenario's)")
+    parser.add_argument("--law", default=None, choices=_laws(), help="law to certify (default: the scenario's)")
     parser.add_argument("--e-x", type=float, default=None, help="bound on ‖x_h − x̂_h‖ [m] (default: from the estimator)")
     parser.add_argument("--e-v", type=float, default=None, help="bound on ‖v_h − v̂_h‖ [m/s] (default: from the estimator)")
     parser.add_argument("--human-at", action="append", default=None, metavar="X,Y",

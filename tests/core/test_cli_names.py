@@ -58,3 +58,30 @@ def test_an_unknown_scenario_key_gets_the_closest_keys(tmp_path, capsys):
     (tmp_path / "s.toml").write_text(toml)
     assert main(["simulate", str(tmp_path / "s.toml"), "--out", str(tmp_path / "p")]) == 2
     assert "barrier.R_sensing" in (err := capsys.readouterr().err) and "did you mean barrier.R_s" in err
+
+
+@pytest.mark.parametrize("new, old", [
+    (["sim-vehicles", "4", "paper-sim-px4"], ["sim-vehicles", "4", "--scenario", "paper-sim-px4"]),
+    (["sim-vehicles", "1", "--vehicle-model", "v.toml"], ["sim-vehicles", "1", "--model", "v.toml"]),
+    (["px4-homes", "paper-sim-px4", "--origin=47,8,500", "--sim-model", "x"],
+     ["px4-homes", "paper-sim-px4", "--origin=47,8,500", "--model", "x"]),
+    (["fly", "paper-sim-px4", "--vehicle", "udpin://127.0.0.1:1", "--failsafe-action", "land"],
+     ["fly", "paper-sim-px4", "--vehicle", "udpin://127.0.0.1:1", "--failsafe", "land"]),
+])
+def test_one_name_per_thing_and_the_old_spelling_still_parses(new, old):
+    from analysis.cli import build_parser
+
+    a, b = build_parser().parse_args(new), build_parser().parse_args(old)
+    keys = ("model", "failsafe")
+    assert all(getattr(a, k, None) == getattr(b, k, None) for k in keys)
+    assert (getattr(a, "scenario_pos", None) or getattr(a, "scenario", None)) == \
+        (getattr(b, "scenario_pos", None) or getattr(b, "scenario", None))
+
+
+def test_certify_usage_lists_its_laws():
+    from analysis.cli import build_parser
+
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["certify", "paper-sim", "--out", "x", "--law", "robustt"])
+    usage = build_parser()._subparsers._group_actions[0].choices["certify"].format_usage()
+    assert "{nominal,robust,robust+qp,qp}" in usage
