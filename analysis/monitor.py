@@ -336,6 +336,7 @@ BREACH_WORDS = {
     "e_v": "human-velocity error {worst:.4g} m/s beyond e_v = {bound:.4g} m/s",
     "consistency": "the own-position filter over-confident: {worst:.4g} against χ² quantile {bound:.4g}",
     "rho1": "own-position error beyond ρ₁ on a share {worst:.3%} of robot-steps, against 1 − P = {bound:.3%}",
+    "human_set": "the human's set emptied: a sample contradicts it (Δ_p, Δ_v or human.accel_max does not hold)",
 }
 
 
@@ -485,6 +486,12 @@ class AssumptionWatch:
         over = self.bounds["consistency"].observe(t, np.where(use, total, np.nan), np.where(use, limit, np.nan))
         self._deterministic(t, "consistency", over, np.where(use, total, 0.0), limit,
                             "the own-position filter's innovations are larger than its covariance allows")
+
+    def sample_human_set(self, t: float, bounds: Optional[dict]) -> None:
+        """A set-membership estimate whose samples contradicted it this step (its set would be
+        empty: the estimator restarted from the samples) is a breach of its assumptions."""
+        if bounds is not None and not bounds.get("consistent", True):
+            self.event(t, "human_set", 1.0, 0.0, "the estimator restarted from this step's samples")
 
     def event(self, t: float, name: str, value: float, bound: float, detail: str) -> None:
         """A breach the caller detected itself (an empty human set, an inconsistent filter)."""

@@ -304,6 +304,7 @@ def _assure(watch: RunWatch, stack: ControlStack, t: float, x: NDArray, xh: NDAr
     a.sample(t, x, xh, out.u_cmd, out.x_hat, np.full(len(x), stack.rho1), out.human_hat, out.human_vel_hat, vh,
              stack.e_x, stack.e_v, depth)
     a.sample_nis(t, getattr(stack.own, "nis", None))
+    a.sample_human_set(t, stack.human_set_bounds)
 
 
 def _signal_name(exc: BaseException) -> str:

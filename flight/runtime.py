@@ -493,6 +493,7 @@ class _Flight:
         depth = estimate_depths(x_law, rec.human_hat, self.stack.params) if a.rho_track > 0 else None
         a.sample(t, x, xh, u, None, None, rec.human_hat, rec.human_vel_hat, vh, self.stack.e_x, self.stack.e_v, depth)
         a.sample_nis(t, getattr(self.stack.own, "nis", None))
+        a.sample_human_set(t, self.stack.human_set_bounds)
         for ep in a.take_fresh():
             self.echo(f"GUARANTEE'S ASSUMPTION BROKEN: {ep.describe()}")
             if self.o.on_violation != "continue" and loop.failsafe is None:

@@ -214,3 +214,20 @@ def test_a_set_that_weakens_a_fitted_term_is_named_and_one_that_strengthens_is_n
     assert len(lines) == 2
     assert lines[0].startswith("--set vehicle.wander_std=0.1") and "ρ_track" in lines[0]
     assert lines[1].startswith("--set noise.delta_p=0.1") and "e_x" in lines[1]
+
+
+def test_a_human_set_contradicted_by_its_samples_is_a_breach():
+    """The set-membership estimator's own flag (a step's samples contradicted the set, which would
+    be empty) is an assumption breach, worded, counted, and exit 7; a consistent step is none."""
+    from analysis.monitor import AssumptionWatch
+
+    events = []
+    w = AssumptionWatch(events.append, 12.0, None, 0.0, False, False, None, watch_sensing=False)
+    w.sample_human_set(1.0, {"consistent": True})
+    w.sample_human_set(1.05, None)  # another estimator: nothing to watch
+    assert not events
+    w.sample_human_set(2.0, {"consistent": False})
+    out = w.finish(3.0)
+    assert out["assumption_breaches"] == 1 and events[0]["bound"] == "human_set"
+    assert "emptied" in events[0]["message"] and events[0]["t_start"] == 2.0
+    assert run_exit_code({"safe": True, "completed": True, **out}) == 7
