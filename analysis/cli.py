@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import difflib
-import json
 import re
 import sys
 from pathlib import Path
@@ -34,7 +33,7 @@ from .cli_options import add_vehicle_model_argument
 from .compare import add_compare_arguments, run_compare
 from .options import MAX_SEEDS, InputError, check_count
 from .outdir import claim_out
-from .progress import add_progress_arguments, progress_choice, wants_progress
+from .progress import add_progress_arguments, progress_choice
 from .scenario import HUMAN_ESTIMATORS, LAWS, OWN_ESTIMATORS, ScenarioError, load_scenario, parse_set, \
     preset_names, schema_text
 

@@ -335,7 +335,8 @@ BREACH_WORDS = {
     "e_x": "human-position error {worst:.4g} m beyond e_x = {bound:.4g} m",
     "e_v": "human-velocity error {worst:.4g} m/s beyond e_v = {bound:.4g} m/s",
     "consistency": "the own-position filter over-confident: {worst:.4g} against χ² quantile {bound:.4g}",
-    "rho1": "own-position error beyond ρ₁ on a share {worst:.3%} of robot-steps, against 1 − P = {bound:.3%}",
+    "rho1": "own-position error {worst:.4g} m beyond ρ₁ = {bound:.4g} m",
+    "rho1_rate": "own-position error beyond ρ₁ on a share {worst:.3%} of robot-steps, against 1 − P = {bound:.3%}",
     "human_set": "the human's set emptied: a sample contradicts it (Δ_p, Δ_v or human.accel_max does not hold)",
 }
 
@@ -444,7 +445,10 @@ class AssumptionWatch:
             self._deterministic(t, "speed", over, speed, np.full(n, self.U))
         if self.watch_own and x_hat is not None and rho1 is not None:
             err = row_norms(np.asarray(x, float) - np.asarray(x_hat, float))
-            self.bounds["rho1"].observe(t, err, np.broadcast_to(np.asarray(rho1, float), (n,)))
+            bound = np.broadcast_to(np.asarray(rho1, float), (n,))
+            over = self.bounds["rho1"].observe(t, err, bound)
+            if self.bounds["rho1"].probability is None:  # a worst case (the paper's (26) on an integrator)
+                self._deterministic(t, "rho1", over, err, bound)
         if self.rho_track > 0 and depth is not None:
             pair, human, disc = depth
             vals = np.concatenate([np.atleast_1d(pair) / 2.0, np.atleast_1d(human), np.atleast_1d(disc)])
@@ -512,7 +516,7 @@ class AssumptionWatch:
             self._close(name, t)
         for rec in self.bounds.values():
             if rec.probability is not None and rec.breached():
-                ep = AssumptionEpisode(rec.name, 0.0, 1.0 - (rec.held_fraction or 0.0), 1.0 - rec.probability, t,
+                ep = AssumptionEpisode(rec.name + "_rate", 0.0, 1.0 - (rec.held_fraction or 0.0), 1.0 - rec.probability, t,
                                        f"{rec.steps - rec.held} of {rec.steps} robot-steps beyond the bound: too many "
                                        f"for P = {rec.probability:g} (binomial test at {BREACH_SIGNIFICANCE:g})")
                 self.episodes.append(ep)

@@ -18,9 +18,8 @@ Two kinds of recording carry the truth:
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray

@@ -184,7 +184,7 @@ def add_sim_vehicles_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_sim_vehicles(args: argparse.Namespace) -> int:
-    from .frames import FrameError, GeodeticOrigin, homes_for_positions
+    from .frames import FrameError, homes_for_positions
     from .sim_vehicle import SimFleet, fleet_configs
 
     try:
@@ -300,7 +300,7 @@ def run_px4_homes(args: argparse.Namespace) -> int:
 
     from analysis.scenario import ScenarioError, load_scenario, parse_set
 
-    from .frames import FrameError, GeodeticOrigin, homes_for_positions
+    from .frames import FrameError, homes_for_positions
 
     try:
         scenario = load_scenario(args.scenario, parse_set(args.set or []))

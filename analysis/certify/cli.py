@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..outdir import claim_out
-from ..progress import add_progress_arguments, wants_progress
+from ..progress import add_progress_arguments, progress_choice
 
 EXIT_CERTIFIED = 0
 EXIT_BAD_INPUT = 2
@@ -192,7 +192,7 @@ def _certify_and_write(args: argparse.Namespace, scenario, res, H, source) -> in
     from .report import write_certificate, write_report
 
     cert = certify(scenario, law=args.law, resolution=res, e_x=args.e_x, e_v=args.e_v, human_positions=H,
-                   seed=args.seed, bar=wants_progress(args), measure=not args.no_simulation, human_source=source,
+                   seed=args.seed, bar=progress_choice(args), measure=not args.no_simulation, human_source=source,
                    worst_budget=args.worst_boxes, neighbour_tube=args.neighbour_tube)
     if args.synthesize and not cert["interrupted"]:
         try:
@@ -233,7 +233,7 @@ def _synthesis(args: argparse.Namespace, scenario, cert: dict, res, H) -> dict:
     law = cert["law"]
     b = cert["bounds"]
     eb = ErrorBounds(b["e_x"], b["e_v"], b["error_source"])
-    say = (lambda m: print(f"  {m}", file=sys.stderr)) if wants_progress(args) else None
+    say = (lambda m: print(f"  {m}", file=sys.stderr)) if progress_choice(args) else None
     tube = float(cert["scope"]["neighbour_tube"])  # the same scope as the certificate's regions
     if args.synthesize == "gain":
         lo, hi = parse_range(args.range, "gain") if args.range else (1.0, 100.0)

@@ -53,7 +53,7 @@ def _args(*argv):
 
 @pytest.mark.parametrize("option, value, words", [
     ("--e-x", "-1", "≥ 0"), ("--e-v", "nan", "finite"), ("--max-boxes", "0", "≥ 1"),
-    ("--law", "fastest", "one of nominal, robust"), ("--synthesize", "speed", "gain or warmup"),
+    ("--synthesize", "speed", "gain or warmup"),
     ("--resolution", "0", "> 0"),
 ])
 def test_bad_options_are_refused_before_any_computation(tmp_path, capsys, option, value, words):
@@ -62,6 +62,14 @@ def test_bad_options_are_refused_before_any_computation(tmp_path, capsys, option
     err = capsys.readouterr().err
     assert option in err and value in err and words in err
     assert not out.exists()  # nothing computed, nothing written
+
+
+def test_an_unknown_law_is_refused_by_the_usage_that_lists_the_laws(tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        _args("paper-sim", "--out", str(tmp_path / "o"), "--law=fastest")
+    err = capsys.readouterr().err
+    assert stop.value.code == EXIT_BAD_INPUT and "invalid choice: 'fastest'" in err
+    assert "nominal" in err and "robust+qp" in err and not (tmp_path / "o").exists()
 
 
 @pytest.mark.parametrize("rng, words", [("5:1", "0 < LO < HI"), ("1", "LO:HI"), ("0:3", "0 < LO < HI")])

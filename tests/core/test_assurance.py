@@ -231,3 +231,18 @@ def test_a_human_set_contradicted_by_its_samples_is_a_breach():
     assert out["assumption_breaches"] == 1 and events[0]["bound"] == "human_set"
     assert "emptied" in events[0]["message"] and events[0]["t_start"] == 2.0
     assert run_exit_code({"safe": True, "completed": True, **out}) == 7
+
+
+def test_a_worst_case_rho1_exceeded_once_is_a_counted_breach():
+    """With the paper's constant margin on an integrator, ρ₁ is a worst case: one robot-step beyond
+    it opens an episode that counts in assumption_breaches (not only a 'breached' row of the table)."""
+    from analysis.monitor import AssumptionWatch
+
+    events = []
+    w = AssumptionWatch(events.append, 12.0, None, 0.0, True, False, None, watch_sensing=False)
+    x = np.array([[0.0, 0.0], [5.0, 0.0]])
+    w.sample(0.0, x, np.zeros(2), x_hat=x + [[0.5, 0.0], [0.0, 0.0]], rho1=np.full(2, 1.0))
+    w.sample(0.05, x, np.zeros(2), x_hat=x + [[1.2, 0.0], [0.0, 0.0]], rho1=np.full(2, 1.0))
+    out = w.finish(0.1)
+    assert out["assumption_breaches"] == 1 and out["bounds"]["rho1"]["breached"]
+    assert events[0]["bound"] == "rho1" and events[0]["value"] == pytest.approx(1.2)

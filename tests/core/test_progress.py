@@ -37,6 +37,8 @@ def test_progress_on_stderr_only_when_asked_or_on_a_terminal(command, tmp_path):
     piped = run(args, tmp_path / "piped")
     assert piped.returncode == asked.returncode
     assert "%|" not in piped.stderr and "%|" not in piped.stdout
+    if command == "certify":  # without a terminal, one plain line per stage (issue 22: it printed nothing)
+        assert f"{desc}: started" in piped.stderr, piped.stderr
 
 
 def test_progress_flags_exclude_each_other(tmp_path):
