@@ -83,7 +83,9 @@ def test_robot_human_margin_is_its_own_sum():
     assert b.value("d_s_h_robust") == pytest.approx(2.1 + rho1 + ex + rt, abs=1e-12)
     assert b.value("d_s_robust") == pytest.approx(2.1 + 2 * rho1 + 2 * rt, abs=1e-12)
     assert b.value("R_robust") == pytest.approx(30.0 - 1.0 - rho1 - rt, abs=1e-12)
-    assert ex == pytest.approx(math.sqrt(2) * 0.3)
+    # set-membership: the latest box (Δ_p) widened over one held step by Δ_v·dt and a_max·dt², per coordinate
+    dp, dv, dt, a = (s.get(k) for k in ("noise.delta_p", "noise.delta_v", "dt", "human.accel_max"))
+    assert ex == pytest.approx(math.sqrt(2) * (dp + dv * dt + a * dt ** 2), rel=1e-12)
     paper = margin_budget(load_scenario("paper-sim-px4", {"barrier.human_margin": "paper"}))
     assert paper.value("d_s_h_robust") == pytest.approx(paper.value("d_s_robust"))  # the paper's reading
 
