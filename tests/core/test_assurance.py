@@ -163,3 +163,207 @@ def test_margins_command_prints_every_term_and_refuses_bad_counts():
     bad = subprocess.run([EXE, "margins", "paper-sim-px4", "--measure", "-3"], capture_output=True, text=True,
                          timeout=300)
     assert bad.returncode == 2 and "--measure -3" in bad.stderr and "Traceback" not in bad.stderr
+
+
+# --- unit tests pinned by mutation testing (`make mutation`): each catches a class of real bug ---------
+from types import SimpleNamespace  # noqa: E402
+
+from analysis.monitor import (BOUND_TOLERANCE, BREACH_SIGNIFICANCE, AssumptionWatch, assumption_watch,  # noqa: E402
+                              estimate_depths)
+
+
+def test_a_bound_holds_within_its_design_tolerance_and_not_beyond():
+    """1e-9 relative (plus 1e-12 m absolute) is the whole slack: 10× it is a breach."""
+    assert BOUND_TOLERANCE == 1e-9
+    for bound in (1.0, 40.0):
+        rec = BoundRecord("e_x", "t", "m")
+        assert not rec.observe(0.0, np.array([bound * (1 + 0.5e-9)]), np.array([bound])).any()
+        assert rec.observe(0.0, np.array([bound * (1 + 1e-8)]), np.array([bound])).all()
+    zero = BoundRecord("sensing", "t", "robots")  # a bound of 0 (every robot reached): 1e-12 absolute
+    assert not zero.observe(0.0, np.array([0.5e-12]), np.array([0.0])).any()
+    assert zero.observe(0.0, np.array([1.0]), np.array([0.0])).all() and zero.breached()
+    assert zero.worst_value == 1.0 and zero.worst_bound == 0.0 and zero.worst_ratio > 1e100
+
+
+def test_a_bound_counts_each_robot_skips_unknown_values_and_keeps_its_worst_ratio():
+    rec = BoundRecord("rho1", "own", "m", probability=0.9, correlation_steps=1.0)
+    assert rec.summary()["max_measured"] is None and rec.held_fraction is None
+    rec.observe(1.0, np.array([0.5, np.nan, 2.0, 1.0]), np.array([1.0, 1.0, 4.0, np.inf]))
+    assert (rec.steps, rec.held, rec.t_worst, rec.worst_ratio) == (2, 2, 1.0, 0.5)
+    assert rec.observe(2.0, np.array([0.3, 3.0]), np.array([1.0, 2.0])).tolist() == [False, True]
+    rec.observe(3.0, np.array([1.2]), np.array([1.0]))  # worse than the first, milder than 1.5
+    assert not rec.observe(4.0, np.array([np.nan]), np.array([1.0])).any() and rec.steps == 5
+    assert rec.summary() == {"what": "own", "unit": "m", "probability": 0.9, "steps": 5, "held_fraction": 3 / 5,
+                             "max_measured": 3.0, "bound_at_max": 2.0, "max_ratio": 1.5, "t_max": 2.0,
+                             "breached": rec.breached()}
+
+
+def _binomial_tail(k: int, n: int, q: float) -> float:
+    """P(at least k failures in n independent trials of failure probability q), summed here."""
+    return sum(math.comb(n, j) * q ** j * (1 - q) ** (n - j) for j in range(k, n + 1))
+
+
+def test_a_probabilistic_bound_counts_independent_stretches_not_steps():
+    """1000 steps of an error correlated over 10 steps are 100 trials; 4 stretches beyond a
+    P = 0.99 bound are not yet too many at 1e-3, 6 are (the reference binomial tail decides)."""
+    assert BREACH_SIGNIFICANCE == 1e-3
+    verdict = {}
+    for stretches in range(1, 9):
+        rec = BoundRecord("rho1", "own", "m", probability=0.99, correlation_steps=10.0)
+        for k in range(1000):
+            rec.observe(k, np.array([2.0 if k < 10 * stretches else 0.5]), np.array([1.0]))
+        verdict[stretches] = rec.breached()
+        assert verdict[stretches] == (_binomial_tail(stretches, 100, 0.01) < 1e-3)
+    assert not verdict[4] and verdict[6]  # both sides of the threshold are exercised
+    white = BoundRecord("rho1", "own", "m", probability=0.99)  # the same 40 failures, uncorrelated
+    for k in range(1000):
+        white.observe(k, np.array([2.0 if k % 25 == 0 else 0.5]), np.array([1.0]))
+    assert white.breached() == (_binomial_tail(40, 1000, 0.01) < 1e-3) is True
+
+
+def _watch(events: list, **kw) -> AssumptionWatch:
+    args = dict(R_s=6.0, speed_limit=1.0, rho_track=0.4, watch_own=True, watch_human=True, rho1_probability=None)
+    return AssumptionWatch(events.append, **{**args, **kw})
+
+
+def test_the_watch_watches_only_what_applies():
+    assert list(_watch([]).bounds) == ["sensing", "speed", "rho1", "rho_track", "e_x", "e_v"]
+    none = _watch([], speed_limit=None, rho_track=0.0, watch_own=False, watch_human=False, watch_sensing=False)
+    assert none.bounds == {}
+    w = _watch([], rho1_probability=0.999, own_correlation_steps=7.0)
+    assert (w.bounds["rho1"].probability, w.bounds["rho1"].correlation_steps) == (0.999, 7.0)
+    assert all(w.bounds[k].probability is None for k in ("sensing", "speed", "rho_track", "e_x", "e_v"))
+    assert w.bounds["e_v"].unit == "m/s" and w.bounds["sensing"].unit == "robots"
+
+
+def test_each_robot_is_held_to_its_own_bound():
+    """Three robots: only robot 2 is too fast; ρ₁(t) per robot (robot 1's is the tighter); a robot
+    with no human estimate (NaN) has no error, the others each their own."""
+    events = []
+    w = _watch(events)
+    x = np.array([[0.0, 3.0], [3.0, 0.0], [0.0, -3.0]])
+    nan = [np.nan, np.nan]
+    w.sample(0.0, x, np.zeros(2), u_cmd=np.array([[0.6, 0.0], [0.0, 0.9], [0.8, 0.8]]),
+             x_hat=x + [[0.3, 0.0], [0.3, 0.0], [0.0, 0.0]], rho1=np.array([0.5, 0.2, 0.5]),
+             human_hat=np.array([[0.1, 0.0], nan, [0.0, 0.2]]), human_vel_hat=np.array([[0.0, 0.0], nan, [0.0, 0.15]]),
+             vh=np.zeros(2), e_x=0.15, e_v=0.1)
+    b = w.bounds
+    assert (b["speed"].steps, b["speed"].held) == (3, 2) and b["speed"].worst_value == pytest.approx(0.8 * math.sqrt(2))
+    assert (b["rho1"].steps, b["rho1"].held, b["rho1"].worst_bound) == (3, 2, 0.2)
+    assert (b["e_x"].steps, b["e_x"].held) == (2, 1) and b["e_x"].worst_value == pytest.approx(0.2)
+    assert (b["e_v"].steps, b["e_v"].held) == (2, 1) and b["e_v"].worst_value == pytest.approx(0.15)
+    assert (b["sensing"].steps, b["sensing"].held, b["rho_track"].steps) == (1, 1, 0)
+    starts = {e["bound"]: e for e in events if e["phase"] == "start"}
+    assert sorted(starts) == ["e_v", "e_x", "speed"]
+    assert starts["speed"]["limit"] == 1.0 and starts["e_x"]["value"] == pytest.approx(0.2)
+    w.sample(0.05, x, np.zeros(2), u_cmd=np.zeros((3, 2)), x_hat=x, rho1=0.5, human_hat=np.zeros((3, 2)),
+             human_vel_hat=np.zeros((3, 2)), vh=np.zeros(2), e_x=0.15)  # no e_v: velocities not judged
+    assert b["rho1"].steps == 6 and b["e_v"].steps == 2 and sorted(w.open) == ["e_v"]
+    assert [(e["bound"], e["t_end"]) for e in events if e["phase"] == "end"] == [("speed", 0.05), ("e_x", 0.05)]
+
+
+def test_an_episode_keeps_its_worst_ratio_and_closes_when_the_bound_holds_again():
+    events = []
+    w = _watch(events, speed_limit=2.0)
+    x = np.array([[0.0, 3.0], [3.0, 0.0]])
+    for t, u in ((0.0, [2.5, 2.2]), (0.1, [2.1, 3.0]), (0.2, [2.4, 0.0]), (0.3, [1.0, 1.0]), (0.4, [1.0, 2.2])):
+        w.sample(t, x, np.zeros(2), u_cmd=np.column_stack([u, [0.0, 0.0]]))
+    first, second = w.episodes[0], w.open["speed"]
+    assert (first.t_start, first.t_end, first.worst, first.bound) == (0.0, 0.3, 3.0, 2.0)
+    assert (second.t_start, second.t_end, second.worst) == (0.4, None, 2.2)
+    assert first.describe() == "t = 0.00 s until t = 0.30 s: speed: 3 against 2"
+    assert [e["phase"] for e in events] == ["start", "end", "start"] and events[0]["value"] == 2.5
+    out = w.finish(0.5)
+    assert out["assumption_breaches"] == 2 and out["first_assumption_breach"] == first.describe()
+    assert events[-1] == {"event": "assumption", "phase": "end", "bound": "speed", "t_start": 0.4, "t_end": 0.5,
+                          "value": 2.2, "limit": 2.0, "message": "t = 0.40 s until t = 0.50 s: speed: 2.2 against 2"}
+
+
+def test_sensing_breaks_when_one_robot_is_cut_off_and_says_how_many_it_reaches():
+    events = []
+    w = _watch(events, R_s=6.0)
+    x = np.array([[0.0, 3.0], [0.0, 8.0], [0.0, 20.0]])  # robot 2 is 12 m from robot 1: out of the graph
+    w.sample(2.0, x, np.zeros(2))
+    (start,) = events
+    assert start["bound"] == "sensing" and start["value"] == 1.0 and start["limit"] == 0.0
+    assert start["message"] == ("t = 2.00 s: sensing: 1 against 0 (the human's information reaches 2 of 3 robots "
+                                "(R_s = 6 m))")
+    x[2] = [0.0, 13.0]
+    w.sample(2.05, x, np.zeros(2))
+    assert w.open == {} and w.episodes[0].t_end == 2.05 and w.bounds["sensing"].held == 1
+
+
+def test_rho_track_bounds_half_a_pair_depth_and_the_whole_human_and_disc_depths():
+    w = _watch([], rho_track=0.4)
+    x = np.zeros((2, 2))
+    w.sample(0.0, x, np.zeros(2), depth=(np.array([0.8]), np.array([0.4, 0.1]), np.array([0.0, 0.4])))
+    assert w.open == {} and w.bounds["rho_track"].steps == 5 and w.bounds["rho_track"].worst_ratio == 1.0
+    w.sample(0.05, x, np.zeros(2), depth=(np.array([0.81]), np.array([0.0, 0.0]), np.array([0.0, 0.0])))
+    assert w.open["rho_track"].worst == pytest.approx(0.405)
+    w.sample(0.1, x, np.zeros(2), depth=(np.array([0.0]), np.array([0.0, 0.0]), np.array([0.41, 0.0])))
+    assert w.open["rho_track"].worst == pytest.approx(0.41)  # the disc's full depth, not half of it
+    assert _watch([], rho_track=0.0).bounds.get("rho_track") is None
+
+
+def test_finish_judges_probabilistic_bounds_and_orders_the_breaches_by_time():
+    events = []
+    w = _watch(events, rho1_probability=0.99, speed_limit=1.0)
+    x = np.array([[0.0, 3.0]])
+    for k in range(200):  # 20 % beyond a 99 % bound
+        w.sample(1.0 + 0.05 * k, x, np.zeros(2), x_hat=x + (0.5 if k % 5 == 0 else 0.0), rho1=np.array([0.5]))
+    w.sample(12.0, x, np.zeros(2), u_cmd=np.array([[2.0, 0.0]]))
+    w.event(11.0, "human_set", 1.0, 0.0, "the human's set is empty")
+    out = w.finish(13.0)
+    assert out["assumption_breaches"] == 3 and out["bounds"]["rho1"]["breached"] is True
+    assert out["first_assumption_breach"].startswith("t = 0.00 s until t = 13.00 s: rho1: 0.2 against 0.01")
+    assert "40 of 200 robot-steps beyond the bound: too many for P = 0.99" in out["first_assumption_breach"]
+    assert [(e["phase"], e["bound"]) for e in events] == [("start", "speed"), ("point", "human_set"),
+                                                          ("end", "speed"), ("verdict", "rho1")]
+    assert events[1]["message"] == "t = 11.00 s until t = 11.00 s: human_set: 1 against 0 (the human's set is empty)"
+    ok = _watch([], rho1_probability=0.99)
+    ok.sample(0.0, x, np.zeros(2), x_hat=x, rho1=np.array([0.5]))
+    assert ok.finish(1.0) == {"assumption_breaches": 0, "bounds": {k: r.summary() for k, r in ok.bounds.items()}}
+
+
+def test_estimate_depths_per_pair_robot_and_disc_around_x0():
+    p = SimpleNamespace(d_s=3.0, d_s_h=2.0, R=10.0, x0=(5.0, 5.0))
+    x_hat = np.array([[5.0, 7.0], [5.0, 9.0], [16.0, 5.0]])
+    human_hat = np.array([[5.0, 5.5], [np.nan, np.nan], [5.0, 5.0]])
+    pair, human, disc = estimate_depths(x_hat, human_hat, p)
+    np.testing.assert_allclose(pair, [1.0, 0.0, 0.0])  # pairs (0,1), (0,2), (1,2): only 0–1 within d_s
+    np.testing.assert_allclose(human, [0.5, 0.0, 0.0])  # robot 1 has no estimate of the human: no depth
+    np.testing.assert_allclose(disc, [0.0, 0.0, 1.0])
+
+
+class _Stack(SimpleNamespace):
+    """What assumption_watch reads of a ControlStack."""
+
+
+def _stack(law="robust", own="kalman", human="set-membership", margin="filter", p=0.9999, e_x=0.4) -> _Stack:
+    return _Stack(law=law, own_kind=own, human_kind=human, e_x=e_x,
+                  own=SimpleNamespace(config=SimpleNamespace(margin=margin, margin_probability=p)))
+
+
+def test_assumption_watch_follows_the_law_the_estimators_and_the_vehicle():
+    px4 = load_scenario("paper-sim-px4")
+    w = assumption_watch(px4, _stack(), print)
+    assert w.R_s == px4.get("barrier.R_s") and w.U == px4.speed_limit == 1.0
+    assert w.rho_track == px4.tracking_margin().rho > 0
+    rho1 = w.bounds["rho1"]
+    # the slowest error time constant of the PX4 vehicle (the reported position's, 3.427 s), twice, in steps
+    assert rho1.probability == 0.9999 and rho1.correlation_steps == pytest.approx(2 * 3.427 / 0.05)
+    assert {"sensing", "e_x", "e_v"} <= set(w.bounds)
+    assert "rho_track" not in assumption_watch(px4.with_overrides({"barrier.lag_margins": False}), _stack(), print).bounds
+    nominal = assumption_watch(px4, _stack(law="nominal"), print)
+    assert "rho1" not in nominal.bounds and "rho_track" not in nominal.bounds
+    assert "rho1" not in assumption_watch(px4, _stack(own="truth"), print).bounds
+    for human, e_x in (("truth", 0.0), ("lowpass", None), ("active-passive", None)):
+        assert "e_x" not in assumption_watch(px4, _stack(human=human, e_x=e_x), print).bounds
+    assert "sensing" not in assumption_watch(px4, _stack(human="truth"), print).bounds
+    assert "sensing" in assumption_watch(px4, _stack(human="lowpass", e_x=None), print).bounds
+    consistent = load_scenario("paper-sim-consistent")  # the paper's integrator: white errors, one step
+    paper = assumption_watch(consistent, _stack(margin="paper"), print).bounds["rho1"]
+    assert paper.correlation_steps == 1.0 and paper.probability is None
+    assert assumption_watch(consistent, _stack(own="kalman-q", margin="paper"), print).bounds["rho1"].probability is None
+    assert assumption_watch(consistent, _stack(own="ekf", margin="paper"), print).bounds["rho1"].probability == 0.9999
+    assert assumption_watch(px4, _stack(margin="paper"), print).bounds["rho1"].probability == 0.9999

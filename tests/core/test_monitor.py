@@ -155,3 +155,166 @@ def test_the_lone_robot_deadlock_is_reported_and_the_run_still_exits_0(tmp_path,
     assert metrics["stuck_robots"] == 1 and metrics["safe"] is True
     ev = next(e for e in read_events(tmp_path / "out" / "log") if e["event"] == "stuck")
     assert ev["goal_distance"] == pytest.approx(3.0, abs=0.05)
+
+
+# --- unit tests pinned by mutation testing (`make mutation`): each catches a class of real bug ---------
+from types import SimpleNamespace  # noqa: E402
+
+from analysis.monitor import MONITOR_DEFAULTS, MonitorConfigError, RunWatch, Violation, monitor_options  # noqa: E402
+
+# Limits that differ between the pair kinds, so that swapping d_s and d_s_h (or the robust ones) shows.
+ROBUST = SimpleNamespace(d_s=2.5, d_s_h=3.5, R=9.0)
+
+
+def _monitor(events: list) -> SafetyMonitor:
+    return SafetyMonitor(d_s=2.0, d_s_h=3.0, R=10.0, x0=np.array([1.0, 1.0]), robust=ROBUST, sink=events.append)
+
+
+def test_each_pair_kind_has_its_own_limit_and_robust_limit():
+    """A robot pair at 2.5 m is safe (d_s = 2), a robot 2.5 m from the human is not (d_s_h = 3);
+    each event carries its own kind's true and robust limit."""
+    events = []
+    m = _monitor(events)
+    x = np.array([[1.0, 3.5], [1.0, 6.0], [1.0 + 10.5, 1.0]])  # 0–1: 2.5 m; 0–human 2.5 m; robot 2 out of W_c
+    new = m.observe(0.0, x, np.array([1.0, 1.0]))
+    assert sorted((v.kind, tuple(v.robots), v.limit, v.robust_limit) for v in new) == [
+        ("robot-human", (0,), 3.0, 3.5), ("workspace", (2,), 10.0, 9.0)]
+    x[1] = [1.0, 5.0]  # the pair at 1.5 m
+    (pair,) = m.observe(0.05, x, np.array([1.0, 1.0]))
+    assert (pair.kind, pair.robots, pair.limit, pair.robust_limit) == ("robot-robot", [0, 1], 2.0, 2.5)
+    assert [e["phase"] for e in events] == ["start"] * 3
+
+
+def test_limits_are_strict_for_distances_and_inclusive_for_the_disc():
+    """Problem 1: a distance equal to d_s (d_s_h) is not below it; a radius equal to R0 − r_a is out of W_c."""
+    m = SafetyMonitor(d_s=2.0, d_s_h=3.0, R=10.0, x0=np.zeros(2))
+    at = np.array([[0.0, 3.0], [2.0, 3.0]])  # pair exactly 2 m, robot 0 exactly 3 m from the human
+    assert m.observe(0.0, at, np.zeros(2)) == []
+    assert not m.any_below(np.array([2.0]), np.array([3.0]), np.array([9.0]))
+    assert m.any_below(np.array([2.0 - 1e-12]), np.array([3.0]), np.array([9.0]))
+    assert m.any_below(np.array([2.0]), np.array([3.0 - 1e-12]), np.array([9.0]))
+    assert m.any_below(np.array([2.0]), np.array([3.0]), np.array([10.0]))
+    (v,) = m.observe(0.0, np.array([[10.0, 0.0]]), np.array([0.0, -5.0]))
+    assert v.kind == "workspace" and v.worst == 10.0
+    assert m.observe(0.0, np.array([[0.0, 0.0], [2.0 - 1e-12, 0.0]]), np.array([0.0, 9.0]))[0].kind == "robot-robot"
+
+
+def test_estimates_are_per_robot_and_against_x0():
+    """What the estimates said, for the robot that offended: its own x̂_i, its own x̂_h,i, and W_c's centre."""
+    m = _monitor([])
+    x = np.array([[1.0, 8.0], [1.0, 3.0], [12.0, 1.0]])  # robot 1: 2 m from the human; robot 2 out of W_c
+    x_hat = np.array([[1.0, 8.0], [1.0, 4.0], [10.0, 1.0]])
+    human_hat = np.array([[5.0, 5.0], [1.0, 0.5], [7.0, 7.0]])  # each robot its own estimate of the human
+    got = {v.kind: v for v in m.observe(0.0, x, np.array([1.0, 1.0]), x_hat, human_hat)}
+    assert got["robot-human"].robots == [1] and got["robot-human"].estimated == pytest.approx(3.5)
+    assert got["workspace"].robots == [2] and got["workspace"].worst == pytest.approx(11.0)
+    assert got["workspace"].estimated == pytest.approx(9.0)
+    only_x = m.observe(0.0, np.array([[1.0, 8.0], [1.0, 3.0], [1.0, 3.5]]), np.array([1.0, 1.0]), x_hat)
+    (pair,) = [v for v in only_x if v.kind == "robot-robot"]
+    assert pair.robots == [1, 2] and pair.estimated == pytest.approx(np.hypot(9.0, 3.0))
+    assert m.open[("robot-human", 1)].estimated == pytest.approx(3.5)  # no human estimate given: kept from before
+
+
+def test_the_worst_of_an_episode_is_the_deepest_point_for_each_kind():
+    """Distances: the smallest is the worst; the disc: the largest radius.  A later, milder step
+    changes neither the worst nor its time nor the estimates recorded then."""
+    m = _monitor([])
+    xh = np.array([1.0, 1.0])
+    for t, r, d in ((0.0, 11.0, 2.0), (0.1, 12.0, 1.0), (0.2, 10.5, 2.5)):
+        x = np.array([[1.0 + r, 1.0], [1.0, 1.0 + d]])
+        m.observe(t, x, xh, x_hat=x + 0.25 * t, human_hat=np.tile(xh, (2, 1)))
+        m.end_step(t + 0.05)
+    w, h = m.open[("workspace", 0)], m.open[("robot-human", 1)]
+    assert (w.worst, w.t_worst, w.t_start) == (12.0, 0.1, 0.0)
+    assert (h.worst, h.t_worst) == (1.0, 0.1)
+    assert h.estimated == pytest.approx(np.hypot(0.025, 1.025))
+    assert w.describe() == ("t = 0.00 s: robot 0: ‖x − x0‖ = 12.000 m ≥ 10.000 m (left W_c) (worst at t = 0.10 s); "
+                            "the estimates said 12.025 m then")
+
+
+def test_an_episode_ends_at_the_first_step_it_is_not_seen_and_finish_ends_the_rest():
+    events = []
+    m = _monitor(events)
+    xh = np.array([1.0, 1.0])
+    pair = np.array([[1.0, 8.0], [1.0, 9.0]])
+    m.observe(0.0, pair, xh)
+    m.end_step(0.05)
+    assert list(m.open) == [("robot-robot", 0, 1)] and m.closed == []
+    m.observe(0.05, pair, xh)  # seen again in the next interval: still open
+    m.end_step(0.1)
+    assert list(m.open) == [("robot-robot", 0, 1)]
+    m.observe(0.1, np.array([[1.0, 1.5], [1.0, 9.0]]), xh)  # the pair apart, robot 0 near the human
+    m.end_step(0.15)
+    assert [v.t_end for v in m.closed] == [0.15] and list(m.open) == [("robot-human", 0)]
+    m.observe(0.15, np.array([[1.0, 1.5], [1.0, 9.0]]), xh)
+    m.finish(0.2)  # seen in this interval, yet the run is over: it ends now
+    assert m.open == {} and [v.t_end for v in m.violations] == [0.15, 0.2]
+    assert [(e["phase"], e["kind"], e["t_end"]) for e in events if e["phase"] == "end"] == [
+        ("end", "robot-robot", 0.15), ("end", "robot-human", 0.2)]
+    assert events[0]["message"] == "t = 0.00 s: robot 0 and robot 1: distance 1.000 m < d_s = 2.000 m"
+
+
+def test_violation_messages_say_who_what_when_and_what_the_estimates_said():
+    rr = Violation("robot-robot", [0, 3], 2.1, 1.0, 1.0, 1.5, estimated=2.4)
+    rh = Violation("robot-human", [2], 3.0, 1.25, 2.5, 2.75)
+    assert rr.describe() == "t = 1.00 s: robot 0 and robot 3: distance 1.500 m < d_s = 2.100 m; the estimates said 2.400 m then"
+    assert rh.describe() == "t = 1.25 s: robot 2 and the human: distance 2.750 m < d_s = 3.000 m (worst at t = 2.50 s)"
+
+
+def test_deadlock_thresholds_are_strict_and_the_wait_inclusive():
+    """At rest: slower than stuck_speed (not equal) and farther than stuck_distance (not equal);
+    reported when the stay has lasted exactly stuck_time; per robot."""
+    events = []
+    d = StuckDetector(speed=0.5, duration=2.0, distance=1.0, sink=events.append)
+    for t in (0.0, 1.0, 2.0):
+        d.step(t, np.array([0.75, 0.5, 0.25, 0.25]), np.array([3.0, 3.0, 1.0, 1.5]))
+    assert [(e["robot"], e["t_since"], e["t"]) for e in events] == [(3, 0.0, 2.0)] and d.events == events
+    assert events[0]["goal_distance"] == 1.5 and d.reported == {3: 0.0}
+    d.step(3.0, np.array([0.75, 0.5, 0.25, 0.25]), np.array([3.0, 3.0, 1.0, 1.5]))
+    assert len(events) == 1  # once per stay
+
+
+def test_monitor_options_check_every_key_and_keep_the_defaults():
+    assert monitor_options(None) == MONITOR_DEFAULTS
+    got = monitor_options({"stuck_time": 2})
+    assert got == {**MONITOR_DEFAULTS, "stuck_time": 2.0} and isinstance(got["stuck_time"], float)
+    for table, rule in (({"stuck_time": 0.0}, "> 0"), ({"stuck_speed": True}, "> 0"),
+                        ({"stuck_distance": float("inf")}, "> 0"), ({"stuck_speed": "1"}, "> 0"),
+                        ({"stuck_speed": -1.0}, "> 0"), ({"stuck": 1.0}, "unknown key")):
+        with pytest.raises(MonitorConfigError) as err:
+            monitor_options(table)
+        (key,) = table
+        assert err.value.key == f"monitor.{key}" and err.value.value == table[key] and rule in err.value.rule
+        assert str(err.value).startswith(f"monitor.{key} = {table[key]!r}: ")
+    with pytest.raises(MonitorConfigError) as err:
+        monitor_options({"stuck": 1.0})
+    assert "stuck_speed, stuck_time, stuck_distance" in str(err.value)
+
+
+def test_run_watch_uses_the_true_limits_and_reports_the_first_violation_in_time():
+    """RunWatch takes Problem 1's d_s, d_s_h and R0 − r_a from the scenario (not the law's robust
+    ones, which only go into the events) and orders the outcome by the time each episode began."""
+    s = load_scenario("paper-sim-consistent", {"barrier.d_s_human": 2.6, "monitor.stuck_time": 1.0})
+    events = []
+    w = RunWatch(s, ROBUST, events.append)
+    nominal = s.nominal_params()
+    assert (w.monitor.d_s, w.monitor.d_s_h, w.monitor.R) == (nominal.d_s, 2.6, nominal.R)
+    assert w.stuck.duration == 1.0 and w.stuck.speed == MONITOR_DEFAULTS["stuck_speed"]
+    x0 = np.asarray(s.get("workspace.x0"), float)
+    far = x0 + np.array([[0.0, 8.0], [8.0, 0.0], [0.0, -8.0], [-8.0, 0.0]])
+    xh = x0.copy()
+    est = lambda: (far, np.tile(xh, (4, 1)))  # noqa: E731
+    near = far.copy()
+    near[1] = x0 + [2.5, 0.0]  # 2.5 m from the human: below d_s_h = 2.6, above d_s = 2.1
+    w.substep(0.5, near, xh, np.full(4, 8.0), np.array([8.0, 2.5, 8.0, 8.0]), np.full(4, 8.0), est)
+    near[3] = near[2] + [0.0, 1.0]  # and later a pair 1 m apart
+    w.substep(1.0, near, xh, np.array([8.0, 8.0, 1.0, 1.0]), np.array([8.0, 2.5, 8.0, 8.0]), np.full(4, 8.0), est)
+    w.substep(1.5, far, xh, np.full(4, 8.0), np.full(4, 8.0), np.full(4, 8.0), est)  # all clear: not observed
+    for t in (0.0, 1.0, 2.0):
+        w.sample(t + 0.05, t, np.zeros((4, 2)), np.zeros(2), np.array([0.0, 0.0, 0.0, 3.0]))
+    out = w.finish(2.0)
+    assert out["safe"] is False and out["violations"] == 2 and out["first_violation_t"] == 0.5
+    assert out["first_violation"].startswith("t = 0.50 s: robot 1 and the human: distance 2.500 m < d_s = 2.600 m")
+    assert out["stuck"] == ["robot 3 at rest 3.00 m from its goal since t = 0.0 s"]
+    assert "assumption_breaches" not in out
+    assert RunWatch(s, ROBUST, events.append).finish(1.0) == {"safe": True, "violations": 0}
