@@ -367,3 +367,93 @@ def test_assumption_watch_follows_the_law_the_estimators_and_the_vehicle():
     assert assumption_watch(consistent, _stack(own="kalman-q", margin="paper"), print).bounds["rho1"].probability is None
     assert assumption_watch(consistent, _stack(own="ekf", margin="paper"), print).bounds["rho1"].probability == 0.9999
     assert assumption_watch(px4, _stack(margin="paper"), print).bounds["rho1"].probability == 0.9999
+
+
+from analysis.budget import MarginBudget, Term, human_error_bounds  # noqa: E402
+
+
+def test_human_error_bounds_of_each_estimator():
+    """Raw measurements: the corner of the uniform box, √2·Δ per coordinate; truth: none; the
+    set-membership set: the box widened over one held step; `kind` overrides the scenario's."""
+    s = load_scenario("paper-sim-px4", {"noise.delta_p": 0.25, "noise.delta_v": 0.15})
+    meas = human_error_bounds(s, "measurement")
+    assert (meas.e_x, meas.e_v) == (pytest.approx(math.sqrt(2) * 0.25), pytest.approx(math.sqrt(2) * 0.15))
+    assert "√2·Δ_p" in meas.source
+    assert (human_error_bounds(s, "truth").e_x, human_error_bounds(s, "truth").e_v) == (0.0, 0.0)
+    sm = human_error_bounds(s)
+    dt, a = s.get("dt"), s.get("human.accel_max")
+    assert sm.e_x == pytest.approx(math.sqrt(2) * (0.25 + 0.15 * dt + a * dt * dt), rel=1e-12)
+    assert sm.e_v == pytest.approx(math.sqrt(2) * 0.15, rel=1e-12) and sm.source.startswith("set-membership")
+    ap = human_error_bounds(load_scenario("paper-sim-consistent"))
+    assert ap.e_x > math.sqrt(2) * 0.3 and "certified worst-case" in ap.source  # Theorem 2's, not the box's
+
+
+def test_an_estimator_bound_that_cannot_be_computed_falls_back_to_the_measurement_bound_and_says_so():
+    s = load_scenario("paper-sim-consistent", {"human.waypoints": []})  # a human who never moves: one point
+    b = human_error_bounds(s, "active-passive")
+    assert (b.e_x, b.e_v) == (pytest.approx(math.sqrt(2) * 0.3), pytest.approx(math.sqrt(2) * 0.1))
+    assert "could not be computed" in b.source and "single point" in b.source
+
+
+def test_the_nominal_budget_is_the_nominal_distances_and_no_goal_checks():
+    s = load_scenario("paper-sim-consistent", {"barrier.d_s_human": 2.6})
+    b = margin_budget(s, "nominal")
+    assert (b.value("d_s_robust"), b.value("d_s_h_robust"), b.value("R_robust")) == (2.1, 2.6, 29.0)
+    assert b.law == "nominal" and "offset_min" not in [t.name for t in b.terms]
+    assert smallest_offsets(s, "nominal") == 0.0
+
+
+def test_the_goal_checks_add_the_larger_error_to_each_distance():
+    """spacing: d_s,robust + ρ₁ + max(ρ₁, e_x), on both sides of e_x = ρ₁; offset: d_s,h,robust + ρ₁ + e_x."""
+    for dp in (0.2, 1.5):  # e_x = √2·Δ_p below and above ρ₁ = 3·sqrt(0.2) = 1.342 m
+        s = load_scenario("paper-sim-consistent", {"estimation.human": "measurement", "noise.delta_p": dp})
+        b = margin_budget(s)
+        rho1, e_x = 3 * math.sqrt(0.2), math.sqrt(2) * dp
+        assert b.value("rho1") == pytest.approx(rho1) and b.value("e_x") == pytest.approx(e_x)
+        assert b.value("spacing_min") == pytest.approx(2.1 + 2 * rho1 + rho1 + max(rho1, e_x), rel=1e-12)
+        assert b.value("offset_min") == pytest.approx(2.1 + 2 * rho1 + rho1 + e_x, rel=1e-12)
+
+
+def test_which_terms_vary_at_run_time_and_where_each_comes_from():
+    px4 = margin_budget(load_scenario("paper-sim-px4"))
+    assert [t.name for t in px4.terms] == ["rho1", "rho_track", "e_x", "e_v", "d_s_robust", "d_s_h_robust",
+                                           "R_robust", "offset_min", "spacing_min"]
+    assert {t.name for t in px4.terms if t.time_varying} == {"rho1", "e_x", "e_v", "d_s_h_robust"}
+    assert [px4[k].unit for k in ("rho1", "e_v", "R_robust")] == ["m", "m/s", "m"]
+    assert px4["rho_track"].source.startswith("tracking_margin at U = 1 m/s: sampling ")
+    assert px4["d_s_robust"].source == "d_s + 2ρ₁ + 2ρ_track (Assumptions 3, 3′)"
+    assert 'barrier.human_margin = "estimator"' in px4["d_s_h_robust"].source
+    off = margin_budget(load_scenario("paper-sim-px4", {"barrier.lag_margins": False}))
+    assert off.value("rho_track") == 0.0 and "barrier.lag_margins = false" in off["rho_track"].source
+    consistent = margin_budget(load_scenario("paper-sim-consistent"))
+    assert not any(t.time_varying for t in consistent.terms)
+    assert consistent["rho_track"].source == "the paper's single integrator (1): no lag"
+    assert 'human_margin = "paper"' in consistent["d_s_h_robust"].source
+    assert margin_budget(load_scenario("paper-sim"))["d_s_robust"].source == "given in the scenario"
+    with pytest.raises(KeyError):
+        consistent["nonsense"]
+
+
+def test_the_table_shows_a_measured_column_only_when_something_was_measured():
+    b = MarginBudget("s", "robust", [Term("rho1", "ρ₁", 0.5, "m", "src"), Term("e_x", "e_x", math.inf, "m", "box")])
+    lines = b.table().splitlines()
+    assert lines[0] == "margin budget of s (robust law)" and "sim" not in lines[1] and "PX4" not in lines[1]
+    b.terms[0].measured, b.terms[0].measured_where = 0.25, "3 seeds"
+    b.terms[1].measured_px4, b.terms[1].px4_where = 0.125, "run3"
+    lines = b.table().splitlines()
+    assert lines[1].split() == ["term", "bound", "unit", "sim", "PX4", "source"]
+    assert lines[2].split() == ["ρ₁", "0.500", "m", "0.250", "—", "src"]
+    assert lines[-2:] == ["sim: 3 seeds", "PX4: run3"]
+    d = b.to_dict()
+    assert d["terms"][1]["value"] is None and d["terms"][0]["measured"] == 0.25  # JSON has no infinity
+    assert (d["scenario"], d["law"]) == ("s", "robust")
+
+
+def test_smallest_offsets_of_one_robot_is_the_human_condition_alone():
+    s = load_scenario("paper-sim-consistent", {"robots.initial": [[0.0, 9.0]], "robots.offsets": [[0.0, 9.0]]})
+    assert smallest_offsets(s) == pytest.approx(margin_budget(s).value("offset_min"), rel=1e-12)
+    # two robots 3 m apart, 9 m out: their spacing, not the human, sets the scale (×7.731/3 of ‖d_i‖ = 9)
+    two = load_scenario("paper-sim-consistent", {"robots.initial": [[0.0, 9.0], [3.0, 9.0]],
+                                                 "robots.offsets": [[0.0, 9.0], [3.0, 9.0]]})
+    spacing = margin_budget(two).value("spacing_min")
+    assert smallest_offsets(two) == pytest.approx(spacing / 3.0 * 9.0, rel=1e-12)
