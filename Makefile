@@ -9,7 +9,7 @@ OUT    ?= demo-out
 # their time on vehicles flying in real time (2 quiet cores: 151 s with 3 workers, 185-197 s with 2)
 JOBS   ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
 
-.PHONY: demo test bench install clean chromium kernels
+.PHONY: demo test bench install clean chromium kernels mutation
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "formsafe needs Python >= 3.11 (set PYTHON=...)")'
@@ -43,6 +43,15 @@ test: $(STAMP) chromium kernels
 
 bench: $(STAMP) kernels
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+
+# Mutation testing (not part of make test or CI: minutes per module on 2 cores): mutmut makes one
+# deliberate error at a time in each module of mutation/modules.toml and runs the tests that cover
+# it; prints killed/total per module.  make mutation MODULES=analysis/monitor.py runs one module;
+# results are kept in build/mutation/ (a rerun only tests what is new; MUTATION_ARGS=--fresh forgets them).
+MODULES ?=
+MUTATION_ARGS ?=
+mutation: $(STAMP) kernels
+	$(BIN)/python mutation/run.py --jobs $$(nproc 2>/dev/null || echo 1) $(MUTATION_ARGS) $(MODULES)
 
 clean:
 	rm -rf $(OUT) build *.egg-info .pytest_cache

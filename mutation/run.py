@@ -4,7 +4,7 @@ Each module of `mutation/modules.toml` gets its own working directory under buil
 (mutmut works in the current directory: it copies the packages into ./mutants and keeps its
 results there), with a generated pyproject.toml that names that module and its covering tests.
 So the modules do not share a cache: changing one module's tests does not make mutmut redo
-another's, and a run can be resumed (mutmut keeps every mutant's result; pass --fresh to drop them).
+another's, and a rerun tests again only what survived (see `run`; --fresh starts over).
 
     python mutation/run.py                      # every module, then the table
     python mutation/run.py analysis/monitor.py  # one module
@@ -70,22 +70,38 @@ def prepare(module: dict, fresh: bool) -> Path:
     return wd
 
 
+KILLED = {"killed", "caught by type check"}
+
+
 def run(module: dict, jobs: int, fresh: bool) -> int:
+    """mutmut on one module.  With results kept from an earlier run, only the mutants not killed
+    then are tested again (named explicitly: mutmut keeps any result it has otherwise), so that
+    new tests are judged on what survived; a killed mutant stays killed while its function is
+    unchanged (mutmut regenerates, and retests, the mutants of a function whose source changed)."""
     wd = prepare(module, fresh)
     mutmut = Path(sys.executable).with_name("mutmut")
     print(f"== {module['path']} (in {wd.relative_to(REPO)})", flush=True)
-    return subprocess.call([str(mutmut), "run", "--max-children", str(jobs)], cwd=wd)
+    kept = results(module)
+    again = [name for name, status in kept.items() if status not in KILLED]
+    if kept and not again:
+        return 0
+    return subprocess.call([str(mutmut), "run", "--max-children", str(jobs), *again], cwd=wd)
 
 
-def statuses(module: dict) -> Counter:
-    """How many mutants of the module ended in each status (mutmut results --all)."""
+def results(module: dict) -> dict[str, str]:
+    """Each mutant of the module and its status (mutmut results --all), empty before a first run."""
     wd = workdir(module)
-    if not (wd / "mutants").exists():
-        return Counter()
+    if not (wd / "mutants" / "mutmut-stats.json").exists():
+        return {}
     mutmut = Path(sys.executable).with_name("mutmut")
     out = subprocess.run([str(mutmut), "results", "--all", "true"], cwd=wd, capture_output=True, text=True,
                          check=True).stdout
-    return Counter(line.rsplit(": ", 1)[1].strip() for line in out.splitlines() if ": " in line)
+    return dict(line.strip().rsplit(": ", 1) for line in out.splitlines() if ": " in line)
+
+
+def statuses(module: dict) -> Counter:
+    """How many mutants of the module ended in each status."""
+    return Counter(results(module).values())
 
 
 def equivalent_counts() -> Counter:
@@ -114,7 +130,7 @@ def table() -> str:
             rows.append(f"| {m['path']} | not run | | | | | |")
             continue
         dotted = m["path"].removesuffix(".py").replace("/", ".")
-        killed = c["killed"] + c["caught by type check"]
+        killed = sum(c[k] for k in KILLED)
         n_eq = eq[dotted]
         score = killed / max(total - n_eq, 1)
         rows.append(f"| {m['path']} | {killed} / {total} | {c['survived']} | {c['no tests']} | "

@@ -118,3 +118,10 @@ def test_rho1_is_three_sigma_of_the_summed_variances():
         rho1_from_sigma(0.1, -0.01)
     with pytest.raises(ParameterError, match=r"^sigma_y2 = inf: must be a finite number$"):
         rho1_from_sigma(0.1, math.inf)
+
+
+def test_a_non_finite_value_is_named_by_its_own_field():
+    with pytest.raises(ParameterError, match=r"^d_s_robust = nan: must be a finite number$"):
+        robust_params(NOMINAL, RHO1, d_s=2.1, d_s_robust=math.nan)
+    with pytest.raises(ParameterError, match=r"^sigma_x2 = inf: must be a finite number$"):
+        rho1_from_sigma(math.inf, 0.1)
