@@ -229,3 +229,172 @@ def test_the_vehicle_filter_predicts_the_position_when_a_command_takes_effect():
             worst = max(worst, abs(kf.predicted_mean()[0, 0] - ref(tc + th)[2]))
         kf.predict([[u[k], 0.0]], dt)
     assert worst < 1e-4
+
+
+# --- pinned by mutation testing (`make mutation`): each catches a class of real bug ------------------
+from estimation.config import ConfigError  # noqa: E402
+from estimation.vehicle import LagResponse, axis_slice, first_order_step  # noqa: E402
+
+
+def _first_order_margin(K, th, tau, U, sigma_w, dt, predicted=False):
+    """ρ_track of a first-order-plus-dead-time axis, in closed form: from v = KU the reversed
+    command gives v(s) = KU(2e^{−s/τ} − 1) after θ, zero at τ ln 2, so the response travels
+    KU(θ + τ(1 − ln 2)) (KUτ(1 − ln 2) predicted) and the wander w̄ = 3σ_w acts over θ + τ ln 2."""
+    w = 3.0 * sigma_w
+    response = K * U * ((0.0 if predicted else th) + tau * (1.0 - math.log(2.0)))
+    return (K * U + w) * dt + response + w * (th + tau * math.log(2.0)), th + tau * math.log(2.0)
+
+
+@pytest.mark.parametrize("predicted", [False, True])
+def test_tracking_margin_of_first_order_axes_in_closed_form_and_the_worse_axis_counts(predicted):
+    """Axes that differ (y slower and later, x with more wander): the margin is the worse axis's,
+    each axis's own value within 1e-6 of its closed form (the 1 ms stepping is exact but for the
+    crossing, interpolated linearly: ~1e-7)."""
+    x = dict(K=0.9, th=0.1, tau=0.3, sigma_w=0.08)
+    y = dict(K=0.95, th=0.25, tau=0.45, sigma_w=0.02)
+    for first, second, worse in ((x, y, "y"), (y, x, "x")):
+        model = VehicleModel(model="lag", gain=[first["K"], second["K"]], delay=[first["th"], second["th"]],
+                             tau_fast=[first["tau"], second["tau"]], wander_std=[first["sigma_w"], second["sigma_w"]])
+        m = tracking_margin(model, 1.5, 0.05, predicted=predicted)
+        rho, t_stop = _first_order_margin(**(second if worse == "y" else first), U=1.5, dt=0.05,
+                                          predicted=predicted)
+        other, _ = _first_order_margin(**(first if worse == "y" else second), U=1.5, dt=0.05, predicted=predicted)
+        assert m.parts["axis"] == worse and rho > other
+        assert m.rho == pytest.approx(rho, rel=1e-6) and m.t_stop == pytest.approx(t_stop, rel=1e-6)
+        assert m.parts["predicted"] is predicted and m.speed == 1.5
+        assert m.parts["sampling"] + m.parts["response"] + m.parts["wander"] == pytest.approx(m.rho, rel=1e-12)
+
+
+def test_the_reversed_command_must_outrun_the_wander_strictly():
+    """dominates: K·U > w̄ = 3σ_w; equal is not enough (the reversal could not gain on the wander)."""
+    model = VehicleModel(model="lag", gain=1.0, delay=0.1, tau_fast=0.3, wander_std=0.25)
+    assert not tracking_margin(model, 0.75, 0.05).dominates
+    assert tracking_margin(model, 0.76, 0.05).dominates
+
+
+def test_no_speed_limit_has_no_margin_and_the_integrator_none_needed():
+    lag = VehicleModel(model="lag", gain=1.0, delay=0.1, tau_fast=0.3)
+    for speed in (None, math.inf):
+        m = tracking_margin(lag, speed, 0.05)
+        assert (m.rho, m.t_stop, m.dominates) == (math.inf, math.inf, False) and "no speed limit" in m.parts["reason"]
+    i = tracking_margin(VehicleModel(wander_std=0.2), None, 0.05)
+    assert (i.rho, i.t_stop, i.speed, i.dominates) == (0.0, 0.0, 0.0, True)
+    assert i.parts == {"sampling": 0.0, "response": 0.0, "wander": 0.0}
+    assert tracking_margin(VehicleModel(), 2.5, 0.05).speed == 2.5
+
+
+def test_a_cached_margin_cannot_be_changed_by_its_caller():
+    lag = VehicleModel(model="lag", gain=1.0, delay=0.1, tau_fast=0.3)
+    tracking_margin(lag, 1.0, 0.05).parts["response"] = -1.0
+    assert tracking_margin(lag, 1.0, 0.05).parts["response"] > 0
+
+
+@pytest.mark.parametrize("key, low, closed", [("gain", 0.0, False), ("delay", 0.0, True), ("tau_fast", 0.0, False),
+                                              ("alpha", 0.0, False), ("wander_std", 0.0, True),
+                                              ("wander_tau", 0.0, False), ("velocity_noise", 0.0, True),
+                                              ("position_error_std", 0.0, True), ("position_error_tau", 0.0, False)])
+def test_each_range_refuses_or_keeps_its_lower_end_and_keeps_its_upper_end(key, low, closed):
+    from estimation.vehicle import RANGES
+
+    base = dict(model="lag", gain=1.0, delay=0.1, tau_fast=0.3, tau_slow=1000.0)  # tau_slow: for alpha < 1
+    high = RANGES[key][1]
+    assert VehicleModel(**{**base, key: [high, 0.5 * high]}).to_table()[key] == [high, 0.5 * high]
+    with pytest.raises(ConfigError) as err:
+        VehicleModel(**{**base, key: high * (1 + 1e-9)})
+    assert err.value.key == key and f"≤ {high:g}" in err.value.rule
+    if closed:
+        assert VehicleModel(**{**base, key: low}).to_table()[key] == low
+    else:
+        with pytest.raises(ConfigError) as err:
+            VehicleModel(**{**base, key: [1.0, low]})
+        assert err.value.rule.startswith(f"must be > {low:g} and ≤ {high:g}")
+    with pytest.raises(ConfigError, match="pair"):
+        VehicleModel(**{**base, key: [1.0]})
+
+
+def test_model_rules_name_the_key():
+    lag = dict(model="lag", gain=1.0, delay=0.1, tau_fast=0.3)
+    cases = [(dict(model="quad"), "model", "must be one of integrator, lag"),
+             (dict(source=3), "source", "must be a string"),
+             (dict(max_speed=[1.0, 1.0]), "max_speed", "a number: it bounds the horizontal ‖u‖"),
+             (dict(max_speed=0.0), "max_speed", "must be > 0"),
+             (dict(model="lag", gain=1.0, delay=0.1), "tau_fast", 'missing: model = "lag" needs'),
+             ({**lag, "alpha": 0.5}, "tau_slow", "missing: alpha < 1 needs the slow mode's tau_slow"),
+             ({**lag, "alpha": 0.5, "tau_slow": [0.3, 0.29]}, "tau_slow", "must be ≥ tau_fast = 0.3"),
+             ({**lag, "accel_max": [5.0, 5.0]}, "accel_max", "a number: it bounds the horizontal ‖v̇‖"),
+             ({**lag, "accel_max": 0.0}, "accel_max", "must be > 0")]
+    for kw, key, rule in cases:
+        with pytest.raises(ConfigError) as err:
+            VehicleModel(**kw)
+        assert err.value.key == key and rule in err.value.rule, (kw, err.value)
+    assert VehicleModel(**lag, alpha=0.5, tau_slow=0.3).axes().tau_s.tolist() == [0.3, 0.3]  # equal: allowed
+    assert VehicleModel(max_speed=1.5).max_speed == 1.5 and VehicleModel(**lag, accel_max=5.0).accel_max == 5.0
+
+
+def test_the_table_is_checked_key_by_key_and_prefixed():
+    with pytest.raises(ConfigError) as err:
+        VehicleModel.from_dict([1, 2])
+    assert (err.value.key, err.value.rule) == ("vehicle", "must be a table of keys")
+    with pytest.raises(ConfigError) as err:
+        VehicleModel.from_dict({"bogus": 1})
+    assert err.value.key == "vehicle.bogus" and "allowed: accel_max, alpha, delay, gain" in err.value.rule
+    for missing in ("gain", "delay"):
+        table = {"model": "lag", "gain": 1.0, "delay": 0.1, "tau_fast": 0.3}
+        del table[missing]
+        with pytest.raises(ConfigError) as err:
+            VehicleModel.from_dict(table, prefix="v.")
+        assert err.value.key == f"v.{missing}" and err.value.value is None
+    with pytest.raises(ConfigError) as err:
+        VehicleModel.from_dict({"delay": 0.1})
+    assert err.value.key == "vehicle.delay" and "an integrator has no lag" in err.value.rule
+    with pytest.raises(ConfigError) as err:
+        VehicleModel.from_dict({"model": "lag", "gain": 1.0, "delay": 0.1, "tau_fast": -1.0})
+    assert err.value.key == "vehicle.tau_fast" and err.value.value == -1.0
+
+
+def test_the_table_gives_the_model_back():
+    full = VehicleModel(model="lag", gain=[0.9, 1.0], delay=0.2, tau_fast=[0.3, 0.35], tau_slow=5.0, alpha=0.6,
+                        accel_max=4.0, wander_std=[0.2, 0.1], wander_tau=3.0, position_error_std=0.1,
+                        position_error_tau=[2.0, 3.0], velocity_noise=0.05, max_speed=2.0, source="fit")
+    table = full.to_table()
+    assert VehicleModel.from_dict(table) == full
+    assert list(table)[:6] == ["model", "gain", "delay", "tau_fast", "tau_slow", "alpha"]
+    assert table["gain"] == [0.9, 1.0] and table["delay"] == 0.2 and table["source"] == "fit"
+    assert (table["accel_max"], table["max_speed"]) == (4.0, 2.0)
+    first = VehicleModel(model="lag", gain=1.0, delay=0.1, tau_fast=0.3).to_table()
+    assert "tau_slow" not in first and "accel_max" not in first and "max_speed" not in first and "source" not in first
+    assert set(VehicleModel().to_table()) == {"model", "wander_std", "wander_tau", "position_error_std",
+                                              "position_error_tau", "velocity_noise"}
+
+
+def test_axes_of_the_integrator_and_of_a_lag():
+    a = VehicleModel().axes()
+    assert a.instantaneous and a.K.tolist() == [1.0, 1.0] and a.theta.tolist() == [0.0, 0.0] and a.accel_max is None
+    assert a.alpha.tolist() == [1.0, 1.0]
+    lag = VehicleModel(model="lag", gain=[0.9, 1.1], delay=[0.1, 0.2], tau_fast=0.3, accel_max=4).axes()
+    assert not lag.instantaneous and lag.tau_s.tolist() == [0.3, 0.3] and lag.accel_max == 4.0
+    assert axis_slice([1.0, 2.0], 1).tolist() == [1.0] and axis_slice([1.0, 2.0], 3).tolist() == [1.0, 1.0, 1.0]
+
+
+def test_first_order_step_closed_form_and_the_instantaneous_mode():
+    v, i = first_order_step(np.array([2.0, 2.0]), np.array([1.0, 1.0]), np.array([0.5, 0.0]), 0.25)
+    assert v[0] == pytest.approx(1.0 + math.exp(-0.5), rel=1e-15) and v[1] == 1.0
+    assert i[0] == pytest.approx(0.25 + 0.5 * (1 - math.exp(-0.5)), rel=1e-15) and i[1] == 0.25
+
+
+def test_commands_are_held_deduplicated_and_advance_refuses_bad_steps():
+    p = VehicleModel(model="lag", gain=1.0, delay=0.1, tau_fast=0.3).axes()
+    r = LagResponse(p, 1, 1)
+    r.command([[1.0]])
+    r.command([[1.0]])  # the same command: no new entry
+    r.command([[2.0]])  # at the same time: replaces
+    assert len(r._pipe) == 2 and r._pipe[-1] == (0.0, r._pipe[-1][1]) and r._pipe[-1][1][0, 0] == 2.0
+    for h in (-1e-9, math.nan, math.inf):
+        with pytest.raises(ValueError, match="must be a finite number ≥ 0"):
+            r.advance(h)
+    ahead = r.preview(1.0)
+    assert r.t == 0.0 and r.advance(1.0) == pytest.approx(ahead, rel=1e-15)
+    for k in range(50):  # a command per step: the pipe keeps only what the dead time can reach
+        r.command([[float(k % 3)]])
+        r.advance(0.05)
+    assert len(r._pipe) <= 4
