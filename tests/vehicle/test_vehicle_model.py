@@ -398,3 +398,79 @@ def test_commands_are_held_deduplicated_and_advance_refuses_bad_steps():
         r.command([[float(k % 3)]])
         r.advance(0.05)
     assert len(r._pipe) <= 4
+
+
+def test_axis_response_at_any_times_matches_the_ode():
+    """axis_response (identification's closed form) against solve_ivp: velocity and the position
+    from the first query time, at times between and across the delayed switches."""
+    from estimation.vehicle import axis_response
+
+    rng = np.random.default_rng(8)
+    t_cmd = np.arange(0.0, 6.0, 0.1)
+    u = np.repeat(rng.uniform(-1.0, 1.0, len(t_cmd) // 5), 5)
+    ref = reference_response(t_cmd, u, 0.98, 0.17, 0.35, 6.5, 0.67, 6.5)
+    tq = np.sort(rng.uniform(0.5, 6.3, 40))
+    v, X = axis_response(t_cmd, u, 0.98, 0.17, 0.35, 6.5, 0.67, tq)
+    want_v = np.array([ref(t)[0] + ref(t)[1] for t in tq])
+    want_x = np.array([ref(t)[2] for t in tq]) - ref(tq[0])[2]
+    np.testing.assert_allclose(v, want_v, atol=1e-9)
+    np.testing.assert_allclose(X, want_x, atol=1e-9)
+    # first order (α = 1: no slow mode) from a held v0, and an instantaneous mode (τ = 0)
+    v1, X1 = axis_response([1.0], [0.5], 2.0, 0.25, 0.4, 0.4, 1.0, [0.0, 1.0, 1.25, 2.25], v0=0.6)
+    s = 1.0  # after the command takes effect at 1.25 s
+    assert v1[:3].tolist() == pytest.approx([0.6, 0.6, 0.6], abs=1e-15)
+    assert v1[3] == pytest.approx(1.0 + (0.6 - 1.0) * math.exp(-s / 0.4), abs=1e-12)
+    assert X1[2] == pytest.approx(0.6 * 1.25, abs=1e-12)
+    assert X1[3] == pytest.approx(0.75 + 1.0 + (0.6 - 1.0) * 0.4 * (1 - math.exp(-s / 0.4)), abs=1e-12)
+    v0, X0 = axis_response([0.0], [1.0], 1.5, 0.5, 0.0, 0.0, 1.0, [0.0, 0.25, 1.0])
+    assert v0.tolist() == [0.0, 0.0, 1.5] and X0.tolist() == [0.0, 0.0, 0.75]
+
+
+def test_the_accel_limit_is_reached_per_vehicle_and_not_exceeded():
+    """Two vehicles: one commanded hard (its response rate sits at accel_max), one gently (never
+    limited, it follows the unlimited response exactly)."""
+    m = VehicleModel(**SIH, accel_max=1.5)
+    dyn = VehicleDynamics(m, np.zeros((2, 2)))
+    free = VehicleDynamics(VehicleModel(**SIH), np.zeros((2, 2)))
+    u = np.array([[2.0, 2.0], [0.05, 0.0]])
+    dyn.command(u)
+    free.command(u)
+    rates, x_prev, v_prev = [], dyn.x.copy(), dyn.reported_velocity.copy()
+    for _ in range(40):
+        x = dyn.advance(0.01).copy()
+        free.advance(0.01)
+        v = dyn.reported_velocity
+        rates.append(np.linalg.norm(v[0] - v_prev[0]) / 0.01)
+        np.testing.assert_allclose(x[0] - x_prev[0], 0.5 * (v[0] + v_prev[0]) * 0.01, rtol=1e-9)  # trapezoid
+        x_prev, v_prev = x, v.copy()
+    assert max(rates) <= 1.5 * (1 + 1e-9) and max(rates) == pytest.approx(1.5, rel=1e-9)
+    np.testing.assert_allclose(dyn.reported_velocity[1], free.reported_velocity[1], rtol=1e-6)
+
+
+def test_what_the_vehicle_reports_and_where_it_is():
+    """x + b reported, v_r reported, v_r − w true; the white velocity noise only in telemetry."""
+    m = VehicleModel(**SIH, wander_std=0.2, position_error_std=0.3, velocity_noise=0.05)
+    dyn = VehicleDynamics(m, np.array([[1.0, 2.0], [3.0, 4.0]]), np.random.default_rng(2))
+    dyn.command([0.5, -0.5])  # one command for every vehicle
+    for _ in range(20):
+        dyn.advance(0.05)
+    np.testing.assert_array_equal(dyn.reported_position, dyn.x + dyn.position_error.value)
+    np.testing.assert_array_equal(dyn.true_velocity, dyn.response.velocity - dyn.wander.value)
+    assert np.all(dyn.position_error.value != 0.0) and np.all(dyn.wander.value != 0.0)
+    p, v = dyn.sample_telemetry()
+    noise = v - dyn.reported_velocity
+    assert np.all(noise != 0.0) and np.all(np.abs(noise) < 6 * 0.05)
+    np.testing.assert_array_equal(p, dyn.reported_position)
+    quiet = VehicleDynamics(VehicleModel(**SIH, velocity_noise=0.05), np.zeros((1, 2)))  # no Generator: no noise
+    quiet.command([[1.0, 0.0]])
+    quiet.advance(0.5)
+    np.testing.assert_array_equal(quiet.sample_telemetry()[1], quiet.reported_velocity)
+    with pytest.raises(ValueError, match="finite"):
+        dyn.command([[math.nan, 0.0], [0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"expected \(N, D\)"):
+        VehicleDynamics(m, np.zeros(2))
+    held = VehicleDynamics(VehicleModel(), np.zeros((2, 2)), velocity=[0.5, 0.25])  # the integrator holds v0
+    assert held.advance(2.0).tolist() == [[1.0, 0.5], [1.0, 0.5]]
+    out = held.reported_velocity
+    out[0, 0] = 9.0
+    assert held.reported_velocity[0, 0] == 0.5  # a copy, not the state
