@@ -457,3 +457,50 @@ def test_smallest_offsets_of_one_robot_is_the_human_condition_alone():
                                                  "robots.offsets": [[0.0, 9.0], [3.0, 9.0]]})
     spacing = margin_budget(two).value("spacing_min")
     assert smallest_offsets(two) == pytest.approx(spacing / 3.0 * 9.0, rel=1e-12)
+
+
+def test_an_unobserved_bound_has_no_worst():
+    s = BoundRecord("e_v", "v", "m/s").summary()
+    assert (s["max_measured"], s["bound_at_max"], s["max_ratio"], s["t_max"], s["breached"]) == (
+        None, None, None, None, False)
+
+
+def test_sensing_sees_the_human_strictly_within_R_s_and_links_robots_at_R_s():
+    """The human is sensed at ‖x_i − x_h‖ < R_s; two robots are linked at ‖x_i − x_j‖ ≤ R_s."""
+    assert sensing_connected(np.array([[6.0, 0.0]]), np.zeros(2), 6.0) == (False, 0)
+    assert sensing_connected(np.array([[5.0, 0.0], [11.0, 0.0]]), np.zeros(2), 6.0) == (True, 2)
+    assert sensing_connected(np.array([[5.0, 0.0], [11.0 + 1e-9, 0.0]]), np.zeros(2), 6.0) == (False, 1)
+
+
+def test_an_episode_is_judged_by_its_ratio_when_the_bound_moves():
+    """e_x(t) changes from step to step: the worst of an episode is the largest value/bound, the
+    first of equal ones, and the worst robot of a step is the one furthest beyond its own bound."""
+    w = _watch([])
+    over = np.array([True])
+    w._deterministic(0.0, "e_x", over, np.array([0.3]), np.array([0.1]))   # 3× its bound
+    w._deterministic(0.1, "e_x", over, np.array([0.5]), np.array([0.25]))  # 2×: milder
+    w._deterministic(0.2, "e_x", over, np.array([0.6]), np.array([0.2]))   # 3× again: not worse
+    assert (w.open["e_x"].worst, w.open["e_x"].bound) == (0.3, 0.1)
+    w._deterministic(0.3, "e_x", np.array([True, True]), np.array([0.5, 0.9]), np.array([0.05, 0.3]))
+    assert (w.open["e_x"].worst, w.open["e_x"].bound) == (0.5, 0.05)  # 10× beats the larger 0.9 (3×)
+    v = _watch([])
+    v._deterministic(0.0, "e_x", np.array([True, True]), np.array([0.5, 0.9]), np.array([0.05, 0.3]))
+    assert v.open["e_x"].worst == 0.5
+
+
+def test_assumption_events_carry_every_field():
+    events = []
+    w = _watch(events, speed_limit=1.0)
+    w.sample(0.5, np.array([[0.0, 3.0]]), np.zeros(2), u_cmd=np.array([[1.5, 0.0]]))
+    w.event(0.75, "filter", 12.5, 5.99, "normalised innovation")
+    assert events == [
+        {"event": "assumption", "phase": "start", "bound": "speed", "t_start": 0.5, "value": 1.5, "limit": 1.0,
+         "message": "t = 0.50 s: speed: 1.5 against 1"},
+        {"event": "assumption", "phase": "point", "bound": "filter", "t_start": 0.75, "t_end": 0.75, "value": 12.5,
+         "limit": 5.99, "message": "t = 0.75 s until t = 0.75 s: filter: 12.5 against 5.99 (normalised innovation)"}]
+
+
+def test_a_robot_without_an_own_estimate_has_no_depth_in_the_human_disc():
+    p = SimpleNamespace(d_s=3.0, d_s_h=2.0, R=10.0, x0=(0.0, 0.0))
+    _, human, _ = estimate_depths(np.array([[np.nan, np.nan], [0.0, 1.0]]), np.zeros((2, 2)), p)
+    assert human.tolist() == [0.0, 1.0]

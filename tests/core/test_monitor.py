@@ -318,3 +318,15 @@ def test_run_watch_uses_the_true_limits_and_reports_the_first_violation_in_time(
     assert out["stuck"] == ["robot 3 at rest 3.00 m from its goal since t = 0.0 s"]
     assert "assumption_breaches" not in out
     assert RunWatch(s, ROBUST, events.append).finish(1.0) == {"safe": True, "violations": 0}
+
+
+def test_a_later_step_as_deep_as_the_worst_does_not_move_it():
+    """The worst of an episode is its first deepest point (the disc's largest radius, the smallest
+    distance): a later step at the same depth keeps the time and the estimates of the first."""
+    m = _monitor([])
+    xh = np.array([1.0, 1.0])
+    for t in (0.0, 0.1):
+        x = np.array([[13.0, 1.0], [1.0, 2.0]])  # radius 12 from x0, robot 1 at 1 m from the human
+        m.observe(t, x, xh, x_hat=x + t, human_hat=np.tile(xh, (2, 1)))
+    assert m.open[("workspace", 0)].t_worst == 0.0 and m.open[("robot-human", 1)].t_worst == 0.0
+    assert m.open[("workspace", 0)].estimated == pytest.approx(12.0)
