@@ -63,7 +63,11 @@ def prepare(module: dict, fresh: bool) -> Path:
         f"also_copy = {_toml_list(DATA)}\n"
         'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]\n'
         f"pytest_add_cli_args_test_selection = {_toml_list(selection)}\n"
-        "use_git_change_detection = false\n")
+        "use_git_change_detection = false\n"
+        # Each mutant in a process forked from one that has only collected the tests, not run them:
+        # forked from mutmut's main process (which ran them all for its statistics) a mutant would
+        # inherit its caches (the margin budget's e_x, the tracking margins) and never run.
+        'process_isolation = "forkserver"\n')
     # Tests and data are copied into mutants/ (not linked): refresh them, so that a rerun sees new tests.
     for name in DATA + ["tests"]:
         shutil.rmtree(wd / "mutants" / name, ignore_errors=True)

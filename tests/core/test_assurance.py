@@ -385,7 +385,9 @@ def test_human_error_bounds_of_each_estimator():
     assert sm.e_x == pytest.approx(math.sqrt(2) * (0.25 + 0.15 * dt + a * dt * dt), rel=1e-12)
     assert sm.e_v == pytest.approx(math.sqrt(2) * 0.15, rel=1e-12) and sm.source.startswith("set-membership")
     ap = human_error_bounds(load_scenario("paper-sim-consistent"))
-    assert ap.e_x > math.sqrt(2) * 0.3 and "certified worst-case" in ap.source  # Theorem 2's, not the box's
+    assert ap.e_x > math.sqrt(2) * 0.3 and ap.e_v > math.sqrt(2) * 0.1  # Theorem 2's, not the box's
+    assert ap.source == ("the active–passive estimator's certified worst-case error (robots at the formation, the "
+                         "path's corners as accelerations over one sample)")
 
 
 def test_an_estimator_bound_that_cannot_be_computed_falls_back_to_the_measurement_bound_and_says_so():
@@ -430,8 +432,15 @@ def test_which_terms_vary_at_run_time_and_where_each_comes_from():
     assert consistent["rho_track"].source == "the paper's single integrator (1): no lag"
     assert 'human_margin = "paper"' in consistent["d_s_h_robust"].source
     assert margin_budget(load_scenario("paper-sim"))["d_s_robust"].source == "given in the scenario"
-    with pytest.raises(KeyError):
+    with pytest.raises(KeyError, match="nonsense"):
         consistent["nonsense"]
+    assert px4["rho1"].symbol == "ρ₁ own position" and "at P = 0.9999 in 2-D" in px4["rho1"].source
+    p = load_scenario("paper-sim-px4").tracking_margin().parts
+    assert px4["rho_track"].source == (f"tracking_margin at U = 1 m/s: sampling {p['sampling']:.3f} + response "
+                                       f"{p['response']:.3f} + wander {p['wander']:.3f} (axis {p['axis']})")
+    assert (px4["rho_track"].symbol, px4["rho_track"].unit) == ("ρ_track tracking", "m")
+    assert "ρ_track tracking" in px4.table() and "(time-varying at run time; this is the value certify and fly " \
+        "check)" in px4.table().splitlines()[2]
 
 
 def test_the_table_shows_a_measured_column_only_when_something_was_measured():
@@ -444,6 +453,8 @@ def test_the_table_shows_a_measured_column_only_when_something_was_measured():
     assert lines[1].split() == ["term", "bound", "unit", "sim", "PX4", "source"]
     assert lines[2].split() == ["ρ₁", "0.500", "m", "0.250", "—", "src"]
     assert lines[-2:] == ["sim: 3 seeds", "PX4: run3"]
+    b.terms[1].measured, b.terms[1].measured_where = 0.5, "1 seed"
+    assert b.table().splitlines()[-2] == "sim: 1 seed; 3 seeds"
     d = b.to_dict()
     assert d["terms"][1]["value"] is None and d["terms"][0]["measured"] == 0.25  # JSON has no infinity
     assert (d["scenario"], d["law"]) == ("s", "robust")
