@@ -515,3 +515,31 @@ def test_a_robot_without_an_own_estimate_has_no_depth_in_the_human_disc():
     p = SimpleNamespace(d_s=3.0, d_s_h=2.0, R=10.0, x0=(0.0, 0.0))
     _, human, _ = estimate_depths(np.array([[np.nan, np.nan], [0.0, 1.0]]), np.zeros((2, 2)), p)
     assert human.tolist() == [0.0, 1.0]
+
+
+def test_every_term_says_what_it_is_in_its_unit_and_where_it_comes_from():
+    """What `formsafe margins` prints for each term: symbol, unit, source, for both laws."""
+    s = load_scenario("paper-sim-consistent")
+    human = human_error_bounds(s).source
+    rho1 = "3·sqrt(σ_x² + σ_y²) from Σ_ε (Assumption 3, Lemma 3)"
+    integrator = "the paper's single integrator (1): no lag"
+    head = [("rho1", "ρ₁ own position", "m", rho1), ("rho_track", "ρ_track tracking", "m", integrator),
+            ("e_x", "e_x human position", "m", human), ("e_v", "e_v human velocity", "m/s", human)]
+    nominal = margin_budget(s, "nominal")
+    assert [(t.name, t.symbol, t.unit, t.source) for t in nominal.terms] == head + [
+        ("d_s_robust", "d_s (law)", "m", "the nominal law (15) uses d_s"),
+        ("d_s_h_robust", "d_s,h (law)", "m", "the nominal law (15) uses d_s_h"),
+        ("R_robust", "R (law)", "m", "R = R0 − r_a")]
+    assert nominal.scenario == "paper-sim-consistent" and nominal.value("e_v") == human_error_bounds(s).e_v
+    robust = margin_budget(s)
+    assert [(t.name, t.symbol, t.unit, t.source) for t in robust.terms] == head + [
+        ("d_s_robust", "d_s,robust", "m", "d_s + 2ρ₁ + 2ρ_track (Assumptions 3, 3′)"),
+        ("d_s_h_robust", "d_s,h,robust", "m",
+         "d_s_h + (d_s,robust − d_s) (barrier.human_margin = \"paper\": sound only when e_x ≤ ρ₁)"),
+        ("R_robust", "R_robust", "m", "R − ρ₁ − ρ_track (Assumptions 4, 4′)"),
+        ("offset_min", "smallest ‖d_i‖", "m",
+         "‖d_i‖ > d_s,h,robust + ρ₁ + e_x: the law defined at the goal for every admissible error"),
+        ("spacing_min", "smallest ‖d_i − d_j‖", "m", "‖d_i − d_j‖ > d_s,robust + ρ₁ + max(ρ₁, e_x)")]
+    assert robust.scenario == "paper-sim-consistent" and robust.law == "robust"
+    assert margin_budget(load_scenario("paper-sim-px4"))["d_s_h_robust"].source == (
+        "d_s_h + ρ₁ + e_x + ρ_track (barrier.human_margin = \"estimator\")")
