@@ -543,3 +543,47 @@ def test_every_term_says_what_it_is_in_its_unit_and_where_it_comes_from():
     assert robust.scenario == "paper-sim-consistent" and robust.law == "robust"
     assert margin_budget(load_scenario("paper-sim-px4"))["d_s_h_robust"].source == (
         "d_s_h + ρ₁ + e_x + ρ_track (barrier.human_margin = \"estimator\")")
+
+
+def test_a_value_on_the_tolerance_edge_holds_and_equal_ratios_keep_the_first_worst():
+    rec = BoundRecord("e_x", "t", "m")
+    edge = 2.0 * (1.0 + BOUND_TOLERANCE) + 1e-12  # the largest value that still holds, in floating point
+    assert not rec.observe(0.0, np.array([edge]), np.array([2.0])).any()
+    rec.observe(1.0, np.array([1.0]), np.array([0.5]))
+    rec.observe(2.0, np.array([3.0]), np.array([1.5]))  # the same ratio 2 later: not a new worst
+    assert (rec.t_worst, rec.worst_value, rec.worst_bound) == (1.0, 1.0, 0.5)
+
+
+def test_fewer_steps_than_one_correlation_length_are_one_trial():
+    """5 steps of an error correlated over 10 are one independent trial: one failure of a bound
+    claimed at P = 0.9993 is then already too many at 1e-3 (as the reference tail says), which
+    it would not be were the 5 steps counted as 2 trials or more."""
+    rec = BoundRecord("rho1", "own", "m", probability=0.9993, correlation_steps=10.0)
+    for k in range(5):
+        rec.observe(k, np.array([2.0 if k == 0 else 0.5]), np.array([1.0]))
+    assert rec.breached() is (_binomial_tail(1, 1, 0.0007) < 1e-3) is True
+    assert (_binomial_tail(1, 2, 0.0007) < 1e-3) is False
+
+
+def test_each_watched_bound_says_what_it_compares_in_its_unit():
+    w = _watch([])
+    assert [(k, r.what, r.unit, r.correlation_steps) for k, r in w.bounds.items()] == [
+        ("sensing", "robots the human's information reaches (Assumption 2: all)", "robots", 1.0),
+        ("speed", "‖u_i‖ against the speed limit the margins assumed", "m/s", 1.0),
+        ("rho1", "‖x_i − x̂_i‖ against ρ₁(t)", "m", 1.0),
+        ("rho_track", "depth of the estimates inside a robust disc against ρ_track", "m", 1.0),
+        ("e_x", "‖x_h − x̂_h‖ against e_x(t)", "m", 1.0),
+        ("e_v", "‖v_h − v̂_h‖ against e_v(t)", "m/s", 1.0)]
+    assert w.bounds["e_v"].summary()["what"] == "‖v_h − v̂_h‖ against e_v(t)"
+
+
+def test_depths_are_ignored_without_a_tracking_margin_and_a_bound_failing_always_is_judged_so():
+    w = _watch([], rho_track=0.0, rho1_probability=0.99)
+    x = np.array([[0.0, 3.0]])
+    w.sample(0.0, x, np.zeros(2), depth=(np.array([]), np.array([5.0]), np.array([0.0])))
+    assert "rho_track" not in w.bounds and w.open == {}
+    for k in range(20):
+        w.sample(0.05 * k, x, np.zeros(2), x_hat=x + 1.0, rho1=np.array([0.5]))
+    (verdict,) = [e for e in w.finish(1.0)["bounds"].items() if e[0] == "rho1"]
+    ep = w.episodes[-1]
+    assert (ep.name, ep.worst, ep.bound) == ("rho1", 1.0, pytest.approx(0.01)) and verdict[1]["held_fraction"] == 0.0

@@ -330,3 +330,50 @@ def test_a_later_step_as_deep_as_the_worst_does_not_move_it():
         m.observe(t, x, xh, x_hat=x + t, human_hat=np.tile(xh, (2, 1)))
     assert m.open[("workspace", 0)].t_worst == 0.0 and m.open[("robot-human", 1)].t_worst == 0.0
     assert m.open[("workspace", 0)].estimated == pytest.approx(12.0)
+
+
+def test_episode_end_events_are_violation_events_with_their_message():
+    events = []
+    m = _monitor(events)
+    m.observe(0.0, np.array([[1.0, 8.0], [1.0, 9.0]]), np.array([1.0, 1.0]))
+    m.finish(0.5)
+    end = events[-1]
+    assert (end["event"], end["phase"], end["t_end"]) == ("violation", "end", 0.5)
+    assert end["message"] == "t = 0.00 s: robot 0 and robot 1: distance 1.000 m < d_s = 2.000 m"
+
+
+def test_a_later_stay_waits_its_own_stuck_time():
+    """A stay that begins at t = 5 s is reported at 7 s (stuck_time 2 s after its start), not earlier."""
+    events = []
+    d = StuckDetector(speed=0.5, duration=2.0, distance=1.0, sink=events.append)
+    for t in (4.0, 5.0, 6.0, 7.0):
+        d.step(t, np.array([1.0 if t < 5.0 else 0.0]), np.array([3.0]))
+    assert [(e["t_since"], e["t"]) for e in events] == [(5.0, 7.0)]
+
+
+def test_run_watch_times_each_episode_and_feeds_the_assurance_its_sink():
+    """Episodes end at the sample's end time or at the run's; W_c is centred on the scenario's x0
+    (0.1, 0.1), not the origin; assumption events go to the run's sink."""
+    s = load_scenario("paper-sim-consistent")
+    events = []
+    w = RunWatch(s, ROBUST, events.append)
+    R = s.nominal_params().R
+    x0 = np.asarray(s.get("workspace.x0"), float)
+    assert x0.tolist() == [0.1, 0.1]
+    out_of = x0 + np.array([[R, 0.0], [0.0, 8.0], [0.0, -8.0], [-8.0, 0.0]])  # robot 0 exactly on R from x0
+    est = lambda: (out_of, np.tile(x0, (4, 1)))  # noqa: E731
+    w.substep(0.0, out_of, x0, np.full(4, 8.0), np.full(4, 8.0), np.array([R, 8.0, 8.0, 8.0]), est)
+    assert [v.kind for v in w.monitor.violations] == ["workspace"]
+    w.sample(0.05, 0.0, np.zeros((4, 2)), np.zeros(2), np.zeros(4))
+    w.sample(0.1, 0.05, np.zeros((4, 2)), np.zeros(2), np.zeros(4))
+    assert w.monitor.closed[0].t_end == 0.1
+    w.substep(0.2, out_of, x0, np.full(4, 8.0), np.full(4, 8.0), np.array([R, 8.0, 8.0, 8.0]), est)
+    stack = SimpleNamespace(law="robust", own_kind="kalman", human_kind="active-passive", e_x=2.0,
+                            own=SimpleNamespace(config=SimpleNamespace(margin="paper", margin_probability=0.9973)))
+    a = w.attach(s, stack)
+    assert w.assurance is a
+    a.sample(0.2, out_of[1:], x0 + [30.0, 0.0])  # a human no robot senses
+    assert events[-1]["event"] == "assumption" and events[-1]["bound"] == "sensing"
+    out = w.finish(0.3)
+    assert [v.t_end for v in w.monitor.closed] == [0.1, 0.3]
+    assert out["first_assumption_breach"].startswith("t = 0.20 s until t = 0.30 s: sensing")
