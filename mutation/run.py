@@ -79,8 +79,8 @@ KILLED = {"killed", "caught by type check"}
 
 def run(module: dict, jobs: int, fresh: bool) -> int:
     """mutmut on one module.  With results kept from an earlier run, only the mutants not killed
-    then are tested again (named explicitly: mutmut keeps any result it has otherwise), so that
-    new tests are judged on what survived; a killed mutant stays killed while its function is
+    then are tested again (named explicitly: mutmut keeps any result it has otherwise), with the
+    statistics recorded afresh, so that new and changed tests are judged on what survived; a killed mutant stays killed while its function is
     unchanged (mutmut regenerates, and retests, the mutants of a function whose source changed)."""
     wd = prepare(module, fresh)
     mutmut = Path(sys.executable).with_name("mutmut")
@@ -89,13 +89,16 @@ def run(module: dict, jobs: int, fresh: bool) -> int:
     again = [name for name, status in kept.items() if status not in KILLED]
     if kept and not again:
         return 0
+    # mutmut adds the statistics of new tests but keeps what it recorded for a changed one: record
+    # again which tests run which function, so that a test changed since the last run is counted.
+    (wd / "mutants" / "mutmut-stats.json").unlink(missing_ok=True)
     return subprocess.call([str(mutmut), "run", "--max-children", str(jobs), *again], cwd=wd)
 
 
 def results(module: dict) -> dict[str, str]:
     """Each mutant of the module and its status (mutmut results --all), empty before a first run."""
     wd = workdir(module)
-    if not (wd / "mutants" / "mutmut-stats.json").exists():
+    if not (wd / "mutants" / (module["path"] + ".meta")).exists():
         return {}
     mutmut = Path(sys.executable).with_name("mutmut")
     out = subprocess.run([str(mutmut), "results", "--all", "true"], cwd=wd, capture_output=True, text=True,

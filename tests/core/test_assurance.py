@@ -378,12 +378,15 @@ def test_human_error_bounds_of_each_estimator():
     s = load_scenario("paper-sim-px4", {"noise.delta_p": 0.25, "noise.delta_v": 0.15})
     meas = human_error_bounds(s, "measurement")
     assert (meas.e_x, meas.e_v) == (pytest.approx(math.sqrt(2) * 0.25), pytest.approx(math.sqrt(2) * 0.15))
-    assert "√2·Δ_p" in meas.source
+    assert meas.source == "human estimator 'measurement': √2·Δ_p, √2·Δ_v (uniform per coordinate)"
+    assert human_error_bounds(s, "truth").source == "human estimator 'truth': no error"
     assert (human_error_bounds(s, "truth").e_x, human_error_bounds(s, "truth").e_v) == (0.0, 0.0)
     sm = human_error_bounds(s)
     dt, a = s.get("dt"), s.get("human.accel_max")
     assert sm.e_x == pytest.approx(math.sqrt(2) * (0.25 + 0.15 * dt + a * dt * dt), rel=1e-12)
-    assert sm.e_v == pytest.approx(math.sqrt(2) * 0.15, rel=1e-12) and sm.source.startswith("set-membership")
+    assert sm.e_v == pytest.approx(math.sqrt(2) * 0.15, rel=1e-12)
+    assert sm.source == ("set-membership: √2·(Δ_p + Δ_v·dt + a_max·dt²) over the hold, √2·Δ_v at the sample, while "
+                         "some robot senses the human (per step at run time: the set's radii)")
     ap = human_error_bounds(load_scenario("paper-sim-consistent"))
     assert ap.e_x > math.sqrt(2) * 0.3 and ap.e_v > math.sqrt(2) * 0.1  # Theorem 2's, not the box's
     assert ap.source == ("the active–passive estimator's certified worst-case error (robots at the formation, the "
@@ -394,7 +397,8 @@ def test_an_estimator_bound_that_cannot_be_computed_falls_back_to_the_measuremen
     s = load_scenario("paper-sim-consistent", {"human.waypoints": []})  # a human who never moves: one point
     b = human_error_bounds(s, "active-passive")
     assert (b.e_x, b.e_v) == (pytest.approx(math.sqrt(2) * 0.3), pytest.approx(math.sqrt(2) * 0.1))
-    assert "could not be computed" in b.source and "single point" in b.source
+    assert b.source == ("estimator 'active-passive': its bound could not be computed (the human path has a single "
+                        "point); measurement bound used")
 
 
 def test_the_nominal_budget_is_the_nominal_distances_and_no_goal_checks():
