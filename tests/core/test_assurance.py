@@ -443,8 +443,8 @@ def test_which_terms_vary_at_run_time_and_where_each_comes_from():
     assert px4["rho_track"].source == (f"tracking_margin at U = 1 m/s: sampling {p['sampling']:.3f} + response "
                                        f"{p['response']:.3f} + wander {p['wander']:.3f} (axis {p['axis']})")
     assert (px4["rho_track"].symbol, px4["rho_track"].unit) == ("ρ_track tracking", "m")
-    assert "ρ_track tracking" in px4.table() and "(time-varying at run time; this is the value certify and fly " \
-        "check)" in px4.table().splitlines()[2]
+    assert "ρ_track tracking" in px4.table() and px4.table().splitlines()[2].endswith(
+        "in 2-D (time-varying at run time; this is the value certify and fly check)")
 
 
 def test_the_table_shows_a_measured_column_only_when_something_was_measured():
