@@ -591,3 +591,36 @@ def test_depths_are_ignored_without_a_tracking_margin_and_a_bound_failing_always
     (verdict,) = [e for e in w.finish(1.0)["bounds"].items() if e[0] == "rho1"]
     ep = w.episodes[-1]
     assert (ep.name, ep.worst, ep.bound) == ("rho1", 1.0, pytest.approx(0.01)) and verdict[1]["held_fraction"] == 0.0
+
+
+def test_human_errors_are_measured_against_where_the_human_is():
+    """The human away from the origin, moving: the error is x̂_h − x_h (and v̂_h − v_h), not a sum."""
+    w = _watch([])
+    xh, vh = np.array([10.0, -4.0]), np.array([1.0, 0.5])
+    x = xh + np.array([[0.0, 3.0], [3.0, 0.0]])
+    w.sample(0.0, x, xh, human_hat=xh + [[0.1, 0.0], [0.0, 0.0]], human_vel_hat=vh + [[0.0, 0.05], [0.0, 0.0]],
+             vh=vh, e_x=0.15, e_v=0.1)
+    assert w.bounds["e_x"].worst_value == pytest.approx(0.1) and w.bounds["e_v"].worst_value == pytest.approx(0.05)
+    assert w.open == {}
+
+
+def test_a_verdict_event_carries_every_field():
+    events = []
+    w = _watch(events, rho1_probability=0.99, speed_limit=None)
+    x = np.array([[0.0, 3.0]])
+    for k in range(10):
+        w.sample(0.1 * k, x, np.zeros(2), x_hat=x + 1.0, rho1=np.array([0.5]))
+    w.finish(2.0)
+    assert events == [{"event": "assumption", "phase": "verdict", "bound": "rho1", "t_start": 0.0, "t_end": 2.0,
+                       "value": 1.0, "limit": pytest.approx(0.01), "message": events[0]["message"]}]
+    assert events[0]["message"].startswith("t = 0.00 s until t = 2.00 s: rho1: 1 against 0.01 (10 of 10 robot-steps")
+
+
+def test_assumption_watch_margins_of_the_paper_integrator():
+    """The vehicle filter's margin at P on the paper's integrator is probabilistic; a wander alone
+    sets the correlation length (2 τ_w / dt); the low-pass human filter is never judged."""
+    consistent = load_scenario("paper-sim-consistent")
+    assert assumption_watch(consistent, _stack(margin="filter"), print).bounds["rho1"].probability == 0.9999
+    wander = load_scenario("paper-sim-consistent", {"vehicle.wander_std": 0.1, "vehicle.wander_tau": 4.0})
+    assert assumption_watch(wander, _stack(), print).bounds["rho1"].correlation_steps == pytest.approx(2 * 4.0 / 0.05)
+    assert "e_x" not in assumption_watch(consistent, _stack(human="lowpass", e_x=0.5), print).bounds

@@ -377,3 +377,15 @@ def test_run_watch_times_each_episode_and_feeds_the_assurance_its_sink():
     out = w.finish(0.3)
     assert [v.t_end for v in w.monitor.closed] == [0.1, 0.3]
     assert out["first_assumption_breach"].startswith("t = 0.20 s until t = 0.30 s: sensing")
+
+
+def test_at_rest_is_relative_to_the_human():
+    """‖u_i − v̂_h‖ (not ‖u_i‖, nor ‖u_i + v̂_h‖): a robot that keeps pace with the human 3 m from
+    its goal never closes the gap (a deadlock); one standing while the human walks is moving
+    relative to the formation."""
+    s = load_scenario("paper-sim-consistent", {"monitor.stuck_time": 1.0})
+    w = RunWatch(s, ROBUST, [].append)
+    vh = np.array([0.5, 0.0])
+    for t in (0.0, 1.0, 2.0):
+        w.sample(t + 0.05, t, np.array([[0.5, 0.0], [0.0, 0.0]]), vh, np.array([3.0, 3.0]))
+    assert [e["robot"] for e in w.stuck.events] == [0] and list(w.stuck.since) == [0]
