@@ -474,3 +474,119 @@ def test_what_the_vehicle_reports_and_where_it_is():
     out = held.reported_velocity
     out[0, 0] = 9.0
     assert held.reported_velocity[0, 0] == 0.5  # a copy, not the state
+
+
+def test_refusals_carry_the_value_and_the_whole_rule():
+    lag = dict(model="lag", gain=1.0, delay=0.1, tau_fast=0.3)
+    cases = [(dict(model="quad"), "model", "quad", "must be one of integrator, lag"),
+             (dict(source=3), "source", 3, "must be a string"),
+             (dict(max_speed=[1.0, 1.0]), "max_speed", [1.0, 1.0], "a number: it bounds the horizontal ‖u‖"),
+             (dict(max_speed=0.0), "max_speed", 0.0, "must be > 0 and ≤ 100 m/s"),
+             (dict(model="lag", gain=1.0, delay=0.1), "tau_fast", None,
+              'missing: model = "lag" needs gain, delay and tau_fast'),
+             ({**lag, "alpha": 0.5}, "tau_slow", None, "missing: alpha < 1 needs the slow mode's tau_slow"),
+             ({**lag, "alpha": 0.5, "tau_slow": [0.3, 0.29]}, "tau_slow", [0.3, 0.29], "must be ≥ tau_fast = 0.3"),
+             ({**lag, "accel_max": [5.0, 5.0]}, "accel_max", [5.0, 5.0], "a number: it bounds the horizontal ‖v̇‖"),
+             ({**lag, "gain": [1.0, 2.0, 3.0]}, "gain", [1.0, 2.0, 3.0], "a number or an [x, y] pair (east, north)")]
+    for kw, key, value, rule in cases:
+        with pytest.raises(ConfigError) as err:
+            VehicleModel(**kw)
+        assert (err.value.key, err.value.value, err.value.rule) == (key, value, rule), kw
+    for bad in ("fast", [1.0, "fast"]):  # not a number: named by its key
+        with pytest.raises(ConfigError) as err:
+            VehicleModel(**{**lag, "gain": bad})
+        assert err.value.key == "gain"
+    table_cases = [([1, 2], "vehicle", [1, 2], "must be a table of keys"),
+                   ({"delay": 0.1}, "vehicle.delay", 0.1, 'only for model = "lag" (an integrator has no lag)'),
+                   ({"model": "lag", "delay": 0.1, "tau_fast": 0.3}, "vehicle.gain", None,
+                    'missing: model = "lag" needs gain, delay and tau_fast'),
+                   ({"bogus": 7}, "vehicle.bogus", 7, None)]
+    for table, key, value, rule in table_cases:
+        with pytest.raises(ConfigError) as err:
+            VehicleModel.from_dict(table)
+        assert (err.value.key, err.value.value) == (key, value) and (rule is None or err.value.rule == rule)
+
+
+def test_the_integrator_ignores_lag_numbers_given_to_it_directly():
+    a = VehicleModel(gain=0.5, delay=0.2, alpha=0.5).axes()  # only from_dict refuses them; the model has no lag
+    assert a.K.tolist() == [1.0, 1.0] and a.theta.tolist() == [0.0, 0.0] and a.alpha.tolist() == [1.0, 1.0]
+    assert a.tau_f.tolist() == [0.0, 0.0] and a.tau_s.tolist() == [0.0, 0.0]
+    assert axis_slice([1.0, 2.0], 2).tolist() == [1.0, 2.0]
+
+
+def _ou_reference(sigma, tau, h):
+    """(Var ε_w, Var ε_I, Cov) of the OU step from its noise integrals, by quadrature: with
+    dW scaled by sqrt(2σ²/τ), ε_w = ∫ e^{−u/τ} dW and ε_I = ∫ τ(1 − e^{−u/τ}) dW over u in [0, h]."""
+    from scipy.integrate import quad
+
+    q = 2 * sigma ** 2 / tau
+    vw = q * quad(lambda u: math.exp(-2 * u / tau), 0, h, epsabs=1e-15)[0]
+    vi = q * quad(lambda u: (tau * (1 - math.exp(-u / tau))) ** 2, 0, h, epsabs=1e-15)[0]
+    c = q * quad(lambda u: tau * (1 - math.exp(-u / tau)) * math.exp(-u / tau), 0, h, epsabs=1e-15)[0]
+    return vw, vi, c
+
+
+@pytest.mark.parametrize("sigma, tau, h", [(0.3, 2.0, 0.05), (0.15, 3.5, 1.0), (1.0, 0.5, 2.0)])
+def test_ou_step_against_its_noise_integrals(sigma, tau, h):
+    from estimation.vehicle import ou_step
+
+    a, b, var_w, var_i, cov = ou_step(np.array([sigma]), np.array([tau]), h)
+    vw, vi, c = _ou_reference(sigma, tau, h)
+    assert a[0] == pytest.approx(math.exp(-h / tau), rel=1e-14) and b[0] == pytest.approx(tau * (1 - a[0]), rel=1e-14)
+    assert var_w[0] == pytest.approx(vw, rel=1e-9) and var_i[0] == pytest.approx(vi, rel=1e-7)
+    assert cov[0] == pytest.approx(c, rel=1e-9)
+
+
+def test_a_vehicle_started_at_a_velocity_holds_it_and_true_motion_subtracts_the_wander():
+    """A lag vehicle started at v0 (both modes at their steady shares, the held command v0/K)
+    keeps v0; the true motion is the response minus the wander (here its conditional mean)."""
+    model = VehicleModel(model="lag", gain=0.8, delay=0.1, tau_fast=0.3, tau_slow=4.0, alpha=0.6, wander_std=0.2,
+                         wander_tau=2.0)
+    dyn = VehicleDynamics(model, np.zeros((1, 2)), velocity=[0.4, -0.2])
+    assert dyn.model is model
+    np.testing.assert_allclose(dyn.reported_velocity, [[0.4, -0.2]], rtol=1e-15)
+    np.testing.assert_allclose(dyn.response.v_s, [[0.16, -0.08]], rtol=1e-12)  # (1 − α)·v0
+    dyn.wander.value = np.array([[0.3, 0.0]])
+    x = dyn.advance(1.0).copy()
+    drift = 2.0 * (1 - math.exp(-0.5)) * 0.3  # ∫ of the mean wander 0.3·e^{−t/τ} over 1 s
+    np.testing.assert_allclose(x, [[0.4 - drift, -0.2]], rtol=1e-9)
+    np.testing.assert_allclose(dyn.reported_velocity, [[0.4, -0.2]], rtol=1e-12)
+    dyn.advance(0.5)  # without a Generator the wander decays as its mean, step after step
+    assert dyn.wander.value[0, 0] == pytest.approx(0.3 * math.exp(-0.75), rel=1e-12)
+    direct = VehicleDynamics(VehicleModel(wander_std=0.2, wander_tau=2.0), np.zeros((1, 2)))
+    direct.wander.value = np.array([[0.3, 0.0]])
+    np.testing.assert_allclose(direct.advance(1.0), [[-drift, 0.0]], rtol=1e-9)
+
+
+def test_a_lag_without_dead_time_still_lags_and_commands_keep_each_vehicles_shape():
+    dyn = VehicleDynamics(VehicleModel(model="lag", gain=1.0, delay=0.0, tau_fast=0.5), np.zeros((2, 2)))
+    dyn.command([1.0, 0.0])  # one command for both vehicles
+    dyn.advance(0.5)
+    assert dyn.reported_velocity.shape == (2, 2)
+    np.testing.assert_allclose(dyn.reported_velocity[:, 0], 1 - math.exp(-1.0), rtol=1e-12)
+    i = VehicleDynamics(VehicleModel(), np.zeros((2, 2)))
+    i.command([0.5, -0.5])
+    assert i.reported_velocity.shape == (2, 2)
+    with pytest.raises(ValueError, match="^a velocity command must be finite$"):
+        i.command([math.inf, 0.0])
+
+
+def test_the_pipe_drops_a_repeated_command_and_replaces_only_the_newest():
+    r = LagResponse(VehicleModel(model="lag", gain=1.0, delay=0.5, tau_fast=0.3).axes(), 1, 1)
+    r.command([[1.0]])
+    r.advance(0.1)
+    r.command([[1.0]])  # the same command later: nothing new
+    assert len(r._pipe) == 2
+    r.command([[2.0]])
+    r.command([[3.0]])  # at the same time: replaces the newest, keeps the older
+    assert [float(u[0, 0]) for _, u in r._pipe] == [0.0, 1.0, 3.0]
+
+
+def test_a_process_that_does_not_move_returns_a_read_only_zero_and_a_quiet_one_its_mean():
+    from estimation.vehicle import OUProcess
+
+    still = OUProcess([0.0, 0.0], [3.0, 3.0], 2)
+    z = still.advance(0.1)
+    assert not z.flags.writeable and not z.any()
+    quiet = OUProcess([0.2, 0.2], [2.0, 2.0], 1)  # active, no Generator: starts at 0 and stays at its mean
+    assert quiet.active and quiet.advance(0.1).tolist() == [[0.0, 0.0]] and quiet.advance(0.1).tolist() == [[0.0, 0.0]]
