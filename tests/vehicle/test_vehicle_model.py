@@ -590,3 +590,11 @@ def test_a_process_that_does_not_move_returns_a_read_only_zero_and_a_quiet_one_i
     assert not z.flags.writeable and not z.any()
     quiet = OUProcess([0.2, 0.2], [2.0, 2.0], 1)  # active, no Generator: starts at 0 and stays at its mean
     assert quiet.active and quiet.advance(0.1).tolist() == [[0.0, 0.0]] and quiet.advance(0.1).tolist() == [[0.0, 0.0]]
+
+
+def test_an_axis_without_wander_does_not_move_while_the_other_wanders():
+    from estimation.vehicle import OUProcess
+
+    p = OUProcess([0.2, 0.0], [2.0, 2.0], 50, rng=np.random.default_rng(3))
+    drift = sum(p.advance(0.05) for _ in range(20))
+    assert np.all(drift[:, 1] == 0.0) and np.all(p.value[:, 1] == 0.0) and np.all(drift[:, 0] != 0.0)
