@@ -106,40 +106,35 @@ def results(module: dict) -> dict[str, str]:
     return dict(line.strip().rsplit(": ", 1) for line in out.splitlines() if ": " in line)
 
 
-def statuses(module: dict) -> Counter:
-    """How many mutants of the module ended in each status."""
-    return Counter(results(module).values())
-
-
-def equivalent_counts() -> Counter:
-    """Mutants listed as equivalent in tests/mutation_equivalent.md: lines `- <module path>: <mutant> — why`."""
+def equivalent() -> set[str]:
+    """Mutants listed as equivalent in tests/mutation_equivalent.md: lines "- `<mutant>` — why"."""
     path = REPO / "tests" / "mutation_equivalent.md"
-    found: Counter = Counter()
-    if path.exists():
-        for line in path.read_text().splitlines():
-            if line.startswith("- `") and "__mutmut_" in line:
-                found[line.split("`")[1].split(".x")[0]] += 1
-    return found
+    if not path.exists():
+        return set()
+    return {line.split("`")[1] for line in path.read_text().splitlines()
+            if line.startswith("- `") and "__mutmut_" in line}
 
 
 def table() -> str:
-    """Per module: killed / total, the rest by status, and the score without the equivalent mutants."""
+    """Per module: killed / total, the rest by status, and the score: (killed + timeouts) over the
+    mutants that are not listed as equivalent."""
     import mutmut
 
-    eq = equivalent_counts()
+    eq = equivalent()
     rows = [f"mutmut {mutmut.__version__ if hasattr(mutmut, '__version__') else ''}, {date.today()}",
             "| module | killed / total | survived | no tests | timeout | equivalent | score |",
             "|---|---|---|---|---|---|---|"]
     for m in modules():
-        c = statuses(m)
+        found = results(m)
+        c = Counter(found.values())
         total = sum(c.values())
         if not total:
             rows.append(f"| {m['path']} | not run | | | | | |")
             continue
-        dotted = m["path"].removesuffix(".py").replace("/", ".")
         killed = sum(c[k] for k in KILLED)
-        n_eq = eq[dotted]
-        score = killed / max(total - n_eq, 1)
+        n_eq = sum(1 for name, status in found.items() if name in eq and status not in KILLED)
+        # a timeout is a mutant the tests do not let finish (an endless loop): detected, as by pytest-timeout
+        score = (killed + c["timeout"]) / max(total - n_eq, 1)
         rows.append(f"| {m['path']} | {killed} / {total} | {c['survived']} | {c['no tests']} | "
                     f"{c['timeout']} | {n_eq} | {100 * score:.1f} % |")
     return "\n".join(rows)
