@@ -598,3 +598,39 @@ def test_an_axis_without_wander_does_not_move_while_the_other_wanders():
     p = OUProcess([0.2, 0.0], [2.0, 2.0], 50, rng=np.random.default_rng(3))
     drift = sum(p.advance(0.05) for _ in range(20))
     assert np.all(drift[:, 1] == 0.0) and np.all(p.value[:, 1] == 0.0) and np.all(drift[:, 0] != 0.0)
+
+
+def test_one_exact_step_has_the_joint_law_of_the_ou_process():
+    """From the stationary law, one step of h: Var I = b²σ² + Var ε_I and Cov(w(h), I) = a·b·σ² + Cov,
+    with the noise terms from their integrals (quadrature); 200 000 samples put each within ±2 %."""
+    from estimation.vehicle import OUProcess
+
+    sigma, tau, h, n = 1.0, 0.5, 1.0, 100_000
+    p = OUProcess([sigma, sigma], [tau, tau], n, rng=np.random.default_rng(21))
+    I = p.advance(h).ravel()
+    w = p.value.ravel()
+    a, b = math.exp(-h / tau), tau * (1 - math.exp(-h / tau))
+    _, vi, c = _ou_reference(sigma, tau, h)
+    assert np.var(I) == pytest.approx(b * b * sigma ** 2 + vi, rel=0.02)
+    assert np.cov(w, I)[0, 1] == pytest.approx(a * b * sigma ** 2 + c, rel=0.03)
+    assert np.var(w) == pytest.approx(sigma ** 2, rel=0.02)
+    assert abs(np.corrcoef(I[0::2], I[1::2])[0, 1]) < 0.02  # the axes (and the vehicles) draw their own noise
+
+
+def test_default_shapes_are_planar():
+    from estimation.vehicle import OUProcess
+
+    p = VehicleModel(model="lag", gain=1.0, delay=0.1, tau_fast=0.3).axes()
+    assert LagResponse(p, 3).velocity.shape == (3, 2)
+    assert OUProcess([0.1, 0.2], [1.0, 1.0], 3).value.shape == (3, 2)
+
+
+def test_a_gentle_accel_limit_below_one_is_reached():
+    dyn = VehicleDynamics(VehicleModel(**SIH, accel_max=0.5), np.zeros((1, 2)))
+    dyn.command([[1.0, 0.0]])
+    v_prev, rates = dyn.reported_velocity.copy(), []
+    for _ in range(30):
+        dyn.advance(0.01)
+        rates.append(np.linalg.norm(dyn.reported_velocity - v_prev) / 0.01)
+        v_prev = dyn.reported_velocity.copy()
+    assert max(rates) == pytest.approx(0.5, rel=1e-9)
