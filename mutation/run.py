@@ -86,7 +86,7 @@ def run(module: dict, jobs: int, fresh: bool) -> int:
     mutmut = Path(sys.executable).with_name("mutmut")
     print(f"== {module['path']} (in {wd.relative_to(REPO)})", flush=True)
     kept = results(module)
-    again = [name for name, status in kept.items() if status not in KILLED]
+    again = [name for name, status in kept.items() if status not in KILLED | {"timeout"}]
     if kept and not again:
         return 0
     # mutmut adds the statistics of new tests but keeps what it recorded for a changed one: record
