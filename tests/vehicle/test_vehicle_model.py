@@ -276,9 +276,10 @@ def test_no_speed_limit_has_no_margin_and_the_integrator_none_needed():
     lag = VehicleModel(model="lag", gain=1.0, delay=0.1, tau_fast=0.3)
     for speed in (None, math.inf):
         m = tracking_margin(lag, speed, 0.05)
-        assert (m.rho, m.t_stop, m.dominates) == (math.inf, math.inf, False) and "no speed limit" in m.parts["reason"]
+        assert (m.rho, m.t_stop, m.speed, m.dominates) == (math.inf, math.inf, math.inf, False)
+        assert math.isnan(m.w_bar) and m.parts == {"reason": "no speed limit (robots.max_speed or vehicle.max_speed)"}
     i = tracking_margin(VehicleModel(wander_std=0.2), None, 0.05)
-    assert (i.rho, i.t_stop, i.speed, i.dominates) == (0.0, 0.0, 0.0, True)
+    assert (i.rho, i.t_stop, i.speed, i.w_bar, i.dominates) == (0.0, 0.0, 0.0, 0.0, True)
     assert i.parts == {"sampling": 0.0, "response": 0.0, "wander": 0.0}
     assert tracking_margin(VehicleModel(), 2.5, 0.05).speed == 2.5
 
