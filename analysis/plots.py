@@ -234,6 +234,62 @@ def plot_qp_correction(arrays: dict[str, NDArray], meta: dict, path: Path, event
     return save_figure(fig, path)
 
 
+def plot_distances(arrays: dict[str, NDArray], meta: dict, path: Path, d_s: float, d_s_h: float,
+                   d_s_robust: float, d_s_h_robust: float, events: Sequence[dict] = ()) -> Path:
+    """Each robot's true distance to its nearest neighbour and to the human over time (the interval
+    minima over substeps), with Problem 1's d_s (solid) and the law's robust distances (dashed)."""
+    t = arrays["t"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), sharex=True)
+    for ax, key, limit, robust, what in ((axes[0], "min_dist_robot", d_s, d_s_robust, "to the nearest robot"),
+                                         (axes[1], "min_dist_human", d_s_h, d_s_h_robust, "to the human")):
+        mark_events(ax, events, meta.get("outcome"))
+        d = np.asarray(arrays[key], float)
+        for i in range(d.shape[1]):
+            ax.plot(t, d[:, i], color=COLORS[i % len(COLORS)], lw=1.1, label=f"robot {i}")
+        ax.axhline(limit, color="k", lw=1.4, label=f"d_s = {limit:.3g} m (Problem 1)")
+        if abs(robust - limit) > 1e-9:
+            ax.axhline(robust, color="tab:orange", ls="--", lw=1.2, label=f"robust distance of the law = {robust:.3g} m")
+        finite = d[np.isfinite(d)]
+        top = max(float(finite.max()) if finite.size else robust, robust) * 1.1
+        ax.set_ylim(0, top)
+        ax.set_title(f"true distance {what}")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("[m]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def plot_commands(arrays: dict[str, NDArray], meta: dict, path: Path, speed_limit: Optional[float],
+                  events: Sequence[dict] = ()) -> Path:
+    """‖u_i‖ sent over time per robot (the law's ‖u_law,i‖ thin beneath), the speed limit, and the
+    steps at which the command was cut to it (saturation) marked."""
+    t = arrays["t"]
+    u = np.linalg.norm(np.asarray(arrays["u_cmd"], float), axis=-1)
+    law = np.linalg.norm(np.asarray(arrays["u_law"], float), axis=-1) if "u_law" in arrays else None
+    sat = np.asarray(arrays["saturated"], bool) if "saturated" in arrays else np.zeros_like(u, bool)
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    mark_events(ax, events, meta.get("outcome"))
+    for i in range(u.shape[1]):
+        c = COLORS[i % len(COLORS)]
+        if law is not None:
+            ax.plot(t, law[:, i], color=c, lw=0.5, alpha=0.4, label="‖u_law‖ (before the filter and the limit)"
+                    if i == 0 else None)
+        ax.plot(t, u[:, i], color=c, lw=1.1, label=f"robot {i}: ‖u‖ sent")
+        if sat[:, i].any():
+            ax.plot(t[sat[:, i]], u[sat[:, i], i], ls="none", marker=".", ms=3, color=c,
+                    label="saturated (cut to the limit)" if not any(sat[:, :i].any(axis=0)) else None)
+    if speed_limit is not None:
+        ax.axhline(speed_limit, color="k", ls="--", lw=1, label=f"speed limit {speed_limit:g} m/s")
+        ax.set_ylim(0, speed_limit * 1.6)
+    ax.set_title(f"commands (saturated on {100 * float(sat.any(axis=1).mean()):.1f} % of the steps)")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("[m/s]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return save_figure(fig, path)
+
+
 def plot_flight_status(arrays: dict[str, NDArray], meta: dict, path: Path, events: Sequence[dict] = ()) -> Path:
     """A flight's vehicles: altitude against z_h, telemetry age and setpoint latency, flight
     modes over time; violations, deadlocks and the failsafe marked."""

@@ -127,6 +127,11 @@ def run_plots(run: RunFiles) -> list[Path]:
     ]
     if "qp_barrier_deficit" in a and "qp_intervention" in a:
         out.append(plots.plot_qp_correction(a, run.meta, f / "qp_correction.png", ev))
+    nominal = s.nominal_params()
+    out.append(plots.plot_distances(a, run.meta, f / "distances.png", nominal.d_s, nominal.d_s_h, law_params.d_s,
+                                    law_params.d_s_h, ev))
+    if "u_cmd" in a:
+        out.append(plots.plot_commands(a, run.meta, f / "commands.png", s.speed_limit, ev))
     if run.meta.get("source") == "flight" and "altitude" in a:
         out += [plots.plot_flight_status(a, run.meta, f / "flight_status.png", ev),
                 plots.plot_flight_velocity(a, run.meta, f / "flight_velocity.png", ev)]

@@ -44,11 +44,15 @@ def figures(tmp_path_factory):
     return drawn
 
 
+RUN_FIGURES = ["snapshots.png", "goal_distance.png", "critical_ratio.png", "estimation_errors.png", "distances.png",
+               "commands.png"]
+
+
 def test_the_run_draws_its_figures(figures):
-    assert {"snapshots.png", "goal_distance.png", "critical_ratio.png", "estimation_errors.png"} <= set(figures)
+    assert set(RUN_FIGURES) <= set(figures)
 
 
-@pytest.mark.parametrize("name", ["snapshots.png", "goal_distance.png", "critical_ratio.png", "estimation_errors.png"])
+@pytest.mark.parametrize("name", RUN_FIGURES)
 def test_every_marker_and_bound_line_is_in_a_legend_and_the_figure_has_a_title(figures, name):
     assert figures[name]["unnamed"] == [], figures[name]
     assert figures[name]["titled"], name
