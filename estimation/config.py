@@ -256,7 +256,7 @@ class SetMembershipConfig:
     ACCEL_LIMIT: ‖v_h(t) − v_h(s)‖ ≤ a·dt whenever |t − s| ≤ dt (the scenario's
     human.accel_max).  max_vertices ≥ 8: the largest polygon kept per coordinate before it is
     enlarged to fewer vertices (an outer approximation).  dt ≥ 0 [s]: the sampling period whose
-    hold `error_bounds` covers before the first update (each update's own dt after it).
+    hold `error_bounds` covers (the time to the next sample; 0: the last update's interval).
     """
 
     delta_p: float = 0.0

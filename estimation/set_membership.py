@@ -272,7 +272,7 @@ class SetMembershipEstimator:
     def hold_bounds(self, hold: float) -> tuple[float, float]:
         """(e_x, e_v) valid over the next ``hold`` seconds for the extrapolated estimate
         x̂_h + v̂_h s, v̂_h (0 ≤ s ≤ hold ≤ dt): see the module docstring."""
-        drift = self.config.accel_max * (self.dt if self.dt is not None else hold)
+        drift = self.config.accel_max * hold  # the velocity may change by up to a·s over the hold s
         xc, vc = self.centre
         rx, rv = [], []
         for c, P in enumerate(self.polygons):
@@ -284,8 +284,10 @@ class SetMembershipEstimator:
 
     def error_bounds(self) -> tuple[float, float]:
         """(e_x, e_v) the law and the QP use after this sample: e_x over the hold of one sample
-        period (the last update's dt, else the configured dt), e_v at the sample."""
-        hold = self.dt if self.dt is not None else self.config.dt
+        period — the configured dt, the time to the next sample, not the gap before this one (a
+        flight that dropped ticks has already grown the set over that gap in `update`) — and
+        e_v at the sample."""
+        hold = self.config.dt if self.config.dt > 0 else (self.dt or 0.0)
         return self.hold_bounds(hold)[0], self.bounds()[1]
 
     # -- samples ------------------------------------------------------------------------

@@ -276,8 +276,8 @@ def test_restart_keeps_the_predicted_range_of_a_channel_nobody_sampled():
 
 
 def test_error_bounds_cover_the_hold_from_the_first_sample():
-    """error_bounds(): e_x over one period (the configured dt before any update, each update's
-    dt after), e_v at the sample; with every sample at +Δ the a priori bound is reached up to
+    """error_bounds(): e_x over one period (the configured dt, the time to the next sample, also
+    after an update that came late: the set grew over that gap in the update itself), e_v at the sample; with every sample at +Δ the a priori bound is reached up to
     the motion term a·dt² (the human stands still, so no drift is realised)."""
     n = 3
     est = SetMembershipEstimator(n, SetMembershipConfig(DP, DV, A_MAX, dt=DT))
@@ -288,8 +288,9 @@ def test_error_bounds_cover_the_hold_from_the_first_sample():
     assert est.error_bounds()[0] <= e_x + 1e-9  # the strips are widened by 1e-12 (floating point)
     assert est.error_bounds()[0] == pytest.approx(e_x, abs=math.sqrt(2) * A_MAX * DT**2)
     assert est.error_bounds()[1] == pytest.approx(e_v, rel=1e-9)
-    est.update(pos, vel, np.zeros((n, 2)), 2 * DT)
-    assert est.error_bounds()[0] == est.hold_bounds(2 * DT)[0]
+    est.update(pos, vel, np.zeros((n, 2)), 5 * DT)  # a flight that dropped four ticks
+    assert est.error_bounds()[0] == est.hold_bounds(DT)[0]
+    assert est.error_bounds()[0] <= e_x + 1e-9  # the boxes of this sample still bound the set
 
 
 def test_hold_bound_is_attained_up_to_the_per_coordinate_drift():
