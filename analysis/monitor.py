@@ -248,6 +248,10 @@ BOUND_TOLERANCE = 1e-9  # relative: a value equal to its bound in floating point
 # τ_b: NIS ≈ 0.1 on the ground-truth flights) is not a danger.  1e-6 per window and robot: about one
 # false alarm in 2000 flights of 110 s with 4 robots.
 NIS_WINDOW = 20
+# A simulation does not act on the watch: it judges its samples 64 at a time, in arrays (a tenth of
+# the cost of judging each; events of a block reach the log together, each with its own time).
+# A flight judges every sample at once: it reacts to a breach.
+SIMULATION_BLOCK = 64
 NIS_FALSE_ALARM = 1e-6
 
 
@@ -270,6 +274,12 @@ class BoundRecord:
     def observe(self, t: float, values: NDArray, bounds: NDArray) -> NDArray[np.bool_]:
         """Count one step (values, bounds per robot or pair); returns which exceed their bound."""
         values, bounds = np.atleast_1d(np.asarray(values, float)), np.atleast_1d(np.asarray(bounds, float))
+        return self.observe_block(np.array([float(t)]), values[None, :], bounds[None, :])[0]
+
+    def observe_block(self, ts: NDArray, values: NDArray, bounds: NDArray) -> NDArray[np.bool_]:
+        """Count T steps at once (values, bounds (T, m); NaN: not observed); returns (T, m), which
+        exceed their bound.  The same counts and worst case as T calls of `observe` in order."""
+        values, bounds = np.broadcast_arrays(values, bounds)
         ok = np.isfinite(values) & np.isfinite(bounds)
         over = ok & (values > bounds * (1.0 + BOUND_TOLERANCE) + 1e-12)
         if not ok.any():
@@ -277,10 +287,11 @@ class BoundRecord:
         self.steps += int(ok.sum())
         self.held += int((ok & ~over).sum())
         ratio = np.where(ok, values / np.maximum(bounds, 1e-300), -np.inf)
-        k = int(np.argmax(ratio))
-        if ratio[k] > self.worst_ratio or self.t_worst is None:
-            self.worst_ratio, self.worst_value, self.worst_bound, self.t_worst = (float(ratio[k]), float(values[k]),
-                                                                                 float(bounds[k]), float(t))
+        k = int(np.argmax(ratio))  # the first step (then robot) at the largest ratio, as step by step
+        i, j = divmod(k, ratio.shape[1])
+        if ratio[i, j] > self.worst_ratio or self.t_worst is None:
+            self.worst_ratio, self.worst_value, self.worst_bound, self.t_worst = (float(ratio[i, j]), float(values[i, j]),
+                                                                                 float(bounds[i, j]), float(ts[i]))
         return over
 
     @property
@@ -345,19 +356,28 @@ def sensing_connected(x: NDArray, xh: NDArray, R_s: float) -> tuple[bool, int]:
     """Assumption 2 at one instant, as the estimators need it: the human within R_s of some
     robot whose information reaches every robot over the sensing graph (‖x_i − x_j‖ ≤ R_s).
     Returns (holds, number of robots the human's information reaches)."""
-    x = np.asarray(x, float)
-    seen = row_norms(x - np.asarray(xh, float)) < R_s
-    if not seen.any():
-        return False, 0
-    diff = x[:, None, :] - x[None, :, :]
-    adj = np.einsum("ijk,ijk->ij", diff, diff) <= R_s * R_s
+    reached = int(sensing_reached(np.asarray(x, float)[None], np.asarray(xh, float)[None], R_s)[0])
+    return reached == len(x), reached
+
+
+def _norms(a: NDArray) -> NDArray:
+    """‖·‖ over the last axis (of 2), the numbers of `row_norms` for any leading shape."""
+    return np.sqrt(a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1])
+
+
+def sensing_reached(x: NDArray, xh: NDArray, R_s: float) -> NDArray[np.int64]:
+    """For T instants at once (x (T, N, 2), xh (T, 2)): how many robots the human's information
+    reaches over the sensing graph (`sensing_connected`); a breadth-first search on all of them."""
+    seen = _norms(x - xh[:, None, :]) < R_s
+    diff = x[:, :, None, :] - x[:, None, :, :]
+    adj = np.einsum("tijk,tijk->tij", diff, diff) <= R_s * R_s
     reached = seen.copy()
     frontier = seen.copy()
     while frontier.any():
-        nxt = adj[frontier].any(axis=0) & ~reached
+        nxt = np.any(adj & frontier[:, :, None], axis=1) & ~reached
         reached |= nxt
         frontier = nxt
-    return bool(reached.all()), int(reached.sum())
+    return reached.sum(axis=1)
 
 
 class AssumptionWatch:
@@ -375,8 +395,10 @@ class AssumptionWatch:
 
     def __init__(self, sink: EventSink, R_s: float, speed_limit: Optional[float], rho_track: float,
                  watch_own: bool, watch_human: bool, rho1_probability: Optional[float],
-                 own_correlation_steps: float = 1.0, watch_sensing: bool = True):
+                 own_correlation_steps: float = 1.0, watch_sensing: bool = True, block: int = 1):
         self.sink = sink
+        self.block = max(1, int(block))
+        self._pending: list[tuple] = []
         self.R_s, self.U, self.rho_track = float(R_s), speed_limit, float(rho_track)
         self.watch_own, self.watch_human, self.watch_sensing = watch_own, watch_human, watch_sensing
         self.bounds: dict[str, BoundRecord] = {}
@@ -403,19 +425,33 @@ class AssumptionWatch:
                        detail: str = "") -> None:
         """Open an episode when a deterministic bound first fails, close it when it holds again."""
         values, bounds = np.atleast_1d(values), np.atleast_1d(bounds)
-        if over.any():
-            k = int(np.flatnonzero(over)[np.argmax((values / np.maximum(bounds, 1e-300))[over])])
-            ep = self.open.get(name)
-            if ep is None:
-                ep = AssumptionEpisode(name, t, float(values[k]), float(bounds[k]), detail=detail)
-                self.open[name] = ep
-                self.fresh.append(ep)
-                self.sink({"event": "assumption", "phase": "start", "bound": name, "t_start": t,
-                           "value": ep.worst, "limit": ep.bound, "message": ep.describe()})
-            elif values[k] / max(bounds[k], 1e-300) > ep.worst / max(ep.bound, 1e-300):
-                ep.worst, ep.bound = float(values[k]), float(bounds[k])
-        elif name in self.open:
-            self._close(name, t)
+        self._episodes(np.array([float(t)]), name, np.atleast_1d(over)[None, :], values[None, :], bounds[None, :],
+                       lambda i: detail)
+
+    def _episodes(self, ts: NDArray, name: str, over: NDArray, values: NDArray, bounds: NDArray,
+                  detail: Callable[[int], str]) -> None:
+        """`_deterministic` over T steps in order (over, values, bounds (T, m)); detail(step) the
+        words for an episode that opens at that step."""
+        failing = over.any(axis=1)
+        if not failing.any() and name not in self.open:
+            return
+        values, bounds = np.broadcast_arrays(values, bounds)
+        ratio = np.where(over, values / np.maximum(bounds, 1e-300), -np.inf)
+        for i in range(len(ts)):
+            if failing[i]:
+                k = int(np.argmax(ratio[i]))  # the first of the worst offenders
+                ep = self.open.get(name)
+                if ep is None:
+                    ep = AssumptionEpisode(name, float(ts[i]), float(values[i, k]), float(bounds[i, k]),
+                                           detail=detail(i))
+                    self.open[name] = ep
+                    self.fresh.append(ep)
+                    self.sink({"event": "assumption", "phase": "start", "bound": name, "t_start": ep.t_start,
+                               "value": ep.worst, "limit": ep.bound, "message": ep.describe()})
+                elif values[i, k] / max(bounds[i, k], 1e-300) > ep.worst / max(ep.bound, 1e-300):
+                    ep.worst, ep.bound = float(values[i, k]), float(bounds[i, k])
+            elif name in self.open:
+                self._close(name, float(ts[i]))
 
     def _close(self, name: str, t: float) -> None:
         ep = self.open.pop(name)
@@ -428,45 +464,125 @@ class AssumptionWatch:
                x_hat: Optional[NDArray] = None, rho1: Optional[NDArray] = None,
                human_hat: Optional[NDArray] = None, human_vel_hat: Optional[NDArray] = None,
                vh: Optional[NDArray] = None, e_x: Optional[float] = None, e_v: Optional[float] = None,
-               depth: Optional[tuple[NDArray, NDArray, NDArray]] = None) -> None:
+               depth: Optional[tuple[NDArray, NDArray, NDArray]] = None,
+               law_state: Optional[tuple[NDArray, NDArray, Any]] = None) -> None:
         """One sample: x the true (simulation) or measured (flight) positions, xh, vh the human's
-        true state where known; the estimates and the bounds in force at this step."""
-        n = len(x)
+        true state where known; the estimates and the bounds in force at this step.  depth: how
+        deep the law's positions are in the robust discs (`estimate_depths`), or law_state =
+        (the law's positions, the human estimates, the law's BarrierParams) to compute it from.
+
+        Judged every `block` samples (one by default: at once, as a flight needs it to react;
+        a simulation, which does not act on the watch, judges 64 at a time in arrays, and
+        `flush`, `take_fresh` and `finish` judge what is pending first).  The arrays must not be
+        changed by the caller afterwards."""
+        if law_state is not None:
+            law_x, law_h, p = law_state
+            law_state = (law_x, law_h, (p.d_s, p.d_s_h, p.R, tuple(p.x0)))
+        self._pending.append((t, x, xh, u_cmd, x_hat, rho1, human_hat, human_vel_hat, vh, e_x, e_v, depth, law_state))
+        if len(self._pending) >= self.block:
+            self.flush()
+
+    def flush(self) -> None:
+        """Judge the pending samples, in the order they came (see `sample`)."""
+        rows, self._pending = self._pending, []
+        if not rows:
+            return
+        ts = np.array([r[0] for r in rows], float)
+        x = np.array([r[1] for r in rows], float)
+        xh = np.array([r[2] for r in rows], float)
+        T, n = x.shape[:2]
+        nan = np.full((T, n), np.nan)
         if self.watch_sensing:
-            ok, reached = sensing_connected(x, xh, self.R_s)
-            rec = self.bounds["sensing"]
-            val, bnd = np.array([float(n - reached)]), np.array([0.0])
-            over = rec.observe(t, val, bnd)
-            self._deterministic(t, "sensing", over, np.array([float(n - reached)]), np.array([0.0]),
-                                f"the human's information reaches {reached} of {n} robots (R_s = {self.R_s:g} m)")
-        if self.U is not None and u_cmd is not None:
-            speed = row_norms(np.asarray(u_cmd, float))
-            over = self.bounds["speed"].observe(t, speed, np.full(n, self.U))
-            self._deterministic(t, "speed", over, speed, np.full(n, self.U))
-        if self.watch_own and x_hat is not None and rho1 is not None:
-            err = row_norms(np.asarray(x, float) - np.asarray(x_hat, float))
-            bound = np.broadcast_to(np.asarray(rho1, float), (n,))
-            over = self.bounds["rho1"].observe(t, err, bound)
-            if self.bounds["rho1"].probability is None:  # a worst case (the paper's (26) on an integrator)
-                self._deterministic(t, "rho1", over, err, bound)
-        if self.rho_track > 0 and depth is not None:
-            pair, human, disc = depth
-            vals = np.concatenate([np.atleast_1d(pair) / 2.0, np.atleast_1d(human), np.atleast_1d(disc)])
-            bnds = np.full(len(vals), self.rho_track)
-            over = self.bounds["rho_track"].observe(t, vals, bnds)
-            self._deterministic(t, "rho_track", over, vals, bnds)
-        if self.watch_human and human_hat is not None and e_x is not None:
-            hh = np.asarray(human_hat, float)
-            have = np.isfinite(hh).all(axis=1)
-            err = row_norms(np.where(have[:, None], hh, 0.0) - np.asarray(xh, float))[have]
-            over = self.bounds["e_x"].observe(t, err, np.full(len(err), e_x))
-            self._deterministic(t, "e_x", over, err, np.full(len(err), e_x))
-            if vh is not None and human_vel_hat is not None and e_v is not None:
-                hv = np.asarray(human_vel_hat, float)
-                have = np.isfinite(hv).all(axis=1)
-                err = row_norms(np.where(have[:, None], hv, 0.0) - np.asarray(vh, float))[have]
-                over = self.bounds["e_v"].observe(t, err, np.full(len(err), e_v))
-                self._deterministic(t, "e_v", over, err, np.full(len(err), e_v))
+            reached = sensing_reached(x, xh, self.R_s)
+            missing = (n - reached).astype(float)[:, None]
+            self._judge(ts, "sensing", missing, np.zeros((T, 1)), np.ones(T, bool),
+                        lambda i: f"the human's information reaches {reached[i]} of {n} robots (R_s = {self.R_s:g} m)")
+        if self.U is not None:
+            speed, judged = self._rows(rows, 3, (n,), lambda u: _norms(np.asarray(u, float)))
+            self._judge(ts, "speed", speed, np.where(judged[:, None], self.U, np.nan), judged)
+        if self.watch_own:
+            err, judged = self._rows(rows, 4, (n,), lambda xx, i: _norms(x[i] - np.asarray(xx, float)),
+                                     with_index=True, also=5)
+            rho1, _ = self._rows(rows, 5, (n,), lambda r: np.broadcast_to(np.asarray(r, float), (n,)), also=4)
+            self._judge(ts, "rho1", err, rho1, judged, deterministic=self.bounds["rho1"].probability is None)
+        if self.rho_track > 0:
+            vals, judged = self._depth_rows(rows, n)
+            if vals is not None:
+                self._judge(ts, "rho_track", vals, np.where(judged[:, None], self.rho_track, np.nan), judged)
+        if self.watch_human:
+            self._judge_human(rows, ts, xh, n, nan)
+
+    def _rows(self, rows: list[tuple], col: int, shape: tuple, fn: Callable, with_index: bool = False,
+              also: Optional[int] = None) -> tuple[NDArray, NDArray[np.bool_]]:
+        """(T, *shape): fn of column `col` of each row where it (and column `also`) is given, NaN
+        elsewhere; and (T,) which rows were given (the steps at which the bound is judged)."""
+        out = np.full((len(rows),) + shape, np.nan)
+        judged = np.zeros(len(rows), bool)
+        for i, r in enumerate(rows):
+            if r[col] is not None and (also is None or r[also] is not None):
+                out[i] = fn(r[col], i) if with_index else fn(r[col])
+                judged[i] = True
+        return out, judged
+
+    def _depth_rows(self, rows: list[tuple], n: int) -> tuple[Optional[NDArray], NDArray[np.bool_]]:
+        """What ρ_track bounds per step: half each pair's depth, each robot's human and disc depth."""
+        got = [i for i, r in enumerate(rows) if r[11] is not None or r[12] is not None]
+        judged = np.zeros(len(rows), bool)
+        judged[got] = True
+        if not got:
+            return None, judged
+        per_step: dict[int, NDArray] = {}
+        computed = [i for i in got if rows[i][11] is None]
+        if computed:
+            lx = np.array([rows[i][12][0] for i in computed], float)
+            lh = np.array([rows[i][12][1] for i in computed], float)
+            d_s, d_h, R = (np.array([rows[i][12][2][j] for i in computed], float) for j in range(3))
+            x0 = np.array([rows[i][12][2][3] for i in computed], float)
+            pair, human, disc = depths_batch(lx, lh, d_s, d_h, R, x0)
+            for j, i in enumerate(computed):
+                per_step[i] = np.concatenate([pair[j] / 2.0, human[j], disc[j]])
+        for i in got:
+            if rows[i][11] is not None:
+                pair, human, disc = rows[i][11]
+                per_step[i] = np.concatenate([np.atleast_1d(pair) / 2.0, np.atleast_1d(human), np.atleast_1d(disc)])
+        width = max(len(v) for v in per_step.values())
+        out = np.full((len(rows), width), np.nan)
+        for i, v in per_step.items():
+            out[i, :len(v)] = v
+        return out, judged
+
+    def _judge_human(self, rows: list[tuple], ts: NDArray, xh: NDArray, n: int, nan: NDArray) -> None:
+        """e_x(t), e_v(t) against the true human-estimate errors of the robots that have an estimate."""
+        have_x = [i for i, r in enumerate(rows) if r[6] is not None and r[9] is not None]
+        err_x, bnd_x = nan.copy(), nan.copy()
+        if have_x:
+            hh = np.array([rows[i][6] for i in have_x], float)
+            err_x[have_x] = _norms(hh - xh[have_x][:, None, :])
+            bnd_x[have_x] = np.array([rows[i][9] for i in have_x], float)[:, None]
+        judged = np.zeros(len(rows), bool)
+        judged[have_x] = True
+        self._judge(ts, "e_x", err_x, np.where(np.isnan(err_x), np.nan, bnd_x), judged)
+        have_v = [i for i in have_x if rows[i][8] is not None and rows[i][7] is not None and rows[i][10] is not None]
+        err_v, bnd_v = nan.copy(), nan.copy()
+        if have_v:
+            hv = np.array([rows[i][7] for i in have_v], float)
+            vh = np.array([rows[i][8] for i in have_v], float)
+            err_v[have_v] = _norms(hv - vh[:, None, :])
+            bnd_v[have_v] = np.array([rows[i][10] for i in have_v], float)[:, None]
+        judged = np.zeros(len(rows), bool)
+        judged[have_v] = True
+        self._judge(ts, "e_v", err_v, np.where(np.isnan(err_v), np.nan, bnd_v), judged)
+
+    def _judge(self, ts: NDArray, name: str, values: NDArray, bounds: NDArray, judged: NDArray[np.bool_],
+               detail: Callable[[int], str] = lambda i: "", deterministic: bool = True) -> None:
+        """Count the judged steps of one bound and, for a worst case, open and close its episodes."""
+        if not judged.any():
+            return
+        over = self.bounds[name].observe_block(ts[judged], values[judged], bounds[judged])
+        if deterministic:
+            steps = np.flatnonzero(judged)
+            self._episodes(ts[judged], name, over, np.where(np.isfinite(values[judged]), values[judged], 0.0),
+                           bounds[judged], lambda i: detail(int(steps[i])))
 
     def sample_nis(self, t: float, nis: Optional[NDArray]) -> None:
         """The own filter's normalised innovations of this sample (NaN: no update); every
@@ -499,6 +615,7 @@ class AssumptionWatch:
 
     def event(self, t: float, name: str, value: float, bound: float, detail: str) -> None:
         """A breach the caller detected itself (an empty human set, an inconsistent filter)."""
+        self.flush()
         ep = AssumptionEpisode(name, t, float(value), float(bound), t, detail)
         self.episodes.append(ep)
         self.fresh.append(ep)
@@ -507,11 +624,13 @@ class AssumptionWatch:
 
     def take_fresh(self) -> list[AssumptionEpisode]:
         """The episodes opened since the last call (a flight reacts to each as on_violation says)."""
+        self.flush()
         out, self.fresh = self.fresh, []
         return out
 
     def finish(self, t: float) -> dict[str, Any]:
         """Close what is open, judge the probabilistic bounds; the outcome's assurance part."""
+        self.flush()
         for name in list(self.open):
             self._close(name, t)
         for rec in self.bounds.values():
@@ -522,7 +641,9 @@ class AssumptionWatch:
                 self.episodes.append(ep)
                 self.sink({"event": "assumption", "phase": "verdict", "bound": rec.name, "t_start": 0.0, "t_end": t,
                            "value": ep.worst, "limit": ep.bound, "message": ep.describe()})
-        eps = sorted(self.episodes, key=lambda e: e.t_start)
+        # in time, and of two that began together the one that ended first (then by name): the
+        # same order whether the samples were judged one by one or in blocks
+        eps = sorted(self.episodes, key=lambda e: (e.t_start, math.inf if e.t_end is None else e.t_end, e.name))
         out: dict[str, Any] = {"assumption_breaches": len(eps),
                                "bounds": {k: r.summary() for k, r in self.bounds.items()}}
         if eps:
@@ -534,16 +655,25 @@ def estimate_depths(x_hat: NDArray, human_hat: NDArray, params: Any) -> tuple[ND
     """How deep the estimates are inside the law's robust discs (0 when outside): per pair
     d_s,robust − ‖x̂_i − x̂_j‖ (pairs within R_s), per robot d_s,h,robust − ‖x̂_i − x̂_h‖ and
     ‖x̂_i − x0‖ − R_robust.  What ρ_track bounds (the overshoot after the law turns a robot)."""
-    x_hat = np.asarray(x_hat, float)
-    diff = x_hat[:, None, :] - x_hat[None, :, :]
-    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-    iu = np.triu_indices(len(x_hat), 1)
-    pair = np.maximum(params.d_s - dist[iu], 0.0)
-    hh = np.asarray(human_hat, float)
-    dh = row_norms(np.where(np.isfinite(hh), hh, np.inf) - x_hat)
-    human = np.maximum(params.d_s_h - dh, 0.0)
+    one = np.ones(1)
+    pair, human, disc = depths_batch(np.asarray(x_hat, float)[None], np.asarray(human_hat, float)[None],
+                                     params.d_s * one, params.d_s_h * one, params.R * one,
+                                     np.asarray(params.x0, float)[None])
+    return pair[0], human[0], disc[0]
+
+
+def depths_batch(x_hat: NDArray, human_hat: NDArray, d_s: NDArray, d_s_h: NDArray, R: NDArray,
+                 x0: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """`estimate_depths` for T steps at once: x_hat, human_hat (T, N, 2), the law's d_s, d_s_h, R
+    (T,) and x0 (T, 2) of each step; returns pair (T, N(N−1)/2), human (T, N), disc (T, N)."""
+    diff = x_hat[:, :, None, :] - x_hat[:, None, :, :]
+    dist = np.sqrt(np.einsum("tijk,tijk->tij", diff, diff))
+    iu = np.triu_indices(x_hat.shape[1], 1)
+    pair = np.maximum(d_s[:, None] - dist[:, iu[0], iu[1]], 0.0)
+    dh = _norms(np.where(np.isfinite(human_hat), human_hat, np.inf) - x_hat)
+    human = np.maximum(d_s_h[:, None] - dh, 0.0)
     human = np.where(np.isfinite(human), human, 0.0)
-    disc = np.maximum(row_norms(x_hat - np.asarray(params.x0, float)) - params.R, 0.0)
+    disc = np.maximum(_norms(x_hat - x0[:, None, :]) - R[:, None], 0.0)
     return pair, human, disc
 
 
@@ -574,4 +704,4 @@ def assumption_watch(scenario: Any, stack: Any, sink: EventSink, flight: bool = 
                            watch_own=stack.own_kind != "truth" and robust and not flight,
                            watch_human=stack.human_kind not in ("truth", "lowpass") and stack.e_x is not None,
                            rho1_probability=p_own, own_correlation_steps=corr,
-                           watch_sensing=stack.human_kind != "truth")
+                           watch_sensing=stack.human_kind != "truth", block=1 if flight else SIMULATION_BLOCK)

@@ -296,13 +296,11 @@ def _num(v: Optional[float]) -> float:
 
 def _assure(watch: RunWatch, stack: ControlStack, t: float, x: NDArray, xh: NDArray, vh: NDArray, out: Any) -> None:
     """The step's runtime-assurance check against the truth (`analysis.monitor.AssumptionWatch`)."""
-    from .monitor import estimate_depths
-
     a = watch.assurance
     x_law = out.extras.get("x_pred", out.x_hat)  # what the law kept out of the robust discs
-    depth = estimate_depths(x_law, out.human_hat, stack.params) if a.rho_track > 0 else None
-    a.sample(t, x, xh, out.u_cmd, out.x_hat, np.full(len(x), stack.rho1), out.human_hat, out.human_vel_hat, vh,
-             stack.e_x, stack.e_v, depth)
+    law_state = (x_law, out.human_hat, stack.params) if a.rho_track > 0 else None
+    a.sample(t, x, xh, out.u_cmd, out.x_hat, stack.rho1, out.human_hat, out.human_vel_hat, vh,
+             stack.e_x, stack.e_v, law_state=law_state)
     a.sample_nis(t, getattr(stack.own, "nis", None))
     a.sample_human_set(t, stack.human_set_bounds)
 

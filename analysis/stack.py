@@ -154,7 +154,8 @@ class ControlStack:
         self.human = human_estimator(self.human_kind, scenario.data, n)
         self._init_human_set(scenario, dt)
         self.rho1 = scenario.rho1
-        self.e_x, self.e_v = self._design_human_bounds()
+        self._design_e = self._design_human_bounds()  # a constant of the run: computed once, read every step
+        self.e_x, self.e_v = self._design_e
         self.qp_filter = qp_filter if qp_filter is not None else make_qp_filter(scenario, self.law)
         self.nominal_gain = float((scenario.data.get("qp") or {}).get("nominal_gain", 1.0))
         self._since_update = 0.0
@@ -226,7 +227,7 @@ class ControlStack:
             got = bound()
             if got is not None:
                 return float(got[0]), float(got[1])
-        return self._design_human_bounds()
+        return self._design_e
 
     def _update_margin(self) -> None:
         """With a Kalman filter whose margin is "filter", ρ₁(t) follows Σ(t), and with a human

@@ -21,7 +21,7 @@ from scipy.sparse.csgraph import connected_components
 from analysis.budget import margin_budget, smallest_offsets
 from analysis.certify.checks import check_scenario
 from analysis.cli import run_exit_code
-from analysis.monitor import BoundRecord, sensing_connected
+from analysis.monitor import AssumptionWatch, BoundRecord, sensing_connected
 from analysis.scenario import ScenarioError, load_scenario
 from analysis.simulate import simulate
 
@@ -714,3 +714,43 @@ def test_assumption_watch_margins_of_the_paper_integrator():
     wander = load_scenario("paper-sim-consistent", {"vehicle.wander_std": 0.1, "vehicle.wander_tau": 4.0})
     assert assumption_watch(wander, _stack(), print).bounds["rho1"].correlation_steps == pytest.approx(2 * 4.0 / 0.05)
     assert "e_x" not in assumption_watch(consistent, _stack(human="lowpass", e_x=0.5), print).bounds
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_judging_samples_in_blocks_changes_nothing(seed):
+    """A simulation's watch judges 64 samples at a time in arrays: the same counts, worst cases,
+    episodes (times, worst, words) and events as judging each sample when it comes, with steps
+    where an input is missing (not judged), estimates that come and go, episodes that open and
+    close inside a block and across its edge, and a probabilistic ρ₁ beside the worst cases."""
+    rng = np.random.default_rng(seed)
+    n, steps = 3, 300
+    watches = {b: AssumptionWatch([].append, 6.0, 1.0, 0.4, True, True, 0.99 if seed % 2 else None,
+                                  own_correlation_steps=3.0, block=b) for b in (1, 64)}
+    events = {b: [] for b in watches}
+    for b, w in watches.items():
+        w.sink = events[b].append
+    for k in range(steps):
+        t = 0.05 * k
+        x = rng.uniform(-8, 8, (n, 2))
+        xh = rng.uniform(-2, 2, 2)
+        hh = xh + rng.normal(0, 0.1, (n, 2))
+        hh[rng.random(n) < 0.2] = np.nan
+        law = (x + rng.normal(0, 0.2, (n, 2)), hh,
+               SimpleNamespace(d_s=rng.uniform(1, 4), d_s_h=2.0, R=9.0, x0=(0.1, 0.1)))
+        args = dict(u_cmd=None if k % 17 == 5 else rng.uniform(-0.9, 0.9, (n, 2)),
+                    x_hat=x + rng.normal(0, 0.3, (n, 2)), rho1=rng.uniform(0.4, 0.8, n),
+                    human_hat=None if k % 23 == 7 else hh, human_vel_hat=rng.normal(0, 0.1, (n, 2)),
+                    vh=np.zeros(2), e_x=0.15, e_v=None if k % 11 == 3 else 0.2,
+                    law_state=None if k % 13 == 4 else law)
+        nis = rng.chisquare(2, n) if k % 2 else np.full(n, 30.0)
+        for w in watches.values():
+            w.sample(t, x, xh, **args)
+            w.sample_nis(t, nis)
+    out = {b: w.finish(0.05 * steps) for b, w in watches.items()}
+    assert out[1] == out[64]
+    assert out[1]["assumption_breaches"] > 5  # episodes did open and close
+    key = lambda e: (e["t_start"], e["bound"], e["phase"])  # noqa: E731
+    assert sorted(events[1], key=key) == sorted(events[64], key=key)
+    eps = {b: sorted((e.name, e.t_start, e.t_end, e.worst, e.bound, e.detail) for e in w.episodes)
+           for b, w in watches.items()}
+    assert eps[1] == eps[64]

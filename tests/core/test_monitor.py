@@ -373,7 +373,11 @@ def test_run_watch_times_each_episode_and_feeds_the_assurance_its_sink():
     a = w.attach(s, stack)
     assert w.assurance is a
     a.sample(0.2, out_of[1:], x0 + [30.0, 0.0])  # a human no robot senses
+    assert a.block == 64 and events[-1]["event"] == "violation"  # a simulation's watch judges 64 samples at once
+    a.flush()
     assert events[-1]["event"] == "assumption" and events[-1]["bound"] == "sensing"
+    assert w.attach(s, stack, flight=True).block == 1  # a flight's judges each sample at once: it reacts
+    w.assurance = a
     out = w.finish(0.3)
     assert [v.t_end for v in w.monitor.closed] == [0.1, 0.3]
     assert out["first_assumption_breach"].startswith("t = 0.20 s until t = 0.30 s: Assumption 2 failed")
