@@ -21,7 +21,7 @@ from scipy.sparse.csgraph import connected_components
 from analysis.budget import margin_budget, smallest_offsets
 from analysis.certify.checks import check_scenario
 from analysis.cli import run_exit_code
-from analysis.monitor import AssumptionWatch, BoundRecord, sensing_connected
+from analysis.monitor import BoundRecord, sensing_connected
 from analysis.scenario import ScenarioError, load_scenario
 from analysis.simulate import simulate
 
