@@ -158,8 +158,10 @@ def _print(result) -> None:
         lo, hi = s["ci95"]
         p = (f"{s['k']}/{s['n']} = {s['p']:.4f}" if s["p"] is not None
              else f"not claimed ({s['k']} safe of {s['n']}, {s['errors']} errors)")
+        a = g["assumptions_held"]
         print(f"  {g['law']}{where}: P(safe) = {p} [{lo:.4f}, {hi:.4f}] ({s['verdict']} vs paper {s['paper']}); "
-              f"margin held every step {m['k']}/{m['n']}; stopped early {sum(g['stopped_early'].values())}")
+              f"margin held every step {m['k']}/{m['n']}; assumptions held {a['k']}/{a['n']}; "
+              f"stopped early {sum(g['stopped_early'].values())}")
     print(f"wrote {result.files['html']}, {result.files['md'].name}, {result.files['json'].name}")
 
 

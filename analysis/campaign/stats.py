@@ -126,6 +126,10 @@ def _group(spec: CampaignSpec, law: str, point: Any, g: list[dict[str, Any]]) ->
         "margin_every_step": _once(_proportion(sum(bool(r["margin_held_all"]) for r in runs), len(runs), errors),
                                    fixed),
         "margin_per_step_mean": float(np.mean(fractions)) if fractions else None,
+        # rows stored before the column existed hold None: not counted either way
+        "assumptions_held": _once(_proportion(sum(r.get("assumption_breaches") == 0 for r in runs),
+                                              sum(r.get("assumption_breaches") is not None for r in runs), errors),
+                                  fixed),
         "margin_per_sample_measurement": margin_probability(s.get("noise.sigma_x2"), s.get("noise.sigma_y2"),
                                                             s.rho1),
         "distributions": {name: _quantiles([r.get(name) for r in runs]) for name in DISTRIBUTIONS},

@@ -58,9 +58,11 @@ COLUMNS = pa.schema([
     ("margin_held_fraction", pa.float64()), ("margin_held_all", pa.bool_()),
     ("steps", pa.int64()), ("simulated_time_s", pa.float64()),
     ("wall_time_s", pa.float64()), ("worker", pa.string()),
+    ("assumption_breaches", pa.int64()), ("first_assumption_breach", pa.string()), ("cpu_time_s", pa.float64()),
 ])
-# Columns that describe how a trial ran, not what it computed (differ between runs).
-RUN_COLUMNS = ("wall_time_s", "worker", "traceback")
+# Columns that describe how a trial ran, not what it computed (differ between runs).  A batch file
+# written before a column existed reads with that column empty (null), not as unreadable.
+RUN_COLUMNS = ("wall_time_s", "worker", "traceback", "cpu_time_s")
 SPEC_FILE, RESULTS_DIR, CORRUPT_DIR = "campaign.json", "results", "corrupt"
 IDENTITY_KEY = b"formsafe.campaign"  # Parquet metadata: the identity of the batch's campaign
 Notice = Callable[[str], None]

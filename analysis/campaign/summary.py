@@ -119,7 +119,7 @@ def _row_cells(g: dict[str, Any]) -> list[str]:
     return [g["law"], g["label"], f"{g['estimators']['own']}/{g['estimators']['human']}",
             f"{g['runs']}/{g['planned']}", str(g["errors"]), stops,
             _count(g["safety"]), _ci(g["safety"]), g["safety"]["verdict"] or "—",
-            _ci(g["margin_every_step"]),
+            _ci(g["margin_every_step"]), _count(g["assumptions_held"]),
             f"{_fmt(g['margin_per_step_mean'], 6)} (raw {_fmt(g['margin_per_sample_measurement'], 6)})",
             _fmt(d["min_distance"].get("q01")), _fmt(d["min_distance"].get("q00")),
             _fmt(d["max_critical_ratio"].get("q50")), _fmt(d["max_critical_ratio"].get("q99")),
@@ -127,7 +127,7 @@ def _row_cells(g: dict[str, Any]) -> list[str]:
 
 
 HEADERS = ["law", "sweep point", "estimators own/human", "runs", "errors", "stopped early", "safe",
-           "P(safe) [95 % CI]", f"vs {PAPER_PROBABILITY}", "P(margin every step) [95 % CI]",
+           "P(safe) [95 % CI]", f"vs {PAPER_PROBABILITY}", "P(margin every step) [95 % CI]", "assumptions held",
            "per-step margin fraction (raw-measurement probability)", "min dist q01 [m]", "min dist min [m]",
            "crit. ratio median [1]", "crit. ratio q99 [1]", "goal error median [m]"]
 
@@ -137,6 +137,9 @@ NOTES = [
     "(its estimates left the barriers' domain, or it became stiff) counts as NOT safe.",
     "Intervals: Clopper-Pearson (exact) 95 %. The paper's 99.73 % (Theorem 4, robust law under "
     "Assumptions 1-4): 'below' = the whole interval lies under it, 'above' = over it, else 'consistent'.",
+    "Assumptions held: trials in which the runtime assurance found no breach of an assumption the robust "
+    "guarantee rests on (sensing connectivity, the speed limit, ρ₁, ρ_track, e_x, e_v, the own filter's "
+    "consistency; see analysis.monitor). A safe trial with a breach was safe without Theorem 4's warrant.",
     "Margin: ‖x_i − x̂_i‖ ≤ ρ₁ at every logged step of the run (Lemma 3 along a run). The raw-measurement "
     "probability is P(‖ε‖ ≤ ρ₁) for one sample ε ~ N(0, Σ_ε) in 2-D; Lemma 3's 99.73 % is per coordinate.",
 ]

@@ -13,6 +13,9 @@ because its estimates left the barriers' domain (or became stiff) is NOT safe: t
 lost the invariance Theorem 4 promises, and the run cannot say what would have followed.
 Its stop reason is stored so the summary can count these separately.
 
+Assumptions: the number of runtime-assurance breaches (`analysis.monitor`: sensing, speed,
+ρ₁, ρ_track, e_x, e_v, the filter's consistency) and the first in words.
+
 Margin: "held at every step" means ‖x_i − x̂_i‖ ≤ ρ₁ for every robot at every logged
 step (Lemma 3 / Assumption 3 applied along the whole run).
 """
@@ -46,7 +49,7 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
     row: dict[str, Any] = {"trial_id": task.trial_id, "law": task.law, "point": task.point,
                            "point_key": task.point_key, "trial": task.index, "seed": task.seed,
                            "worker": f"{socket.gethostname()}:{os.getpid()}"}
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     try:
         with _SIMULATE_LOCK:
             result = simulate(task.scenario, law=task.law, seed=task.seed, own=task.own_estimator,
@@ -58,6 +61,7 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
         row.update({"status": STATUS_ERROR, "error_type": type(exc).__name__, "error": str(exc),
                     "traceback": traceback.format_exc(limit=20)})
     row["wall_time_s"] = time.perf_counter() - t0
+    row["cpu_time_s"] = time.process_time() - cpu0  # this process's CPU: what the trial cost its core
     return row
 
 
@@ -68,7 +72,11 @@ def _reduce(task: TrialTask, result: Any) -> dict[str, Any]:
         return {"status": STATUS_INTERRUPTED, "exit_code": result.outcome.get("exit_code", 130)}
     out: dict[str, Any] = {"status": STATUS_OK, "completed": bool(m["completed"]),
                            "stop_reason": m.get("stop_reason"), "stop_message": m.get("stop_message"),
-                           "steps": int(m["steps"]), "simulated_time_s": m.get("simulated_time_s")}
+                           "steps": int(m["steps"]), "simulated_time_s": m.get("simulated_time_s"),
+                           # the runtime assurance's verdict (analysis.monitor.AssumptionWatch): a safe
+                           # trial whose guarantee's assumptions failed is safe by luck, not by Theorem 4
+                           "assumption_breaches": int(result.outcome.get("assumption_breaches", 0)),
+                           "first_assumption_breach": result.outcome.get("first_assumption_breach")}
     if m["steps"] == 0:
         out.update({"safe": False, "margin_held_all": False})
         return out
