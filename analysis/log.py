@@ -155,6 +155,11 @@ class LogWriter:
         if len(self._buffer) >= self.chunk_steps or time.monotonic() - self._last_flush >= self.flush_seconds:
             self.flush()
 
+    def append_block(self, block: Mapping[str, np.ndarray]) -> None:
+        """Append consecutive steps given stacked along time (`analysis.fastloop`'s blocks)."""
+        for i in range(len(block["t"])):
+            self.append({k: v[i] for k, v in block.items()})
+
     def event(self, record: Mapping[str, Any]) -> None:
         """Append one event to events.jsonl now (and keep it for the outcome)."""
         line = record_json(dict(record), sort_keys=True)
@@ -189,12 +194,21 @@ class MemoryLog:
     def __init__(self, meta: Mapping[str, Any]):
         self.meta: dict[str, Any] = dict(meta)
         self.records: list[dict[str, np.ndarray]] = []
+        self._parts: list[dict[str, np.ndarray]] = []  # stacked runs of steps, in order, before `records`
         self.events: list[dict] = []
         self.steps = 0
 
     def append(self, record: Mapping[str, Any]) -> None:
         self.records.append({k: np.asarray(v) for k, v in record.items()})
         self.steps += 1
+
+    def append_block(self, block: Mapping[str, np.ndarray]) -> None:
+        """Append consecutive steps given stacked along time (kept stacked: no per-step records)."""
+        if self.records:
+            self._parts.append(stack_records(self.records))
+            self.records = []
+        self._parts.append({k: np.asarray(v) for k, v in block.items()})
+        self.steps += len(block["t"])
 
     def event(self, record: Mapping[str, Any]) -> None:
         self.events.append(dict(record))
@@ -206,7 +220,8 @@ class MemoryLog:
         self.meta["outcome"], self.meta["steps"] = dict(outcome), self.steps
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return stack_records(self.records) if self.records else {}
+        parts = self._parts + ([stack_records(self.records)] if self.records else [])
+        return concatenate_parts(parts) if parts else {}
 
 
 def _blank(example: np.ndarray, n: int | None = None) -> np.ndarray:
@@ -223,6 +238,19 @@ def stack_records(records: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]
         for k, v in r.items():
             examples.setdefault(k, v)
     return {k: np.stack([r[k] if k in r else _blank(ex) for r in records]) for k, ex in examples.items()}
+
+
+def concatenate_parts(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Stacked runs of steps joined along time, as `stack_records` of all their steps would be."""
+    if len(parts) == 1:
+        return parts[0]
+    examples: dict[str, np.ndarray] = {}
+    for part in parts:
+        for k, v in part.items():
+            examples.setdefault(k, v[0])
+    steps = [len(next(iter(part.values()))) for part in parts]
+    return {k: np.concatenate([part[k] if k in part else _blank(ex[None], n) for part, n in zip(parts, steps)])
+            for k, ex in examples.items()}
 
 
 def read_events(folder: Path | str) -> list[dict]:

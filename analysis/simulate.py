@@ -42,7 +42,7 @@ from estimation.measurements import noise_factor, row_norms
 from estimation.vehicle import VehicleDynamics
 from safety import BarrierDomainError, barrier_distances, constraint_value
 
-from . import __version__
+from . import __version__, fastloop
 from .log import LogWriter, MemoryLog, write_json_atomic
 from .metrics import compute_metrics
 from .monitor import RunWatch
@@ -186,11 +186,13 @@ class _Stiff(Exception):
 
 def simulate(scenario: Scenario, law: Optional[str] = None, seed: Optional[int] = None,
              out_dir: Optional[Path | str] = None, own: Optional[str] = None, human: Optional[str] = None,
-             qp_filter: Any = None, progress: bool = False) -> SimResult:
+             qp_filter: Any = None, progress: bool = False, compiled: bool = True) -> SimResult:
     """Run the closed loop; write the log, metrics.json (and nothing else) to out_dir if given.
 
     law: nominal | robust | robust+qp | qp (default: the scenario's); seed: overrides the
-    scenario's; own/human: estimator names overriding the defaults (see analysis.stack).
+    scenario's; own/human: estimator names overriding the defaults (see analysis.stack);
+    compiled: run the samples in compiled blocks where the set-up allows it (`analysis.fastloop`:
+    the same numbers; False runs every sample through the general loop).
     """
     law = law or scenario.get("law")
     seed = scenario.get("seed") if seed is None else int(seed)
@@ -206,7 +208,7 @@ def simulate(scenario: Scenario, law: Optional[str] = None, seed: Optional[int] 
     t0 = time.perf_counter()
     watch = RunWatch(scenario, stack.params, log.event)
     watch.attach(scenario, stack)
-    outcome = _loop(scenario, stack, rng, log, progress, seed, watch)
+    outcome = _loop(scenario, stack, rng, log, progress, seed, watch, compiled)
     outcome.update(watch.finish(float(outcome.get("t_end", 0.0))))
     outcome["wall_time_s"] = time.perf_counter() - t0
     log.close(outcome)
@@ -229,7 +231,7 @@ def vehicle_rng(seed: int) -> np.random.Generator:
 
 
 def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log: Any, progress: bool,
-          seed: int, watch: RunWatch) -> dict:
+          seed: int, watch: RunWatch, compiled: bool = True) -> dict:
     dt, duration = scenario.get("dt"), scenario.get("duration")
     n_steps = int(round(duration / dt))
     vehicles = VehicleDynamics(scenario.vehicle, scenario.initial_positions, vehicle_rng(seed))
@@ -237,20 +239,33 @@ def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log
     bar = _progress(n_steps, progress, scenario.name)
     sensors = Sensors(scenario, stack.noise_free)
     offsets = scenario.offsets
+    blocks, tried = None, not compiled  # analysis.fastloop, once the stack has started
     k = 0
     try:
-        for k in range(n_steps):
+        while k < n_steps:
+            measured = None
+            if blocks is not None and not watch.monitor.open:
+                k_next, status, fields, measured = blocks.run(k, min(n_steps, k + fastloop.BLOCK))
+                _record_block(fields, k, dt, stack, offsets, log, watch, bar)
+                k = k_next
+                if status == fastloop.DONE:
+                    continue  # else sample k is measured and its interval is the general loop's
             t = k * dt
             xh, vh = scenario.human_path.state(t)
             x = vehicles.x
-            z_own, z_hp, z_hv = sensors(rng, x, xh, vh, vehicles.reported_position)
-            if k == 0:
-                stack.reset(z_own, z_hp, z_hv)
-                infeasible = _qp_infeasible_at_start(stack)
-                if infeasible is not None:
-                    return infeasible
+            if measured is not None:
+                z_own, z_hp, z_hv = measured
             else:
-                stack.measure(z_own, z_hp, z_hv, dt)
+                z_own, z_hp, z_hv = sensors(rng, x, xh, vh, vehicles.reported_position)
+                if k == 0:
+                    stack.reset(z_own, z_hp, z_hv)
+                    infeasible = _qp_infeasible_at_start(stack)
+                    if infeasible is not None:
+                        return infeasible
+                else:
+                    stack.measure(z_own, z_hp, z_hv, dt)
+            if not tried and stack.started:
+                blocks, tried = fastloop.start(scenario, stack, sensors, vehicles, rng, interval), True
             x_start, cov = x.copy(), stack.own.cov.copy()  # the covariance at t, before the prediction
             try:
                 x, out, extras = interval.run(t, dt)
@@ -270,7 +285,8 @@ def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log
             goal = xh + offsets
             watch.sample(t + dt, t, out.u_cmd, out.human_vel_hat, row_norms(x_start - goal))
             if stack.started:
-                _assure(watch, stack, t, x_start, xh, vh, out)
+                _assure(watch, stack, t, x_start, xh, vh, out.u_cmd, out.x_hat, out.human_hat, out.human_vel_hat,
+                        out.extras.get("x_pred", out.x_hat))
             log.append({"t": t, "x_true": x_start, "x_meas": z_own, "x_hat": out.x_hat, "x_cov": cov,
                         "rho1": np.full(len(x), stack.rho1), "e_x_bound": np.full(len(x), _num(stack.e_x)),
                         "e_v_bound": np.full(len(x), _num(stack.e_v)), "human_true": xh, "human_vel_true": vh,
@@ -278,6 +294,7 @@ def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log
                         "goal_true": goal, **out.record(), **extras})
             if bar is not None:
                 bar.update(1)
+            k += 1
     except (KeyboardInterrupt, SystemError) as caught:
         if not is_interruption(caught):
             raise
@@ -290,17 +307,37 @@ def _loop(scenario: Scenario, stack: ControlStack, rng: np.random.Generator, log
     return {"completed": True, "stop_reason": None, "steps": n_steps, "t_end": n_steps * dt}
 
 
+def _record_block(fields: dict[str, NDArray], k0: int, dt: float, stack: ControlStack, offsets: NDArray, log: Any,
+                  watch: RunWatch, bar: Any) -> None:
+    """Log, watch and assure the samples a compiled block ran, as the general loop does each."""
+    rec = fastloop.block_records(fields, k0, dt, stack, offsets)
+    count = len(rec["t"])
+    if count == 0:
+        return
+    log.append_block(rec)
+    d = rec["x_true"] - rec["goal_true"]
+    goal_distance = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])  # row_norms of each sample
+    for i in range(count):
+        t = float(rec["t"][i])
+        watch.sample(t + dt, t, rec["u_cmd"][i], rec["human_vel_hat"][i], goal_distance[i])
+        _assure(watch, stack, t, rec["x_true"][i], rec["human_true"][i], rec["human_vel_true"][i], rec["u_cmd"][i],
+                rec["x_hat"][i], rec["human_hat"][i], rec["human_vel_hat"][i], rec["x_hat"][i])
+    if bar is not None:
+        bar.update(count)
+
+
 def _num(v: Optional[float]) -> float:
     return math.nan if v is None else float(v)
 
 
-def _assure(watch: RunWatch, stack: ControlStack, t: float, x: NDArray, xh: NDArray, vh: NDArray, out: Any) -> None:
-    """The step's runtime-assurance check against the truth (`analysis.monitor.AssumptionWatch`)."""
+def _assure(watch: RunWatch, stack: ControlStack, t: float, x: NDArray, xh: NDArray, vh: NDArray, u_cmd: NDArray,
+            x_hat: NDArray, human_hat: NDArray, human_vel_hat: NDArray, x_law: NDArray) -> None:
+    """The step's runtime-assurance check against the truth (`analysis.monitor.AssumptionWatch`);
+    x_law: where the law kept the robots out of the robust discs (the estimates, or predicted)."""
     a = watch.assurance
-    x_law = out.extras.get("x_pred", out.x_hat)  # what the law kept out of the robust discs
-    law_state = (x_law, out.human_hat, stack.params) if a.rho_track > 0 else None
-    a.sample(t, x, xh, out.u_cmd, out.x_hat, stack.rho1, out.human_hat, out.human_vel_hat, vh,
-             stack.e_x, stack.e_v, law_state=law_state)
+    law_state = (x_law, human_hat, stack.params) if a.rho_track > 0 else None
+    a.sample(t, x, xh, u_cmd, x_hat, stack.rho1, human_hat, human_vel_hat, vh, stack.e_x, stack.e_v,
+             law_state=law_state)
     a.sample_nis(t, getattr(stack.own, "nis", None))
     a.sample_human_set(t, stack.human_set_bounds)
 

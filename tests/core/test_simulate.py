@@ -148,7 +148,7 @@ def test_ctrl_c_wrapped_by_compiled_code_ends_the_run_as_interrupted(tmp_path, m
 
     monkeypatch.setattr(ControlStack, "command", command_then_ctrl_c)
     s = load_scenario("paper-sim-consistent", {"duration": 20.0})
-    r = simulate(s, law="robust", out_dir=tmp_path)
+    r = simulate(s, law="robust", out_dir=tmp_path, compiled=False)  # the compiled blocks: test_fastloop.py
     assert r.outcome["stop_reason"] == "interrupted" and r.outcome["exit_code"] == 130
     _, arrays = read_log(tmp_path / "log")
     assert 0 < len(arrays["t"]) == r.outcome["steps"]
