@@ -60,7 +60,8 @@ def warm_up() -> None:
 
     compile_kernels()
     s = load_scenario("paper-sim-consistent")
-    for law in ("robust+qp", "qp"):  # the gradient law, both estimators, the QP filter, the metrics
+    # the compiled blocks (the gradient law, both estimators: analysis.fastloop), the QP filter, the metrics
+    for law in ("robust", "robust+qp", "qp"):
         simulate(s.with_overrides({"duration": 2 * s.get("dt")}), law=law)
 
 

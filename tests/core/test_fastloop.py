@@ -13,8 +13,7 @@ import pytest
 import analysis.fastloop as fastloop
 from analysis.log import read_events, read_log
 from analysis.scenario import load_scenario
-from analysis.simulate import Sensors, _Interval, simulate
-from analysis.monitor import RunWatch
+from analysis.simulate import Sensors, simulate
 from analysis.stack import ControlStack
 from estimation.vehicle import VehicleDynamics
 
