@@ -27,11 +27,11 @@ enclosures tight.  A test pins it to `safety.barriers.barrier_function`.
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import casadi as ca
 
-from safety.barriers import PARAM_NAMES, connectivity_term, symbolic_barrier
+from safety.barriers import PARAM_NAMES, _norm, connectivity_term, symbolic_barrier
 
 
 class BarrierExpr(NamedTuple):
@@ -42,6 +42,16 @@ class BarrierExpr(NamedTuple):
     params: ca.SX
     terms: list
     V: ca.SX
+    lower: Optional[ca.SX] = None  # the clamps of `interval_friendly_barrier(clamped=True)`
+
+
+def n_clamps(K: int) -> int:
+    """Number of log arguments of V_i with K neighbours (`interval_friendly_barrier`'s ``lower``)."""
+    return 4 + 2 * K
+
+
+def _log_of(c: ca.SX, lower) -> ca.SX:
+    return ca.log(c) if lower is None else ca.log(ca.fmax(c, lower))
 
 
 def smooth_bump(d: ca.SX, R_z: ca.SX, R_s: ca.SX) -> ca.SX:
@@ -54,32 +64,63 @@ def smooth_bump(d: ca.SX, R_z: ca.SX, R_s: ca.SX) -> ca.SX:
     return ca.if_else(d <= R_z, 1.0, ca.if_else(d >= R_s, 0.0, (1.0 - tau) ** 2 * (1.0 + 2.0 * tau)))
 
 
-def collision_term(x: ca.SX, xd: ca.SX, y: ca.SX, d_s: ca.SX, R_z: ca.SX, R_s: ca.SX) -> ca.SX:
-    """V_ij = σ_ij·q_ij² of (8)–(12), as safety.barriers.collision_term but with `smooth_bump`."""
+def collision_term(x: ca.SX, xd: ca.SX, y: ca.SX, d_s: ca.SX, R_z: ca.SX, R_s: ca.SX,
+                   lower: Optional[tuple] = None) -> ca.SX:
+    """V_ij = σ_ij·q_ij² of (8)–(12), as safety.barriers.collision_term but with `smooth_bump`.
+    ``lower`` = (L_x, L_d): c_x and c_d enter their logarithms as max(c, L) (see
+    `interval_friendly_barrier`)."""
+    Lx, Ld = (None, None) if lower is None else lower
     diff = x - y
     c_x = ca.dot(diff, diff) - d_s**2  # (8)
     dist = ca.sqrt(ca.dot(diff, diff))
     c_d = ca.dot(xd - y, xd - y) - d_s**2
-    q = -ca.log(c_x) + ca.log(c_d)  # (9)–(10)
+    q = -_log_of(c_x, Lx) + _log_of(c_d, Ld)  # (9)–(10)
     return ca.if_else(dist < R_s, smooth_bump(dist, R_z, R_s) * q**2, 0.0)  # (11)–(12)
 
 
-def interval_friendly_barrier(K: int, delta: float) -> BarrierExpr:
+def clamped_connectivity_term(x: ca.SX, xd: ca.SX, R: ca.SX, x0: ca.SX, Lx: ca.SX, Ld: ca.SX) -> ca.SX:
+    """safety.barriers.connectivity_term (V_i0 = r_i0² of (2)–(7)) with c_i0(x_i) = R − ‖x_i − x0‖
+    entering (3) as max(c, L_x), and c_i0(x_id) entering (3) and (5) as max(c, L_d)."""
+    rx, rd = _norm(x - x0), _norm(xd - x0)
+    cd = ca.fmax(R - rd, Ld)
+    b_x = -ca.log(ca.fmax(R - rx, Lx))  # (3)
+    b_d = -ca.log(cd)
+    grad_b_d = (xd - x0) / (rd * cd)  # (5)
+    r = b_x - b_d - ca.dot(grad_b_d, x - xd)  # (4)
+    return r**2  # (7)
+
+
+def interval_friendly_barrier(K: int, delta: float, clamped: bool = False) -> BarrierExpr:
     """V_i (14) with K neighbour slots (all used): the symbols of safety.barriers.symbolic_barrier,
-    its connectivity term (2)–(7), and the collision terms (8)–(12) with `smooth_bump`."""
+    its connectivity term (2)–(7), and the collision terms (8)–(12) with `smooth_bump`.
+
+    clamped: every argument c of a logarithm of (3) and (9)–(10) enters it as max(c, L) with L
+    the symbol ``lower`` (`n_clamps(K)` entries: c_i0(x_i), c_i0(x_id), then c_x and c_d of the
+    human, then of each neighbour).  Wherever c ≥ L this is V_i itself.  The interval verifier
+    passes, per box, lower bounds of each c over every *admissible* state (error discs, not the
+    squares that cover them), so the clamped function equals V_i at every admissible point of
+    the box and its enclosure stays bounded where a square's corners alone reach a barrier's
+    singularity (e.g. the goal estimate x̂_h + d_i and a neighbour's estimate, each in a disc:
+    ‖x̂_id − x̂_j‖ ≥ ‖x_id − x_j‖ − e_x − ρ₁ > d_s, but not over the squares)."""
     s = symbolic_barrier(K, delta)
     P = s.params
     R, x0, d_s, d_s_h, R_z, R_s = P[0], P[1:3], P[3], P[4], P[5], P[6]
     xd = s.human + s.offset  # (6)
-    terms = [connectivity_term(s.x, xd, R, x0), collision_term(s.x, xd, s.human, d_s_h, R_z, R_s)]
+    L = ca.SX.sym("lower", n_clamps(K)) if clamped else None
+    if clamped:
+        terms = [clamped_connectivity_term(s.x, xd, R, x0, L[0], L[1]),
+                 collision_term(s.x, xd, s.human, d_s_h, R_z, R_s, (L[2], L[3]))]
+    else:
+        terms = [connectivity_term(s.x, xd, R, x0), collision_term(s.x, xd, s.human, d_s_h, R_z, R_s)]
     for k in range(K):
-        terms.append(collision_term(s.x, xd, s.neighbours[:, k], d_s, R_z, R_s))
+        terms.append(collision_term(s.x, xd, s.neighbours[:, k], d_s, R_z, R_s,
+                                    (L[4 + 2 * k], L[5 + 2 * k]) if clamped else None))
     S = 0
     for t in terms:
         S = S + ca.fabs(t) ** float(delta)
     v = S ** (1.0 / float(delta))
     V = 1.0 - 1.0 / (1.0 + v)
-    return BarrierExpr(s.x, s.human, s.offset, s.neighbours, s.params, terms, V)
+    return BarrierExpr(s.x, s.human, s.offset, s.neighbours, s.params, terms, V, L)
 
 
 def structured_gradient(b: BarrierExpr, delta: float, wrt: list) -> ca.SX:
@@ -114,7 +155,10 @@ class ClosedLoop(NamedTuple):
     g, ĝ, s as in the module doc (2×1 each) with their Jacobians ∂g/∂x_i, ∂s/∂x_i (2×2)
     and ∂ĝ/∂(x̂_i, x̂_h, Ŷ) (2×(4+2K)), for mean-value enclosures.  ``V`` gives (V_i, ∇_{x_i}V_i) at the
     true state with P_V; ``terms`` gives each term with its gradients w.r.t. x_i and
-    x_id, for testing the paper's identity.
+    x_id, for testing the paper's identity.  ``Fc`` and ``values_c`` are F and ``values`` built
+    from the clamped V_i (`interval_friendly_barrier(clamped=True)`) with two more inputs, the
+    lower bounds L (true state) and L̂ (estimates) of the logarithms' arguments: the interval
+    verifier's functions.
     """
 
     K: int
@@ -124,16 +168,19 @@ class ClosedLoop(NamedTuple):
     values: ca.Function
     W: ca.Function
     hessian: ca.Function
+    Fc: Optional[ca.Function] = None
+    values_c: Optional[ca.Function] = None
+    exact: Optional[ca.Function] = None
+    exact_values: Optional[ca.Function] = None
+    exact_rest: Optional[ca.Function] = None
+    exact_rest_values: Optional[ca.Function] = None
 
 
-@lru_cache(maxsize=16)
-def closed_loop(K: int, delta: float) -> ClosedLoop:
-    true = interval_friendly_barrier(K, delta)
-    est = interval_friendly_barrier(K, delta)
-    PL = est.params
+def _fields(true: BarrierExpr, est: BarrierExpr, delta: float, K: int, follow: ca.SX):
+    """g, ĝ, s (module doc) and their Jacobians for mean-value enclosures (g and s in x_i, ĝ in
+    (x̂_i, x̂_h, Ŷ)); ĝ with the law's offset replaced by the true d_i."""
     g = structured_gradient(true, delta, [true.x])
     ghat = structured_gradient(est, delta, [est.x])
-    follow = ca.SX.sym("follow")
     # s: the derivative along a common translation of x_i, x_h and (if they follow) the x_j
     s = structured_gradient(true, delta, [true.x, true.human])
     if K:
@@ -142,7 +189,6 @@ def closed_loop(K: int, delta: float) -> ClosedLoop:
                                                                     + ca.repmat(Ysum, 1, K)) for t in true.terms]),
                                  delta, [Ysum])
         s = s + follow * ca.substitute(sY, Ysum, ca.DM.zeros(2))
-    Yv = ca.vec(true.neighbours)
     Yhv = ca.vec(est.neighbours)
     # Jacobians for mean-value enclosures: g and s vary with x_i only (x_h and the x_j
     # are points), ĝ with (x̂_i, x̂_h, Ŷ)
@@ -152,12 +198,23 @@ def closed_loop(K: int, delta: float) -> ClosedLoop:
     Jgh = ca.jacobian(ghat, ca.vertcat(*zhat))
     # the law uses the same offset d_i as the true goal
     ghat, Jgh = (ca.substitute(e, est.offset, true.offset) for e in (ghat, Jgh))
+    return g, Jg, ghat, Jgh, s, Js
+
+
+@lru_cache(maxsize=16)
+def closed_loop(K: int, delta: float) -> ClosedLoop:
+    true = interval_friendly_barrier(K, delta)
+    est = interval_friendly_barrier(K, delta)
+    PL = est.params
+    follow = ca.SX.sym("follow")
+    g, Jg, ghat, Jgh, s, Js = _fields(true, est, delta, K, follow)
+    Yv = ca.vec(true.neighbours)
+    Yhv = ca.vec(est.neighbours)
+    names_in = ["x", "x_h", "d", "Y", "xhat", "xhhat", "Yhat", "P_V", "P_law", "follow"]
     F = ca.Function(
         f"closed_loop_K{K}",
         [true.x, true.human, true.offset, Yv, est.x, est.human, Yhv, true.params, PL, follow],
-        [ca.densify(e) for e in (g, Jg, ghat, Jgh, s, Js)],
-        ["x", "x_h", "d", "Y", "xhat", "xhhat", "Yhat", "P_V", "P_law", "follow"],
-        ["g", "Jg", "ghat", "Jghat", "s", "Js"],
+        [ca.densify(e) for e in (g, Jg, ghat, Jgh, s, Js)], names_in, ["g", "Jg", "ghat", "Jghat", "s", "Js"],
     )
     Vf = ca.Function(f"V_K{K}", [true.x, true.human, true.offset, Yv, true.params], [true.V, g],
                      ["x", "x_h", "d", "Y", "P"], ["V", "g"])
@@ -169,11 +226,31 @@ def closed_loop(K: int, delta: float) -> ClosedLoop:
                     ["x", "x_h", "d", "Y", "P"], ["terms"])
     values = ca.Function(f"closed_loop_values_K{K}",
                          [true.x, true.human, true.offset, Yv, est.x, est.human, Yhv, true.params, PL, follow],
-                         [ca.densify(e) for e in (g, ghat, s)],
-                         ["x", "x_h", "d", "Y", "xhat", "xhhat", "Yhat", "P_V", "P_law", "follow"], ["g", "ghat", "s"])
+                         [ca.densify(e) for e in (g, ghat, s)], names_in, ["g", "ghat", "s"])
+    # the interval verifier's functions: the same with every logarithm's argument clamped
+    tc, ec = interval_friendly_barrier(K, delta, clamped=True), interval_friendly_barrier(K, delta, clamped=True)
+    fc = ca.SX.sym("follow")
+    gc, Jgc, ghc, Jghc, sc, Jsc = _fields(tc, ec, delta, K, fc)
+    ins_c = [tc.x, tc.human, tc.offset, ca.vec(tc.neighbours), ec.x, ec.human, ca.vec(ec.neighbours), tc.params,
+             ec.params, fc, tc.lower, ec.lower]
+    Fc = ca.Function(f"closed_loop_clamped_K{K}", ins_c, [ca.densify(e) for e in (gc, Jgc, ghc, Jghc, sc, Jsc)],
+                     names_in + ["L", "Lhat"], ["g", "Jg", "ghat", "Jghat", "s", "Js"])
+    values_c = ca.Function(f"closed_loop_values_clamped_K{K}", ins_c, [ca.densify(e) for e in (gc, ghc, sc)],
+                           names_in + ["L", "Lhat"], ["g", "ghat", "s"])
+    # without estimation errors (x̂ = x, the law's parameters V's own) ĝ = g: g, s and their
+    # Jacobians suffice (`exact`), and g alone with the human at rest (`exact_rest`)
+    ins_e = [tc.x, tc.human, tc.offset, ca.vec(tc.neighbours), tc.params, fc, tc.lower]
+    names_e = ["x", "x_h", "d", "Y", "P_V", "follow", "L"]
+    exact = ca.Function(f"closed_loop_exact_K{K}", ins_e, [ca.densify(e) for e in (gc, Jgc, sc, Jsc)], names_e,
+                        ["g", "Jg", "s", "Js"])
+    exact_values = ca.Function(f"closed_loop_exact_values_K{K}", ins_e, [ca.densify(e) for e in (gc, sc)], names_e,
+                               ["g", "s"])
+    exact_rest = ca.Function(f"closed_loop_rest_K{K}", ins_e, [ca.densify(e) for e in (gc, Jgc)], names_e, ["g", "Jg"])
+    exact_rest_values = ca.Function(f"closed_loop_rest_values_K{K}", ins_e, [ca.densify(gc)], names_e, ["g"])
     return ClosedLoop(K, F, Vf, T, values, _worst_case_W(K, true, est, g, ghat, s, follow),
                       ca.Function(f"grad_hess_K{K}", [true.x, true.human, true.offset, Yv, true.params],
-                                  [ca.densify(g), ca.densify(Jg)], ["x", "x_h", "d", "Y", "P"], ["g", "H"]))
+                                  [ca.densify(g), ca.densify(Jg)], ["x", "x_h", "d", "Y", "P"], ["g", "H"]),
+                      Fc, values_c, exact, exact_values, exact_rest, exact_rest_values)
 
 
 def _worst_case_W(K: int, true: BarrierExpr, est: BarrierExpr, g, ghat, s, follow) -> ca.Function:

@@ -256,8 +256,16 @@ class _Evaluator:
     def __init__(self, st: Setting):
         self.st = st
         self.cl = closed_loop(st.K, st.params_V.delta)
-        self.IF = compiled(self.cl.F)
-        self.IV = compiled(self.cl.values)
+        self.IF = compiled(self.cl.Fc)
+        self.IV = compiled(self.cl.values_c)
+        # no estimation error and the law's parameters V's own: ĝ = g at every admissible state, so
+        # W = −k‖g‖² + v_max‖s‖ + e_v‖g‖ needs g and s only (and g alone with the human at rest)
+        self.exact = st.rho1 == 0 and st.e_x == 0 and st.ne == 0 and \
+            np.array_equal(param_vector(st.params_V), param_vector(st.params_law))
+        if self.exact:
+            rest = st.v_max == 0
+            self.IE = compiled(self.cl.exact_rest if rest else self.cl.exact)
+            self.IEV = compiled(self.cl.exact_rest_values if rest else self.cl.exact_values)
         self.Y = np.asarray(st.neighbours, float).reshape(st.K, 2)
         self.Yv = self.Y.reshape(-1)  # column-major vec of the 2×K matrix: x0, y0, x1, y1, ...
         self.PV = param_vector(st.params_V)
@@ -286,6 +294,41 @@ class _Evaluator:
         return [(lo[:, 0:2].T, hi[:, 0:2].T), (xh, xh), pt(st.offset), (Y.lo, Y.hi), (xhat.lo, xhat.hi),
                 (xhh.lo, xhh.hi), (Yh.lo, Yh.hi), pt(self.PV), pt(self.PL), pt([float(st.follow)])]
 
+    def lower_bounds(self, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
+        """Per x-box (rows of lo, hi), lower bounds L (true state) and L̂ (estimates) of the arguments
+        of V_i's logarithms (closed_loop.interval_friendly_barrier's clamps, in its order) over every
+        admissible state: x_i in the box, the true neighbours in their discs of radius τ, the
+        estimates in their discs (‖e_i‖ ≤ ρ₁, ‖e_h‖ ≤ e_x, ‖e_j‖ ≤ ρ₁) — discs, not the squares
+        that cover them.  Each is lowered by 10⁻¹⁰ of the magnitudes it is computed from, which
+        covers the rounding of these few float operations many times over.  −∞ where the box
+        bounds the argument by itself (the true c_i0 and the true human term)."""
+        st, pv, pl = self.st, self.st.params_V, self.st.params_law
+        B, K = len(lo), st.K
+        x0, xh, goal = np.asarray(pv.x0, float), np.asarray(st.human, float), st.goal
+        tau, ne = st.neighbour_tube, st.ne
+        L = np.full((4 + 2 * K, B), -np.inf)
+        Lh = np.full((4 + 2 * K, B), -np.inf)
+        lo2, hi2 = lo[:, 0:2], hi[:, 0:2]
+
+        def sq_minus(dist, d):  # (max(0, dist))² − d², lowered
+            a = np.maximum(dist, 0.0)
+            return a * a - d * d - 1e-10 * (1.0 + a * a + d * d)
+
+        far0 = _far_dist_lohi(lo2, hi2, x0)
+        Lh[0] = pl.R - (far0 + st.rho1) - 1e-10 * (1.0 + pl.R + far0 + st.rho1)
+        rd = float(np.linalg.norm(goal - x0))
+        Lh[1] = pl.R - (rd + st.e_x) - 1e-10 * (1.0 + pl.R + rd + st.e_x)
+        Lh[2] = sq_minus(_near_dist(lo2, hi2, xh) - st.rho1 - st.e_x, pl.d_s_h)
+        Lh[3] = sq_minus(np.full(B, float(np.linalg.norm(st.offset))), pl.d_s_h)
+        for j, y in enumerate(self.Y):
+            near = _near_dist(lo2, hi2, y)
+            dgy = float(np.linalg.norm(goal - y))
+            L[4 + 2 * j] = sq_minus(near - tau, pv.d_s)
+            L[5 + 2 * j] = sq_minus(np.full(B, dgy - tau), pv.d_s)
+            Lh[4 + 2 * j] = sq_minus(near - st.rho1 - ne - tau, pl.d_s)
+            Lh[5 + 2 * j] = sq_minus(np.full(B, dgy - st.e_x - ne - tau), pl.d_s)
+        return L, Lh
+
     def upper_bound(self, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
         """Sound upper bound of W on each box (rows of lo/hi: x(2), e_i(2), e_h(2)) and the flag.
 
@@ -293,8 +336,12 @@ class _Evaluator:
         the mean-value form v(c) + J(X)·(X − c), which is tight for small boxes."""
         B = lo.shape[0]
         cc = np.clip(0.5 * (lo + hi), lo, hi)
-        box_in = self._inputs(lo, hi, point_neighbours=False)
-        cen_in = self._inputs(cc, cc, point_neighbours=True)
+        # one clamped function per box (the same bounds at its centre: the mean-value form is of it)
+        L, Lh = self.lower_bounds(lo, hi)
+        if self.exact:
+            return self._upper_bound_exact(lo, hi, cc, L)
+        box_in = self._inputs(lo, hi, point_neighbours=False) + [(L, L), (Lh, Lh)]
+        cen_in = self._inputs(cc, cc, point_neighbours=True) + [(L, L), (Lh, Lh)]
         g, Jg, gh, Jgh, s, Js = self.IF(box_in)
         gc, ghc, sc = self.IV(cen_in)
         dx = self._dev(box_in, cen_in, 0)
@@ -307,6 +354,33 @@ class _Evaluator:
             f = I.mul(I.Interval.of(np.full(B, float(self.st.gain))), f)
         total = f
         for vec, scale in ((S, self.st.v_max), (G, self.st.e_v)):
+            if scale == 0.0:
+                continue
+            m2 = I.add(I.sq(vec[0]), I.sq(vec[1]))
+            norm = I.sqrt(I.Interval(m2.hi, m2.hi, m2.bad))
+            total = I.add(total, I.mul(I.Interval.of(np.full(B, scale)), norm))
+        return total.hi, total.bad
+
+    def _upper_bound_exact(self, lo: NDArray, hi: NDArray, cc: NDArray, L: NDArray) -> tuple[NDArray, NDArray]:
+        """`upper_bound` without estimation errors: W = −k‖g‖² + v_max‖s‖ + e_v‖g‖ (ĝ = g), g and s
+        each natural ∩ mean-value in x_i (the neighbours anywhere in their tubes, also at the centre)."""
+        st = self.st
+        B = lo.shape[0]
+        box_in = self._inputs(lo, hi, point_neighbours=False)
+        cen_in = self._inputs(cc, cc, point_neighbours=True)
+        keep = [0, 1, 2, 3, 7, 9]  # x, x_h, d, Y, P_V, follow
+        bi, ci = [box_in[k] for k in keep] + [(L, L)], [cen_in[k] for k in keep] + [(L, L)]
+        out, cen = self.IE(bi), self.IEV(ci)
+        dx = self._dev(box_in, cen_in, 0)
+        G = [_mean_value(out[0], out[1], cen[0], dx, r) for r in range(2)]
+        m2g = I.add(I.sq(G[0]), I.sq(G[1]))
+        total = I.Interval(-float(st.gain) * m2g.lo, -float(st.gain) * m2g.lo, m2g.bad)
+        # −k·min‖g‖² rounded up: k·a ≥ its float product's rounding-down
+        total = I.Interval(I._up(total.lo), I._up(total.hi), total.bad)
+        terms = [(G, st.e_v)]
+        if st.v_max != 0.0:
+            terms.append(([_mean_value(out[2], out[3], cen[1], dx, r) for r in range(2)], st.v_max))
+        for vec, scale in terms:
             if scale == 0.0:
                 continue
             m2 = I.add(I.sq(vec[0]), I.sq(vec[1]))
