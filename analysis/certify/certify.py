@@ -81,7 +81,7 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
 
     neighbour_tube: the radius τ around its goal within which every other robot may be (default: the
     mean goal error over the last 20 % of the scenario's own simulation when ``measure``, else 0).
-    worst_budget: boxes per margin of the worst-case search (`worst`) of the regions of the theorem
+    worst_budget: boxes of the worst-case search (all margins at once) (`worst`) of the regions of the theorem
     the verdict is about (4 for the robust laws, else 1).
     Ctrl-C, SIGTERM and SIGHUP (turned into KeyboardInterrupt by the CLI) end the run with what
     was finished: ``interrupted`` names the signal and its exit code, ``complete`` is false."""

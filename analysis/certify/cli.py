@@ -35,8 +35,8 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-boxes", type=int, default=15_000,
                         help="box budget per region and per critical-point search (default 15000)")
     parser.add_argument("--worst-boxes", type=int, default=4000,
-                        help="box budget per margin of the worst-case search of each region, beyond the "
-                             "region's first pass (default 4000)")
+                        help="box budget of the worst-case search of each region (all margins share one "
+                             "branch and bound), beyond the region's first pass (default 4000)")
     parser.add_argument("--law", default=None, choices=_laws(), help="law to certify (default: the scenario's)")
     parser.add_argument("--e-x", type=float, default=None, help="bound on ‖x_h − x̂_h‖ [m] (default: from the estimator)")
     parser.add_argument("--e-v", type=float, default=None, help="bound on ‖v_h − v̂_h‖ [m/s] (default: from the estimator)")

@@ -16,16 +16,22 @@ R_m, so the true worst case lies in [found, upper_bound].
 
 V̇_i grows without bound toward the edge of the law's domain (an estimate at R_robust or at
 d_s_robust of the estimated human: the barrier's logarithms diverge) and toward the edge of
-V_i's own domain, so the worst case is stated at margins m from both: R_m is the union of the
-boxes of side ≤ h = res.cell/2 none of whose points lies within m of where the law may be
-undefined (`verify.law_undefined` with every reach grown by m) or of the edge of V_i's domain (the
-workspace circle, the safety discs).  Every point of R_m is at least m from those edges, and R_m
-holds every point at least m + √2·h from them.  The ball of radius ρ_min around the goal that
-the decrease verification leaves out is left out the same way (V̇_i → 0 there, and the enclosures
-of the δ-norm's S^(−(δ−1)/δ) diverge as every term vanishes).  For the same reason a box whose
-estimates can put x̂_i on the estimated goal (within ρ₁ + e_x of the goal) keeps an unbounded
-enclosure however its errors are split: the upper bound is then +inf (null in the JSON), said, not
-hidden.
+V_i's own domain, so the worst case is stated at margins m from both: R_m is the union of
+boxes none of whose points lies within m of where the law may be undefined (`verify.law_undefined`
+with every reach grown by m) or of the edge of V_i's domain (the workspace circle, the safety
+discs); boxes are split down to the side h = res.cell/2 where they are near an edge, so R_m holds
+every point at least m + √2·h from those edges.  The ball of radius ρ_min around the goal that
+the decrease verification leaves out is left out the same way (V̇_i → 0 there).  All margins are
+searched by one branch and bound (`worst_at_margins`): each box knows the margins whose region
+holds it, and the ``budget`` is shared.
+
+The bounds stay finite: the interval function is V_i with every logarithm's argument clamped
+below by its bound over the admissible (disc) errors (`verify._Evaluator.lower_bounds`,
+closed_loop's clamps): the squares that cover the error discs reach past a barrier's singularity
+at their corners (e.g. the estimated goal x̂_h + d_i within d_s_robust of a neighbour's estimate,
+or x̂_i beyond R_robust) where no admissible estimate goes, and without the clamp those boxes'
+bounds were +inf however far their errors were split.  An upper bound that is still +inf (null in
+the JSON) would be said, not hidden.
 """
 
 from __future__ import annotations
@@ -75,64 +81,148 @@ def near_edges(st: Setting, lo: NDArray, hi: NDArray, m: float) -> NDArray:
     return out
 
 
-def _region_boxes(st: Setting, res: Resolution, m: float, cell: float) -> tuple[NDArray, NDArray]:
-    """The boxes of R_m (x-boxes with their full error boxes), split in x down to ``cell``."""
+def _region_boxes(st: Setting, res: Resolution, margins, cell: float) -> tuple[NDArray, NDArray, NDArray]:
+    """The boxes of R_m for every margin at once (x-boxes with their full error boxes) and each box's
+    level: the number of margins (sorted) whose R_m holds it.  A box is split in x down to ``cell``
+    while it is near an edge at the largest margin, dropped at that size if near at the smallest,
+    so that R_m — the boxes of level > the margin's index — is the union of boxes none of whose
+    points lies within m of an edge, and holds every point at least m + √2·cell from them."""
+    ms = sorted(margins)
     lo, hi = _initial_boxes(st, res)
-    keep_lo, keep_hi = [], []
+    keep_lo, keep_hi, keep_lv = [], [], []
     while len(lo):
         o = _outside(st, lo, hi)
         lo, hi = lo[~o], hi[~o]
-        near = near_edges(st, lo[:, 0:2], hi[:, 0:2], m) | (_near_dist(lo[:, 0:2], hi[:, 0:2], st.goal) < res.inner)
-        keep_lo.append(lo[~near])
-        keep_hi.append(hi[~near])
+        goal = _near_dist(lo[:, 0:2], hi[:, 0:2], st.goal) < res.inner
+        level = np.zeros(len(lo), np.int64)
+        for m in ms:  # near_edges grows with m: the margins a box is far enough for are a prefix
+            level += ~(near_edges(st, lo[:, 0:2], hi[:, 0:2], m) | goal)
         wide = (hi[:, 0:2] - lo[:, 0:2]).max(axis=1) > cell
-        lo, hi = _split_x(lo[near & wide], hi[near & wide])
-    return np.vstack(keep_lo), np.vstack(keep_hi)
+        keep = (level == len(ms)) | ((level > 0) & ~wide)
+        keep_lo.append(lo[keep])
+        keep_hi.append(hi[keep])
+        keep_lv.append(level[keep])
+        lo, hi = _split_x(lo[~keep & wide], hi[~keep & wide])
+    return np.vstack(keep_lo), np.vstack(keep_hi), np.concatenate(keep_lv)
 
 
 def worst_case(st: Setting, res: Resolution, margin: float, rng: np.random.Generator,
                budget: int = 4000, rtol: float = 0.02, atol: float = 1e-4, refine: int = 16) -> WorstCase:
-    """Branch-and-bound maximisation of W over R_margin and every admissible error (module doc):
-    the region's boxes (R_m built at the side res.cell/2), then ``budget`` more evaluations of their
-    children, split down to res.cell/refine (position) and the error side of ``res`` (an unbounded
-    box's errors down to 1/16 of the smaller radius)."""
-    fine = replace(res, cell=res.cell / refine)
+    """The worst case at one margin (`worst_at_margins` with that margin alone)."""
+    return worst_at_margins(st, res, (margin,), rng, budget, rtol, atol, refine)[0]
+
+
+def worst_at_margins(st: Setting, res: Resolution, margins, rng: np.random.Generator, budget: int = 4000,
+                     rtol: float = 0.02, atol: float = 1e-4, refine: int = 16) -> list[WorstCase]:
+    """Branch-and-bound maximisation of W over R_m and every admissible error for every margin m
+    at once (module doc): the regions' boxes (built at the side res.cell/2, each with the margins it
+    belongs to), then ``budget`` more evaluations of their children, shared by the margins, split
+    down to res.cell/refine (position) and 1/16 of the smaller error radius (errors).  A box is
+    dropped when its bound is below the best point found for the largest margin it belongs to (the
+    smallest best of its margins); the search stops when every margin's gap is closed or the budget
+    is spent.  Per margin: the best point in its region, and the largest bound over its boxes."""
+    ms = sorted(float(m) for m in margins)
+    M = len(ms)
     radii = [r for r in (st.rho1, st.e_x) if r > 0]
-    loose = replace(res, cell=res.cell, error=min(radii) / 16 if radii else None)
-    new_lo, new_hi = _region_boxes(st, res, margin, res.cell / 2)
-    budget += len(new_lo)  # the region's first pass, then the refinements
-    area = float(np.prod(new_hi[:, 0:2] - new_lo[:, 0:2], axis=1).sum()) if len(new_lo) else 0.0
+    err = min(radii) / 16 if radii else None
+    fine = replace(res, cell=res.cell / refine, error=err)
+    loose = replace(res, cell=res.cell, error=err)
+    new_lo, new_hi, new_lv = _region_boxes(st, res, ms, res.cell / 2)
+    budget += len(new_lo)  # the regions' first pass, then the refinements
+    a = np.prod(new_hi[:, 0:2] - new_lo[:, 0:2], axis=1) if len(new_lo) else np.zeros(0)
+    areas = [float(a[new_lv > k].sum()) for k in range(M)]
     if not len(new_lo):
-        return WorstCase(margin, None, None, None, None, -np.inf, None, 0, True, 0.0)
+        return [WorstCase(m, None, None, None, None, -np.inf, None, 0, True, 0.0) for m in ms]
     ev = _Evaluator(st)
-    best = _Best()
-    lo, hi, U = new_lo[:0], new_hi[:0], np.zeros(0)
-    n_eval, final_U = 0, -np.inf  # final_U: the largest bound of boxes too small to split
+    best = [_Best() for _ in ms]
+    lo, hi, U, lv = new_lo[:0], new_hi[:0], np.zeros(0), np.zeros(0, np.int64)
+    n_eval = 0
+    final_U = np.full(M, -np.inf)  # per margin: the largest bound of boxes too small to split
+
+    def best_W() -> NDArray:
+        return np.array([b.W for b in best])
+
+    def top() -> NDArray:
+        return np.array([max(final_U[k], float(U[lv > k].max(initial=-np.inf))) for k in range(M)])
+
     while True:
         if len(new_lo):
             n_eval += len(new_lo)
             Un, _ = ev.upper_bound(new_lo, new_hi)
             Un = np.where(np.isnan(Un), np.inf, Un)
-            best.ascend(ev, new_lo, new_hi, Un, rng)
-            lo, hi, U = np.vstack([lo, new_lo]), np.vstack([hi, new_hi]), np.concatenate([U, Un])
-        alive = U > best.W  # a box whose bound is below a found point cannot hold the worst case
-        lo, hi, U = lo[alive], hi[alive], U[alive]
-        top = max(final_U, float(U.max(initial=-np.inf)))
-        if not len(U) or top - best.W <= atol + rtol * abs(best.W) or n_eval >= budget:
+            z, W, zl = _ascend(ev, new_lo, new_hi, Un, new_lv, M, rng)
+            for k in range(M):  # the ascent's points count for the margins of the box they are in
+                best[k].offer(z[zl > k], W[zl > k])
+            for k in range(M - 2, -1, -1):  # R_m shrinks with m: a point of a larger margin's region counts
+                best[k].take(best[k + 1])
+            lo, hi = np.vstack([lo, new_lo]), np.vstack([hi, new_hi])
+            U, lv = np.concatenate([U, Un]), np.concatenate([lv, new_lv])
+        bw = best_W()
+        alive = U > bw[lv - 1]  # below the best of its largest margin: it holds no margin's worst case
+        lo, hi, U, lv = lo[alive], hi[alive], U[alive], lv[alive]
+        t = top()
+        done = t - bw <= atol + rtol * np.abs(bw)
+        if not len(U) or done.all() or n_eval >= budget:
             break
         pick = np.argsort(-U)[:512]  # the largest bounds first
         rest = np.ones(len(U), bool)
         rest[pick] = False
-        # an unbounded box is one whose covering error squares reach past the law's domain: split
-        # its errors (the discs stay inside it by the margin), not its position
+        # an unbounded box: split its errors (the discs stay inside the law's domain by the margin)
         inf = ~np.isfinite(U[pick])
-        parts = [_split(lo[pick][m], hi[pick][m], st, r) for m, r in ((~inf, fine), (inf, loose))]
+        parts, lvs = [], []
+        for m_, r in ((~inf, fine), (inf, loose)):
+            plo, phi, plv, pU = lo[pick][m_], hi[pick][m_], lv[pick][m_], U[pick][m_]
+            clo, chi, final = _split(plo, phi, st, r)
+            for k in range(M):
+                sel = final & (plv > k)
+                final_U[k] = max(final_U[k], float(pU[sel].max(initial=-np.inf)))
+            parts.append((clo, chi))
+            # _split's children: 4 per split box, in blocks of the split boxes, the outside ones dropped
+            lvs.append(_child_levels(plo[~final], phi[~final], plv[~final], clo, chi))
         new_lo, new_hi = np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts])
-        for m, p in zip((~inf, inf), parts):
-            final_U = max(final_U, float(U[pick][m][p[2]].max(initial=-np.inf)))
-        lo, hi, U = lo[rest], hi[rest], U[rest]
-    upper = max(best.W, final_U, float(U.max(initial=-np.inf)))
-    return best.result(st, margin, upper, n_eval, upper - best.W <= atol + rtol * abs(best.W), area)
+        new_lv = np.concatenate(lvs)
+        lo, hi, U, lv = lo[rest], hi[rest], U[rest], lv[rest]
+    t, bw = top(), best_W()
+    out = []
+    for k, m in enumerate(ms):
+        upper = max(bw[k], t[k])
+        out.append(best[k].result(st, m, upper, n_eval, bool(upper - bw[k] <= atol + rtol * abs(bw[k])), areas[k]))
+    return out
+
+
+def _ascend(ev: _Evaluator, lo: NDArray, hi: NDArray, U: NDArray, lv: NDArray, M: int,
+            rng: np.random.Generator, per_call: int = 256) -> tuple[NDArray, NDArray, NDArray]:
+    """Projected gradient ascent (refute.ascend) over the x-boxes with the largest bounds (for each
+    margin, the most promising of its own boxes); the error boxes are the full discs, which the
+    ascent searches anyway.  Returns the points, W there and the level of their x-box."""
+    xb, inv = np.unique(np.hstack([lo[:, 0:2], hi[:, 0:2]]), axis=0, return_inverse=True)
+    inv = inv.ravel()
+    key = np.full(len(xb), -np.inf)
+    np.maximum.at(key, inv, U)
+    xl = np.zeros(len(xb), np.int64)
+    np.maximum.at(xl, inv, lv)
+    if len(xb) > per_call:
+        pick = np.zeros(len(xb), bool)
+        for k in range(M):  # the largest bounds among the boxes of each margin
+            cand = np.flatnonzero(xl > k)
+            pick[cand[np.argsort(-key[cand])[:max(1, per_call // M)]]] = True
+        xb, xl = xb[pick], xl[pick]
+    z, W = ascend(ev.pm, xb[:, 0:2], xb[:, 2:4], rng, starts=3, iters=8)
+    return z, W, xl
+
+
+def _child_levels(plo: NDArray, phi: NDArray, plv: NDArray, clo: NDArray, chi: NDArray) -> NDArray:
+    """Each child box inherits the level of the parent that contains it."""
+    if not len(clo):
+        return np.zeros(0, np.int64)
+    c = 0.5 * (clo + chi)
+    out = np.zeros(len(clo), np.int64)
+    found = np.zeros(len(clo), bool)
+    for j in range(len(plo)):  # few parents per call (≤ 512): a loop over parents, vectorised over children
+        inside = ~found & np.all((c >= plo[j]) & (c <= phi[j]), axis=1)
+        out[inside] = plv[j]
+        found |= inside
+    return out
 
 
 class _Best:
@@ -142,18 +232,11 @@ class _Best:
         self.W = -np.inf
         self.z: Optional[NDArray] = None
 
-    def ascend(self, ev: _Evaluator, lo: NDArray, hi: NDArray, U: NDArray,
-               rng: np.random.Generator, per_call: int = 256) -> None:
-        """Projected gradient ascent (refute.ascend) over the x-boxes with the largest bounds; the
-        error boxes are the full discs, which the ascent searches anyway."""
-        xb = np.unique(np.hstack([lo[:, 0:2], hi[:, 0:2]]), axis=0)
-        if len(xb) > per_call:  # the most promising x-boxes: the largest bound of their error boxes
-            key = {tuple(r): -np.inf for r in map(tuple, xb)}
-            for r, u in zip(map(tuple, np.hstack([lo[:, 0:2], hi[:, 0:2]])), U):
-                key[r] = max(key[r], u)
-            order = np.argsort([-key[tuple(r)] for r in xb])[:per_call]
-            xb = xb[order]
-        z, W = ascend(ev.pm, xb[:, 0:2], xb[:, 2:4], rng, starts=3, iters=8)
+    def take(self, other: "_Best") -> None:
+        if other.W > self.W:
+            self.W, self.z = other.W, None if other.z is None else other.z.copy()
+
+    def offer(self, z: NDArray, W: NDArray) -> None:
         ok = np.isfinite(W)
         if ok.any() and W[ok].max() > self.W:
             j = np.flatnonzero(ok)[np.argmax(W[ok])]
@@ -175,7 +258,7 @@ def worst_cases(st: Setting, res: Resolution, rng: np.random.Generator, margins=
                 budget: int = 4000) -> dict:
     """`decrease[].worst`: the worst case at each margin (the smallest first, its numbers also at the
     top level), and a sentence on how it grows toward the edge."""
-    rows = [worst_case(st, res, m, rng, budget=budget).to_dict() for m in margins]
+    rows = [w.to_dict() for w in worst_at_margins(st, res, margins, rng, budget=budget)]
     top = rows[0]
     found = [r["found"] for r in rows]
     grows = all(a is not None and b is not None and a > b for a, b in zip(found, found[1:]))
