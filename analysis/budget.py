@@ -72,7 +72,7 @@ def human_error_bounds(scenario, kind: Optional[str] = None) -> ErrorBounds:
         e_x, e_v = a_priori_bounds(dp, dv, a, dt)
         return ErrorBounds(e_x, e_v, "set-membership: √2·(Δ_p + Δ_v·dt + a_max·dt²) over the hold, √2·Δ_v at the "
                            "sample, while some robot senses the human (per step at run time: the set's radii)")
-    key = (scenario.digest(), kind)
+    key = (kind, _bound_inputs(scenario))
     if key not in _BOUNDS:
         _BOUNDS[key] = _estimator_bounds(scenario, kind, dp, dv)
     b = _BOUNDS[key]
@@ -80,6 +80,18 @@ def human_error_bounds(scenario, kind: Optional[str] = None) -> ErrorBounds:
 
 
 _BOUNDS: dict[tuple, ErrorBounds] = {}
+
+
+def _bound_inputs(scenario) -> str:
+    """What the active–passive bound depends on (`analysis.estimators.human_bounds`): its
+    configuration, the noise, dt, the workspace, the path and the formation, and nothing else, so
+    that scenarios differing in the duration, the seed or the law (a campaign's sweep, its
+    workers' warm-up) share one computation (a quarter of a second)."""
+    from analysis.estimators import active_passive_config
+
+    d, path = scenario.data, scenario.human_path
+    return repr((active_passive_config(d), d["noise"], d["workspace"], float(scenario.get("dt")),
+                 path.points.tolist(), path.times.tolist(), np.asarray(scenario.offsets, float).tolist()))
 
 
 def _estimator_bounds(scenario, kind: str, dp: float, dv: float) -> ErrorBounds:
