@@ -167,6 +167,16 @@ class StuckDetector:
     reported: dict = field(default_factory=dict)  # robot → time the current stay began (reported once)
     events: list = field(default_factory=list)
 
+    def step_block(self, ts: NDArray, relative_speed: NDArray, goal_distance: NDArray) -> None:
+        """`step` for consecutive samples (ts (B,), the others (B, N)): the same stays and events."""
+        at_rest = (np.asarray(relative_speed) < self.speed) & (np.asarray(goal_distance) > self.distance)
+        if not at_rest.any():  # every robot moved or arrived at every sample: no stay goes on
+            self.since.clear()
+            self.reported.clear()
+            return
+        for i in range(len(ts)):
+            self.step(float(ts[i]), relative_speed[i], goal_distance[i])
+
     def step(self, t: float, relative_speed: NDArray, goal_distance: NDArray) -> None:
         at_rest = (np.asarray(relative_speed) < self.speed) & (np.asarray(goal_distance) > self.distance)
         for i, rest in enumerate(at_rest):
@@ -215,6 +225,16 @@ class RunWatch:
         """After each sample's interval: episodes not seen in it end; deadlocks are counted."""
         self.monitor.end_step(t_end)
         self.stuck.step(t, row_norms(np.asarray(u_cmd) - np.asarray(vh_hat)), goal_distance)
+
+    def sample_block(self, t_end: NDArray, t: NDArray, u_cmd: NDArray, vh_hat: NDArray,
+                     goal_distance: NDArray) -> None:
+        """`sample` for consecutive samples (arrays stacked along time), in one pass."""
+        if self.monitor.open:
+            for i in range(len(t)):
+                self.monitor.end_step(float(t_end[i]))
+        else:  # nothing open: every end_step would close nothing
+            self.monitor._seen = set()
+        self.stuck.step_block(t, _norms(np.asarray(u_cmd) - np.asarray(vh_hat)), goal_distance)
 
     def finish(self, t: float) -> dict:
         """The outcome's safety part: safe, violations (count, first time), deadlocks."""
@@ -498,12 +518,15 @@ class AssumptionWatch:
             self._judge(ts, "sensing", missing, np.zeros((T, 1)), np.ones(T, bool),
                         lambda i: f"the human's information reaches {reached[i]} of {n} robots (R_s = {self.R_s:g} m)")
         if self.U is not None:
-            speed, judged = self._rows(rows, 3, (n,), lambda u: _norms(np.asarray(u, float)))
+            judged, u = self._given(rows, 3)
+            speed = nan.copy()
+            speed[judged] = _norms(u)
             self._judge(ts, "speed", speed, np.where(judged[:, None], self.U, np.nan), judged)
         if self.watch_own:
-            err, judged = self._rows(rows, 4, (n,), lambda xx, i: _norms(x[i] - np.asarray(xx, float)),
-                                     with_index=True, also=5)
-            rho1, _ = self._rows(rows, 5, (n,), lambda r: np.broadcast_to(np.asarray(r, float), (n,)), also=4)
+            judged, x_hat = self._given(rows, 4, also=5)
+            err, rho1 = nan.copy(), nan.copy()
+            err[judged] = _norms(x[judged] - x_hat)
+            rho1[judged] = self._per_robot([rows[i][5] for i in np.flatnonzero(judged)], n)
             self._judge(ts, "rho1", err, rho1, judged, deterministic=self.bounds["rho1"].probability is None)
         if self.rho_track > 0:
             vals, judged = self._depth_rows(rows, n)
@@ -512,17 +535,19 @@ class AssumptionWatch:
         if self.watch_human:
             self._judge_human(rows, ts, xh, n, nan)
 
-    def _rows(self, rows: list[tuple], col: int, shape: tuple, fn: Callable, with_index: bool = False,
-              also: Optional[int] = None) -> tuple[NDArray, NDArray[np.bool_]]:
-        """(T, *shape): fn of column `col` of each row where it (and column `also`) is given, NaN
-        elsewhere; and (T,) which rows were given (the steps at which the bound is judged)."""
-        out = np.full((len(rows),) + shape, np.nan)
-        judged = np.zeros(len(rows), bool)
-        for i, r in enumerate(rows):
-            if r[col] is not None and (also is None or r[also] is not None):
-                out[i] = fn(r[col], i) if with_index else fn(r[col])
-                judged[i] = True
-        return out, judged
+    @staticmethod
+    def _given(rows: list[tuple], col: int, also: Optional[int] = None) -> tuple[NDArray[np.bool_], NDArray]:
+        """Which rows give column `col` (and column `also`): the steps at which a bound is judged;
+        and those rows' values of `col` stacked (k, N, 2)."""
+        judged = np.array([r[col] is not None and (also is None or r[also] is not None) for r in rows], bool)
+        return judged, np.array([r[col] for r, j in zip(rows, judged) if j], float).reshape(-1, *np.shape(rows[0][1]))
+
+    @staticmethod
+    def _per_robot(values: list, n: int) -> NDArray:
+        """(k, N): per-robot values, each given as one number for every robot or one per robot."""
+        if all(np.ndim(v) == 0 for v in values):
+            return np.broadcast_to(np.array(values, float)[:, None], (len(values), n))
+        return np.array([np.broadcast_to(np.asarray(v, float), (n,)) for v in values], float).reshape(-1, n)
 
     def _depth_rows(self, rows: list[tuple], n: int) -> tuple[Optional[NDArray], NDArray[np.bool_]]:
         """What ρ_track bounds per step: half each pair's depth, each robot's human and disc depth."""

@@ -317,9 +317,9 @@ def _record_block(fields: dict[str, NDArray], k0: int, dt: float, stack: Control
     log.append_block(rec)
     d = rec["x_true"] - rec["goal_true"]
     goal_distance = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])  # row_norms of each sample
+    watch.sample_block(rec["t"] + dt, rec["t"], rec["u_cmd"], rec["human_vel_hat"], goal_distance)
     for i in range(count):
         t = float(rec["t"][i])
-        watch.sample(t + dt, t, rec["u_cmd"][i], rec["human_vel_hat"][i], goal_distance[i])
         _assure(watch, stack, t, rec["x_true"][i], rec["human_true"][i], rec["human_vel_true"][i], rec["u_cmd"][i],
                 rec["x_hat"][i], rec["human_hat"][i], rec["human_vel_hat"][i], rec["x_hat"][i])
     if bar is not None:

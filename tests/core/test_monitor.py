@@ -393,3 +393,26 @@ def test_at_rest_is_relative_to_the_human():
     for t in (0.0, 1.0, 2.0):
         w.sample(t + 0.05, t, np.array([[0.5, 0.0], [0.0, 0.0]]), vh, np.array([3.0, 3.0]))
     assert [e["robot"] for e in w.stuck.events] == [0] and list(w.stuck.since) == [0]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_block_of_samples_counts_stays_as_sample_by_sample(seed):
+    """StuckDetector.step_block and RunWatch.sample_block against the step-by-step calls: robots
+    resting, moving and arriving in turn, stays across block edges, deadlock events at the same times."""
+    rng = np.random.default_rng(seed)
+    s = load_scenario("paper-sim-consistent")
+    events = {"one": [], "block": []}
+    watches = {k: RunWatch(s, ROBUST, events[k].append) for k in events}
+    B, n = 1600, 3  # stays of 7 s (140 samples) against the default stuck_time of 5 s
+    t = np.arange(B) * 0.05
+    rest = rng.random((B // 140 + 1, n)) < 0.6
+    speed = np.where(np.repeat(rest, 140, axis=0)[:B], 0.0, 0.5)[:, :, None] * np.ones((1, 1, 2))
+    goal = np.where(rng.random((B, n)) < 0.02, 0.1, 3.0)
+    vh = np.zeros((B, n, 2))
+    for k in range(B):
+        watches["one"].sample(t[k] + 0.05, t[k], speed[k], vh[k], goal[k])
+    for a in range(0, B, 64):
+        watches["block"].sample_block(t[a:a + 64] + 0.05, t[a:a + 64], speed[a:a + 64], vh[a:a + 64], goal[a:a + 64])
+    assert events["one"] and events["one"] == events["block"]
+    assert watches["one"].stuck.since == watches["block"].stuck.since
+    assert watches["one"].stuck.reported == watches["block"].stuck.reported
