@@ -18,7 +18,10 @@ from analysis.scenario import load_scenario
 from estimation.identify import Recording, Segment, check_rms, filter_along, identify
 from estimation.vehicle import VehicleDynamics, VehicleModel
 
-SHARED = Path(__file__).resolve().parents[3] / "shared" / "px4-sih"
+# ../shared/px4-sih beside the repository (found from a copy of the tests too: `make mutation` runs them
+# from build/mutation/<module>/mutants/tests)
+SHARED = next((p / "shared" / "px4-sih" for p in Path(__file__).resolve().parents
+               if (p / "shared" / "px4-sih").is_dir()), Path(__file__).resolve().parents[3] / "shared" / "px4-sih")
 TRUE = VehicleModel(model="lag", gain=[0.95, 1.02], delay=[0.12, 0.21], tau_fast=[0.3, 0.45], tau_slow=[4.0, 7.0],
                     alpha=[0.7, 0.6], wander_std=[0.2, 0.1], wander_tau=[3.0, 2.0], velocity_noise=0.01)
 
