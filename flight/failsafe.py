@@ -82,7 +82,8 @@ def altitude_command(z_h: float, altitude: NDArray, gain: float, vz_max: float) 
     clipped to ±vz_max; a non-finite altitude gives 0 (no vertical command from bad data)."""
     h = np.asarray(altitude, float)
     vz = np.clip(-gain * (z_h - h), -vz_max, vz_max)
-    return np.where(np.isfinite(vz), vz, 0.0)
+    # judged on the altitude, not on vz: the clip makes an infinite altitude's command finite (±vz_max)
+    return np.where(np.isfinite(h) & np.isfinite(vz), vz, 0.0)
 
 
 @dataclass
