@@ -142,9 +142,13 @@ class ResultStore:
         out: dict[str, Optional[dict[str, Any]]] = {}
         for path in self.files():
             try:
-                meta = pq.read_schema(path).metadata or {}
+                schema = pq.read_schema(path)
+                meta = schema.metadata or {}
+                missing = [name for name in COLUMNS.names if name not in schema.names]
+                if missing:  # read with schema=COLUMNS it would give rows of nulls (trial_id None)
+                    raise _OtherColumns(f"other columns (no {missing[0]!r})")
                 pq.read_table(path, schema=COLUMNS)
-            except (pa.ArrowException, OSError) as exc:
+            except (pa.ArrowException, OSError, _OtherColumns) as exc:
                 self._quarantine(path, exc, notice)
                 continue
             out[path.name] = json.loads(meta[IDENTITY_KEY]) if IDENTITY_KEY in meta else None
@@ -152,7 +156,8 @@ class ResultStore:
 
     def _quarantine(self, path: Path, exc: BaseException, notice: Notice) -> None:
         size = path.stat().st_size
-        why = "zero bytes" if size == 0 else f"{size} bytes, truncated or not Parquet: {exc}"
+        why = ("zero bytes" if size == 0 else f"{size} bytes, not a results batch: {exc}"
+               if isinstance(exc, _OtherColumns) else f"{size} bytes, truncated or not Parquet: {exc}")
         target = self.results / CORRUPT_DIR / path.name
         target.parent.mkdir(exist_ok=True)
         os.replace(path, target)
@@ -184,6 +189,10 @@ class ResultStore:
             for row in pq.read_table(path, schema=COLUMNS).to_pylist():
                 rows.setdefault(row["trial_id"], row)
         return list(rows.values())
+
+
+class _OtherColumns(Exception):
+    """A Parquet file whose columns are not a results batch's."""
 
 
 def _stderr(message: str) -> None:
