@@ -77,7 +77,7 @@ def prepare(module: dict, fresh: bool) -> Path:
 KILLED = {"killed", "caught by type check"}
 
 
-def run(module: dict, jobs: int, fresh: bool) -> int:
+def run(module: dict, jobs: int, fresh: bool, only: str | None = None) -> int:
     """mutmut on one module.  With results kept from an earlier run, only the mutants not killed
     then are tested again (named explicitly: mutmut keeps any result it has otherwise), with the
     statistics recorded afresh, so that new and changed tests are judged on what survived; a killed mutant stays killed while its function is
@@ -85,6 +85,8 @@ def run(module: dict, jobs: int, fresh: bool) -> int:
     wd = prepare(module, fresh)
     mutmut = Path(sys.executable).with_name("mutmut")
     print(f"== {module['path']} (in {wd.relative_to(REPO)})", flush=True)
+    if only is not None:  # a sample (fnmatch pattern over the mutants' names), e.g. "*__mutmut_*5"
+        return subprocess.call([str(mutmut), "run", "--max-children", str(jobs), only], cwd=wd)
     kept = results(module)
     again = [name for name, status in kept.items() if status not in KILLED | {"timeout"}]
     if kept and not again:
@@ -146,6 +148,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="mutants tested at once")
     ap.add_argument("--fresh", action="store_true", help="forget the results kept from earlier runs")
     ap.add_argument("--table", action="store_true", help="only print the table of the results kept")
+    ap.add_argument("--only", metavar="PATTERN",
+                    help="test only the mutants whose name matches this fnmatch pattern, e.g. '*__mutmut_*5' (a "
+                         "tenth of them, spread over every function): a sample, for a first figure when the "
+                         "covering tests are slow")
     args = ap.parse_args(argv)
     chosen = [m for m in modules() if not args.paths or m["path"] in args.paths]
     unknown = set(args.paths) - {m["path"] for m in chosen}
@@ -153,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"not in mutation/modules.toml: {', '.join(sorted(unknown))}")
     if not args.table:
         for m in chosen:
-            if run(m, args.jobs, args.fresh) != 0:
+            if run(m, args.jobs, args.fresh, args.only) != 0:
                 print(f"mutmut failed on {m['path']}", file=sys.stderr)
                 return 1
     print(table())

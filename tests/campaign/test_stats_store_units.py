@@ -374,3 +374,21 @@ def test_rows_for_the_spec_in_its_order_with_its_point_indices(spec, short_scena
                                                          (trial_id("robust", spec.points[0].key, 0), 1),
                                                          (trial_id("robust", spec.points[0].key, 1), 1)]
     assert rows[0]["point"] == 0  # the stored rows are not changed
+
+
+def test_margin_probability_with_unequal_variances_to_its_design_tolerance():
+    """The integral's own tolerance (epsrel 1e-10) is what the value carries: against the same
+    probability in polar form, P = ∫₀^{2π} (1 − e^{−ρ²a(θ)/2}) / (2π σ_x σ_y a(θ)) dθ with
+    a(θ) = cos²θ/σ_x² + sin²θ/σ_y², integrated by mpmath at 30 digits."""
+    import mpmath
+
+    mpmath.mp.dps = 30
+    for sx2, sy2, rho in ((0.3, 0.05, 0.9), (0.1, 0.4, 2.0), (1.0, 0.01, 0.5), (0.2, 0.2001, 1.0)):
+        sx, sy = mpmath.sqrt(sx2), mpmath.sqrt(sy2)
+
+        def integrand(t):
+            a = mpmath.cos(t) ** 2 / sx2 + mpmath.sin(t) ** 2 / sy2
+            return -mpmath.expm1(-rho ** 2 * a / 2) / (2 * mpmath.pi * sx * sy * a)
+
+        exact = float(mpmath.quad(integrand, [0, mpmath.pi / 2, mpmath.pi, 3 * mpmath.pi / 2, 2 * mpmath.pi]))
+        assert margin_probability(sx2, sy2, rho) == pytest.approx(exact, rel=1e-10, abs=1e-12), (sx2, sy2, rho)

@@ -633,3 +633,32 @@ def test_the_nees_bound_is_the_chi2_quantile_of_two_degrees():
     # P(χ²₂ ≤ q) = 1 − e^{−q/2} = 0.9973
     assert 1 - math.exp(-CHI2_2_9973 / 2) == pytest.approx(0.9973, rel=1e-12)
     assert CHI2_2_9973 == pytest.approx(11.829, abs=1e-3)
+
+
+def _segment_csv(path, rec):
+    """A recording as a px4-sih segment file (NED columns: n = world y, e = world x)."""
+    lines = ["kind,t,vn_cmd,ve_cmd,vd_cmd,n,e,d,vn,ve,vd"]
+    for t, (ue, un) in zip(rec.t_cmd.tolist(), rec.u_cmd.tolist()):
+        lines.append(f"cmd,{t!r},{un!r},{ue!r},0,,,,,,")
+    for t, (pe, pn), (ve, vn) in zip(rec.t_tel.tolist(), rec.pos.tolist(), rec.vel.tolist()):
+        lines.append(f"tel,{t!r},,,,{pn!r},{pe!r},-2,{vn!r},{ve!r},0")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_formsafe_identify_checks_the_held_out_files_not_the_training_ones(tmp_path):
+    """`--check` files are judged on their own data: fitted on one vehicle, checked on one 20 %
+    stronger, the check's RMS is that of the stronger vehicle's residuals against the fitted
+    model, far above the training fit's (a check on the training data would pass unnoticed)."""
+    from analysis.identify import run
+
+    train = _segment_csv(tmp_path / "train.csv", make_recording(seconds=6.0))
+    strong = make_recording(seconds=6.0, params=(dict(EAST, K=1.2 * EAST["K"]), dict(NORTH, K=1.2 * NORTH["K"])))
+    held = _segment_csv(tmp_path / "held.csv", strong)
+    result = run([train], tmp_path / "out", check_paths=[held], echo=lambda s: None)
+    checks = {c["axis"]: c for c in result["check"]}
+    assert set(checks) == {"e", "n"} and all(c["file"] == str(held) for c in checks.values())
+    for axis, key in enumerate(("e", "n")):
+        y = strong.vel[:, axis]
+        assert checks[key]["rms"] == pytest.approx(math.sqrt(np.mean((y / 1.2 - y) ** 2)), rel=2e-2)
+        assert checks[key]["rms"] > 100 * result["fits"][axis]["rms"]
