@@ -916,3 +916,223 @@ def test_bad_urls_are_refused_before_anything_connects(scen, urls, leader_url, m
     res = runtime.fly(scen, urls, LeaderSpec("vehicle" if leader_url else "trajectory", path=scen.human_path, url=leader_url), echo=lambda s: None)
     assert res.exit_code == 2 and res.outcome["stop_reason"] == "bad_input" and res.outcome["completed"] is False
     assert message in res.outcome["message"]
+
+
+# --- the stages' endings ---------------------------------------------------------------------------------------
+class StageFlight:
+    """`_Flight.run` with its stages replaced: connect (or fail), pre-flight checks (pass or fail),
+    arm/take-off (or fail, or be interrupted), the formation (recorded)."""
+
+    def __init__(self, scen, connect=None, preflight_ok=True, arm=None):
+        from flight.failsafe import Check
+
+        self.f = flight(scen)
+        f = self.f
+        f.landed_all = []
+        self.formation_ran = False
+
+        def _connect():
+            if connect is not None:
+                raise connect
+
+        f._connect_and_check = _connect
+        f._abort_all = lambda: f.landed_all.append("abort")
+        f._world_positions = lambda: (np.zeros((4, 2)), np.zeros(4), np.zeros(4), [])
+        f._plan = lambda x, pre: "PLAN"
+        f._land_all = lambda lost, signals=None: f.landed_all.append(sorted(lost)) or {"vehicle 0": {"landed": True}}
+
+        def _arm():
+            if arm is not None:
+                raise arm
+
+        f._arm_takeoff_offboard = _arm
+
+        def _formation(out_dir, pre, plan):
+            self.formation_ran = True
+            return "FLOWN"
+
+        f._formation = _formation
+        self.pre = PreflightReport([Check("a", True, ""), Check("b", preflight_ok, "b failed")])
+        runtime_preflight = lambda *a, **k: self.pre  # noqa: E731
+        self._patch = runtime_preflight
+
+    def run(self, monkeypatch, dry_run=False, force=False):
+        monkeypatch.setattr(runtime, "preflight_checks", self._patch)
+        self.f.stack = SimpleNamespace(qp_filter=None)
+        return self.f.run(None, dry_run, force)
+
+
+def test_a_vehicle_failing_to_connect_exits_3_and_a_bad_frame_2(scen, monkeypatch):
+    from flight.frames import FrameError
+    from flight.vehicles import FlightError
+
+    sf = StageFlight(scen, connect=FlightError(2, "udpin://x:1", "health", "not healthy"))
+    res = sf.run(monkeypatch)
+    assert res.exit_code == 3 and res.outcome == {"completed": False, "stop_reason": "setup",
+                                                  "message": "vehicle 2 (udpin://x:1): health: not healthy"}
+    assert sf.f.landed_all == ["abort"] and not sf.formation_ran
+    sf = StageFlight(scen, connect=FrameError("flight.offsets: expected 4"))
+    res = sf.run(monkeypatch)
+    assert res.exit_code == 2 and res.outcome["message"] == "flight.offsets: expected 4"
+
+
+def test_a_dry_run_arms_nothing_and_says_whether_the_checks_passed(scen, monkeypatch):
+    sf = StageFlight(scen)
+    res = sf.run(monkeypatch, dry_run=True)
+    assert res.exit_code == 0 and res.outcome == {"completed": True, "stop_reason": "dry_run", "message": "nothing armed"}
+    assert res.plan == "PLAN" and not sf.formation_ran and sf.f.landed_all == []
+    sf = StageFlight(scen, preflight_ok=False)
+    res = sf.run(monkeypatch, dry_run=True)
+    assert res.exit_code == 4 and res.outcome["completed"] is False
+    assert res.outcome["message"] == "nothing armed; pre-flight checks failed: b"
+
+
+def test_failed_preflight_checks_refuse_to_fly_unless_forced(scen, monkeypatch):
+    sf = StageFlight(scen, preflight_ok=False)
+    res = sf.run(monkeypatch)
+    assert res.exit_code == 4 and res.outcome == {"completed": False, "stop_reason": "preflight",
+                                                  "message": "b (use --force to fly anyway)"}
+    assert not sf.formation_ran
+    sf = StageFlight(scen, preflight_ok=False)
+    assert sf.run(monkeypatch, force=True) == "FLOWN" and sf.formation_ran
+    sf = StageFlight(scen)
+    assert sf.run(monkeypatch) == "FLOWN"
+    assert sf.f.stop.raising is False  # from the formation on a signal sets a flag, it does not raise
+
+
+def test_a_failed_take_off_lands_every_vehicle_and_exits_3(scen, monkeypatch):
+    from flight.vehicles import FlightError
+
+    sf = StageFlight(scen, arm=FlightError(1, "udpin://x:2", "arm", "not armed"))
+    res = sf.run(monkeypatch)
+    assert res.exit_code == 3 and res.outcome["stop_reason"] == "setup" and not sf.formation_ran
+    assert res.outcome["message"] == "vehicle 1 (udpin://x:2): arm: not armed" and sf.f.landed_all == [[]]
+    assert res.outcome["landing"] == {"vehicle 0": {"landed": True}}
+    assert sf.f.echoed == ["PLAN", "error: vehicle 1 (udpin://x:2): arm: not armed; landing every vehicle"]
+
+
+def test_a_signal_during_take_off_lands_every_vehicle_with_its_exit_code(scen, monkeypatch):
+    from analysis.signals import StopFlag
+
+    interrupt = KeyboardInterrupt()
+    interrupt.signum = signal.SIGTERM
+    sf = StageFlight(scen, arm=interrupt)
+    sf.f.stop = StopFlag()
+    res = sf.run(monkeypatch)
+    assert res.exit_code == 143 and res.outcome["stop_reason"] == "interrupted" and sf.f.landed_all == [[]]
+    assert res.outcome["message"] == "interrupted (SIGTERM) during arming/take-off"
+    assert sf.f.stop.raising is False and sf.f.stop.requested == signal.SIGTERM
+    sf = StageFlight(scen, arm=KeyboardInterrupt())  # Ctrl-C itself: SIGINT
+    sf.f.stop = StopFlag()
+    assert sf.run(monkeypatch).exit_code == 130
+
+
+# --- a violation, a broken assumption, a bug in the loop ------------------------------------------------------------
+class FakeViolation:
+    def __init__(self, robots):
+        self.robots = robots
+
+    def describe(self):
+        return f"robots {self.robots} closer than d_s"
+
+
+@pytest.mark.parametrize("on_violation, land, hold_until", [("continue", None, None), ("hold", False, 3.0 + 2.0),
+                                                            ("land", True, 3.0)])
+def test_a_measured_violation_raises_the_failsafe_as_on_violation_says(scen, on_violation, land, hold_until):
+    f = flight(scen, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, on_violation=on_violation,
+                                        failsafe_action="hold" if on_violation != "hold" else "land", hold_time=2.0))
+    seen = []
+    f.watch = SimpleNamespace(monitor=SimpleNamespace(
+        observe=lambda t, x, xh, x_hat, hh: seen.append((t, x_hat, hh)) or [FakeViolation([2, 3])]))
+    loop = _Loop()
+    f._observe(loop, 3.0, np.zeros((4, 2)), np.zeros(2), None)
+    assert seen == [(3.0, None, None)]
+    assert f.echoed[0] == "SAFETY DISTANCE VIOLATED: robots [2, 3] closer than d_s"
+    if on_violation == "continue":
+        assert loop.failsafe is None and len(f.echoed) == 1
+    else:
+        assert loop.failsafe.reason == "violation" and loop.failsafe.vehicle == 2 and loop.hold_until == hold_until
+    # a violation while a failsafe is already raised changes nothing
+    loop = _Loop(failsafe=Failsafe("link_lost", 0, 1.0, "lost"), hold_until=9.0)
+    f._observe(loop, 3.0, np.zeros((4, 2)), np.zeros(2), SimpleNamespace(x_hat=np.ones((4, 2)), human_hat=np.ones(2)))
+    assert loop.failsafe.reason == "link_lost" and loop.hold_until == 9.0
+    assert seen[-1][1].tolist() == np.ones((4, 2)).tolist()  # the estimates go to the monitor too
+
+
+@pytest.mark.parametrize("on_violation", ["continue", "hold", "land"])
+def test_a_broken_assumption_raises_the_failsafe_as_on_violation_says(scen, on_violation):
+    class Episode:
+        def describe(self):
+            return "e_x exceeded"
+
+    calls = []
+    a = SimpleNamespace(rho_track=0.0, sample=lambda *args: calls.append("sample"),
+                        sample_nis=lambda t, nis: calls.append(("nis", nis)),
+                        sample_human_set=lambda t, b: calls.append(("set", b)), take_fresh=lambda: [Episode()])
+    stack = SimpleNamespace(params=None, e_x=0.1, e_v=0.2, own=SimpleNamespace(nis=np.array([1.0])),
+                            human_set_bounds="bounds")
+    f = flight(scen, stack=stack, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, on_violation=on_violation,
+                                                     hold_time=2.0))
+    f.watch = SimpleNamespace(assurance=a)
+    rec = SimpleNamespace(extras={}, x_hat=np.zeros((4, 2)), human_hat=np.zeros(2), human_vel_hat=np.zeros(2))
+    loop = _Loop()
+    f._assure(loop, 4.0, np.zeros((4, 2)), np.zeros(2), np.zeros(2), rec, np.zeros((4, 2)))
+    assert calls[0] == "sample" and calls[1][0] == "nis" and calls[2] == ("set", "bounds")
+    assert f.echoed[0] == "GUARANTEE'S ASSUMPTION BROKEN: e_x exceeded"
+    if on_violation == "continue":
+        assert loop.failsafe is None
+    else:
+        assert loop.failsafe == Failsafe("assumption", None, 4.0, "e_x exceeded")
+        assert loop.hold_until == (4.0 if on_violation == "land" else 6.0)
+
+
+def test_a_bug_in_the_loop_closes_the_log_and_lands_every_vehicle(scen):
+    f = flight(scen)
+    closed, landed = [], []
+
+    class Log:
+        def close(self, outcome):
+            closed.append(outcome)
+
+    f.watch = SimpleNamespace(finish=lambda t: {"safe": True})
+    f._land_all = lambda lost: landed.append(lost)
+    loop = _Loop(k=12, t=0.6)
+    f._emergency_landing(Log(), loop, ZeroDivisionError("oops"))
+    assert closed == [{"completed": False, "stop_reason": "internal_error", "steps": 12,
+                       "message": "ZeroDivisionError: oops", "safe": True}]
+    assert landed == [set()]
+    # a log that cannot be closed still lands them
+    landed.clear()
+
+    class BrokenLog:
+        def close(self, outcome):
+            raise OSError("disk full")
+
+    with pytest.raises(OSError):
+        f._emergency_landing(BrokenLog(), loop, ZeroDivisionError("oops"))
+    assert landed == [set()]
+
+
+def test_the_flights_duration_is_the_options_or_the_scenarios(scen):
+    assert flight(scen)._duration() == 14.0
+    assert flight(scen, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, duration=3.5))._duration() == 3.5
+
+
+def test_world_positions_and_the_leaders_truth(scen):
+    links = [FakeLink(k, ned=(float(k), 2.0 * k, -1.5), stamp=10.0 + k) for k in range(4)]
+    o = FlightOptions(frame="offsets", offsets=[[1.0, 0.0], [0.0, 1.0], [0.0, 0.0], [-1.0, -1.0]])
+    f = flight(scen, opts=o, links=links)
+    x, alt, stamps, samples = f._world_positions()
+    np.testing.assert_allclose(x, [[1.0, 0.0], [2.0, 2.0], [4.0, 2.0], [5.0, 2.0]])  # (east, north) + offset
+    np.testing.assert_allclose(alt, [1.5] * 4)
+    np.testing.assert_allclose(stamps, [10.0, 11.0, 12.0, 13.0])
+    assert len(samples) == 4
+    xh, vh = f._leader_truth(0.0)
+    np.testing.assert_allclose(xh, scen.human_path.state(0.0)[0])
+    leader = FakeLink(None, ned=(3.0, 4.0, -2.0))
+    o = FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, leader_offset=[1.0, 1.0])
+    f = flight(scen, opts=o, leader=leader)
+    f.world = _World(o, f.links, leader)
+    xh, vh = f._leader_truth(5.0)
+    np.testing.assert_allclose(xh, [5.0, 4.0])  # (east, north) + the leader's offset
+    np.testing.assert_allclose(vh, [-0.2, 0.3])
