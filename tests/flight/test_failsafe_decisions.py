@@ -1136,3 +1136,37 @@ def test_world_positions_and_the_leaders_truth(scen):
     xh, vh = f._leader_truth(5.0)
     np.testing.assert_allclose(xh, [5.0, 4.0])  # (east, north) + the leader's offset
     np.testing.assert_allclose(vh, [-0.2, 0.3])
+
+
+def test_a_ticks_record_holds_each_robots_own_distances_and_ages(scen):
+    """Three robots: each one's nearest robot, its distance to the human and to x0, its telemetry
+    age and its command, as measured; without a control step the estimates are NaN."""
+    stack = FakeStack(3)
+    f = flight(scen, n=3, stack=stack)
+    f.s = SimpleNamespace(offsets=np.array([[0.0, 1.0], [1.0, 0.0], [0.0, -1.0]]))
+    f.x0 = np.array([0.0, 0.0])
+    x = np.array([[0.0, 3.0], [4.0, 0.0], [0.0, -6.0]])
+    xh = np.array([0.0, 0.0])
+    samples = [f.links[k].sample() for k in range(3)]
+    u = np.array([[0.1, 0.0], [0.0, 0.2], [0.3, 0.3]])
+    r = f._record(2.0, PHASE_HOLD, x, x + 0.1, xh, np.zeros(2), None, u, np.array([1.0, 2.0, 3.0]),
+                  np.array([9.5, 9.0, 8.0]), 10.0, np.array([0.01, np.nan, 0.03]), np.array([True, False, True]),
+                  samples)
+    np.testing.assert_allclose(r["min_dist_robot"], [5.0, 5.0, math.hypot(4, 6)])  # 3-4-5 between 0 and 1
+    np.testing.assert_allclose(r["min_dist_human"], [3.0, 4.0, 6.0])
+    np.testing.assert_allclose(r["max_radius"], [3.0, 4.0, 6.0])
+    np.testing.assert_allclose(r["telemetry_age"], [0.5, 1.0, 2.0])
+    np.testing.assert_allclose(r["goal_true"], [[0.0, 1.0], [1.0, 0.0], [0.0, -1.0]])
+    assert r["phase"] == PHASE_HOLD and r["t"] == 2.0 and r["u_cmd"] is u
+    np.testing.assert_array_equal(r["setpoint_sent"], [True, False, True])
+    np.testing.assert_allclose(r["rho1"], [0.5] * 3)
+    np.testing.assert_allclose(r["v_meas"], [[-0.2, 0.3]] * 3)
+    assert np.isnan(r["x_hat"]).all() and np.isnan(r["V"]).all() and not r["saturated"].any()
+    rec = SimpleNamespace(x_hat=x + 0.2, human_hat=xh + 0.1, human_vel_hat=np.zeros(2),
+                          record=lambda: {"u_law": u * 2, "V": np.ones(3), "saturated": np.array([True, False, False]),
+                                          "u_cmd": "the stack's"})
+    r = f._record(2.0, PHASE_FORMATION, x, x, xh, np.zeros(2), rec, u, np.ones(3), np.full(3, 10.0), 10.0,
+                  np.zeros(3), np.ones(3, bool), samples)
+    np.testing.assert_allclose(r["x_hat"], x + 0.2)
+    assert r["u_cmd"] is u  # what was sent, not what the stack proposed
+    np.testing.assert_allclose(r["u_law"], u * 2)
