@@ -1170,3 +1170,108 @@ def test_a_ticks_record_holds_each_robots_own_distances_and_ages(scen):
     np.testing.assert_allclose(r["x_hat"], x + 0.2)
     assert r["u_cmd"] is u  # what was sent, not what the stack proposed
     np.testing.assert_allclose(r["u_law"], u * 2)
+
+
+# --- pre-flight details ------------------------------------------------------------------------------------------
+def test_retreat_directions_are_unit_vectors_at_any_distance_and_fallback_norm():
+    """A robot 0.5 m from the human (closer than 1 m) and a fallback of norm 0.5: still the speed
+    along unit directions."""
+    x = np.array([[0.3, 0.4], [0.0, 0.0]])
+    u, ret = retreat_command(x, np.zeros((2, 2)), 2.0, 1.5, np.array([[0.0, 0.0], [0.3, -0.4]]))
+    assert ret.all()
+    np.testing.assert_allclose(u, [[0.9, 1.2], [0.9, -1.2]])
+
+
+def test_a_two_point_leader_path_is_checked_and_named():
+    path = SimpleNamespace(times=[0.0, 2.0], points=np.array([[0.0, 0.0], [4.0, 0.0]]))
+    c = leader_speed_check(path, 1.5)  # 2 m/s
+    assert not c.ok and c.name == "leader path no faster than the speed limit (followers keep up, (6))"
+    single = leader_speed_check(SimpleNamespace(times=[0.0], points=np.zeros((1, 2))), 0.1)
+    assert single.name == "leader path no faster than the speed limit"
+
+
+def _checks(scen, law, x_start, leader=None, qp=None):
+    return {c.name: c for c in preflight_checks(scen, law, np.asarray(x_start, float), leader, qp).checks}
+
+
+def test_the_robust_laws_preflight_checks_its_domain_with_the_human_estimate_error(scen):
+    robust = _checks(scen, "robust", scen.initial_positions)
+    honest = [n for n in robust if "for every admissible error" in n]
+    assert len(honest) == 2 and any("e_x" in robust[n].detail for n in honest)
+    assert "scenario: every goal estimate inside the law's connectivity disc ((2), (6) with x̂_h: ‖x_id − x0‖ + e_x" \
+        in "\n".join(robust)
+    nominal = _checks(scen, "nominal", scen.initial_positions)
+    assert not any("for every admissible error" in n for n in nominal)
+    # the vehicle's checks are the flown law's: the lag-aware Assumptions 3′–4′ only for the robust law
+    assert any("Assumption 3′" in n for n in robust) and not any("Assumption 3′" in n for n in nominal)
+
+
+def test_scenario_check_lines_carry_their_numbers_and_detail(scen):
+    robust = _checks(scen, "robust", scen.initial_positions)
+    c = robust["scenario: safety distance exceeds two footprints (Problem 1: d_s > 2 r_a)"]
+    assert c.detail == "2.1 > 2"  # no detail: no dash
+    c = robust["scenario: robots start inside W_c (Assumption 2)"]
+    assert c.detail == "18.202 < 30 — robot 3"
+
+
+def test_measured_checks_use_the_flown_laws_numbers_and_say_them(scen):
+    start = scen.initial_positions.copy()
+    for law in ("robust", "nominal"):
+        p = scen.law_params(law)
+        x0 = np.asarray(scen.get("workspace.x0"), float)
+        near_edge = start.copy()
+        near_edge[3] = x0 + [p.R - 0.15, 0.0]  # inside the law's disc, 0.15 m from its edge
+        c = _checks(scen, law, near_edge)
+        inside = c["measured: vehicles start inside the law's disc (Assumption 2, (2))"]
+        assert inside.ok and inside.detail == (f"max ‖x_i − x0‖ = {p.R - 0.15:.3f} m (vehicle 3), "
+                                               f"R used by the law = {p.R:.3f} m")
+        sep = c["measured: start separation > d_s of the law (domain of (8))"]
+        assert sep.detail.endswith(f"d_s used = {p.d_s:.3f} m")
+        graph = c["measured: sensing graph connected (Assumption 2)"]
+        assert graph.detail == f"edges ‖x_i − x_j‖ ≤ R_s = {p.R_s} m"
+    assert scen.law_params("robust").R != scen.law_params("nominal").R
+
+
+def test_one_vehicle_has_no_separation_to_fail_and_two_do(scen):
+    one = scen.with_overrides({"robots.initial": [[-7.13, 7.89]], "robots.offsets": [[0.0, 8.0]]})
+    c = _checks(one, "robust", one.initial_positions)
+    sep = c["measured: start separation > d_s of the law (domain of (8))"]
+    assert sep.ok and sep.detail.startswith("min ‖x_i − x_j‖ = inf m")
+    two = scen.with_overrides({"robots.initial": [[-7.13, 7.89], [-2.11, -2.87]],
+                               "robots.offsets": [[0.0, 8.0], [8.0, 0.0]]})
+    close = np.array([[0.0, 5.0], [1.0, 5.0]])
+    assert not _checks(two, "robust", close)["measured: start separation > d_s of the law (domain of (8))"].ok
+
+
+def test_the_leader_checks_with_their_numbers(scen):
+    p = scen.law_params("robust")
+    x0 = np.asarray(scen.get("workspace.x0"), float)
+    R0 = scen.get("workspace.R0")
+    start = scen.initial_positions
+    # asymmetric offsets: the goals x_h + d_i, not x_h − d_i
+    asym = scen.with_overrides({"robots.offsets": [[0.0, 8.0], [0.0, -8.0], [8.0, 0.0], [-8.0, 8.0]]})
+    # the leader so that the goal of robot 2 (offset (8, 0)) is 0.15 m inside the law's disc
+    lead = x0 + [p.R - 0.15 - 8.0, 0.0]
+    path = SimpleNamespace(times=np.array([0.0, 100.0]), points=np.array([[-10.0, 0.0], lead]))
+    c = _checks(asym, "robust", start, path)
+    goals = c["goals x_h + d_i along the leader path inside the law's disc ((2), (6))"]
+    assert goals.ok and goals.detail == f"max ‖x_h + d_i − x0‖ = {p.R - 0.15:.3f} m, R used = {p.R:.3f} m"
+    w = c["leader path inside W_c (Assumption 2)"]
+    assert w.ok and w.detail == f"max ‖x_h − x0‖ = {p.R - 8.15:.3f} m, R0 = {R0} m"
+    clear = c["measured: vehicles start clear of the leader (domain of (10))"]
+    d0 = float(np.linalg.norm(start - [-10.0, 0.0], axis=1).min())
+    assert clear.detail == f"min ‖x_i − x_h(0)‖ = {d0:.3f} m, d_s_h used = {p.d_s_h:.3f} m"
+    # a leader faster than the flight's speed limit (1.5 m/s) fails the pre-flight
+    fast = SimpleNamespace(times=np.array([0.0, 1.0]), points=np.array([[-10.0, 0.0], [-8.0, 0.0]]))
+    assert not _checks(scen, "robust", start, fast)[
+        "leader path no faster than the speed limit (followers keep up, (6))"].ok
+
+
+def test_a_feasible_qp_passes_its_check(scen):
+    class QP:
+        def check_feasible(self, x, xh, vh):
+            return SimpleNamespace(feasible=True)
+
+    lead = SimpleNamespace(times=np.array([0.0, 100.0]), points=np.array([[-10.0, 0.0], [-9.0, 0.0]]))
+    c = _checks(scen, "robust", scen.initial_positions, lead, QP())["robust QP feasible at the measured start"]
+    assert c.ok is True

@@ -662,3 +662,94 @@ def test_formsafe_identify_checks_the_held_out_files_not_the_training_ones(tmp_p
         y = strong.vel[:, axis]
         assert checks[key]["rms"] == pytest.approx(math.sqrt(np.mean((y / 1.2 - y) ** 2)), rel=2e-2)
         assert checks[key]["rms"] > 100 * result["fits"][axis]["rms"]
+
+
+class RecordingFilter:
+    """A stand-in for estimation.kalman.VehicleKalmanFilter that records what filter_along asks of it."""
+
+    made = []
+
+    def __init__(self, n, config, model, dt):
+        self.n, self.config, self.model, self.dt = n, config, model, dt
+        self.calls = []
+        self.mean = np.zeros((1, 2))
+        RecordingFilter.made.append(self)
+
+    def reset(self, z):
+        self.calls.append(("reset", z.copy()))
+        self.mean = z.copy()
+
+    def update(self, z):
+        self.calls.append(("update", z.copy()))
+        self.mean = z.copy()
+
+    def predict(self, u, h):
+        self.calls.append(("predict", u.copy(), h))
+
+    def nees(self, true):
+        self.calls.append(("nees", true.copy()))
+        return np.array([float(np.sum((true - self.mean) ** 2)) * 1000.0])
+
+    def rho1(self):
+        return 0.125
+
+
+def test_filter_along_feeds_the_latest_telemetry_before_each_command_and_judges_it_on_the_truth(monkeypatch):
+    """Commands at 0, 0.1, 0.2, 0.3; telemetry at 0.05, 0.1, 0.15, …: at each command time the
+    filter gets the latest sample strictly before it (none before the first: skipped), is reset on
+    the first, predicted over the time to the next command (0.05 s after the last) with that
+    command, and judged against the truth interpolated at the command time, inside the truth's span."""
+    import estimation.kalman
+
+    monkeypatch.setattr(estimation.kalman, "VehicleKalmanFilter", RecordingFilter)
+    RecordingFilter.made.clear()
+    t_cmd = np.array([0.0, 0.1, 0.2, 0.3])
+    u = np.array([[1.0, 0.0], [2.0, 0.0], [3.0, 0.0], [4.0, 0.0]])
+    t_tel = np.round(np.arange(1, 8) * 0.05, 9)  # 0.05 … 0.35
+    pos = np.stack([10.0 * t_tel, -t_tel], axis=1)
+    t_truth = np.array([0.15, 0.35])
+    truth = np.array([[0.0, 0.0], [2.0, 4.0]])
+    model = VehicleModel(model="lag", gain=1.0, delay=0.0, tau_fast=0.2)
+    rec = Recording("r", t_cmd, u, t_tel, pos, np.full_like(pos, np.nan), [], t_truth, truth)
+    check = filter_along(rec, model, margin_probability=0.95)
+    kf = RecordingFilter.made[-1]
+    assert kf.n == 1 and kf.model is model and kf.dt == 0.05
+    assert kf.config.margin == "filter" and kf.config.margin_probability == 0.95
+    np.testing.assert_array_equal(kf.config.sigma_eps, [[1e-4, 0.0], [0.0, 1e-4]])
+    kinds = [c[0] for c in kf.calls]
+    # t = 0: no sample before it; 0.1: the sample at 0.05 (reset); 0.2: at 0.15; 0.3: at 0.25
+    assert kinds == ["reset", "predict", "update", "nees", "predict", "update", "nees", "predict"]
+    np.testing.assert_allclose(kf.calls[0][1], [[0.5, -0.05]])
+    np.testing.assert_allclose(kf.calls[2][1], [[1.5, -0.15]])
+    np.testing.assert_allclose(kf.calls[5][1], [[2.5, -0.25]])
+    # predicted with the command in force over the time to the next command, 0.05 s after the last
+    assert [(c[1].tolist(), round(c[2], 9)) for c in kf.calls if c[0] == "predict"] == [
+        ([[2.0, 0.0]], 0.1), ([[3.0, 0.0]], 0.1), ([[4.0, 0.0]], 0.05)]
+    # judged at 0.2 and 0.3 (inside [0.15, 0.35]); the truth there: (0.5, 1) and (1.5, 3)
+    np.testing.assert_allclose(kf.calls[3][1], [[0.5, 1.0]])
+    np.testing.assert_allclose(kf.calls[6][1], [[1.5, 3.0]])
+    e1, e2 = math.hypot(1.5 - 0.5, -0.15 - 1.0), math.hypot(2.5 - 1.5, -0.25 - 3.0)
+    assert check.steps == 2 and check.name == "r" and check.rho1_final == 0.125
+    assert check.max_error == pytest.approx(max(e1, e2)) and check.rms_error == pytest.approx(math.sqrt((e1 ** 2 + e2 ** 2) / 2))
+    assert check.nees_mean == pytest.approx(1000 * (e1 ** 2 + e2 ** 2) / 2)
+    assert check.within_9973 == 0.0  # both NEES far above χ²₂(0.9973)
+    # a truth without its times is no truth
+    assert filter_along(Recording("r", t_cmd, u, t_tel, pos, pos, [], None, truth), model) is None
+    assert filter_along(Recording("r", t_cmd, u, t_tel, pos, pos, [], t_truth, None), model) is None
+
+
+def test_filter_along_counts_the_steps_within_the_nees_bound(monkeypatch):
+    import estimation.kalman
+
+    class Quiet(RecordingFilter):
+        values = iter([0.5, CHI2_2_9973, CHI2_2_9973 * 1.0001, 20.0, 1.0])
+
+        def nees(self, true):
+            return np.array([next(Quiet.values)])
+
+    monkeypatch.setattr(estimation.kalman, "VehicleKalmanFilter", Quiet)
+    t = np.arange(6) * 0.1
+    pos = np.zeros((6, 2))
+    rec = Recording("r", t[1:], np.zeros((5, 2)), t, pos, pos, [], t, pos)
+    check = filter_along(rec, VehicleModel(model="lag", gain=1.0, delay=0.0, tau_fast=0.2))
+    assert check.steps == 5 and check.within_9973 == 0.6  # 0.5, 1 and the bound itself: within
