@@ -125,29 +125,29 @@ def test_groups_come_in_the_specs_order_each_with_its_own_rows(spec):
     assert groups[0]["label"] == "barrier.d_s=2.1" and groups[1]["overrides"] == {"barrier.d_s": 2.2}
     assert groups[2]["recorded"] == 0 and groups[2]["safety"]["n"] == 0 and groups[2]["safety"]["verdict"] is None
     assert groups[2]["margin_per_step_mean"] is None
-    assert groups[0]["estimators"] == {"own": "kalman", "human": "active-passive"} or \
-        set(groups[0]["estimators"]) == {"own", "human"}
 
 
 def test_a_group_counts_runs_errors_stops_and_violations(spec):
     rows = [_row(spec, "robust", 0, 0),
             _row(spec, "robust", 0, 1, safe=False, completed=False, stop_reason="barrier_domain",
                  violation_robot=True, margin_held_all=False, margin_held_fraction=0.5),
+            _row(spec, "robust", 0, 4, safe=False, completed=False, stop_reason="barrier_domain"),
+            _row(spec, "robust", 0, 5, completed=False, stop_reason=None, margin_held_fraction=None),
             _row(spec, "robust", 0, 2, completed=False, stop_reason=None, violation_human=True,
                  violation_region=True, margin_held_fraction=None),
             _row(spec, "robust", 0, 3, status="error", safe=None, completed=None, violation_robot=True)]
     g = group_statistics(spec, rows)[0]
-    assert (g["planned"], g["recorded"], g["runs"], g["errors"]) == (4, 4, 3, 1)
-    assert g["stopped_early"] == {"barrier_domain": 1, "unknown": 1}
+    assert (g["planned"], g["recorded"], g["runs"], g["errors"]) == (4, 6, 5, 1)
+    assert g["stopped_early"] == {"barrier_domain": 2, "unknown": 2}
     assert g["violations"] == {"robot": 1, "human": 1, "region": 1}  # the error's row is no run
     s = g["safety"]
-    assert (s["k"], s["n"], s["errors"], s["p"], s["paper"]) == (2, 4, 1, None, 0.9973)
-    np.testing.assert_allclose(s["ci95"], [clopper_pearson(2, 4)[0], clopper_pearson(3, 4)[1]])
-    assert s["verdict"] == "below"  # even with both errors safe, 3 of 4 lies under 0.9973
+    assert (s["k"], s["n"], s["errors"], s["p"], s["paper"]) == (3, 6, 1, None, 0.9973)
+    np.testing.assert_allclose(s["ci95"], [clopper_pearson(3, 6)[0], clopper_pearson(4, 6)[1]])
+    assert s["verdict"] == "below"  # even with the error safe, 4 of 6 lies under 0.9973
     m = g["margin_every_step"]
-    assert (m["k"], m["n"], m["errors"]) == (2, 4, 1)
-    assert g["margin_per_step_mean"] == pytest.approx(0.75)  # the runs that have one: (1 + 0.5) / 2
-    assert g["distributions"]["min_distance"]["n"] == 3
+    assert (m["k"], m["n"], m["errors"]) == (4, 6, 1)
+    assert g["margin_per_step_mean"] == pytest.approx(2.5 / 3)  # the runs that have one: (1 + 0.5 + 1) / 3
+    assert g["distributions"]["min_distance"]["n"] == 5
     assert set(g["distributions"]) == {"min_distance", "max_critical_ratio", "goal_error", "max_own_estimation_error"}
     # the paper's per-sample probability of a raw measurement within ρ₁ (σ_x² = σ_y², ρ₁ = 3·sqrt(2σ²))
     assert g["margin_per_sample_measurement"] == pytest.approx(-math.expm1(-9.0), rel=1e-9)
@@ -161,6 +161,15 @@ def test_a_group_all_safe_without_errors_has_its_point_estimate_and_verdict(spec
     assert s["verdict"] == "consistent"
     unsafe = [_row(spec, "robust", 0, i, safe=False) for i in range(4)]
     assert group_statistics(spec, unsafe)[0]["safety"]["verdict"] == "below"
+
+
+def test_a_groups_estimators_are_the_campaigns(short_scenario):
+    spec = plan_campaign(short_scenario, 2, ["robust"], seed=1, own_estimator="measurement",
+                         human_estimator="measurement")
+    g = group_statistics(spec, [])[0]
+    assert g["estimators"] == {"own": "measurement", "human": "measurement"}
+    default = plan_campaign(short_scenario, 2, ["robust"], seed=1)
+    assert group_statistics(default, [])[0]["estimators"]["human"] != "measurement"
 
 
 def test_a_deterministic_group_claims_no_interval(short_scenario):
@@ -383,12 +392,13 @@ def test_margin_probability_with_unequal_variances_to_its_design_tolerance():
     import mpmath
 
     mpmath.mp.dps = 30
-    for sx2, sy2, rho in ((0.3, 0.05, 0.9), (0.1, 0.4, 2.0), (1.0, 0.01, 0.5), (0.2, 0.2001, 1.0)):
+    # (1e-4, 1, 0.05): a steep integrand, where quad's default tolerances (1.5e-8) are 1e-10 off
+    for sx2, sy2, rho in ((0.3, 0.05, 0.9), (0.1, 0.4, 2.0), (1.0, 0.01, 0.5), (0.2, 0.2001, 1.0), (1e-4, 1.0, 0.05)):
         sx, sy = mpmath.sqrt(sx2), mpmath.sqrt(sy2)
 
         def integrand(t):
             a = mpmath.cos(t) ** 2 / sx2 + mpmath.sin(t) ** 2 / sy2
             return -mpmath.expm1(-rho ** 2 * a / 2) / (2 * mpmath.pi * sx * sy * a)
 
-        exact = float(mpmath.quad(integrand, [0, mpmath.pi / 2, mpmath.pi, 3 * mpmath.pi / 2, 2 * mpmath.pi]))
+        exact = float(mpmath.quad(integrand, mpmath.linspace(0, 2 * mpmath.pi, 33)))
         assert margin_probability(sx2, sy2, rho) == pytest.approx(exact, rel=1e-10, abs=1e-12), (sx2, sy2, rho)
