@@ -60,8 +60,10 @@ COLUMNS = pa.schema([
     ("wall_time_s", pa.float64()), ("worker", pa.string()),
     ("assumption_breaches", pa.int64()), ("first_assumption_breach", pa.string()), ("cpu_time_s", pa.float64()),
 ])
-# Columns that describe how a trial ran, not what it computed (differ between runs).  A batch file
-# written before a column existed reads with that column empty (null), not as unreadable.
+# Columns added after the first release: a batch file written before them reads with them empty
+# (null), not as a file of other columns.
+LATER_COLUMNS = ("assumption_breaches", "first_assumption_breach", "cpu_time_s")
+# Columns that describe how a trial ran, not what it computed (differ between runs).
 RUN_COLUMNS = ("wall_time_s", "worker", "traceback", "cpu_time_s")
 SPEC_FILE, RESULTS_DIR, CORRUPT_DIR = "campaign.json", "results", "corrupt"
 IDENTITY_KEY = b"formsafe.campaign"  # Parquet metadata: the identity of the batch's campaign
@@ -146,7 +148,7 @@ class ResultStore:
             try:
                 schema = pq.read_schema(path)
                 meta = schema.metadata or {}
-                missing = [name for name in COLUMNS.names if name not in schema.names]
+                missing = [name for name in COLUMNS.names if name not in schema.names and name not in LATER_COLUMNS]
                 if missing:  # read with schema=COLUMNS it would give rows of nulls (trial_id None)
                     raise _OtherColumns(f"other columns (no {missing[0]!r})")
                 pq.read_table(path, schema=COLUMNS)
