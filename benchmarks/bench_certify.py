@@ -86,7 +86,6 @@ def _mark(fast: bool, complete: bool) -> str:
 
 def main(names: list[str]) -> None:
     from analysis.certify.certify import certify, default_human_positions, where_certified
-    from analysis.certify.verify import Resolution
     from analysis.scenario import load_scenario, preset_names
 
     warnings.simplefilter("ignore", RuntimeWarning)
@@ -94,7 +93,7 @@ def main(names: list[str]) -> None:
     for name in names or preset_names():
         sc = load_scenario(name)
         # the scope `formsafe certify PRESET` verifies: the start and every task location
-        dt, cert = _cpu(lambda: certify(sc, resolution=Resolution(), bar=False))
+        dt, cert = _cpu(lambda: certify(sc, bar=False))  # the default resolution and --max-boxes auto
         v = cert["verdict"]
         print(f"{name}: {dt:.1f} s CPU  {_mark(dt <= PRESET_TARGET, cert['complete'])} (target ≤ {PRESET_TARGET:g} s)  "
               f"{len(default_human_positions(sc))} human position(s)  "

@@ -24,7 +24,7 @@ from .bounds import identity_test, rho1_bound, sphere_bounds
 from .checks import ROBUST_LAWS, Check, check_scenario, human_speed_max
 from .vehicle_checks import vehicle_checks
 from .critical import find_critical_points
-from .verify import STATUSES, Resolution, Setting, dense_cross_check, verify_decrease
+from .verify import AUTO_RULE, STATUSES, Resolution, auto_resolution, Setting, dense_cross_check, verify_decrease
 from .worst import worst_cases
 
 
@@ -70,7 +70,7 @@ def _settings(scenario, law: str, i: int, xh: np.ndarray, eb: ErrorBounds, theor
                    rho1=scenario.rho1 if rho1 is None else float(rho1), e_x=eb.e_x, e_v=eb.e_v, **common)
 
 
-def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolution(),
+def certify(scenario, law: Optional[str] = None, resolution: Optional[Resolution] = None,
             e_x: Optional[float] = None, e_v: Optional[float] = None,
             human_positions: Optional[np.ndarray] = None, seed: int = 0,
             progress: Optional[Callable[[str], None]] = None, bar: bool = True, measure: bool = True,
@@ -87,6 +87,7 @@ def certify(scenario, law: Optional[str] = None, resolution: Resolution = Resolu
     was finished: ``interrupted`` names the signal and its exit code, ``complete`` is false."""
     from analysis import __version__
 
+    resolution = auto_resolution() if resolution is None else resolution  # formsafe certify's default
     law = law or scenario.get("law")
     rng = np.random.default_rng(seed)
     eb = _error_bounds(scenario, e_x, e_v)
@@ -443,7 +444,26 @@ def _verdict(cert: dict, checks: list[Check], law: str) -> dict:
     if meas.get("completed") is False:  # the scenario's own run left the law's domain or stopped otherwise
         reasons.append(f"the scenario's own simulation stopped early: {meas.get('stop')}")
     reasons += _deadlock_reasons(deadlocks(cert, law))
-    return {"certified": not reasons, "reasons": reasons}
+    return {"certified": not reasons, "reasons": reasons, "box_budget": box_budget(cert)}
+
+
+def box_budget(cert: dict) -> dict:
+    """The box budget the regions used: the rule, the largest budget a region reached, how many were
+    raised above the start and how many ran out (the verdict says it beside the reasons)."""
+    r = cert["resolution"]
+    auto = r.get("max_boxes_ceiling") is not None
+    es = [e for e in cert["decrease"] if "box_budget" in e]
+    used = [e["box_budget"]["used"] for e in es]
+    raised = sum(u > r["max_boxes"] for u in used)
+    out = sum(bool(e["budget_exhausted"]) for e in es)
+    text = (f"auto: {r['max_boxes']} per region, doubled while the queued boxes fit, up to {r['max_boxes_ceiling']}"
+            if auto else f"fixed: {r['max_boxes']} per region")
+    text += (f"; largest used {max(used, default=r['max_boxes'])}, {raised} of {len(es)} region(s) raised, "
+             f"{out} ran out" + (" (not complete)" if out else ""))
+    return {"mode": "auto" if auto else "fixed", "start": r["max_boxes"], "ceiling": r.get("max_boxes_ceiling"),
+            "largest_used": max(used, default=r["max_boxes"]), "regions_raised": int(raised),
+            "regions_ran_out": int(out), "rule": AUTO_RULE if auto else "a fixed number of boxes per region",
+            "text": text}
 
 
 def _region_reasons(th4: list[dict]) -> list[str]:
@@ -500,10 +520,14 @@ def _budget_reasons(cert: dict) -> list[str]:
     ex = [e for e in cert["decrease"] if e.get("budget_exhausted")]
     if not ex:
         return []
-    n = cert["resolution"]["max_boxes"]
+    r = cert["resolution"]
+    n = (f"--max-boxes auto, {r['max_boxes']} up to {r['max_boxes_ceiling']}: the queued boxes did not fit in the "
+         "doubled budget or the ceiling was reached" if r.get("max_boxes_ceiling") is not None
+         else f"--max-boxes {r['max_boxes']}")
     area = sum(e["areas"]["undecided"] + e["areas"]["undefined"] for e in ex)
-    which = "; ".join(f"Theorem {e['theorem']} robot {e['robot']} human at {e['human']}" for e in ex)
-    return [f"the box budget ran out (--max-boxes {n}) in {len(ex)} region(s) ({which}): "
+    which = "; ".join(f"Theorem {e['theorem']} robot {e['robot']} human at {e['human']}"
+                      + (f" (budget {e['box_budget']['used']})" if "box_budget" in e else "") for e in ex)
+    return [f"the box budget ran out ({n}) in {len(ex)} region(s) ({which}): "
             f"{area:.4g} m² left undecided or undefined at the size the budget reached; the certificate is not "
             f"complete: raise --max-boxes or coarsen --resolution"]
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -32,8 +33,10 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--initial-cell", type=float, default=2.0, help="side of the initial grid [m] (default 2)")
     parser.add_argument("--error-resolution", type=float, default=None,
                         help="smallest side of an estimation-error sub-box [m] (default: max(resolution, radius/2))")
-    parser.add_argument("--max-boxes", type=int, default=15_000,
-                        help="box budget per region and per critical-point search (default 15000)")
+    parser.add_argument("--max-boxes", default="auto", metavar="{auto,N}",
+                        help="box budget per region: auto (the default) starts at 15000 and doubles while the "
+                             "boxes still queued fit in the doubled budget, up to 120000; N: a fixed budget. "
+                             "The critical-point search gets the start (15000 or N)")
     parser.add_argument("--worst-boxes", type=int, default=4000,
                         help="box budget of the worst-case search of each region (all margins share one "
                              "branch and bound), beyond the region's first pass (default 4000)")
@@ -90,8 +93,7 @@ def check_options(args: argparse.Namespace) -> None:
     _finite("--initial-cell", args.initial_cell, 0.0, True, " m")
     _finite("--neighbour-tube", args.neighbour_tube, 0.0, False, " m")
     _finite("--error-resolution", args.error_resolution, 0.0, True, " m")
-    if args.max_boxes < 1:
-        raise ValueError(f"--max-boxes {args.max_boxes}: must be an integer ≥ 1")
+    parse_max_boxes(args.max_boxes)
     if args.worst_boxes < 1:
         raise ValueError(f"--worst-boxes {args.worst_boxes}: must be an integer ≥ 1")
     if args.seed < 0:
@@ -104,6 +106,21 @@ def check_options(args: argparse.Namespace) -> None:
         parse_range(args.range, args.synthesize)
     if args.start_only and args.human_at:
         raise ValueError("--start-only with --human-at: give one of them")
+
+
+def parse_max_boxes(text) -> tuple[int, Optional[int]]:
+    """--max-boxes: "auto" → (the automatic start, its ceiling); an integer N ≥ 1 → (N, None)."""
+    from .verify import AUTO_CEILING, AUTO_START
+
+    if str(text).strip().lower() == "auto":
+        return AUTO_START, AUTO_CEILING
+    try:
+        n = int(str(text))
+    except ValueError:
+        raise ValueError(f"--max-boxes {text!r}: must be auto or an integer ≥ 1") from None
+    if n < 1:
+        raise ValueError(f"--max-boxes {text}: must be auto or an integer ≥ 1")
+    return n, None
 
 
 # a budget this many times too small for the workspace's edge alone is refused, not run out
@@ -171,9 +188,10 @@ def run_certify(args: argparse.Namespace) -> int:
     try:
         check_options(args)
         scenario = load_scenario(args.scenario, parse_set(args.set or []))
-        check_budget(args.resolution, args.max_boxes, float(scenario.R))
+        start, ceiling = parse_max_boxes(args.max_boxes)
+        check_budget(args.resolution, ceiling or start, float(scenario.R))
         res = Resolution(cell=args.resolution, error=args.error_resolution, initial=args.initial_cell,
-                         max_boxes=args.max_boxes)
+                         max_boxes=start, max_boxes_ceiling=ceiling)
         H, source = None, None  # certify's default: the start and every task
         if args.start_only:
             H, source = default_human_positions(scenario)[:1], "the start only (--start-only)"
@@ -213,6 +231,8 @@ def _certify_and_write(args: argparse.Namespace, scenario, res, H, source) -> in
     print(f"{scenario.name}: {'CERTIFIED' if v['certified'] else 'NOT CERTIFIABLE'}  ({cpath}, {rpath})")
     for r in v["reasons"]:
         print(f"  - {r}")
+    if v.get("box_budget"):
+        print(f"  box budget: {v['box_budget']['text']}")
     if v.get("advice"):
         print("what would pass (each with everything else as given):")
         for a in v["advice"]:

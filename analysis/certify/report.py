@@ -365,6 +365,8 @@ def render_html(cert: dict) -> str:
              f"<b>{'CERTIFIED' if v['certified'] else 'NOT CERTIFIABLE'}</b></p>"]
     if v["reasons"]:
         parts.append("<ul>" + "".join(f"<li>{html.escape(r)}</li>" for r in v["reasons"]) + "</ul>")
+    if v.get("box_budget"):
+        parts.append(f"<p>Box budget: {html.escape(v['box_budget']['text'])}.</p>")
     if v.get("advice"):
         parts.append("<p>What would pass (each with everything else as given):</p><ul>"
                      + "".join(f"<li>{html.escape(a)}</li>" for a in v["advice"]) + "</ul>")
@@ -419,7 +421,9 @@ def render_html(cert: dict) -> str:
                      _num(e.get("rho_certified_off_edge")), _num(e["rho_refuted"]), _num(e.get("rho_max_paper")),
                      " / ".join(f"{cnt[k]} ({ar[k]:.3g} m²)" for k in ("proved", "refuted", "undecided", "undefined",
                                                                        "edge")),
-                     "<span class='bad'>budget exhausted: not complete</span>" if e["budget_exhausted"] else ""])
+                     ("<span class='bad'>budget exhausted: not complete</span>" if e["budget_exhausted"] else "")
+                     + (f" budget {e['box_budget']['used']}, {e['boxes_evaluated']} evaluated" if "box_budget" in e
+                        else "")])
     parts.append(_table(rows, ["theorem", "robot", "human at", "certified", "ρ without the edge cells [m]",
                                "farthest counterexample [m]", "ρ_max (32) [m]",
                                "cells (area) proved / refuted / undecided / undefined / edge", ""]))

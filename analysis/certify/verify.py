@@ -123,7 +123,13 @@ class Setting:
 class Resolution:
     """B&B limits: smallest x-cell side, smallest error sub-box side, initial grid side,
     the inner radius ρ_min whose ball is not searched, the box budget, and the number of
-    random points tried per leaf when looking for a counterexample."""
+    random points tried per leaf when looking for a counterexample.
+
+    max_boxes_ceiling: None for a fixed budget of ``max_boxes`` boxes per region; a number for
+    the automatic budget (``--max-boxes auto``, `AUTO_RULE`): a region whose ``max_boxes`` run
+    out while the boxes still queued fit in twice the budget (each needs at least one more
+    evaluation) gets twice the budget, and so on up to the ceiling; one whose queue does not fit
+    stops there, its budget exhausted (it would not complete in the doubled budget)."""
 
     cell: float = 0.25
     error: Optional[float] = None
@@ -132,6 +138,7 @@ class Resolution:
     max_boxes: int = 15_000
     samples: int = 8
     batch: int = 4096
+    max_boxes_ceiling: Optional[int] = None
 
     def __post_init__(self) -> None:
         for name in ("cell", "initial"):
@@ -140,6 +147,12 @@ class Resolution:
                 raise ValueError(f"resolution {name} = {v}: must be a positive length in metres")
         if self.initial < self.cell:
             raise ValueError(f"resolution initial = {self.initial} < cell = {self.cell}")
+        if self.max_boxes_ceiling is not None and self.max_boxes_ceiling < self.max_boxes:
+            raise ValueError(f"resolution max_boxes_ceiling = {self.max_boxes_ceiling} < max_boxes = {self.max_boxes}")
+
+    @property
+    def auto(self) -> bool:
+        return self.max_boxes_ceiling is not None
 
     def error_side(self, radius: float) -> float:
         """Smallest side of an error sub-box for a disc of this radius: ``error`` if given,
@@ -149,6 +162,18 @@ class Resolution:
     @property
     def inner(self) -> float:
         return self.cell if self.rho_min is None else float(self.rho_min)
+
+
+# `formsafe certify`'s default budget: automatic, from 15 000 boxes up to 8 × 15 000 per region
+AUTO_START, AUTO_CEILING = 15_000, 120_000
+AUTO_RULE = ("per region, the budget starts at --max-boxes' start and doubles when it runs out while the boxes "
+             "still queued fit in the doubled budget, up to the ceiling; a region whose queue does not fit stops "
+             "there with its budget exhausted (it is not complete)")
+
+
+def auto_resolution(**kw) -> Resolution:
+    """The default Resolution of `formsafe certify` (``--max-boxes auto``)."""
+    return Resolution(**{"max_boxes": AUTO_START, "max_boxes_ceiling": AUTO_CEILING, **kw})
 
 
 @dataclass
@@ -162,6 +187,7 @@ class DecreaseResult:
     counterexamples: list[Counterexample] = field(default_factory=list)
     n_evaluated: int = 0
     budget_exhausted: bool = False
+    budget: Optional[int] = None  # the box budget in force at the end (auto: after its doublings)
 
     def count(self, status: str) -> int:
         return int(np.sum(self.status == STATUSES.index(status)))
@@ -231,6 +257,8 @@ class DecreaseResult:
             "counts": {s: self.count(s) for s in STATUSES},
             "boxes_evaluated": self.n_evaluated,
             "budget_exhausted": self.budget_exhausted,
+            "box_budget": {"start": self.resolution.max_boxes, "used": self.budget or self.resolution.max_boxes,
+                           "ceiling": self.resolution.max_boxes_ceiling, "ran_out": self.budget_exhausted},
         }
 
 
@@ -569,8 +597,12 @@ def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[n
     cex: list[Counterexample] = []
     n_eval = 0
     exhausted = False
+    budget = res.max_boxes
     while len(lo):
-        if n_eval >= res.max_boxes:
+        if n_eval >= budget and res.auto and budget < res.max_boxes_ceiling and \
+                len(lo) <= min(2 * budget, res.max_boxes_ceiling) - n_eval:
+            budget = min(2 * budget, res.max_boxes_ceiling)  # Resolution's doc: the queue fits, double
+        if n_eval >= budget:
             exhausted = True
             und = law_undefined(st, lo[:, 0:2], hi[:, 0:2])
             _leaf(leaves_b, leaves_s, lo, hi, np.where(und, 3, 2))
@@ -613,7 +645,7 @@ def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[n
     boxes = np.vstack(leaves_b) if leaves_b else np.zeros((0, 4))
     status = np.concatenate(leaves_s) if leaves_s else np.zeros(0, np.int64)
     boxes, status = _merge(boxes, status.astype(np.int64))
-    return DecreaseResult(st, res, boxes, status, cex, n_eval, exhausted)
+    return DecreaseResult(st, res, boxes, status, cex, n_eval, exhausted, budget)
 
 
 def _final_leaves(ev: _Evaluator, st: Setting, flo: NDArray, fhi: NDArray, rng: np.random.Generator, cex: list,
