@@ -43,6 +43,7 @@ class BarrierExpr(NamedTuple):
     terms: list
     V: ca.SX
     lower: Optional[ca.SX] = None  # the clamps of `interval_friendly_barrier(clamped=True)`
+    x_grads: Optional[list] = None  # explicit ∇_{x_i} of each term (None: by differentiation)
 
 
 def n_clamps(K: int) -> int:
@@ -90,6 +91,24 @@ def clamped_connectivity_term(x: ca.SX, xd: ca.SX, R: ca.SX, x0: ca.SX, Lx: ca.S
     return r**2  # (7)
 
 
+def clamped_connectivity_gradient(x: ca.SX, xd: ca.SX, R: ca.SX, x0: ca.SX, Lx: ca.SX, Ld: ca.SX) -> ca.SX:
+    """∇_{x_i} of `clamped_connectivity_term` written for intervals: 2 r ∇r with (3)–(5)
+    ∇r = u/max(c_i0(x_i), L_x) − ∇b_d, u = (x_i − x0)/‖x_i − x0‖ clamped to [−1, 1] componentwise.
+
+    The same number as the derivative wherever c_i0(x_i) ≥ L_x (every admissible state; |u_k| < 1
+    always, so the clamp never acts at a point), but over a box that holds the workspace centre x0
+    the quotient (x_i − x0)/‖x_i − x0‖ alone has no useful enclosure: ‖x_i − x0‖ reaches down to
+    the norm's ε = 10⁻¹², which made the worst case's upper bound 10¹⁰–10¹⁹ at the task
+    positions (the region holds x0 when the human is away from it); clamped, it stays in [−1, 1]."""
+    dv = x - x0
+    rx, rd = _norm(dv), _norm(xd - x0)
+    u = ca.fmin(ca.fmax(dv / rx, -1.0), 1.0)
+    cx, cd = ca.fmax(R - rx, Lx), ca.fmax(R - rd, Ld)
+    grad_b_d = (xd - x0) / (rd * cd)  # (5)
+    r = -ca.log(cx) + ca.log(cd) - ca.dot(grad_b_d, x - xd)  # (4)
+    return 2.0 * r * (u / cx - grad_b_d)
+
+
 def interval_friendly_barrier(K: int, delta: float, clamped: bool = False) -> BarrierExpr:
     """V_i (14) with K neighbour slots (all used): the symbols of safety.barriers.symbolic_barrier,
     its connectivity term (2)–(7), and the collision terms (8)–(12) with `smooth_bump`.
@@ -120,7 +139,9 @@ def interval_friendly_barrier(K: int, delta: float, clamped: bool = False) -> Ba
         S = S + ca.fabs(t) ** float(delta)
     v = S ** (1.0 / float(delta))
     V = 1.0 - 1.0 / (1.0 + v)
-    return BarrierExpr(s.x, s.human, s.offset, s.neighbours, s.params, terms, V, L)
+    x_grads = [clamped_connectivity_gradient(s.x, xd, R, x0, L[0], L[1])] + [None] * (len(terms) - 1) \
+        if clamped else None
+    return BarrierExpr(s.x, s.human, s.offset, s.neighbours, s.params, terms, V, L, x_grads)
 
 
 def structured_gradient(b: BarrierExpr, delta: float, wrt: list) -> ca.SX:
@@ -143,8 +164,14 @@ def structured_gradient(b: BarrierExpr, delta: float, wrt: list) -> ca.SX:
         # capped at 1, its true maximum (t_k^δ ≤ S)
         w = ca.if_else(rest == 0, 1.0, ca.fmin(ca.fabs(t) ** (float(delta) - 1.0)
                                             * S ** (-(float(delta) - 1.0) / float(delta)), 1.0))
-        grad = sum((ca.gradient(t, w_) for w_ in wrt[1:]), ca.gradient(t, wrt[0]))
-        out = out + w * grad
+        explicit = b.x_grads[k] if b.x_grads is not None else None
+        grad = sum((explicit if explicit is not None and w_ is b.x else ca.gradient(t, w_) for w_ in wrt),
+                   ca.SX.zeros(2))
+        # a term that is exactly 0 (a collision term beyond R_s) contributes exactly 0: said so, or its
+        # weight's S^{−(δ−1)/δ} times 0 is undefined over a box where S's enclosure reaches 0 (the
+        # connectivity term's r² near 0), and the enclosure of ∇V_i with it (w·∇t_k = 0 wherever t_k = 0:
+        # t_k = σq² and its gradient σ·2q∇q + σ′q² vanish together, σ being C¹ with σ(R_s) = σ′(R_s) = 0)
+        out = out + (w * grad if k == 0 else ca.if_else(ca.fabs(t) == 0, ca.SX.zeros(2), w * grad))
     return out / (1.0 + v) ** 2
 
 

@@ -329,7 +329,9 @@ class _Evaluator:
         estimates in their discs (‖e_i‖ ≤ ρ₁, ‖e_h‖ ≤ e_x, ‖e_j‖ ≤ ρ₁) — discs, not the squares
         that cover them.  Each is lowered by 10⁻¹⁰ of the magnitudes it is computed from, which
         covers the rounding of these few float operations many times over.  −∞ where the box
-        bounds the argument by itself (the true c_i0 and the true human term)."""
+        bounds the argument by itself (the true c_i0 and the true human term).  A collision term
+        that no admissible state of the box activates (`_inactive`) gets R_s² − d_s² instead: it is 0
+        at those states whatever its clamps."""
         st, pv, pl = self.st, self.st.params_V, self.st.params_law
         B, K = len(lo), st.K
         x0, xh, goal = np.asarray(pv.x0, float), np.asarray(st.human, float), st.goal
@@ -346,8 +348,10 @@ class _Evaluator:
         Lh[0] = pl.R - (far0 + st.rho1) - 1e-10 * (1.0 + pl.R + far0 + st.rho1)
         rd = float(np.linalg.norm(goal - x0))
         Lh[1] = pl.R - (rd + st.e_x) - 1e-10 * (1.0 + pl.R + rd + st.e_x)
-        Lh[2] = sq_minus(_near_dist(lo2, hi2, xh) - st.rho1 - st.e_x, pl.d_s_h)
+        near_h = _near_dist(lo2, hi2, xh)
+        Lh[2] = sq_minus(near_h - st.rho1 - st.e_x, pl.d_s_h)
         Lh[3] = sq_minus(np.full(B, float(np.linalg.norm(st.offset))), pl.d_s_h)
+        _inactive(Lh, 2, near_h - st.rho1 - st.e_x, pl)
         for j, y in enumerate(self.Y):
             near = _near_dist(lo2, hi2, y)
             dgy = float(np.linalg.norm(goal - y))
@@ -355,6 +359,8 @@ class _Evaluator:
             L[5 + 2 * j] = sq_minus(np.full(B, dgy - tau), pv.d_s)
             Lh[4 + 2 * j] = sq_minus(near - st.rho1 - ne - tau, pl.d_s)
             Lh[5 + 2 * j] = sq_minus(np.full(B, dgy - st.e_x - ne - tau), pl.d_s)
+            _inactive(L, 4 + 2 * j, near - tau, pv)
+            _inactive(Lh, 4 + 2 * j, near - st.rho1 - ne - tau, pl)
         return L, Lh
 
     def upper_bound(self, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
@@ -426,6 +432,19 @@ class _Evaluator:
         """Plain evaluation at points (rows): W, the worst v_h and ε_v (x̂_j = x_j + e_Y, default exact)."""
         eY = np.zeros((len(x), 2 * self.st.K)) if eY is None else eY
         return self.pm.worst_velocities(np.hstack([x, ei, eh, eY]))
+
+
+def _inactive(L: NDArray, row: int, near: NDArray, p: BarrierParams) -> None:
+    """Where every admissible state keeps x_i at least R_s from the obstacle (``near``: a lower bound
+    of that distance), the collision term (11)–(12) is exactly 0 (σ = 0) whatever its logarithms'
+    arguments: its clamps (rows row, row + 1) may be any positive number there, and R_s² − d_s² keeps
+    the branch that no admissible state takes bounded in the enclosure (the squares that cover the
+    error discs reach inside R_s at their corners, where the goal term's c_d can reach 0: the
+    goal estimate within d_s_robust of a neighbour's estimate made ĝ's enclosure unbounded)."""
+    far = near >= p.R_s * (1.0 + 1e-12) + 1e-12
+    val = p.R_s ** 2 - p.d_s ** 2 if row > 2 else p.R_s ** 2 - p.d_s_h ** 2
+    for r in (row, row + 1):
+        L[r] = np.where(far, np.maximum(L[r], val), L[r])
 
 
 def _mean_value(v: I.Interval, J: I.Interval, vc: I.Interval, dev: list, r: int) -> I.Interval:

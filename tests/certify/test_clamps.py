@@ -50,6 +50,18 @@ def _arguments(st, x, e_i, e_h, t_Y, e_Y):
     return np.array(true), np.array(est)
 
 
+def _inactive_rows(st, x, xhat, xhh, t_Y, e_Y):
+    """Per clamp row, the distances whose ≥ R_s makes its collision term 0 (None: no such term)."""
+    true, est = [None] * 4, [None] * 4
+    est[2] = est[3] = np.linalg.norm(xhat - xhh, axis=1)
+    for j, y in enumerate(np.asarray(st.neighbours)):
+        yt = y + t_Y[:, 2 * j:2 * j + 2]
+        dt, de = np.linalg.norm(x - yt, axis=1), np.linalg.norm(xhat - yt - e_Y[:, 2 * j:2 * j + 2], axis=1)
+        true += [dt, dt]
+        est += [de, de]
+    return true, est
+
+
 def test_every_bound_holds_over_admissible_states_and_is_attained(robust):
     st, rng = robust, np.random.default_rng(5)
     ev = _Evaluator(st)
@@ -62,11 +74,23 @@ def test_every_bound_holds_over_admissible_states_and_is_attained(robust):
         x = c[b] + rng.uniform(-0.25, 0.25, (n, 2))
         t_Y = np.hstack([_disc(rng, TAU, n) for _ in range(st.K)])
         e_Y = np.hstack([_disc(rng, st.ne, n) for _ in range(st.K)])
-        true, est = _arguments(st, x, _disc(rng, st.rho1, n), _disc(rng, st.e_x, n), t_Y, e_Y)
-        assert np.all(true >= L[:, b:b + 1]) and np.all(est >= Lh[:, b:b + 1])
+        e_i, e_h = _disc(rng, st.rho1, n), _disc(rng, st.e_x, n)
+        true, est = _arguments(st, x, e_i, e_h, t_Y, e_Y)
+        # a collision term that no admissible state activates (every distance ≥ R_s: σ = 0) has its
+        # clamps at R_s² − d_s², not a lower bound: its logarithms are not evaluated at those states
+        far_t, far_e = _inactive_rows(st, x, x + e_i, st.human + e_h, t_Y, e_Y)
+        for rows, vals, Ls, far, p in ((true, L, L, far_t, st.params_V), (est, Lh, Lh, far_e, st.params_law)):
+            for r in range(len(rows)):
+                if far[r] is not None and Ls[r, b] == pytest.approx(p.R_s ** 2 - (p.d_s_h if r < 4 else p.d_s) ** 2):
+                    assert np.all(far[r] >= p.R_s)  # the term is 0 at every sampled admissible state
+                else:
+                    assert np.all(rows[r] >= Ls[r, b])
     # attained: the extreme admissible state of each goal-side bound (errors aligned along the line)
     x0, xh, d = np.asarray(st.params_V.x0), np.asarray(st.human), np.asarray(st.offset)
     xd = xh + d
+    # at the goal every term is active (within R_s of the human and each neighbour): bounds, not clamps
+    c = xd[None] + 0.3
+    L, Lh = ev.lower_bounds(np.hstack([c - 0.25, np.zeros((1, 4))]), np.hstack([c + 0.25, np.zeros((1, 4))]))
     u = (xd - x0) / np.linalg.norm(xd - x0)
     _, est = _arguments(st, c[:1], np.zeros((1, 2)), st.e_x * u[None], np.zeros((1, 2 * st.K)),
                         np.zeros((1, 2 * st.K)))
