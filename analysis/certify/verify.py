@@ -123,7 +123,13 @@ class Setting:
 class Resolution:
     """B&B limits: smallest x-cell side, smallest error sub-box side, initial grid side,
     the inner radius ρ_min whose ball is not searched, the box budget, and the number of
-    random points tried per leaf when looking for a counterexample."""
+    random points tried per leaf when looking for a counterexample.
+
+    max_boxes_ceiling: None for a fixed budget of ``max_boxes`` boxes per region; a number for
+    the automatic budget (``--max-boxes auto``, `AUTO_RULE`): a region whose ``max_boxes`` run
+    out while the boxes still queued fit in twice the budget (each needs at least one more
+    evaluation) gets twice the budget, and so on up to the ceiling; one whose queue does not fit
+    stops there, its budget exhausted (it would not complete in the doubled budget)."""
 
     cell: float = 0.25
     error: Optional[float] = None
@@ -132,6 +138,7 @@ class Resolution:
     max_boxes: int = 15_000
     samples: int = 8
     batch: int = 4096
+    max_boxes_ceiling: Optional[int] = None
 
     def __post_init__(self) -> None:
         for name in ("cell", "initial"):
@@ -140,6 +147,12 @@ class Resolution:
                 raise ValueError(f"resolution {name} = {v}: must be a positive length in metres")
         if self.initial < self.cell:
             raise ValueError(f"resolution initial = {self.initial} < cell = {self.cell}")
+        if self.max_boxes_ceiling is not None and self.max_boxes_ceiling < self.max_boxes:
+            raise ValueError(f"resolution max_boxes_ceiling = {self.max_boxes_ceiling} < max_boxes = {self.max_boxes}")
+
+    @property
+    def auto(self) -> bool:
+        return self.max_boxes_ceiling is not None
 
     def error_side(self, radius: float) -> float:
         """Smallest side of an error sub-box for a disc of this radius: ``error`` if given,
@@ -149,6 +162,18 @@ class Resolution:
     @property
     def inner(self) -> float:
         return self.cell if self.rho_min is None else float(self.rho_min)
+
+
+# `formsafe certify`'s default budget: automatic, from 15 000 boxes up to 8 × 15 000 per region
+AUTO_START, AUTO_CEILING = 15_000, 120_000
+AUTO_RULE = ("per region, the budget starts at --max-boxes' start and doubles when it runs out while the boxes "
+             "still queued fit in the doubled budget, up to the ceiling; a region whose queue does not fit stops "
+             "there with its budget exhausted (it is not complete)")
+
+
+def auto_resolution(**kw) -> Resolution:
+    """The default Resolution of `formsafe certify` (``--max-boxes auto``)."""
+    return Resolution(**{"max_boxes": AUTO_START, "max_boxes_ceiling": AUTO_CEILING, **kw})
 
 
 @dataclass
@@ -162,6 +187,7 @@ class DecreaseResult:
     counterexamples: list[Counterexample] = field(default_factory=list)
     n_evaluated: int = 0
     budget_exhausted: bool = False
+    budget: Optional[int] = None  # the box budget in force at the end (auto: after its doublings)
 
     def count(self, status: str) -> int:
         return int(np.sum(self.status == STATUSES.index(status)))
@@ -231,6 +257,8 @@ class DecreaseResult:
             "counts": {s: self.count(s) for s in STATUSES},
             "boxes_evaluated": self.n_evaluated,
             "budget_exhausted": self.budget_exhausted,
+            "box_budget": {"start": self.resolution.max_boxes, "used": self.budget or self.resolution.max_boxes,
+                           "ceiling": self.resolution.max_boxes_ceiling, "ran_out": self.budget_exhausted},
         }
 
 
@@ -301,7 +329,9 @@ class _Evaluator:
         estimates in their discs (‖e_i‖ ≤ ρ₁, ‖e_h‖ ≤ e_x, ‖e_j‖ ≤ ρ₁) — discs, not the squares
         that cover them.  Each is lowered by 10⁻¹⁰ of the magnitudes it is computed from, which
         covers the rounding of these few float operations many times over.  −∞ where the box
-        bounds the argument by itself (the true c_i0 and the true human term)."""
+        bounds the argument by itself (the true c_i0 and the true human term).  A collision term
+        that no admissible state of the box activates (`_inactive`) gets R_s² − d_s² instead: it is 0
+        at those states whatever its clamps."""
         st, pv, pl = self.st, self.st.params_V, self.st.params_law
         B, K = len(lo), st.K
         x0, xh, goal = np.asarray(pv.x0, float), np.asarray(st.human, float), st.goal
@@ -318,8 +348,10 @@ class _Evaluator:
         Lh[0] = pl.R - (far0 + st.rho1) - 1e-10 * (1.0 + pl.R + far0 + st.rho1)
         rd = float(np.linalg.norm(goal - x0))
         Lh[1] = pl.R - (rd + st.e_x) - 1e-10 * (1.0 + pl.R + rd + st.e_x)
-        Lh[2] = sq_minus(_near_dist(lo2, hi2, xh) - st.rho1 - st.e_x, pl.d_s_h)
+        near_h = _near_dist(lo2, hi2, xh)
+        Lh[2] = sq_minus(near_h - st.rho1 - st.e_x, pl.d_s_h)
         Lh[3] = sq_minus(np.full(B, float(np.linalg.norm(st.offset))), pl.d_s_h)
+        _inactive(Lh, 2, near_h - st.rho1 - st.e_x, pl)
         for j, y in enumerate(self.Y):
             near = _near_dist(lo2, hi2, y)
             dgy = float(np.linalg.norm(goal - y))
@@ -327,6 +359,8 @@ class _Evaluator:
             L[5 + 2 * j] = sq_minus(np.full(B, dgy - tau), pv.d_s)
             Lh[4 + 2 * j] = sq_minus(near - st.rho1 - ne - tau, pl.d_s)
             Lh[5 + 2 * j] = sq_minus(np.full(B, dgy - st.e_x - ne - tau), pl.d_s)
+            _inactive(L, 4 + 2 * j, near - tau, pv)
+            _inactive(Lh, 4 + 2 * j, near - st.rho1 - ne - tau, pl)
         return L, Lh
 
     def upper_bound(self, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
@@ -398,6 +432,19 @@ class _Evaluator:
         """Plain evaluation at points (rows): W, the worst v_h and ε_v (x̂_j = x_j + e_Y, default exact)."""
         eY = np.zeros((len(x), 2 * self.st.K)) if eY is None else eY
         return self.pm.worst_velocities(np.hstack([x, ei, eh, eY]))
+
+
+def _inactive(L: NDArray, row: int, near: NDArray, p: BarrierParams) -> None:
+    """Where every admissible state keeps x_i at least R_s from the obstacle (``near``: a lower bound
+    of that distance), the collision term (11)–(12) is exactly 0 (σ = 0) whatever its logarithms'
+    arguments: its clamps (rows row, row + 1) may be any positive number there, and R_s² − d_s² keeps
+    the branch that no admissible state takes bounded in the enclosure (the squares that cover the
+    error discs reach inside R_s at their corners, where the goal term's c_d can reach 0: the
+    goal estimate within d_s_robust of a neighbour's estimate made ĝ's enclosure unbounded)."""
+    far = near >= p.R_s * (1.0 + 1e-12) + 1e-12
+    val = p.R_s ** 2 - p.d_s ** 2 if row > 2 else p.R_s ** 2 - p.d_s_h ** 2
+    for r in (row, row + 1):
+        L[r] = np.where(far, np.maximum(L[r], val), L[r])
 
 
 def _mean_value(v: I.Interval, J: I.Interval, vc: I.Interval, dev: list, r: int) -> I.Interval:
@@ -569,8 +616,12 @@ def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[n
     cex: list[Counterexample] = []
     n_eval = 0
     exhausted = False
+    budget = res.max_boxes
     while len(lo):
-        if n_eval >= res.max_boxes:
+        if n_eval >= budget and res.auto and budget < res.max_boxes_ceiling and \
+                len(lo) <= min(2 * budget, res.max_boxes_ceiling) - n_eval:
+            budget = min(2 * budget, res.max_boxes_ceiling)  # Resolution's doc: the queue fits, double
+        if n_eval >= budget:
             exhausted = True
             und = law_undefined(st, lo[:, 0:2], hi[:, 0:2])
             _leaf(leaves_b, leaves_s, lo, hi, np.where(und, 3, 2))
@@ -613,7 +664,7 @@ def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[n
     boxes = np.vstack(leaves_b) if leaves_b else np.zeros((0, 4))
     status = np.concatenate(leaves_s) if leaves_s else np.zeros(0, np.int64)
     boxes, status = _merge(boxes, status.astype(np.int64))
-    return DecreaseResult(st, res, boxes, status, cex, n_eval, exhausted)
+    return DecreaseResult(st, res, boxes, status, cex, n_eval, exhausted, budget)
 
 
 def _final_leaves(ev: _Evaluator, st: Setting, flo: NDArray, fhi: NDArray, rng: np.random.Generator, cex: list,
