@@ -288,12 +288,12 @@ def parameter_choices(scenario, law: str) -> list[str]:
 
 
 def _critical_points(cert: dict, scenario, law: str, H: np.ndarray, results: list, progress=None,
-                     max_starts: int = 1500, critical_budget: int = 8000) -> None:
+                     critical_budget: int = 8000) -> None:
     """Certified critical points of V_i (field "V", nominal parameters) and equilibria of the law
     (field "law", the law's parameters, robust laws only), each robot and human position, the
-    human at rest and the others at their goals (critical.py).  Newton starts: the centres of the
-    cells the matching decrease region left unproved (Theorem 1 at rest for "V", Theorem 4 for
-    "law"), at most ``max_starts`` of them, evenly spread."""
+    human at rest and the others at their goals (critical.py).  The search is exhaustive over the cells
+    the matching decrease region left unproved (Theorem 1 at rest for "V", Theorem 4 for "law"); without
+    that region, Newton from a grid (not exhaustive, said in its summary)."""
     cert["critical_points"], cert["critical_candidates"], cert["critical_search"] = [], [], []
     d = scenario.offsets
     fields = [("V", scenario.nominal_params(), THEOREM_1_AT_REST)]
@@ -307,16 +307,11 @@ def _critical_points(cert: dict, scenario, law: str, H: np.ndarray, results: lis
                 if progress:
                     progress(f"critical points of robot {i}, field {name}, human at {xh.tolist()}")
                 r = regions.get((th, i, k))
-                starts, cells = None, None
-                if r is not None:
-                    # the region's proved cells hold no zero (V̇ < 0 there at v_h = 0 and zero error
-                    # implies ∇V ≠ 0): the exhaustive pass searches the others
-                    cells = r.boxes[r.status != 0]
-                    centres = 0.5 * (cells[:, 0:2] + cells[:, 2:4])
-                    pick = np.linspace(0, len(centres) - 1, min(len(centres), max_starts)).astype(int)
-                    starts = centres[pick] if len(centres) else None
+                # the region's proved cells hold no zero (V̇ < 0 there at v_h = 0 and zero error
+                # implies ∇V ≠ 0): the exhaustive pass searches the others
+                cells = None if r is None else r.boxes[r.status != 0]
                 try:
-                    cs = find_critical_points(params, i, d[i], xh, nb, starts=starts, field_name=name, cells=cells,
+                    cs = find_critical_points(params, i, d[i], xh, nb, field_name=name, cells=cells,
                                               budget=critical_budget)
                 except Exception as exc:  # noqa: BLE001 - reported, the rest of the certificate stands
                     _pass_interruption(exc)

@@ -26,6 +26,21 @@ no box certifies (a nearly singular Hessian) are listed as uncertified candidate
 their floating-point eigenvalues.  Points within ``goal_radius`` of the goal are the goal
 (V_i = 0, a degenerate minimum: V_i0 is quartic there) and are not listed.
 
+With the exhaustive pass (``cells``), the zeros the pass does not certify lie in the boxes it leaves:
+Newton starts from their centres, and each converged point is certified on a box centred on it (a zero
+on the edge of the pass's grid fails the test on every box of the grid); boxes inside the largest box
+c ± r (r ≤ 1/16 m) on which a certified zero's Krawczyk test passes hold no other zero and are dropped
+from the unresolved list.
+
+Mirror symmetry.  Where x0, the goal, the human and every neighbour lie exactly on one line L
+(`symmetry_line`, decided in rational arithmetic), V_i is symmetric about L and ∇V_i is along L on it, so
+the zeros on L are the roots of one function φ(t) = ∇V_i(x(t))ᵀ(b − a) of one variable: they are found by
+a sampled sign search along L, and one that no Krawczyk box certifies (the lone robot's ridge saddle
+behind the human, whose second eigenvalue ~1e-16 is below double precision) is certified to *exist* by
+interval enclosures of φ of opposite signs at the ends of a short segment of L (the intermediate value
+theorem): certificate SIGN_CHANGE, type undetermined (with, when φ′ excludes 0 on the segment, the only
+zero on the segment and not a minimum / not a maximum, in ``note``).
+
 The type of a certified zero comes from H over its final enclosure: det H > 0 and
 tr H > 0 → minimum (a stable equilibrium: the robot stops there, a deadlock unless it is
 the goal), det H > 0 and tr H < 0 → maximum, det H < 0 → saddle; otherwise undetermined.
@@ -33,7 +48,9 @@ the goal), det H > 0 and tr H < 0 → maximum, det H < 0 → saddle; otherwise u
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
+from fractions import Fraction
 from typing import Optional
 
 import numpy as np
@@ -47,6 +64,8 @@ from .closed_loop import closed_loop
 from .compiled import compiled, compiled_float
 
 TYPES = ("minimum", "saddle", "maximum", "undetermined")
+KRAWCZYK = "unique zero in the enclosure (Krawczyk)"
+SIGN_CHANGE = "exists (sign change on the symmetry line), type undetermined"
 
 
 @dataclass
@@ -67,6 +86,8 @@ class CriticalPoint:
     type: str
     det: list[float]
     trace: list[float]
+    certificate: str = KRAWCZYK
+    note: str = ""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -81,10 +102,17 @@ class CriticalSearch:
     candidates: list[dict] = field(default_factory=list)
     evaluated: int = 0
     exhaustion: Optional["Exhaustion"] = None
+    symmetry_line: Optional[list] = None  # two points of the exact mirror line of V_i, when there is one
 
     def summary(self) -> dict:
+        signs = sum(p.certificate == SIGN_CHANGE for p in self.points)
         out = {"starts": self.evaluated, "certified": len(self.points), "uncertified": len(self.candidates),
-               "method": "Levenberg–Marquardt from the starts, each zero certified by Krawczyk"}
+               "certified_unique": len(self.points) - signs, "certified_exist_only": signs,
+               "symmetry_line": self.symmetry_line,
+               "method": "Levenberg–Marquardt from the starts (and from the centre of every box the exhaustive "
+                         "pass left), each zero certified unique in its enclosure by Krawczyk, or, on the exact "
+                         "mirror line of V_i where no Krawczyk box passes, to exist by a certified sign change of "
+                         "the gradient along the line (uniqueness off the line and type not proved)"}
         if self.exhaustion is None:
             # Newton from starts is not exhaustive: a zero whose basin holds no start is missed
             return {**out, "complete": False,
@@ -109,6 +137,55 @@ class Exhaustion:
     goal_radius: float
     searched_area: float
     on_edge: NDArray  # per unresolved box: it meets the edge of V_i's domain
+    covered: int = 0  # unresolved boxes later found inside a certified zero's uniqueness box (`cover`)
+    covered_area: float = 0.0
+
+    def _at_goal(self) -> NDArray:
+        b = self.unresolved
+        return _box_dist(b[:, 0:2], b[:, 2:4], self.goal)[1] <= self.goal_radius
+
+    def interior(self) -> NDArray:
+        """Unresolved boxes neither in the goal's ball nor on the domain's edge."""
+        return ~self._at_goal() & ~self.on_edge
+
+    def cover(self, fld: "_Field", points: list["CriticalPoint"], budget: int = 4000) -> None:
+        """Resolve the unresolved boxes around certified zeros.  For each zero certified by Krawczyk, the
+        largest box U = c ± r (r = 1/4096 … 1/16 m, c its centre) with K(U) ⊂ int U holds exactly one
+        zero, which is that zero when its enclosure lies in U: a box inside U holds no zero but it and
+        is dropped; a box that meets U is searched again (`exhaust`, down to a quarter of the smallest
+        r, at most ``budget`` boxes) with its parts inside U dropped, and what that leaves stays."""
+        covers, radii = [], []
+        for p in points:
+            if p.certificate != KRAWCZYK:
+                continue
+            c, enc = np.asarray(p.centre), np.asarray(p.enclosure)
+            r = np.asarray(_COVER_RADII)[:, None]
+            ulo, uhi = c[None] - r, c[None] + r
+            _, unique, _, _, _ = _krawczyk(fld, ulo, uhi)
+            ok = unique & np.all(ulo <= enc[None, 0:2], 1) & np.all(enc[None, 2:4] <= uhi, 1)
+            if ok.any():
+                k = int(np.flatnonzero(ok)[-1])  # the largest
+                covers.append(np.concatenate([ulo[k], uhi[k]]))
+                radii.append(float(r[k, 0]))
+        if not covers:
+            return
+        U, b = np.asarray(covers), self.unresolved
+        inside = np.any(np.all(b[:, None, 0:2] >= U[None, :, 0:2], 2) & np.all(b[:, None, 2:4] <= U[None, :, 2:4], 2), 1)
+        meets = ~inside & np.any(np.all(b[:, None, 0:2] <= U[None, :, 2:4], 2)
+                                 & np.all(b[:, None, 2:4] >= U[None, :, 0:2], 2), 1)
+        self.covered += int(inside.sum())
+        self.covered_area += float(np.prod(b[inside, 2:4] - b[inside, 0:2], axis=1).sum())
+        again = b[meets]
+        sub = exhaust(fld, again[:, 0:2], again[:, 2:4], min(radii) / 4, budget, self.goal_radius, covers=U)
+        self.evaluated += sub.evaluated
+        self.covered += sub.covered
+        self.covered_area += sub.covered_area
+        self.budget_exhausted |= sub.budget_exhausted
+        # its unique zeros are the certified ones (each box it searched meets one's U) or new ones
+        self.unique += sub.unique
+        rest = ~inside & ~meets
+        self.unresolved = np.vstack([b[rest], sub.unresolved])
+        self.on_edge = np.concatenate([self.on_edge[rest], sub.on_edge])
 
     def _where(self, b: NDArray) -> Optional[dict]:
         if not len(b):
@@ -121,29 +198,34 @@ class Exhaustion:
 
     def summary(self) -> dict:
         b = self.unresolved
-        at_goal = _box_dist(b[:, 0:2], b[:, 2:4], self.goal)[1] <= self.goal_radius
+        at_goal = self._at_goal()
         rest, edge = b[~at_goal & ~self.on_edge], b[~at_goal & self.on_edge]
         area = float(np.prod(b[~at_goal, 2:4] - b[~at_goal, 0:2], axis=1).sum())
         return {"complete": not (len(rest) or len(edge)), "exhaustive_area": self.searched_area,
                 "unresolved_area": area, "unresolved_where": self._where(rest),
                 "unresolved_edge_band": self._where(edge), "boxes_evaluated": self.evaluated,
                 "budget_exhausted": self.budget_exhausted,
+                "covered_by_certified_zeros": {"boxes": self.covered, "area": self.covered_area},
                 "goal_ball": f"unresolved boxes within {self.goal_radius:g} m of the goal hold its own degenerate zero",
                 "note": "every box of the searched cells holds no zero, exactly one certified zero, or is "
-                        "unresolved (listed); the rest of the domain was excluded by the decrease region's "
-                        "proved cells (V̇ < 0 there implies ∇V ≠ 0)"}
+                        "unresolved (listed; a zero certified only to exist, on the mirror line, stays in its "
+                        "unresolved boxes: the rest of them may hold other zeros); boxes inside a certified "
+                        "zero's uniqueness box hold no other zero (covered_by_certified_zeros); the rest of the "
+                        "domain was excluded by the decrease region's proved cells (V̇ < 0 there implies ∇V ≠ 0)"}
 
 
 def exhaust(fld: "_Field", lo: NDArray, hi: NDArray, min_side: float, budget: int,
-            goal_radius: float = 0.25, edge_side: float = 0.25) -> Exhaustion:
+            goal_radius: float = 0.25, edge_side: float = 0.25, covers: Optional[NDArray] = None) -> Exhaustion:
     """Branch and bound over the boxes (rows lo, hi): `_krawczyk` excludes a box (no zero) or proves
     exactly one zero in it; other boxes are quartered down to ``min_side``, then left unresolved.
     Boxes that meet the edge of V_i's domain, where no enclosure of ∇V_i stays bounded, stop at
-    ``edge_side`` (reported apart as the edge band): splitting them further cannot resolve them."""
+    ``edge_side`` (reported apart as the edge band): splitting them further cannot resolve them.
+    covers: rows x_lo, y_lo, x_hi, y_hi of uniqueness boxes of certified zeros (`Exhaustion.cover`):
+    a box inside one holds no zero but that one and is dropped (counted in ``covered``)."""
     area = float(np.prod(hi - lo, axis=1).sum()) if len(lo) else 0.0
     unique: list[tuple[NDArray, NDArray]] = []
     left: list[NDArray] = []
-    n, exhausted = 0, False
+    n, exhausted, covered, covered_area = 0, False, 0, 0.0
     keep = ~fld.outside(lo, hi)
     lo, hi = lo[keep], hi[keep]
     while len(lo):
@@ -152,6 +234,14 @@ def exhaust(fld: "_Field", lo: NDArray, hi: NDArray, min_side: float, budget: in
             left.append(np.hstack([lo, hi]))
             break
         blo, bhi, lo, hi = lo[:4096], hi[:4096], lo[4096:], hi[4096:]
+        if covers is not None and len(covers):
+            inside = np.any(np.all(blo[:, None] >= covers[None, :, 0:2], 2)
+                            & np.all(bhi[:, None] <= covers[None, :, 2:4], 2), 1)
+            covered += int(inside.sum())
+            covered_area += float(np.prod(bhi[inside] - blo[inside], axis=1).sum())
+            blo, bhi = blo[~inside], bhi[~inside]
+            if not len(blo):
+                continue
         n += len(blo)
         none, one, klo, khi, _ = _krawczyk(fld, blo, bhi)
         unique += [(klo[k], khi[k]) for k in np.flatnonzero(one & ~none)]
@@ -169,7 +259,8 @@ def exhaust(fld: "_Field", lo: NDArray, hi: NDArray, min_side: float, budget: in
             lo, hi = np.vstack([clo[~o], lo]), np.vstack([chi[~o], hi])
     unresolved = np.vstack(left) if left else np.zeros((0, 4))
     edge = fld.on_edge(unresolved[:, 0:2], unresolved[:, 2:4])
-    return Exhaustion(unique, unresolved, n, exhausted, fld.goal, fld.human, goal_radius, area, edge)
+    return Exhaustion(unique, unresolved, n, exhausted, fld.goal, fld.human, goal_radius, area, edge,
+                      covered, covered_area)
 
 
 def _box_dist(lo: NDArray, hi: NDArray, p: NDArray) -> tuple[NDArray, NDArray]:
@@ -276,37 +367,229 @@ def _classify(H: I.Interval, k: int) -> tuple[str, list[float], list[float]]:
 def find_critical_points(params: BarrierParams, robot: int, offset, human, neighbours,
                          starts: Optional[NDArray] = None, grid: float = 1.5, goal_radius: float = 0.25,
                          field_name: str = "V", cells: Optional[NDArray] = None, min_side: float = 1 / 256,
-                         budget: int = 20_000) -> CriticalSearch:
-    """The certified zeros of ∇_{x_i}V_i (module doc) found from ``starts`` (rows: points, e.g. the
-    centres of unproved cells) and a grid of side ``grid`` over the workspace disc; with ``cells``
-    (rows x_lo, y_lo, x_hi, y_hi: every cell where no zero was excluded beforehand) also the
-    exhaustive pass `exhaust` over them, whose zeros join the list."""
+                         budget: int = 20_000, start_cell: float = 1 / 16) -> CriticalSearch:
+    """The certified zeros of ∇_{x_i}V_i (module doc).  Without ``cells``: Newton from ``starts`` (rows:
+    points) and a grid of side ``grid`` over the workspace disc (not exhaustive).  With ``cells`` (rows
+    x_lo, y_lo, x_hi, y_hi: every cell where no zero was excluded beforehand): the exhaustive pass
+    `exhaust` over them, then Newton from the centres of the boxes it left (one per ``start_cell``
+    cell), ``starts`` unused.  Either way, on V_i's mirror line (`symmetry_line`) when there is one, the
+    roots of the gradient along it."""
     fld = _Field(params, offset, human, neighbours)
-    lo, hi = _grid(params, grid)
-    pts = np.vstack([0.5 * (lo + hi), _band_starts(fld)] + ([] if starts is None else
-                                                          [np.asarray(starts, float).reshape(-1, 2)]))
-    pts = pts[~fld.outside(pts, pts)]
-    out = CriticalSearch(evaluated=len(pts))
-    for x in _newton(fld, pts, goal_radius):
-        cp = None
-        for r in (1e-11, 1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4):
-            _, unique, klo, khi, _ = _krawczyk(fld, (x - r)[None], (x + r)[None])
-            if unique[0]:
-                cp = _certify_point(fld, robot, field_name, klo[0], khi[0])
-                break
-        if cp is not None:
-            out.points.append(cp)
-        else:
-            out.candidates.append(_candidate(fld, robot, field_name, x))
-    if cells is not None:
+    out = CriticalSearch()
+    uncertified: list[NDArray] = []
+    if cells is None:
+        lo, hi = _grid(params, grid)
+        pts = np.vstack([0.5 * (lo + hi), _band_starts(fld)] + ([] if starts is None else
+                                                              [np.asarray(starts, float).reshape(-1, 2)]))
+        pts = pts[~fld.outside(pts, pts)]
+        out.evaluated = len(pts)
+        uncertified = _add_newton_points(fld, robot, field_name, out.points, _newton(fld, pts, goal_radius))
+    else:
         ex = exhaust(fld, cells[:, 0:2], cells[:, 2:4], min_side, budget, goal_radius)
         for lo_k, hi_k in ex.unique:
-            cp = _certify_point(fld, robot, field_name, lo_k, hi_k)
-            if all(not _overlap(cp.enclosure, p.enclosure) for p in out.points):
-                out.points.append(cp)
+            _add(out.points, _certify_point(fld, robot, field_name, lo_k, hi_k))
+        # every zero not certified by now is in a box left unresolved: Newton from their centres (one
+        # per `start_cell` cell of a grid), each converged point certified on a box centred on it (a
+        # zero on a box's edge fails the test on every box of the search's grid)
+        b = ex.unresolved[~ex._at_goal()]
+        pts = 0.5 * (b[:, 0:2] + b[:, 2:4])
+        _, first = np.unique(np.floor(pts / start_cell), axis=0, return_index=True)
+        pts = pts[np.sort(first)]
+        out.evaluated = len(pts)
+        uncertified = _add_newton_points(fld, robot, field_name, out.points, _newton(fld, pts, goal_radius))
         out.exhaustion = ex
-    out.candidates = _cluster(out.candidates)
+    line = symmetry_line(fld.params, fld.fixed[0], fld.fixed[1], fld.Y, offset=True)
+    if line is not None:
+        # on the mirror line ∇V_i is along it: every zero there is a root of one function of one variable
+        uncertified += _add_newton_points(fld, robot, field_name, out.points, _line_roots(fld, line, goal_radius))
+    if out.exhaustion is not None:
+        ex, n0 = out.exhaustion, len(out.exhaustion.unique)
+        ex.cover(fld, out.points)
+        for lo_k, hi_k in ex.unique[n0:]:
+            _add(out.points, _certify_point(fld, robot, field_name, lo_k, hi_k))
+    rest = []
+    for x in uncertified:
+        cp = _sign_change_point(fld, robot, field_name, x, line, goal_radius) if line is not None else None
+        if cp is not None and _add(out.points, cp):
+            continue
+        if cp is None and any(_inside(x, p.enclosure) for p in out.points):
+            continue  # a certified zero's own neighbourhood (Newton stopped a little off it)
+        rest.append(x)
+    out.candidates = _cluster(_candidates(fld, robot, field_name, rest))
+    out.symmetry_line = None if line is None else [list(map(float, line[0])), list(map(float, line[1]))]
     return out
+
+
+def _add(points: list[CriticalPoint], cp: CriticalPoint) -> bool:
+    """Append cp unless its enclosure meets one already listed (by uniqueness the same zero)."""
+    if any(_overlap(cp.enclosure, p.enclosure) for p in points):
+        return False
+    points.append(cp)
+    return True
+
+
+def _inside(x: NDArray, enc: list[float], pad: float = 1e-6) -> bool:
+    return enc[0] - pad <= x[0] <= enc[2] + pad and enc[1] - pad <= x[1] <= enc[3] + pad
+
+
+_COVER_RADII = (1 / 4096, 1 / 2048, 1 / 1024, 1 / 512, 1 / 256, 1 / 128, 1 / 64, 1 / 32, 1 / 16)
+_RADII = (1e-11, 1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
+
+
+def _add_newton_points(fld: "_Field", robot: int, field_name: str, points: list[CriticalPoint],
+                       xs: list[NDArray]) -> list[NDArray]:
+    """Certify each converged point by ε-inflation (Krawczyk on x̃ ± r, r = 1e-11 … 1e-3 m, all radii in
+    one call) and add it to ``points``; returns the points no radius certified."""
+    if not xs:
+        return []
+    X = np.asarray(xs)
+    if points:
+        enc = np.asarray([p.enclosure for p in points])
+        X = X[~np.any(np.all((enc[None, :, 0:2] <= X[:, None]) & (X[:, None] <= enc[None, :, 2:4]), 2), 1)]
+    r = np.asarray(_RADII)
+    n, m = len(X), len(r)
+    lo = (X[:, None, :] - r[None, :, None]).reshape(-1, 2)
+    hi = (X[:, None, :] + r[None, :, None]).reshape(-1, 2)
+    _, unique, klo, khi, _ = _krawczyk(fld, lo, hi)
+    unique = unique.reshape(n, m)
+    left = []
+    for j in range(n):
+        if unique[j].any():
+            k = j * m + int(np.flatnonzero(unique[j])[0])
+            _add(points, _certify_point(fld, robot, field_name, klo[k], khi[k]))
+        else:
+            left.append(X[j])
+    return left
+
+
+def symmetry_line(params: BarrierParams, human, goal_or_offset, neighbours, offset: bool = False):
+    """The mirror line of V_i when there is one: the line L through x0, the goal x_id, the human and
+    every neighbour, when they all lie on one line; else None.
+
+    V_i depends on x_i only through ‖x_i − x0‖ (2)–(3), ∇b_i0(x_id)ᵀ(x_i − x_id) (4)–(5), where
+    ∇b_i0(x_id) ∥ x_id − x0, and ‖x_i − y‖ for y the human and each neighbour (8)–(12); (13)–(14)
+    combine these.  The reflection M about L leaves every one of them unchanged when those points lie
+    on L, so V_i(Mx) = V_i(x), ∇V_i(Mx) = M ∇V_i(x), and at x on L (Mx = x) ∇V_i is along L: where its
+    component along L vanishes, ∇V_i = 0.  Collinearity is decided exactly, in rational arithmetic on
+    the floats given (the goal x_h + d_i as the exact sum the field is defined with, ``offset``: the
+    third argument is d_i).  Returns (a, b): two of the points, as Fractions, farthest apart."""
+    h = [Fraction(float(v)) for v in np.asarray(human, float)]
+    gd = [Fraction(float(v)) for v in np.asarray(goal_or_offset, float)]
+    goal = [h[0] + gd[0], h[1] + gd[1]] if offset else gd
+    pts = [[Fraction(float(v)) for v in np.asarray(params.x0, float)], goal, h]
+    pts += [[Fraction(float(v)) for v in y] for y in np.asarray(neighbours, float).reshape(-1, 2)]
+    d2 = lambda p, q: (p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2  # noqa: E731
+    a, b = max(((p, q) for p in pts for q in pts), key=lambda pq: d2(*pq))
+    if d2(a, b) == 0:
+        return None  # every point the same: every line through it is a mirror line, none singled out
+    u = (b[0] - a[0], b[1] - a[1])
+    if any(u[0] * (p[1] - a[1]) - u[1] * (p[0] - a[0]) != 0 for p in pts):
+        return None
+    return a, b
+
+
+def _enclose(v: Fraction) -> tuple[float, float]:
+    """The narrowest float interval that holds the rational v."""
+    f = float(v)
+    if Fraction(f) > v:
+        return math.nextafter(f, -math.inf), f
+    if Fraction(f) < v:
+        return f, math.nextafter(f, math.inf)
+    return f, f
+
+
+def _on_line(a, b, t: Fraction) -> tuple[NDArray, NDArray]:
+    """A float box (lo, hi) holding the exact point a + t (b − a) of L."""
+    ends = [_enclose(a[k] + t * (b[k] - a[k])) for k in range(2)]
+    return np.array([e[0] for e in ends]), np.array([e[1] for e in ends])
+
+
+def _sign_change_point(fld: "_Field", robot: int, field_name: str, x: NDArray, line, goal_radius: float,
+                       steps=(1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4)) -> Optional[CriticalPoint]:
+    """A zero of ∇V_i on the mirror line L (`symmetry_line`) near the point x: with x(t) = a + t (b − a) and
+    φ(t) = ∇V_i(x(t))ᵀ(b − a) = dV_i(x(t))/dt, enclosures of φ at t̃ ∓ s (t̃ the projection of x, s = the
+    step over ‖b − a‖) of opposite signs, and ∇V_i enclosed bounded over a box that holds the segment
+    (so V_i is C¹ along it) prove by the intermediate value theorem a zero of φ on the segment, which is a
+    zero of ∇V_i (on L, ∇V_i ∥ L).  Existence only: uniqueness in the plane and the type are not proved.
+    If φ′ = (b − a)ᵀ H (b − a) over that box excludes 0, the zero is the only one on the segment and, for
+    φ′ < 0, V_i along L has a strict maximum there: not a minimum (stated in ``note``)."""
+    a, b = line
+    u = np.array([float(b[0] - a[0]), float(b[1] - a[1])])
+    L = float(np.hypot(*u))
+    p = np.asarray(x, float) - np.array([float(a[0]), float(a[1])])
+    if abs(u[0] * p[1] - u[1] * p[0]) / L > 1e-6:  # x is not near L
+        return None
+    t0 = Fraction(float(np.dot(p, u) / (L * L)))
+    ulo, uhi = zip(*(_enclose(b[k] - a[k]) for k in range(2)))
+    U = [I.Interval.of(np.array([ulo[k]]), np.array([uhi[k]])) for k in range(2)]
+    for st in steps:
+        s = Fraction(st / L)
+        (l1, h1), (l2, h2) = _on_line(a, b, t0 - s), _on_line(a, b, t0 + s)
+        lo, hi = np.vstack([l1, l2, np.minimum(l1, l2)]), np.vstack([h1, h2, np.maximum(h1, h2)])
+        if fld.outside(lo[2:], hi[2:])[0] or fld.on_edge(lo[2:], hi[2:])[0] \
+                or _box_dist(lo[2:], hi[2:], fld.goal)[0][0] <= goal_radius:
+            return None
+        g, H = fld(lo, hi)
+        if g.bad.any() or H.bad[:, 2].any() or not (np.all(np.isfinite(g.lo)) and np.all(np.isfinite(g.hi))):
+            continue
+        phi = [I.add(I.mul(_pick(g, 0, k), U[0]), I.mul(_pick(g, 1, k), U[1])) for k in range(2)]
+        if not ((phi[0].lo[0] > 0 and phi[1].hi[0] < 0) or (phi[0].hi[0] < 0 and phi[1].lo[0] > 0)):
+            continue
+        h = [_pick(H, r, 2) for r in range(4)]  # column-major: H00 H10 H01 H11
+        dphi = I.add(I.add(I.mul(I.mul(U[0], U[0]), h[0]), I.mul(I.mul(U[0], U[1]), I.add(h[1], h[2]))),
+                     I.mul(I.mul(U[1], U[1]), h[3]))
+        kind, det, tr = _classify(H, 2)
+        note = ("exists: the gradient's component along the mirror line changes sign on the segment "
+                f"({st:g} m either side of the candidate), the component across it is 0 by symmetry; "
+                "unique in the plane and the type not proved (the Hessian is nearly singular across the line)")
+        if dphi.hi[0] < 0:
+            note += "; the only zero on the segment, and V_i along the line has a strict maximum there: not a minimum"
+        elif dphi.lo[0] > 0:
+            note += "; the only zero on the segment, and V_i along the line has a strict minimum there: not a maximum"
+        c = 0.5 * (lo[2] + hi[2])
+        return CriticalPoint(robot, field_name, fld.human.tolist(), np.concatenate([lo[2], hi[2]]).tolist(),
+                             c.tolist(), float(np.linalg.norm(c - fld.goal)), float(np.linalg.norm(c - fld.human)),
+                             "undetermined", det, tr, SIGN_CHANGE, note)
+    return None
+
+
+def _line_roots(fld: "_Field", line, goal_radius: float, h: float = 1 / 512) -> list[NDArray]:
+    """Floating-point roots of φ(t) = ∇V_i(x(t))ᵀ(b − a) on the mirror line x(t) = a + t (b − a) inside
+    the workspace disc: sign changes between samples h apart (both inside V_i's domain), refined by
+    60 bisections; off the goal's ball.  Candidates only: `_sign_change_point` or Krawczyk certifies."""
+    a = np.array([float(line[0][0]), float(line[0][1])])
+    u = np.array([float(line[1][0] - line[0][0]), float(line[1][1] - line[0][1])])
+    L = float(np.hypot(*u))
+    x0, R = np.asarray(fld.params.x0, float), fld.params.R
+    # the chord of the disc ‖x − x0‖ < R on the line: t with ‖a − x0 + t u‖ = R
+    w = a - x0
+    tc, disc = -np.dot(w, u) / L ** 2, (np.dot(w, u) / L ** 2) ** 2 - (np.dot(w, w) - R * R) / L ** 2
+    if disc <= 0:
+        return []
+    t = tc + np.arange(-np.sqrt(disc), np.sqrt(disc), h / L)
+    f = compiled_float(fld.f.f)
+    fixed = [v.reshape(-1, 1) for v in fld.fixed]
+
+    def phi(tt):
+        x = a[None] + tt[:, None] * u[None]
+        g = f([x.T] + fixed)[0]
+        out = g[0] * u[0] + g[1] * u[1]
+        return np.where(fld.outside(x, x) | ~np.isfinite(out), np.nan, out)
+
+    v = phi(t)
+    k = np.flatnonzero(np.isfinite(v[:-1]) & np.isfinite(v[1:]) & (np.sign(v[:-1]) * np.sign(v[1:]) < 0))
+    lo, hi, vlo = t[k], t[k + 1], v[k]
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        vm = phi(mid)
+        left = np.sign(vm) == np.sign(vlo)
+        lo, hi, vlo = np.where(left, mid, lo), np.where(left, hi, mid), np.where(left, vm, vlo)
+    x = a[None] + (0.5 * (lo + hi))[:, None] * u[None]
+    return list(x[np.linalg.norm(x - fld.goal, axis=1) > goal_radius])
+
+
+def _pick(iv: I.Interval, r: int, k: int) -> I.Interval:
+    return I.Interval(iv.lo[r, k:k + 1], iv.hi[r, k:k + 1], iv.bad[r, k:k + 1])
 
 
 def _overlap(a: list[float], b: list[float]) -> bool:
@@ -350,11 +633,11 @@ def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: f
         xa, ga, Ha, nga, mua = _lm_step(fld, gH, xa, ga, Ha, nga, mua)
         x[act], g[act], H[act], ng[act], mu[act] = xa, ga, Ha, nga, mua
     ok = (ng <= tol) & (np.linalg.norm(x - fld.goal, axis=1) > goal_radius)
-    found: list[NDArray] = []
-    for p in x[ok][np.argsort(ng[ok])]:
-        if all(np.linalg.norm(p - q) > 1e-6 for q in found):
-            found.append(p)
-    return found
+    x = x[ok][np.argsort(ng[ok], kind="stable")]
+    # distinct points: one per 1e-6 m cell of a grid (the smallest gradient first); two at most
+    # 1e-6 m apart across a cell's edge are both kept: the same zero, merged when certified
+    _, first = np.unique(np.floor(x / 1e-6), axis=0, return_index=True)
+    return list(x[np.sort(first)])
 
 
 def _lm_step(fld: _Field, gH, x, g, H, ng, mu):
@@ -382,33 +665,47 @@ def _lm_step(fld: _Field, gH, x, g, H, ng, mu):
 
 def _cluster(cands: list[dict], radius: float = 0.5) -> list[dict]:
     """Uncertified candidates within ``radius`` of one another (a ring of nearly critical points)
-    reported once: the one with the smallest gradient, with the count and extent of its cluster."""
-    out: list[dict] = []
-    for c in sorted(cands, key=lambda c: c["gradient_norm"]):
-        near = [o for o in out if np.linalg.norm(np.subtract(o["centre"], c["centre"])) <= radius
-                or any(np.linalg.norm(np.subtract(m, c["centre"])) <= radius for m in o["members"])]
-        if near:
-            near[0]["members"].append(c["centre"])
-            near[0]["count"] += 1
+    reported once: the one with the smallest gradient, with the count and extent of its cluster
+    (in order of smallest gradient, a candidate joins the first cluster made with a member within radius)."""
+    cands = sorted(cands, key=lambda c: c["gradient_norm"])
+    if not cands:
+        return []
+    xs = np.asarray([c["centre"] for c in cands], float)
+    label = np.full(len(xs), -1)
+    heads: list[int] = []
+    for k in range(len(xs)):
+        seen = np.flatnonzero(label[:k] >= 0)
+        near = seen[np.linalg.norm(xs[seen] - xs[k], axis=1) <= radius]
+        if len(near):
+            label[k] = label[near].min()  # the first cluster made that has a member within radius
         else:
-            out.append({**c, "members": [c["centre"]], "count": 1})
-    for o in out:
-        m = np.asarray(o.pop("members"))
-        o["extent"] = np.concatenate([m.min(0), m.max(0)]).tolist()
+            label[k] = len(heads)
+            heads.append(k)
+    out = []
+    for c, h in enumerate(heads):
+        m = xs[label == c]
+        out.append({**cands[h], "count": int(len(m)), "extent": np.concatenate([m.min(0), m.max(0)]).tolist()})
     return out
 
 
-def _candidate(fld: _Field, robot: int, field_name: str, x: NDArray) -> dict:
-    """A converged but uncertified zero: where it is and its floating-point Hessian eigenvalues."""
-    g, H = compiled_float(fld.f.f)([x[:, None]] + [v.reshape(-1, 1) for v in fld.fixed])
-    Hm = H[:, 0].reshape(2, 2, order="F")
-    ev = np.linalg.eigvalsh(0.5 * (Hm + Hm.T))
-    kind = "minimum" if ev.min() > 0 else "maximum" if ev.max() < 0 else "saddle"
-    return {"robot": robot, "field": field_name, "human": fld.human.tolist(), "centre": x.tolist(),
-            "distance_to_goal": float(np.linalg.norm(x - fld.goal)),
-            "distance_to_human": float(np.linalg.norm(x - fld.human)), "type_float": kind,
-            "eigenvalues_float": ev.tolist(), "gradient_norm": float(np.linalg.norm(g)),
-            "why_uncertified": "Hessian nearly singular: no box x̃ ± r (r = 1e-11 … 1e-4 m) passes the Krawczyk test"}
+def _candidates(fld: _Field, robot: int, field_name: str, xs: list[NDArray]) -> list[dict]:
+    """Converged but uncertified zeros: where each is and its floating-point Hessian eigenvalues."""
+    if not xs:
+        return []
+    X = np.asarray(xs, float)
+    g, H = compiled_float(fld.f.f)([X.T] + [v.reshape(-1, 1) for v in fld.fixed])
+    out = []
+    for j, x in enumerate(X):
+        Hm = H[:, j].reshape(2, 2, order="F")
+        ev = np.linalg.eigvalsh(0.5 * (Hm + Hm.T))
+        kind = "minimum" if ev.min() > 0 else "maximum" if ev.max() < 0 else "saddle"
+        out.append({"robot": robot, "field": field_name, "human": fld.human.tolist(), "centre": x.tolist(),
+                    "distance_to_goal": float(np.linalg.norm(x - fld.goal)),
+                    "distance_to_human": float(np.linalg.norm(x - fld.human)), "type_float": kind,
+                    "eigenvalues_float": ev.tolist(), "gradient_norm": float(np.linalg.norm(g[:, j])),
+                    "why_uncertified": "Hessian nearly singular: no box x̃ ± r (r = 1e-11 … 1e-3 m) passes the "
+                                       "Krawczyk test"})
+    return out
 
 
 def _certify_point(fld: _Field, robot: int, field_name: str, lo: NDArray, hi: NDArray) -> CriticalPoint:

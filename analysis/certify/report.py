@@ -303,16 +303,22 @@ def _critical_section(c: dict) -> str:
     if pts is None:
         return ""
     out = ["<h2>Critical points and equilibria (human at rest, the others at their goals)</h2>",
-           "<p>Zeros of ∇<sub>x_i</sub>V_i, each certified unique in its enclosure by the Krawczyk test; field "
+           "<p>Zeros of ∇<sub>x_i</sub>V_i, each certified unique in its enclosure by the Krawczyk test, or, where "
+           "V_i is mirror-symmetric (x0, the goal, the human and every neighbour exactly on one line) and no "
+           "Krawczyk box passes (a Hessian singular to double precision), certified to <i>exist</i> on the line "
+           "by a sign change of the gradient along it (uniqueness off the line and the type not proved); field "
            "<b>V</b>: V_i with the nominal R, d_s (the Lyapunov function; the equilibria of (15)), field <b>law</b>: "
            "with the law's R_robust, d_s_robust (the equilibria of (27) at zero estimation error). The goal is the "
            "only admissible minimum: any other minimum of the field that moves the robot is a deadlock.</p>"]
     rows = [[p["robot"], html.escape(p["field"]), _num(p["human"]), html.escape(p["type"]),
              f"({p['centre'][0]:.4f}, {p['centre'][1]:.4f})", _num(p["distance_to_goal"]), _num(p["distance_to_human"]),
              f"{max(p['enclosure'][2] - p['enclosure'][0], p['enclosure'][3] - p['enclosure'][1]):.2g}",
-             f"[{p['det'][0]:.3g}, {p['det'][1]:.3g}]"] for p in pts]
+             f"[{p['det'][0]:.3g}, {p['det'][1]:.3g}]",
+             "unique (Krawczyk)" if p.get("certificate", "").startswith("unique") else
+             html.escape(p.get("certificate", "") + (": " + p["note"].split("; ", 1)[-1] if p.get("note") else ""))]
+            for p in pts]
     out.append(_table(rows, ["robot", "field", "human at", "type", "centre", "to goal [m]", "to human [m]",
-                             "enclosure side [m]", "det H"]) if rows else "<p>none certified</p>")
+                             "enclosure side [m]", "det H", "certificate"]) if rows else "<p>none certified</p>")
     searches = [x for x in c.get("critical_search") or [] if "error" not in x]
     if searches:
         def where(w):

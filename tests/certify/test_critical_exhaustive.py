@@ -1,15 +1,16 @@
-"""The exhaustive pass of the critical-point search never excludes a real zero: every zero of the lone
-robot's field on the line through the human and the goal — found by a one-dimensional root search of
-∂V_i/∂y in the transcription (tests/paper_reference.py; ∂V_i/∂x = 0 on that line by symmetry) — lies in
-a certified enclosure or in a box the search reports unresolved, and `complete` is false exactly when
-boxes are left."""
+"""Every zero of the lone robot's field is certified: the zeros on the line through the human and the
+goal — found by a one-dimensional root search of ∂V_i/∂y in the transcription (tests/paper_reference.py;
+∂V_i/∂x = 0 on that line by symmetry, checked there too) — are five besides the goal, four certified
+unique by Krawczyk with their type, the ridge saddle behind the human (its Hessian's second eigenvalue
+~1e-16, below double precision) to exist by a sign change on the mirror line; and `complete` is false
+exactly when boxes are left."""
 
 import mpmath as mp
 import numpy as np
 import pytest
 
 import paper_reference as ref
-from analysis.certify.critical import find_critical_points
+from analysis.certify.critical import KRAWCZYK, SIGN_CHANGE, find_critical_points
 from analysis.certify.verify import Resolution, Setting, verify_decrease
 from safety.params import BarrierParams
 
@@ -45,20 +46,35 @@ def search():
     return find_critical_points(P, 0, np.array(OFFSET), np.zeros(2), np.zeros((0, 2)), cells=cells)
 
 
-def test_every_zero_on_the_axis_is_certified_or_left_unresolved(search):
+def _d2V(y: float, a: tuple[int, int]) -> float:
+    def V(u, w):
+        return ref.V_i((u, w), (0.0, 0.0), OFFSET, [], P.R, P.x0, P.d_s, P.R_z, P.R_s, P.delta)
+    return float(mp.diff(V, (mp.mpf(0), mp.mpf(y)), a))
+
+
+def test_every_zero_on_the_axis_is_certified(search):
     zeros = _reference_zeros()
-    assert len(zeros) >= 4
+    assert len(zeros) == 5, zeros
+    for y in zeros:  # the symmetry the sign-change certificate rests on, in the transcription
+        assert abs(ref.grad_V_i((0.0, y), (0.0, 0.0), OFFSET, [], P.R, P.x0, P.d_s, P.R_z, P.R_s, P.delta)[0]) < 1e-30
     enc = np.array([p.enclosure for p in search.points])
-    un = search.exhaustion.unresolved
     for y in zeros:
         x = np.array([0.0, y])
-        certified = bool(len(enc)) and np.any(np.all((enc[:, :2] <= x + 1e-9) & (x - 1e-9 <= enc[:, 2:]), axis=1))
-        unresolved = np.any(np.all((un[:, :2] <= x) & (x <= un[:, 2:]), axis=1))
-        assert certified or unresolved, y
-    # every certified point is one of them (the transcription's zero within its enclosure's size)
-    for p in search.points:
-        assert abs(p.centre[0]) < 1e-6 and min(abs(p.centre[1] - y) for y in zeros) < 1e-6
-    assert len(search.points) >= 3
+        [k] = np.flatnonzero(np.all((enc[:, :2] <= x + 1e-12) & (x - 1e-12 <= enc[:, 2:]), axis=1))
+        p = search.points[k]
+        assert max(p.enclosure[2] - p.enclosure[0], p.enclosure[3] - p.enclosure[1]) < 1e-9  # tight
+        # the transcription's Hessian at its zero: both eigenvalues (the axes, by symmetry) and its type
+        hxx, hyy = _d2V(y, (2, 0)), _d2V(y, (0, 2))
+        if abs(hxx) < 1e-12:  # the ridge saddle behind the human: no box can decide it
+            assert p.certificate == SIGN_CHANGE and p.type == "undetermined", p
+            assert hyy < 0 and "not a minimum" in p.note
+        else:
+            expect = "saddle" if hxx * hyy < 0 else "minimum" if hxx > 0 else "maximum"
+            assert p.certificate == KRAWCZYK and p.type == expect, (y, hxx, hyy, p)
+    # every certified point is one of them, each once
+    assert len(search.points) == 5
+    assert sorted(round(p.centre[1], 6) for p in search.points) == sorted(round(y, 6) for y in zeros)
+    assert search.summary()["certified_exist_only"] == 1 and search.summary()["certified_unique"] == 4
 
 
 def test_complete_only_when_no_box_is_left(search):

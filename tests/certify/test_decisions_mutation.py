@@ -20,7 +20,8 @@ import pytest
 
 from analysis.certify import critical, refute, verify
 from analysis.certify import intervals as I
-from analysis.certify.critical import CriticalSearch, Exhaustion, _box_dist, _classify, _cluster, _overlap, exhaust
+from analysis.certify.critical import (KRAWCZYK, SIGN_CHANGE, CriticalSearch, Exhaustion, _box_dist, _classify, _cluster,
+                                       _overlap, exhaust)
 from analysis.certify.refute import _padded, ascend, call_mapped
 from analysis.certify.verify import (STATUSES, DecreaseResult, Resolution, Setting, _annulus_meets, _centres,
                                      _far_dist, _initial_boxes, _merge, _near_dist, _outside, _refute, _split,
@@ -602,8 +603,10 @@ def test_exhaustion_summary_splits_goal_edge_and_the_rest():
 
 
 def test_critical_search_summary_says_whether_it_was_exhaustive():
-    s = CriticalSearch(points=[1, 2], candidates=[{}], evaluated=30).summary()
+    pts = [SimpleNamespace(certificate=KRAWCZYK), SimpleNamespace(certificate=SIGN_CHANGE)]
+    s = CriticalSearch(points=pts, candidates=[{}], evaluated=30).summary()
     assert s["complete"] is False and s["certified"] == 2 and s["uncertified"] == 1 and s["starts"] == 30
+    assert s["certified_unique"] == 1 and s["certified_exist_only"] == 1
     assert "not an exhaustive search" in s["note"]
     ex = Exhaustion([], np.zeros((0, 4)), 3, False, np.zeros(2), np.zeros(2), 0.25, 1.0, np.zeros(0, bool))
     s = CriticalSearch(evaluated=5, exhaustion=ex).summary()
