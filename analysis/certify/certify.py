@@ -381,15 +381,42 @@ def tracking_bounds(scenario) -> dict:
             "note": "ρ_max of the true position = ρ_max (32) + ρ_track; ρ₂ computed with e_v + e_track"}
 
 
+def merge_cells(boxes: np.ndarray, status: np.ndarray) -> np.ndarray:
+    """The cells (rows x_lo, y_lo, x_hi, y_hi; one status each) as fewer rectangles of one status, losslessly:
+    runs of cells of one status, the same y-range and touching x-ranges become one rectangle, then runs
+    of those with the same x-range and touching y-ranges.  Every rectangle is a union of whole cells of
+    its status, the rectangles are disjoint, and their union per status is exactly that of the cells
+    (the coordinates are compared exactly).  Rows x_lo, y_lo, x_hi, y_hi, status."""
+    c = np.column_stack([boxes, status]).astype(float)
+    for a, b, o1, o2 in ((0, 2, 1, 3), (1, 3, 0, 2)):  # merge along x (a, b), then along y
+        if not len(c):
+            break
+        order = np.lexsort((c[:, a], c[:, o2], c[:, o1], c[:, 4]))
+        c = c[order]
+        same = np.ones(len(c), bool)
+        same[0] = False
+        same[1:] = (c[1:, 4] == c[:-1, 4]) & (c[1:, o1] == c[:-1, o1]) & (c[1:, o2] == c[:-1, o2]) \
+            & (c[1:, a] == c[:-1, b])
+        start = np.flatnonzero(~same)
+        end = np.append(start[1:], len(c)) - 1
+        merged = c[start].copy()
+        merged[:, b] = c[end, b]
+        c = merged
+    return c
+
+
 def _decrease_entry(th: int, i: int, xh: np.ndarray, res, rho_max: Optional[float]) -> dict:
     s = res.summary()
+    rects = merge_cells(res.boxes, res.status)
     e = {"theorem": th, "robot": i, "human": xh.tolist(), "goal": res.setting.goal.tolist(), **s,
          "rho_max_paper": rho_max,
          "workspace_reach": float(res.setting.params_V.R + np.linalg.norm(res.setting.goal
                                                                         - np.asarray(res.setting.params_V.x0))),
-         "cells": np.column_stack([res.boxes, res.status]).round(6).tolist(),
+         "cells": rects.round(6).tolist(),
          "cell_columns": ["x_lo", "y_lo", "x_hi", "y_hi", "status (" + ", ".join(
              f"{k}={v}" for k, v in enumerate(STATUSES)) + ")"],
+         "cells_merged": "the verifier's cells merged losslessly into rectangles of one status (runs along x, "
+                         f"then along y): {len(res.boxes)} cells as {len(rects)} rectangles; counts and areas are of the cells",
          "counterexamples": [c.to_dict() for c in worst_first_spread(res.counterexamples, 50,
                                                                      2 * res.resolution.cell)]}
     if th == 4:

@@ -83,13 +83,19 @@ def test_certify_says_the_decrease_is_certified_nowhere_when_only_the_edge_band_
     [reason] = cert["verdict"]["reasons"]
     assert "certified nowhere" in reason and "edge of V_i's domain" in reason and f"{th4['counts']['edge']} cells" in reason
     assert reason in r.stdout
-    # the edge cells lie on W_c's circle or the human's safety circle
+    # the edge cells (merged into rectangles of whole edge cells) lie on W_c's circle or the human's
+    # safety circle: each rectangle reaches inside and outside one of them
     cells = np.asarray(th4["cells"])
     edge = cells[cells[:, 4] == 4]
-    corners = [edge[:, [a, b]] for a in (0, 2) for b in (1, 3)]
-    r0 = np.stack([np.linalg.norm(c, axis=1) for c in corners])
-    rh = np.stack([np.linalg.norm(c - np.asarray(HUMAN), axis=1) for c in corners])
-    assert np.all(((r0.min(0) <= R) & (r0.max(0) >= R)) | ((rh.min(0) <= D_S + 1e-9) & (rh.max(0) >= D_S - 1e-9))
+
+    def near_far(p):
+        lo, hi = edge[:, 0:2] - p, edge[:, 2:4] - p
+        near = np.linalg.norm(np.maximum(np.maximum(lo, -hi), 0.0), axis=1)
+        return near, np.linalg.norm(np.maximum(np.abs(lo), np.abs(hi)), axis=1)
+
+    n0, f0 = near_far(np.zeros(2))
+    nh, fh = near_far(np.asarray(HUMAN))
+    assert np.all(((n0 <= R) & (f0 >= R)) | ((nh <= D_S + 1e-9) & (fh >= D_S - 1e-9))
                   | (np.abs(edge[:, 0]) < 1e-9) | (np.abs(edge[:, 2]) < 1e-9))
 
 
