@@ -288,12 +288,12 @@ def parameter_choices(scenario, law: str) -> list[str]:
 
 
 def _critical_points(cert: dict, scenario, law: str, H: np.ndarray, results: list, progress=None,
-                     max_starts: int = 1500, critical_budget: int = 8000) -> None:
+                     critical_budget: int = 8000) -> None:
     """Certified critical points of V_i (field "V", nominal parameters) and equilibria of the law
     (field "law", the law's parameters, robust laws only), each robot and human position, the
-    human at rest and the others at their goals (critical.py).  Newton starts: the centres of the
-    cells the matching decrease region left unproved (Theorem 1 at rest for "V", Theorem 4 for
-    "law"), at most ``max_starts`` of them, evenly spread."""
+    human at rest and the others at their goals (critical.py).  The search is exhaustive over the cells
+    the matching decrease region left unproved (Theorem 1 at rest for "V", Theorem 4 for "law"); without
+    that region, Newton from a grid (not exhaustive, said in its summary)."""
     cert["critical_points"], cert["critical_candidates"], cert["critical_search"] = [], [], []
     d = scenario.offsets
     fields = [("V", scenario.nominal_params(), THEOREM_1_AT_REST)]
@@ -307,16 +307,11 @@ def _critical_points(cert: dict, scenario, law: str, H: np.ndarray, results: lis
                 if progress:
                     progress(f"critical points of robot {i}, field {name}, human at {xh.tolist()}")
                 r = regions.get((th, i, k))
-                starts, cells = None, None
-                if r is not None:
-                    # the region's proved cells hold no zero (V̇ < 0 there at v_h = 0 and zero error
-                    # implies ∇V ≠ 0): the exhaustive pass searches the others
-                    cells = r.boxes[r.status != 0]
-                    centres = 0.5 * (cells[:, 0:2] + cells[:, 2:4])
-                    pick = np.linspace(0, len(centres) - 1, min(len(centres), max_starts)).astype(int)
-                    starts = centres[pick] if len(centres) else None
+                # the region's proved cells hold no zero (V̇ < 0 there at v_h = 0 and zero error
+                # implies ∇V ≠ 0): the exhaustive pass searches the others
+                cells = None if r is None else r.boxes[r.status != 0]
                 try:
-                    cs = find_critical_points(params, i, d[i], xh, nb, starts=starts, field_name=name, cells=cells,
+                    cs = find_critical_points(params, i, d[i], xh, nb, field_name=name, cells=cells,
                                               budget=critical_budget)
                 except Exception as exc:  # noqa: BLE001 - reported, the rest of the certificate stands
                     _pass_interruption(exc)
@@ -386,15 +381,42 @@ def tracking_bounds(scenario) -> dict:
             "note": "ρ_max of the true position = ρ_max (32) + ρ_track; ρ₂ computed with e_v + e_track"}
 
 
+def merge_cells(boxes: np.ndarray, status: np.ndarray) -> np.ndarray:
+    """The cells (rows x_lo, y_lo, x_hi, y_hi; one status each) as fewer rectangles of one status, losslessly:
+    runs of cells of one status, the same y-range and touching x-ranges become one rectangle, then runs
+    of those with the same x-range and touching y-ranges.  Every rectangle is a union of whole cells of
+    its status, the rectangles are disjoint, and their union per status is exactly that of the cells
+    (the coordinates are compared exactly).  Rows x_lo, y_lo, x_hi, y_hi, status."""
+    c = np.column_stack([boxes, status]).astype(float)
+    for a, b, o1, o2 in ((0, 2, 1, 3), (1, 3, 0, 2)):  # merge along x (a, b), then along y
+        if not len(c):
+            break
+        order = np.lexsort((c[:, a], c[:, o2], c[:, o1], c[:, 4]))
+        c = c[order]
+        same = np.ones(len(c), bool)
+        same[0] = False
+        same[1:] = (c[1:, 4] == c[:-1, 4]) & (c[1:, o1] == c[:-1, o1]) & (c[1:, o2] == c[:-1, o2]) \
+            & (c[1:, a] == c[:-1, b])
+        start = np.flatnonzero(~same)
+        end = np.append(start[1:], len(c)) - 1
+        merged = c[start].copy()
+        merged[:, b] = c[end, b]
+        c = merged
+    return c
+
+
 def _decrease_entry(th: int, i: int, xh: np.ndarray, res, rho_max: Optional[float]) -> dict:
     s = res.summary()
+    rects = merge_cells(res.boxes, res.status)
     e = {"theorem": th, "robot": i, "human": xh.tolist(), "goal": res.setting.goal.tolist(), **s,
          "rho_max_paper": rho_max,
          "workspace_reach": float(res.setting.params_V.R + np.linalg.norm(res.setting.goal
                                                                         - np.asarray(res.setting.params_V.x0))),
-         "cells": np.column_stack([res.boxes, res.status]).round(6).tolist(),
+         "cells": rects.round(6).tolist(),
          "cell_columns": ["x_lo", "y_lo", "x_hi", "y_hi", "status (" + ", ".join(
              f"{k}={v}" for k, v in enumerate(STATUSES)) + ")"],
+         "cells_merged": "the verifier's cells merged losslessly into rectangles of one status (runs along x, "
+                         f"then along y): {len(res.boxes)} cells as {len(rects)} rectangles; counts and areas are of the cells",
          "counterexamples": [c.to_dict() for c in worst_first_spread(res.counterexamples, 50,
                                                                      2 * res.resolution.cell)]}
     if th == 4:
