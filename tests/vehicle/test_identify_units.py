@@ -753,3 +753,93 @@ def test_filter_along_counts_the_steps_within_the_nees_bound(monkeypatch):
     rec = Recording("r", t[1:], np.zeros((5, 2)), t, pos, pos, [], t, pos)
     check = filter_along(rec, VehicleModel(model="lag", gain=1.0, delay=0.0, tau_fast=0.2))
     assert check.steps == 5 and check.within_9973 == 0.6  # 0.5, 1 and the bound itself: within
+
+
+def test_fit_percent_does_not_depend_on_the_velocities_scale():
+    """A model 10 % strong on a recording of small velocities (‖y − ȳ‖ < 1): the same fit % as on
+    large ones (the denominator is only guarded against zero)."""
+    from estimation.identify import _summarise
+
+    small_holds = {a: [(s, 0.01 * v) for s, v in HOLDS[a]] for a in HOLDS}
+    rec = make_recording(holds=small_holds)
+    y = rec.vel[:, 0]
+    assert np.linalg.norm(y - y.mean()) < 0.5
+    fit = _summarise([rec], 0, _params(dict(EAST, K=EAST["K"] * 1.1)))
+    assert fit.fit_pct == pytest.approx(100 * (1 - np.linalg.norm(0.1 * y) / np.linalg.norm(y - y.mean())), rel=1e-9)
+
+
+def test_structure_function_edges():
+    """A zero lag has no pairs; the longest lag of a recording has one pair; a recording of exactly
+    10 grid points counts; a short recording before a long one does not stop the pooling."""
+    base = make_recording(seconds=4.0, holds=STILL)
+    t = base.t_tel
+    rec = _with_residual(0.3 * t ** 2, 0 * t, t, base)
+    grid = np.arange(t[0], t[-1], 0.05)
+    n = len(grid)
+    r = np.interp(grid, t, 0.3 * t ** 2)
+    D = structure_function([rec], 0, _params(EAST), np.array([0.0, 0.05 * (n - 1), 0.05 * n]))
+    assert np.isnan(D[0]) and np.isnan(D[2])
+    assert D[1] == pytest.approx((r[-1] - r[0]) ** 2, rel=1e-12)  # the one pair: the grid's two ends
+    # 10 grid points (0.02 … 0.47): counted
+    short = Recording("s", base.t_cmd, base.u_cmd, t[:24], base.pos[:24] + 0.3 * t[:24, None], base.vel[:24])
+    assert len(np.arange(t[0], t[23], 0.05)) == 10
+    np.testing.assert_allclose(structure_function([short], 0, _params(EAST), np.array([0.05])), [0.09 * 0.05 ** 2],
+                               rtol=1e-9)
+    tiny = Recording("tiny", base.t_cmd, base.u_cmd, t[:20], base.pos[:20], base.vel[:20])
+    linear = _with_residual(0.3 * t, 0 * t, t, base)
+    np.testing.assert_allclose(structure_function([tiny, linear], 0, _params(EAST), np.array([0.5])), [0.09 * 0.25],
+                               rtol=1e-9)
+
+
+def test_wander_lags_end_at_a_third_of_the_recording_rounded_to_the_grid():
+    """35 samples at 50 Hz starting at t = 3 s (0.68 s long): the longest lag is round(0.68 / 3 /
+    0.05) · 0.05 = 0.25 s (0.2267 rounds up); the five lags 0.05 … 0.25 are just enough to fit."""
+    t = 3.0 + 0.02 * np.arange(35)
+    k = np.arange(35)
+    r = 0.01 * np.sin(1.3 * k) + 0.002 * k  # any residual with D > 0 at every lag
+    rec = Recording("w", np.array([0.0, 10.0]), np.zeros((2, 2)), t, np.stack([r, r], axis=1), np.full((35, 2), np.nan))
+    fit = fit_wander([rec], 0, (1.0, 0.0, 0.1, 0.1, 1.0))
+    np.testing.assert_allclose(fit.lags, [0.05, 0.1, 0.15, 0.2, 0.25])
+
+
+def test_wander_fit_recovers_a_short_correlation_time():
+    rng = np.random.default_rng(12)
+    dt, n, sigma, tau = 0.02, 30000, 0.2, 0.5
+    a = math.exp(-dt / tau)
+    w = np.zeros(n)
+    for k in range(1, n):
+        w[k] = a * w[k - 1] + sigma * math.sqrt(1 - a * a) * rng.normal()
+    r = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * dt)])
+    t = np.arange(n) * dt
+    rec = Recording("ou", np.array([0.0, 1.0]), np.zeros((2, 2)), t, np.stack([r, r], axis=1), np.full((n, 2), np.nan))
+    fit = fit_wander([rec], 0, (1.0, 0.0, 0.1, 0.1, 1.0))
+    assert fit.tau_w == pytest.approx(tau, rel=0.4) and fit.sigma_w == pytest.approx(sigma, rel=0.25)
+
+
+def test_position_error_series_ends_with_the_telemetry_when_it_ends_first():
+    t = np.arange(0.0, 4.0, 0.05)
+    r = Recording("r", np.array([0.0, 1.0]), np.zeros((2, 2)), t[:40], np.zeros((40, 2)), np.zeros((40, 2)), [],
+                  t, np.zeros((80, 2)))
+    grid, _ = position_error_series(r, 0)
+    assert grid[-1] == pytest.approx(t[38]) and len(grid) == 39  # [0, t[39]) on the 0.05 s grid
+
+
+def test_identify_names_its_source_and_every_flat_recording():
+    rec = make_recording(seconds=6.0)
+    assert identify([rec]).model.source == ""
+    flat = rec.u_cmd.copy()
+    flat[:, 1] = 0.05
+    a = Recording("a", rec.t_cmd, flat, rec.t_tel, rec.pos, rec.vel)
+    b = Recording("b", rec.t_cmd, flat, rec.t_tel, rec.pos, rec.vel)
+    with pytest.raises(IdentificationError) as err:
+        identify([a, b])
+    assert "a [a] axis n: too little excitation (command range 0 m/s < 0.1 m/s); b [b] axis n" in str(err.value)
+
+
+def test_fit_without_velocity_telemetry_recovers_the_lag_from_positions():
+    """Positions only (a flight log without v_meas): the fit on 1 s window velocities reaches the
+    same parameters (its search runs on thinned positions too)."""
+    rec = make_recording(with_velocity=False)
+    fit = fit_axis([rec], 0)
+    assert fit.target == "window velocity"
+    np.testing.assert_allclose(fit.params(), _params(EAST), rtol=1e-3, atol=1e-4)
