@@ -402,3 +402,142 @@ def test_margin_probability_with_unequal_variances_to_its_design_tolerance():
 
         exact = float(mpmath.quad(integrand, mpmath.linspace(0, 2 * mpmath.pi, 33)))
         assert margin_probability(sx2, sy2, rho) == pytest.approx(exact, rel=1e-10, abs=1e-12), (sx2, sy2, rho)
+
+
+# --- the store's messages and repairs, with more than one of each ---------------------------------------------------
+def test_the_refusal_without_resume_names_the_way_out(tmp_path, spec):
+    _stored(tmp_path, spec, [_row(spec, "robust", 0, 0)])
+    with pytest.raises(CampaignError) as err:
+        ResultStore(tmp_path).open(spec, resume=False)
+    assert str(err.value) == (f"{tmp_path} already holds a campaign: pass --resume to finish it, "
+                              "or choose another --out")
+
+
+def test_a_resume_that_would_replace_results_lists_every_difference(tmp_path, spec, short_scenario):
+    _stored(tmp_path, spec, [_row(spec, "robust", 0, 0)])
+    smaller = plan_campaign(short_scenario, 3, ["robust"], [("barrier.d_s", [2.1, 2.2])], seed=5)
+    with pytest.raises(CampaignError) as err:
+        ResultStore(tmp_path).open(smaller, resume=True, notice=lambda s: None)
+    assert str(err.value) == (f"--resume {tmp_path}: the campaign as given would replace stored results: "
+                              "--trials: stored 4, given 3 (fewer would leave stored trials out); "
+                              "--laws: stored robust nominal, given robust (leaves out nominal) "
+                              "(give the stored values, or another --out)")
+
+
+def test_a_batch_of_another_campaign_names_every_identity_difference(tmp_path, spec, short_scenario):
+    other = plan_campaign(short_scenario, 4, ["robust", "nominal"], [("barrier.d_s", [2.1, 2.2])], seed=6,
+                          paired=True)
+    _stored(tmp_path / "o", other, [_row(other, "robust", 0, 0)])
+    _stored(tmp_path / "s", spec, [_row(spec, "robust", 0, 0)])
+    batch = ResultStore(tmp_path / "o").files()[0]
+    (tmp_path / "s" / "results" / batch.name).write_bytes(batch.read_bytes())
+    with pytest.raises(CampaignError) as err:
+        ResultStore(tmp_path / "s").open(spec, resume=True, notice=lambda s: None)
+    assert str(err.value).endswith(f"results/{batch.name} belongs to another campaign: --seed: stored 6, given 5; "
+                                   "--paired: stored on, given off")
+
+
+def test_every_unreadable_batch_is_moved_aside_and_told_on_stderr(tmp_path, spec, capsys):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    _stored(tmp_path, spec, [_row(spec, "robust", 0, 0)])
+    results = tmp_path / "results"
+    (results / "batch-00000000000000000001-1-00001.parquet").write_bytes(b"")
+    (results / "batch-00000000000000000002-1-00001.parquet").write_bytes(b"junk")
+    # every column, one of the wrong type: not readable as results
+    cols = {c: [None] for c in COLUMNS.names}
+    cols["point"] = ["one"]
+    pq.write_table(pa.table(cols), results / "batch-00000000000000000003-1-00001.parquet")
+    ResultStore(tmp_path).open(spec, resume=True)  # the default notice: stderr
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 3 and all(line.startswith("formsafe campaign: results/batch-0000000000000000000") for line in err)
+    assert sorted(p.name for p in (results / "corrupt").iterdir()) == [
+        "batch-00000000000000000001-1-00001.parquet", "batch-00000000000000000002-1-00001.parquet",
+        "batch-00000000000000000003-1-00001.parquet"]
+    assert len(ResultStore(tmp_path).files()) == 1
+
+
+def test_batches_are_written_with_the_results_columns_and_numbered(tmp_path, spec):
+    import pyarrow.parquet as pq
+
+    store = ResultStore(tmp_path)
+    store.open(spec, resume=False)
+    a = store.write_batch([_row(spec, "robust", 0, 0)])
+    b = store.write_batch([{"trial_id": "x", "law": "robust"}])  # mostly nulls: still the columns' types
+    assert a.name.endswith("-00001.parquet") and b.name.endswith("-00002.parquet")
+    assert pq.read_schema(a).remove_metadata().equals(COLUMNS) and pq.read_schema(b).remove_metadata().equals(COLUMNS)
+
+
+def test_a_failed_write_leaves_no_temporary_and_raises_its_own_error(tmp_path, spec, monkeypatch):
+    import analysis.campaign.store as store_module
+
+    store = ResultStore(tmp_path)
+    store.open(spec, resume=False)
+
+    def fail(table, where):
+        raise KeyboardInterrupt  # a signal before the file exists
+
+    monkeypatch.setattr(store_module.pq, "write_table", fail)
+    with pytest.raises(KeyboardInterrupt):
+        store.write_batch([_row(spec, "robust", 0, 0)])
+
+    def half(table, where):
+        where.write_bytes(b"half")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(store_module.pq, "write_table", half)
+    with pytest.raises(OSError, match="disk full"):
+        store.write_batch([_row(spec, "robust", 0, 0)])
+    assert list((tmp_path / "results").iterdir()) == []
+
+
+def _stored_json(spec):
+    return json.loads(json.dumps(spec.to_json(), default=str))
+
+
+def test_scenario_differences_name_added_and_removed_keys(spec):
+    stored = _stored_json(spec)
+    stored["scenario_data"]["extra"] = {"key": 1}
+    stored["scenario_sha256"] = "0" * 64
+    d = resume_differences(stored, spec)[0]
+    assert d == (f"scenario (sha256): stored 000000000000, given {spec.identity()['scenario_sha256'][:12]} — "
+                 "extra.key: stored 1, given (absent)")
+    added = _stored_json(spec)
+    del added["scenario_data"]["duration"]
+    added["scenario_sha256"] = "0" * 64
+    assert resume_differences(added, spec)[0].endswith(" — duration: stored (absent), given 5.0")
+    same = _stored_json(spec)
+    same["scenario_sha256"] = "0" * 64  # another digest (a file beside it changed), the same data
+    assert resume_differences(same, spec)[0] == (f"scenario (sha256): stored 000000000000, "
+                                                 f"given {spec.identity()['scenario_sha256'][:12]}")
+
+
+@pytest.mark.parametrize("n, tail", [(6, ""), (7, ", and 1 more")])
+def test_at_most_six_scenario_keys_are_shown(spec, n, tail):
+    stored = _stored_json(spec)
+    stored["scenario_sha256"] = "0" * 64
+    for k in range(n):
+        stored["scenario_data"][f"k{k}"] = k
+    d = resume_differences(stored, spec)[0]
+    shown = ", ".join(f"k{k}: stored {k}, given (absent)" for k in range(6))
+    assert d.endswith(" — " + shown + tail)
+
+
+def test_sweep_and_law_differences_with_several_of_each(short_scenario):
+    spec = plan_campaign(short_scenario, 2, ["robust", "nominal", "robust+qp"],
+                         [("barrier.d_s", [2.1, 2.2]), ("barrier.delta", [3.0, 2.5])], seed=5)
+    stored = _stored_json(spec)
+    fewer = plan_campaign(short_scenario, 2, ["nominal"], [("barrier.d_s", [2.1]), ("barrier.delta", [3.0, 2.5])],
+                          seed=5)
+    d = resume_differences(stored, fewer)
+    assert d[0] == "--laws: stored robust nominal robust+qp, given nominal (leaves out robust, robust+qp)"
+    assert d[1] == ("--sweep: stored barrier.d_s=2.1,2.2 barrier.delta=3.0,2.5, given barrier.d_s=2.1 "
+                    "barrier.delta=3.0,2.5 (leaves out the point barrier.d_s=2.2, barrier.delta=3.0)")
+    other = plan_campaign(short_scenario, 2, ["robust", "nominal", "robust+qp"],
+                          [("barrier.delta", [3.0]), ("noise.delta_v", [0.1])], seed=5)
+    assert resume_differences(stored, other)[-1] == ("--sweep keys: stored barrier.d_s, barrier.delta, "
+                                                     "given barrier.delta, noise.delta_v")
+    unswept = {k: v for k, v in _stored_json(plan_campaign(short_scenario, 2, ["robust"], seed=5)).items()
+               if k != "sweep"}
+    assert resume_differences(unswept, plan_campaign(short_scenario, 2, ["robust"], seed=5)) == []
