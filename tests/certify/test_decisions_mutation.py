@@ -757,3 +757,140 @@ def test_ascent_with_w_undefined_everywhere_and_with_no_cells():
     assert W.tolist() == [-math.inf]
     z, W = ascend(pm, np.zeros((0, 2)), np.zeros((0, 2)), np.random.default_rng(0))
     assert z.shape == (0, 4) and W.shape == (0,)
+
+
+class TracingPM(ConcavePM):
+    """ConcavePM recording every z it is asked about."""
+
+    def __init__(self, c, radii=(0.5,)):
+        super().__init__(c, radii)
+        self.seen = []
+
+    def W(self, z):
+        self.seen.append(z.copy())
+        return super().W(z)
+
+
+def test_ascent_starts_at_the_centre_and_uniformly_in_the_cell_with_admissible_errors():
+    pm = TracingPM([0.0, 0.0], radii=(0.5, 0.25))
+    m = 3000
+    lo = np.tile([2.0, -1.0], (m, 1))
+    hi = np.tile([4.0, 3.0], (m, 1))
+    ascend(pm, lo, hi, np.random.default_rng(5), iters=0)
+    assert len(pm.seen) == 1  # no iteration: only the starts
+    z = pm.seen[0]
+    assert z.shape == (2 * m, 6)  # two starts per cell by default
+    np.testing.assert_array_equal(z[::2, 0:2], np.tile([3.0, 1.0], (m, 1)))  # the centre, with zero error
+    assert np.all(z[::2, 2:] == 0.0)
+    x = z[1::2, 0:2]
+    assert np.all((x >= [2.0, -1.0]) & (x <= [4.0, 3.0]))
+    np.testing.assert_allclose(x.mean(0), [3.0, 1.0], atol=0.06)  # uniform over the cell
+    np.testing.assert_allclose(x.var(0), [4.0 / 12, 16.0 / 12], rtol=0.08)
+    e1, e2 = np.linalg.norm(z[1::2, 2:4], axis=1), np.linalg.norm(z[1::2, 4:6], axis=1)
+    assert e1.max() <= 0.5 and e2.max() <= 0.25 and e1.mean() > 0.3 and e2.mean() > 0.15
+
+
+def test_each_ascent_step_moves_every_block_along_its_own_unit_gradient():
+    """From the centre (zero error) of the cell [0, 2] × [0, 4], W = 1 − ‖x − c‖² − ‖e‖² with
+    c = (1.5, 3): the first trial point is x + ½·(half the cell)·ĝ = (1, 2) + ½·(1, 2)·(0.5, 1)/‖·‖
+    (the errors' gradients are zero: they stay), then the steps go on at that fraction or half it."""
+    pm = TracingPM([1.5, 3.0], radii=(0.5,))
+    lo, hi = np.array([[0.0, 0.0]]), np.array([[2.0, 4.0]])
+    ascend(pm, lo, hi, np.random.default_rng(0), starts=1, iters=5)
+    assert len(pm.seen) == 1 + 5  # the starts, then one evaluation per iteration
+    g = np.array([0.5, 1.0]) / math.hypot(0.5, 1.0)
+    np.testing.assert_allclose(pm.seen[1][0, 0:2], [1.0, 2.0] + 0.5 * np.array([1.0, 2.0]) * g)
+    np.testing.assert_allclose(pm.seen[1][0, 2:4], [0.0, 0.0])
+    # a step that does not improve is undone and its fraction halved: every trial is within the cell
+    for zt in pm.seen[1:]:
+        assert np.all(zt[:, 0:2] >= lo) and np.all(zt[:, 0:2] <= hi)
+    # the errors move along their own unit gradient, scaled by their radius: from e = (0.1, 0) with
+    # c at the centre, the x block stays (zero gradient) and e steps by ½·0.5 toward 0 … and is
+    # projected back into its disc
+    pm = TracingPM([1.0, 2.0], radii=(0.5,))
+    pm.random_errors = lambda rng, n: np.tile([0.4, 0.0], (n, 1))
+    ascend(pm, lo, hi, np.random.default_rng(0), starts=2, iters=1)
+    np.testing.assert_allclose(pm.seen[1][1, 2:4], [0.4 - 0.25, 0.0])
+
+
+def test_ascent_returns_the_best_of_each_cells_starts():
+    """Two bumps: a low one at the cell's centre and a higher one in its corner; the centre's
+    start climbs the low one, a random start the high one: the cell's best is the high one."""
+    class TwoBumps(ConcavePM):
+        def W(self, z):
+            x = z[:, 0:2]
+            a = np.exp(-np.sum((x - [1.0, 1.0]) ** 2, 1) / 0.05)
+            b = 2.0 * np.exp(-np.sum((x - [1.9, 1.9]) ** 2, 1) / 0.05)
+            grad = np.zeros_like(z)
+            grad[:, 0:2] = (-2 / 0.05) * (a[:, None] * (x - [1.0, 1.0]) + b[:, None] * (x - [1.9, 1.9]))
+            return a + b, grad
+
+    pm = TwoBumps([0.0, 0.0])
+    z, W = ascend(pm, np.array([[0.0, 0.0]]), np.array([[2.0, 2.0]]), np.random.default_rng(1), starts=40, iters=30)
+    assert W[0] > 1.9 and np.linalg.norm(z[0, 0:2] - [1.9, 1.9]) < 0.05
+
+
+def test_project_scales_a_short_error_onto_a_smaller_disc():
+    pm = _pm([0.25])
+    p = pm.project(np.array([[0.0, 0.0, 0.3, 0.4]]), np.zeros((1, 2)), np.ones((1, 2)))
+    np.testing.assert_allclose(p[0, 2:4], [0.15, 0.2])  # norm 0.5 > 0.25: onto the circle
+
+
+def test_call_mapped_with_one_output_and_an_empty_one():
+    x = ca.SX.sym("x", 2)
+    one = ca.Function("one", [x], [2 * x])
+    (a,) = call_mapped(one, [np.arange(10.0).reshape(5, 2)], [])
+    np.testing.assert_array_equal(a, 2 * np.arange(10.0).reshape(5, 2))
+    empty = ca.Function("empty", [x], [x, ca.SX(0, 1)])
+    a, e = call_mapped(empty, [np.ones((3, 2))], [])
+    assert e.shape == (3, 0) and a.shape == (3, 2)
+
+
+@pytest.fixture(scope="module")
+def neighbour_setting():
+    p = params(R=30.0, d_s=2.1, R_z=8.0, R_s=12.0)
+    pl = params(R=28.0, d_s=2.6, R_z=8.0, R_s=12.0)
+    return Setting(p, pl, offset=(0.0, 6.0), human=(0.0, 0.0), neighbours=((6.0, 0.0),), v_max=0.5, follow=True,
+                   rho1=0.3, e_x=0.2, e_v=0.1, neighbour_error=0.15, gain=2.0)
+
+
+def test_a_point_model_with_a_neighbour(neighbour_setting):
+    pm = refute.PointModel(neighbour_setting)
+    assert pm.dim == 8
+    np.testing.assert_array_equal(pm.radii, [0.3, 0.2, 0.15])
+    np.testing.assert_array_equal(pm.Yv, [6.0, 0.0])
+
+
+def test_the_law_sees_the_estimates_where_the_errors_put_them(neighbour_setting):
+    """ĝ (the law's gradient) depends only on the estimates x_i + e_i, x_h + e_h, y + e_Y: the same
+    at (x, e) as at (x + e_i, 0) with the human and the neighbour moved by their errors."""
+    st = neighbour_setting
+    pm = refute.PointModel(st)
+    x = np.array([[3.0, 5.0]])
+    e = np.array([[0.1, -0.2, 0.05, 0.1, -0.1, 0.08]])
+    _, gh, _ = pm.values(np.hstack([x, e]))
+    from dataclasses import replace
+
+    moved = refute.PointModel(replace(st, human=(0.05, 0.1), neighbours=((5.9, 0.08),)))
+    _, gh2, _ = moved.values(np.hstack([x + [0.1, -0.2], np.zeros((1, 6))]))
+    np.testing.assert_allclose(gh, gh2, rtol=1e-12, atol=1e-14)
+
+
+def test_confirm_agrees_with_the_closed_loops_worst_case(neighbour_setting):
+    """`confirm` (safety.barriers' V_i by central difference along the motion) and closed_loop's W
+    (the symbolic derivative) are two computations of the same V̇ at the worst velocities: equal to
+    the difference's accuracy at admissible points, with a neighbour that follows the human."""
+    st = neighbour_setting
+    pm = refute.PointModel(st)
+    rng = np.random.default_rng(4)
+    x = np.column_stack([rng.uniform(-8, 8, 40), rng.uniform(2, 12, 40)])
+    z = np.hstack([x, pm.random_errors(rng, 40)])
+    W, vh, ev = pm.worst_velocities(z)
+    ok = np.isfinite(W)
+    assert ok.sum() >= 20
+    fd = refute.confirm(st, z[ok], vh[ok], ev[ok])
+    np.testing.assert_allclose(fd, W[ok], rtol=1e-5, atol=1e-7)
+    still = refute.PointModel(type(st)(**{**st.__dict__, "follow": False}))
+    W2, vh2, ev2 = still.worst_velocities(z[ok])
+    np.testing.assert_allclose(refute.confirm(still.st, z[ok], vh2, ev2), W2, rtol=1e-5, atol=1e-7)
+    assert not np.allclose(W2, W[ok])  # the neighbour's motion matters here
