@@ -1066,7 +1066,7 @@ def test_a_broken_assumption_raises_the_failsafe_as_on_violation_says(scen, on_v
             return "e_x exceeded"
 
     calls = []
-    a = SimpleNamespace(rho_track=0.0, sample=lambda *args: calls.append("sample"),
+    a = SimpleNamespace(rho_track=0.0, sample=lambda *args: calls.append("sample") or calls.append(args),
                         sample_nis=lambda t, nis: calls.append(("nis", nis)),
                         sample_human_set=lambda t, b: calls.append(("set", b)), take_fresh=lambda: [Episode()])
     stack = SimpleNamespace(params=None, e_x=0.1, e_v=0.2, own=SimpleNamespace(nis=np.array([1.0])),
@@ -1077,7 +1077,8 @@ def test_a_broken_assumption_raises_the_failsafe_as_on_violation_says(scen, on_v
     rec = SimpleNamespace(extras={}, x_hat=np.zeros((4, 2)), human_hat=np.zeros(2), human_vel_hat=np.zeros(2))
     loop = _Loop()
     f._assure(loop, 4.0, np.zeros((4, 2)), np.zeros(2), np.zeros(2), rec, np.zeros((4, 2)))
-    assert calls[0] == "sample" and calls[1][0] == "nis" and calls[2] == ("set", "bounds")
+    assert calls[0] == "sample" and calls[2][0] == "nis" and calls[3] == ("set", "bounds")
+    assert calls[2][1].tolist() == [1.0]  # the own filter's normalised innovations
     assert f.echoed[0] == "GUARANTEE'S ASSUMPTION BROKEN: e_x exceeded"
     if on_violation == "continue":
         assert loop.failsafe is None
@@ -1275,3 +1276,98 @@ def test_a_feasible_qp_passes_its_check(scen):
     lead = SimpleNamespace(times=np.array([0.0, 100.0]), points=np.array([[-10.0, 0.0], [-9.0, 0.0]]))
     c = _checks(scen, "robust", scen.initial_positions, lead, QP())["robust QP feasible at the measured start"]
     assert c.ok is True
+
+
+def test_runtime_assurance_gets_every_quantity_of_the_tick(scen, monkeypatch):
+    """What `_assure` hands the assumption watch: the time, the measured positions, the leader's
+    truth, the sent command, the law's estimates, the estimator's bounds and, with a tracking
+    margin, the law's estimated depths from its predicted positions."""
+    import analysis.monitor
+
+    got = {}
+    a = SimpleNamespace(rho_track=0.0, sample=lambda *args: got.setdefault("sample", args),
+                        sample_nis=lambda t, nis: got.setdefault("nis", (t, nis)),
+                        sample_human_set=lambda t, b: got.setdefault("set", (t, b)), take_fresh=lambda: [])
+    stack = SimpleNamespace(params="P", e_x=0.1, e_v=0.2, own=SimpleNamespace(nis="NIS"), human_set_bounds="B")
+    f = flight(scen, stack=stack)
+    f.watch = SimpleNamespace(assurance=a)
+    x, xh, vh, u = np.full((4, 2), 1.0), np.array([2.0, 3.0]), np.array([0.5, 0.0]), np.full((4, 2), 0.25)
+    rec = SimpleNamespace(extras={"x_pred": "PRED"}, x_hat="XHAT", human_hat="HH", human_vel_hat="HV")
+    depths = []
+    monkeypatch.setattr(analysis.monitor, "estimate_depths", lambda xl, hh, p: depths.append((xl, hh, p)) or "DEPTH")
+    f._assure(_Loop(), 4.5, x, xh, vh, rec, u)
+    t, x_, xh_, u_, n1, n2, hh, hv, vh_, e_x, e_v, depth = got["sample"]
+    assert t == 4.5 and x_ is x and xh_ is xh and u_ is u and (n1, n2) == (None, None)
+    assert (hh, hv, vh_ is vh, e_x, e_v, depth) == ("HH", "HV", True, 0.1, 0.2, None)  # no ρ_track: no depths
+    assert got["nis"] == (4.5, "NIS") and got["set"] == (4.5, "B") and depths == []
+    got.clear()
+    a.rho_track = 0.5
+    f._assure(_Loop(), 5.0, x, xh, vh, rec, u)
+    assert depths == [("PRED", "HH", "P")] and got["sample"][-1] == "DEPTH"
+    rec.extras = {}
+    f._assure(_Loop(), 5.5, x, xh, vh, rec, u)
+    assert depths[-1] == ("XHAT", "HH", "P")  # without a prediction: the estimates
+    f.stack = SimpleNamespace(params="P", e_x=0.1, e_v=0.2, own=SimpleNamespace(), human_set_bounds="B")
+    got.clear()
+    f._assure(_Loop(), 6.0, x, xh, vh, rec, u)
+    assert got["nis"] == (6.0, None)  # an own filter without innovations
+
+
+def test_the_emergency_landing_reports_the_watch_at_the_loops_time(scen):
+    f = flight(scen)
+    seen = []
+    f.watch = SimpleNamespace(finish=lambda t: seen.append(t) or {})
+    f._land_all = lambda lost: None
+    f._emergency_landing(SimpleNamespace(close=lambda o: None), _Loop(k=3, t=7.25), RuntimeError("x"))
+    assert seen == [7.25]
+
+
+def test_a_connectivity_domain_error_is_measured_from_x0(scen):
+    exc = BarrierDomainError(1, "connectivity (2)", 31.0, 30.0)
+    f = flight(scen, n=3, stack=StepStack(3, error=exc))
+    f.s = SimpleNamespace(offsets=np.zeros((3, 2)))
+    f.x0 = np.array([1.0, 1.0])
+    z_own = np.array([[0.0, 0.0], [4.0, 5.0], [0.0, 0.0]])
+    msg = f._domain_message(exc, z_own, np.zeros((3, 2)))
+    assert msg.endswith("the measured positions give 5, inside it")  # ‖(4, 5) − (1, 1)‖ = 5 < 30
+
+
+def test_with_origin_makes_a_geodetic_origin_once():
+    from flight.frames import GeodeticOrigin
+
+    assert runtime.with_origin(FlightOptions(origin=None)).origin is None
+    o = runtime.with_origin(FlightOptions(origin=[42.0, -83.0, 250.0]))
+    assert isinstance(o.origin, GeodeticOrigin) and (o.origin.lat, o.origin.lon, o.origin.alt) == (42.0, -83.0, 250.0)
+    same = o.origin
+    assert runtime.with_origin(o).origin is same
+
+
+def test_fly_builds_the_flight_and_runs_it_with_its_defaults(scen, monkeypatch):
+    seen = {}
+
+    class FakeFlight:
+        def __init__(self, scenario, urls, leader, law, opts, stack, mavsdk, echo, seed, hook, stop, clock):
+            seen.update(law=law, opts=opts, seed=seed, scenario=scenario)
+            self.progress = None
+
+        def run(self, out_dir, dry_run, force):
+            seen.update(out_dir=out_dir, dry_run=dry_run, force=force, progress=self.progress)
+            return "RAN"
+
+    destroyed = []
+    monkeypatch.setattr(runtime, "_Flight", FakeFlight)
+    monkeypatch.setattr(runtime, "new_mavsdk", lambda: SimpleNamespace(destroy=lambda: destroyed.append(1)))
+    monkeypatch.setattr(runtime, "ControlStack", lambda s, law, qp_filter=None: SimpleNamespace())
+    urls = [f"udpin://127.0.0.1:{24000 + k}" for k in range(4)]
+    assert runtime.fly(scen, urls, LeaderSpec("trajectory", path=scen.human_path), echo=lambda s: None) == "RAN"
+    assert seen["dry_run"] is False and seen["force"] is False and seen["progress"] is False
+    assert seen["out_dir"] is None and seen["law"] == "robust" and destroyed == [1]
+    assert seen["opts"].rate == 20.0 and seen["opts"].max_speed == 1.5  # the scenario's [flight] table
+    own = FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, origin=[42.0, -83.0, 1.0], rate=5.0)
+    runtime.fly(scen, urls, LeaderSpec("trajectory", path=scen.human_path), options=own, echo=lambda s: None)
+    assert seen["opts"] is own and seen["opts"].rate == 5.0 and hasattr(seen["opts"].origin, "lat")
+
+
+def test_metrics_json_is_indented_sorted_and_ends_with_a_newline(tmp_path):
+    write_metrics(tmp_path / "m.json", {"b": {"c": 1}, "a": 2})
+    assert (tmp_path / "m.json").read_text() == '{\n  "a": 2,\n  "b": {\n    "c": 1\n  }\n}\n'
