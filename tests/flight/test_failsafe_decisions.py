@@ -1371,3 +1371,9 @@ def test_fly_builds_the_flight_and_runs_it_with_its_defaults(scen, monkeypatch):
 def test_metrics_json_is_indented_sorted_and_ends_with_a_newline(tmp_path):
     write_metrics(tmp_path / "m.json", {"b": {"c": 1}, "a": 2})
     assert (tmp_path / "m.json").read_text() == '{\n  "a": 2,\n  "b": {\n    "c": 1\n  }\n}\n'
+
+
+def test_sanitize_an_integer_command_without_truncating_it():
+    safe, replaced = sanitize_command([[3, 4], [1, 0]], 2.5)  # integers (a hand-written command)
+    np.testing.assert_allclose(safe, [[1.5, 2.0], [1.0, 0.0]])
+    assert safe.dtype == float and not replaced.any()
