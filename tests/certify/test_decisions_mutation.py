@@ -894,3 +894,139 @@ def test_confirm_agrees_with_the_closed_loops_worst_case(neighbour_setting):
     W2, vh2, ev2 = still.worst_velocities(z[ok])
     np.testing.assert_allclose(refute.confirm(still.st, z[ok], vh2, ev2), W2, rtol=1e-5, atol=1e-7)
     assert not np.allclose(W2, W[ok])  # the neighbour's motion matters here
+
+
+# --- verify: more of the B&B's wiring ------------------------------------------------------------------------------
+def test_split_uses_each_groups_own_ratio_and_leaves_the_other_columns():
+    """ρ₁ = 1, e_x = 0.5, cell 1, error sides max(1, r/2) = 1 and 1: a box whose e_h group is the
+    widest relative to its limit (4 / 1) splits e_h; an x split leaves every error column as it is."""
+    st = setting(rho1=1.0, e_x=0.5)
+    res = Resolution(cell=1.0, initial=1.0)
+    lo = np.array([[0.0, 0.0, -1.0, -1.0, -2.0, -2.0], [0.0, 0.0, -0.5, -0.5, -0.5, -0.5]])
+    hi = np.array([[2.0, 2.0, 1.0, 1.0, 2.0, 2.0], [4.0, 4.0, 0.5, 0.5, 0.5, 0.5]])
+    clo, chi, final = _split(lo, hi, st, res)
+    assert not final.any()
+    kids_0 = [(a, b) for a, b in zip(clo, chi) if a[0] == 0.0 and b[0] == 2.0 and a[2] == -1.0]
+    # box 0: x ratio 2, e_i ratio 2, e_h ratio 4: e_h is halved, x and e_i kept
+    assert len(kids_0) == 4 and all(np.all(a[:4] == lo[0, :4]) and np.all(b[:4] == hi[0, :4]) for a, b in kids_0)
+    assert sorted((a[4], a[5]) for a, _ in kids_0) == [(-2.0, -2.0), (-2.0, 0.0), (0.0, -2.0), (0.0, 0.0)]
+    kids_1 = [(a, b) for a, b in zip(clo, chi) if b[0] - a[0] == 2.0 and a[2] == -0.5]
+    assert len(kids_1) == 4 and all(np.all(a[2:] == lo[1, 2:]) and np.all(b[2:] == hi[1, 2:]) for a, b in kids_1)
+    # without e_x nothing of e_h is split; with a small e_x (< 1) it is
+    st_small = setting(rho1=0.0, e_x=0.25)
+    lo2 = np.array([[0.0, 0.0, 0.0, 0.0, -0.25, -0.25]])
+    hi2 = np.array([[0.5, 0.5, 0.0, 0.0, 0.25, 0.25]])
+    clo, chi, final = _split(lo2, hi2, st_small, Resolution(cell=0.5, initial=0.5, error=0.1))
+    assert not final.any() and sorted(set(clo[:, 4].tolist())) == [-0.25, 0.0]
+
+
+def test_law_undefined_keeps_the_workspace_edge_beside_a_neighbour():
+    pV = params(R=20.0, d_s=1.0, d_s_human=1.0, R_z=3.0, R_s=5.0)
+    pL = params(R=10.0, d_s=1.5, d_s_human=1.0, R_z=3.0, R_s=5.0)
+    st = setting(pV, pL, human=(-5.0, 0.0), offset=(0.0, 3.0), neighbours=((5.0, -5.0),), rho1=1.0)
+    lo = np.array([[9.5, 0.0], [0.0, 0.0]])
+    assert law_undefined(st, lo, lo).tolist() == [True, False]  # beyond R_law − ρ₁ = 9, far from the neighbour
+
+
+class RefutingEvaluator(FakeEvaluator):
+    """Proved where x < −1; every other box's centre has W = −1 (no counterexample there), and the
+    final search finds W ≥ 0 in the boxes right of x = 1."""
+
+
+def _bnb_full(monkeypatch, prune=False, rng=None):
+    st = setting(params(R=4.0, R_z=1.0, R_s=2.0, d_s=0.5, d_s_human=0.5), human=(-3.0, 0.0), offset=(3.0, 0.0))
+    U = lambda c: np.where(c[:, 0] < -1.0, -1.0, 0.0)  # noqa: E731
+    seen = {}
+
+    def ascend(pm, lo, hi, rng):
+        seen.setdefault("rngs", set()).add(id(rng))
+        c = 0.5 * (lo + hi)
+        z = np.hstack([c, np.zeros((len(lo), 4))])
+        return z, np.where(c[:, 0] > 1.0, 1.0, -1.0)
+
+    class PM:
+        def worst_velocities(self, z):
+            # a box centre beyond x = 2.5 is a counterexample at once; the final search finds more
+            W = np.where(z[:, 0] > (1.0 if seen.get("final") else 2.5), 1.0, -1.0)
+            return W, np.zeros((len(z), 2)), np.zeros((len(z), 2))
+
+    def evaluator(s):
+        ev = FakeEvaluator(s, U)
+        ev.pm = PM()
+        return ev
+
+    monkeypatch.setattr(verify, "_Evaluator", evaluator)
+    monkeypatch.setattr(verify, "ascend", ascend)
+    monkeypatch.setattr(verify, "confirm", lambda st_, z, vh, ev: np.ones(len(z)))
+    real_final = verify._final_leaves
+
+    def final(ev, *a, **k):
+        seen["final"] = True
+        ev.pm = PM()
+        try:
+            return real_final(ev, *a, **k)
+        finally:
+            seen["final"] = False
+
+    monkeypatch.setattr(verify, "_final_leaves", final)
+    r = verify.verify_decrease(st, Resolution(cell=0.5, initial=2.0), rng=rng, prune=prune)
+    return r, seen
+
+
+def test_final_leaves_are_refuted_where_the_worst_case_search_confirms_a_point(monkeypatch):
+    rng = np.random.default_rng(9)
+    r, seen = _bnb_full(monkeypatch, rng=rng)
+    assert seen["rngs"] == {id(rng)}  # the caller's generator reaches the search
+    refuted = r.boxes[r.status == P("refuted")]
+    assert len(refuted) and np.all(refuted[:, 2] > 1.0)
+    assert r.count("proved") > 0 and len(r.counterexamples) == len(refuted)
+    # every leaf the law may be undefined in is marked so, and only those
+    und = law_undefined(r.setting, r.boxes[:, 0:2], r.boxes[:, 2:4])
+    assert np.all((r.status == P("undefined")) <= und)
+
+
+def test_prune_leaves_boxes_inside_the_farthest_counterexample_unrefined(monkeypatch):
+    full, _ = _bnb_full(monkeypatch)
+    pruned, _ = _bnb_full(monkeypatch, prune=True)
+    assert pruned.rho_certified == full.rho_certified
+    assert pruned.n_evaluated < full.n_evaluated
+    r_ref = pruned.rho_refuted
+    assert r_ref > 0
+    inside = _far_dist(pruned.boxes, pruned.setting.goal) <= r_ref
+    open_ = (pruned.status == P("undecided")) | (pruned.status == P("edge"))
+    sides = pruned.boxes[:, 2] - pruned.boxes[:, 0]
+    assert np.any(inside & open_ & (sides > 0.5))  # left at a coarser size than the cell
+
+
+def test_dense_cross_check_samples_the_cells_and_the_error_discs(monkeypatch):
+    seen = {}
+
+    class Ev:
+        def __init__(self, st):
+            pass
+
+        def point_values(self, x, ei, eh, eY):
+            seen.update(x=x, ei=ei, eh=eh, eY=eY)
+            W = np.where(x[:, 0] > 1.0, 1.0, -1.0)
+            return W, None, None
+
+    monkeypatch.setattr(verify, "_Evaluator", Ev)
+    st = setting(params(R=10.0), human=(-3.0, 0.0), offset=(3.0, 0.0), rho1=0.5, e_x=0.25,
+                 neighbours=((0.0, 5.0),), neighbour_error=0.125)
+    r = DecreaseResult(st, Resolution(), np.array([[-2.0, -2.0, 0.0, 2.0], [0.0, -2.0, 2.0, 2.0]]),
+                       np.array([P("proved"), P("refuted")]))
+    out = verify.dense_cross_check(r, n=4000)
+    assert set(out) == {"samples", "nonneg", "nonneg_in_proved_cells", "farthest_nonneg", "closest_nonneg",
+                        "nonneg_beyond_certified_rho"}
+    e1, e2, e3 = (np.linalg.norm(seen[k][:, 0:2], axis=1) for k in ("ei", "eh", "eY"))
+    assert e1.max() <= 0.5 and e2.max() <= 0.25 and e3.max() <= 0.125
+    assert np.mean(e1 ** 2) == pytest.approx(0.125, rel=0.05) and np.mean(e2 ** 2) == pytest.approx(0.03125, rel=0.05)
+    assert np.all(np.abs(seen["ei"]) <= 0.5)  # both components within the disc
+    x = seen["x"]
+    assert np.all((x >= [-2.0, -2.0]) & (x <= [2.0, 2.0])) and abs(np.mean(x[:, 0] > 0) - 0.5) < 0.05
+    assert out["samples"] == 4000 and out["nonneg"] == int(np.sum(x[:, 0] > 1.0))
+    assert out["nonneg_in_proved_cells"] == 0
+    d = np.linalg.norm(x[x[:, 0] > 1.0] - st.goal, axis=1)
+    assert out["farthest_nonneg"] == pytest.approx(d.max()) and out["closest_nonneg"] == pytest.approx(d.min())
+    again = verify.dense_cross_check(r, n=4000)
+    assert again == out  # the default generator is seeded: the same samples
