@@ -1030,3 +1030,18 @@ def test_dense_cross_check_samples_the_cells_and_the_error_discs(monkeypatch):
     assert out["farthest_nonneg"] == pytest.approx(d.max()) and out["closest_nonneg"] == pytest.approx(d.min())
     again = verify.dense_cross_check(r, n=4000)
     assert again == out  # the default generator is seeded: the same samples
+
+
+def test_exhaust_takes_more_than_one_batch_of_boxes():
+    fld = LinearField([[1.0, 0.0], [0.0, 1.0]], [-50.0, -50.0])  # its zero outside every box: all excluded
+    k = np.arange(5000, dtype=float)
+    lo = np.column_stack([k, np.zeros(5000)])
+    ex = exhaust(fld, lo, lo + 0.5, min_side=0.25, budget=100_000)
+    assert ex.evaluated == 5000 and ex.unresolved.shape == (0, 4) and ex.unique == []
+    assert fld.calls == 2 * 2  # two batches, each g and H over the boxes and at their centres
+
+
+def test_enclosures_touching_on_the_left_or_below_are_the_same_zero():
+    a = [0.0, 0.0, 1.0, 1.0]
+    assert _overlap(a, [-1.0, 0.0, 0.0, 1.0]) and _overlap(a, [0.0, -1.0, 1.0, 0.0])
+    assert not _overlap(a, [-1.0, 0.0, -1e-12, 1.0])
