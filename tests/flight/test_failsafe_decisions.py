@@ -1377,3 +1377,8 @@ def test_sanitize_an_integer_command_without_truncating_it():
     safe, replaced = sanitize_command([[3, 4], [1, 0]], 2.5)  # integers (a hand-written command)
     np.testing.assert_allclose(safe, [[1.5, 2.0], [1.0, 0.0]])
     assert safe.dtype == float and not replaced.any()
+
+
+def test_the_robust_qp_laws_preflight_checks_its_domain_with_the_human_estimate_error_too(scen):
+    checks = _checks(scen, "robust+qp", scen.initial_positions)
+    assert len([n for n in checks if "for every admissible error" in n]) == 2
