@@ -534,6 +534,10 @@ def test_sweep_and_law_differences_with_several_of_each(short_scenario):
     assert d[0] == "--laws: stored robust nominal robust+qp, given nominal (leaves out robust, robust+qp)"
     assert d[1] == ("--sweep: stored barrier.d_s=2.1,2.2 barrier.delta=3.0,2.5, given barrier.d_s=2.1 "
                     "barrier.delta=3.0,2.5 (leaves out the point barrier.d_s=2.2, barrier.delta=3.0)")
+    two = plan_campaign(short_scenario, 2, ["nominal", "robust+qp"],
+                        [("barrier.d_s", [2.1, 2.2]), ("barrier.delta", [3.0, 2.5])], seed=5)
+    assert resume_differences(stored, two) == ["--laws: stored robust nominal robust+qp, given nominal robust+qp "
+                                               "(leaves out robust)"]
     other = plan_campaign(short_scenario, 2, ["robust", "nominal", "robust+qp"],
                           [("barrier.delta", [3.0]), ("noise.delta_v", [0.1])], seed=5)
     assert resume_differences(stored, other)[-1] == ("--sweep keys: stored barrier.d_s, barrier.delta, "
