@@ -933,8 +933,9 @@ class RefutingEvaluator(FakeEvaluator):
     final search finds W ≥ 0 in the boxes right of x = 1."""
 
 
-def _bnb_full(monkeypatch, prune=False, rng=None):
-    st = setting(params(R=4.0, R_z=1.0, R_s=2.0, d_s=0.5, d_s_human=0.5), human=(-3.0, 0.0), offset=(3.0, 0.0))
+def _bnb_full(monkeypatch, prune=False, rng=None, rho1=0.0):
+    st = setting(params(R=4.0, R_z=1.0, R_s=2.0, d_s=0.5, d_s_human=0.5), human=(-3.0, 0.0), offset=(3.0, 0.0),
+                 rho1=rho1)
     U = lambda c: np.where(c[:, 0] < -1.0, -1.0, 0.0)  # noqa: E731
     seen = {}
 
@@ -975,14 +976,16 @@ def _bnb_full(monkeypatch, prune=False, rng=None):
 
 def test_final_leaves_are_refuted_where_the_worst_case_search_confirms_a_point(monkeypatch):
     rng = np.random.default_rng(9)
-    r, seen = _bnb_full(monkeypatch, rng=rng)
+    r, seen = _bnb_full(monkeypatch, rng=rng, rho1=0.25)
     assert seen["rngs"] == {id(rng)}  # the caller's generator reaches the search
     refuted = r.boxes[r.status == P("refuted")]
     assert len(refuted) and np.all(refuted[:, 2] > 1.0)
     assert r.count("proved") > 0 and len(r.counterexamples) == len(refuted)
     # every leaf the law may be undefined in is marked so, and only those
+    # (a box where the law is defined has no such child: what meets the annuli, its parent meets)
     und = law_undefined(r.setting, r.boxes[:, 0:2], r.boxes[:, 2:4])
-    assert np.all((r.status == P("undefined")) <= und)
+    assert und.any() and np.array_equal(r.status == P("undefined"), und)
+    assert np.all(r.boxes[und, 2] - r.boxes[und, 0] <= 0.5)  # refined in x down to the cell
 
 
 def test_prune_leaves_boxes_inside_the_farthest_counterexample_unrefined(monkeypatch):
