@@ -444,8 +444,9 @@ class FakeEvaluator:
         return self.U(c), np.zeros(len(lo), bool)
 
 
-def _bnb(monkeypatch, U, **res):
-    st = setting(params(R=4.0, R_z=1.0, R_s=2.0, d_s=0.5, d_s_human=0.5), human=(-3.0, 0.0), offset=(3.0, 0.0))
+def _bnb(monkeypatch, U, rho1=0.0, **res):
+    st = setting(params(R=4.0, R_z=1.0, R_s=2.0, d_s=0.5, d_s_human=0.5), human=(-3.0, 0.0), offset=(3.0, 0.0),
+                 rho1=rho1)
     monkeypatch.setattr(verify, "_Evaluator", lambda s: FakeEvaluator(s, U))
     monkeypatch.setattr(verify, "ascend", lambda pm, lo, hi, rng: (np.zeros((len(lo), 6)), np.full(len(lo), -1.0)))
     return verify.verify_decrease(st, Resolution(**{"cell": 1.0, "initial": 2.0, **res}))
@@ -466,6 +467,11 @@ def test_the_box_budget_ends_the_search_with_the_rest_undecided(monkeypatch):
     r = _bnb(monkeypatch, lambda c: np.zeros(len(c)), max_boxes=4, batch=4)
     assert r.budget_exhausted and r.n_evaluated == 4
     assert r.count("proved") == 0 and r.count("undecided") > 0
+    # the boxes left when the budget runs out: undefined where the law may be, else undecided
+    r = _bnb(monkeypatch, lambda c: np.zeros(len(c)), rho1=0.25, max_boxes=4, batch=4)
+    und = law_undefined(r.setting, r.boxes[:, 0:2], r.boxes[:, 2:4])
+    assert r.budget_exhausted and und.any() and (~und).any()
+    assert np.array_equal(r.status == P("undefined"), und)
     free = _bnb(monkeypatch, lambda c: np.zeros(len(c)), max_boxes=10_000)
     assert not free.budget_exhausted and free.n_evaluated > 4
 
