@@ -20,7 +20,8 @@ import pytest
 
 from analysis.certify import critical, refute, verify
 from analysis.certify import intervals as I
-from analysis.certify.critical import CriticalSearch, Exhaustion, _box_dist, _classify, _cluster, _overlap, exhaust
+from analysis.certify.critical import (CriticalSearch, Exhaustion, _box_dist, _candidate, _classify, _cluster, _overlap,
+                                       exhaust)
 from analysis.certify.refute import _padded, ascend, call_mapped
 from analysis.certify.verify import (STATUSES, DecreaseResult, Resolution, Setting, _annulus_meets, _centres,
                                      _far_dist, _initial_boxes, _merge, _near_dist, _outside, _refute, _split,
@@ -1054,3 +1055,41 @@ def test_enclosures_touching_on_the_left_or_below_are_the_same_zero():
     a = [0.0, 0.0, 1.0, 1.0]
     assert _overlap(a, [-1.0, 0.0, 0.0, 1.0]) and _overlap(a, [0.0, -1.0, 1.0, 0.0])
     assert not _overlap(a, [-1.0, 0.0, -1e-12, 1.0])
+
+
+@pytest.fixture(scope="module")
+def lone_field():
+    p = BarrierParams(R=29.0, x0=(0.1, 0.1), d_s=2.1)
+    return p, critical._Field(p, (0.0, 3.0), (0.0, 0.0), np.zeros((0, 2)))
+
+
+def _fd_hessian(p, x):
+    """∂g/∂x by central differences of safety.barriers' gradient (independent of closed_loop)."""
+    from safety.barriers import value_and_gradient
+
+    h, H = 1e-5, np.zeros((2, 2))
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = h
+        gp = value_and_gradient((x + e)[None], np.zeros(2), np.array([[0.0, 3.0]]), p)[1][0]
+        gm = value_and_gradient((x - e)[None], np.zeros(2), np.array([[0.0, 3.0]]), p)[1][0]
+        H[:, k] = (gp - gm) / (2 * h)
+    return np.linalg.eigvalsh(0.5 * (H + H.T))
+
+
+@pytest.mark.parametrize("r, kind", [(0.3, "minimum"), (0.6, "saddle"), (2.0, "maximum")])
+def test_an_uncertified_candidate_is_typed_by_its_float_hessian(lone_field, r, kind):
+    """Above the lone robot's goal (0, 3): at 0.3 m both eigenvalues are positive but below 1 (a
+    minimum), at 0.6 m of both signs, at 2 m both negative; as the difference Hessian says."""
+    p, fld = lone_field
+    x = np.array([0.0, 3.0 + r])
+    c = _candidate(fld, 4, "law", x)
+    ev = _fd_hessian(p, x)
+    np.testing.assert_allclose(c["eigenvalues_float"], ev, rtol=1e-5, atol=1e-8)
+    assert c["type_float"] == kind
+    if kind == "minimum":
+        assert 0 < min(ev) < 1
+    assert set(c) == {"robot", "field", "human", "centre", "distance_to_goal", "distance_to_human", "type_float",
+                      "eigenvalues_float", "gradient_norm", "why_uncertified"}
+    assert (c["robot"], c["field"], c["centre"]) == (4, "law", x.tolist())
+    assert c["distance_to_goal"] == pytest.approx(r) and c["distance_to_human"] == pytest.approx(3.0 + r)
