@@ -1382,3 +1382,107 @@ def test_sanitize_an_integer_command_without_truncating_it():
 def test_the_robust_qp_laws_preflight_checks_its_domain_with_the_human_estimate_error_too(scen):
     checks = _checks(scen, "robust+qp", scen.initial_positions)
     assert len([n for n in checks if "for every admissible error" in n]) == 2
+
+
+# --- arming, take-off and offboard ----------------------------------------------------------------------------------
+class ArmingLink(FakeLink):
+    """A vehicle that arms, climbs to what it is asked and enters offboard as soon as it is told to."""
+
+    def __init__(self, index, refuse=None):
+        super().__init__(index, armed=False, landed=LandedState.ON_GROUND, ned=(0.0, 0.0, 0.0))
+        self.state.rel_alt = 0.0
+        self.state.flight_mode = FlightMode.HOLD
+        self.arm_requested = self.takeoff_requested = self.offboard_started = False
+        self.asked = []
+        self.refuse = refuse
+        link = self
+
+        class Action:
+            def set_takeoff_altitude(self, h):
+                link.asked.append(("altitude", h))
+                link.altitude_asked = h
+
+            def arm(self):
+                link.asked.append("arm")
+                if link.refuse == "arm":
+                    raise RuntimeError("COMMAND_DENIED")
+                link.state.armed = True
+
+            def takeoff(self):
+                link.asked.append("takeoff")
+                link.state.rel_alt = link.altitude_asked
+
+        class Offboard:
+            def start(self):
+                link.asked.append("offboard")
+                if link.refuse == "offboard":
+                    raise RuntimeError("NO_SETPOINT_SET")
+                link.state.flight_mode = FlightMode.OFFBOARD
+
+        self.action, self.offboard = Action(), Offboard()
+
+    def error(self, stage, reason):
+        from flight.vehicles import FlightError
+
+        return FlightError(self.index, self.url, stage, reason)
+
+    def send_velocity(self, north, east, down, yaw):
+        self.asked.append(("setpoint", north, east, down, yaw))
+
+
+def test_arming_takes_off_to_z_h_sets_a_setpoint_then_starts_offboard(scen):
+    links = [ArmingLink(k) for k in range(4)]
+    o = FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, altitude=2.5, yaw_deg=15.0)
+    f = flight(scen, opts=o, links=links)
+    f._arm_takeoff_offboard()
+    for lk in links:
+        assert lk.asked == [("altitude", 2.5), "arm", "takeoff", ("setpoint", 0.0, 0.0, 0.0, 15.0), "offboard"]
+        assert lk.arm_requested and lk.takeoff_requested and lk.offboard_started
+
+
+def test_a_refused_arm_or_offboard_names_the_vehicle(scen):
+    from flight.vehicles import FlightError
+
+    links = [ArmingLink(0), ArmingLink(1, refuse="arm")]
+    f = flight(scen, n=2, links=links, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 2))
+    with pytest.raises(FlightError, match="vehicle 1 .*arm rejected: COMMAND_DENIED"):
+        f._arm_takeoff_offboard()
+    assert links[1].arm_requested  # asked for (it may have reached the vehicle)
+    links = [ArmingLink(0), ArmingLink(1, refuse="offboard")]
+    f = flight(scen, n=2, links=links, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 2))
+    with pytest.raises(FlightError, match="vehicle 1 .*offboard start rejected: NO_SETPOINT_SET"):
+        f._arm_takeoff_offboard()
+    assert links[0].offboard_started and not links[1].offboard_started  # vehicle 0's offboard must be stopped
+
+
+def test_the_monitor_reads_the_measured_positions_and_the_estimates(scen):
+    f = flight(scen)
+    seen = {}
+    f._observe = lambda loop, t, x, xh, rec: seen.setdefault("observe", (t, rec))
+    f._assure = lambda loop, t, x, xh, vh, rec, u: seen.setdefault("assure", (t, vh))
+    f.watch = SimpleNamespace(sample=lambda *a: seen.setdefault("sample", a))
+    u = np.full((4, 2), 0.5)
+    x = np.array([[0.0, 8.0], [0.0, -8.0], [8.0, 0.0], [-8.0, 0.0]]) + [1.0, 0.0]
+    xh = np.zeros(2)
+    f._monitor(_Loop(), 2.0, x, xh, None, u, np.array([0.1, 0.0]))
+    t_end, t, u_, vh_hat, goal = seen["sample"]
+    assert (t_end, t) == (2.0, 2.0) and u_ is u and not vh_hat.any()
+    np.testing.assert_allclose(goal, [1.0] * 4)  # each robot's distance to its goal x_h + d_i
+    assert "assure" not in seen  # no control step: no runtime assurance
+    rec = SimpleNamespace(human_vel_hat=np.full((4, 2), 0.3))
+    seen.clear()
+    f._monitor(_Loop(), 2.5, x, xh, rec, u, np.array([0.1, 0.0]))
+    assert seen["sample"][3] is rec.human_vel_hat and seen["assure"][0] == 2.5
+    seen.clear()
+    f._monitor(_Loop(failsafe=Failsafe("violation", 0, 1.0, "v")), 3.0, x, xh, rec, u, None)
+    assert "assure" not in seen  # nothing more to assure in the failsafe phase
+
+
+def test_the_log_is_in_memory_without_an_out_dir_and_chunked_on_disk(tmp_path):
+    from analysis.log import LogWriter, MemoryLog
+
+    assert isinstance(runtime._open_log(None, {"a": 1}), MemoryLog)
+    log = runtime._open_log(tmp_path, {"a": 1})
+    assert isinstance(log, LogWriter)
+    log.close({"completed": True})
+    assert (tmp_path / "log" / "meta.json").is_file()
