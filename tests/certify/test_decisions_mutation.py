@@ -20,8 +20,8 @@ import pytest
 
 from analysis.certify import critical, refute, verify
 from analysis.certify import intervals as I
-from analysis.certify.critical import (KRAWCZYK, SIGN_CHANGE, CriticalSearch, Exhaustion, _box_dist, _classify, _cluster,
-                                       _overlap, exhaust)
+from analysis.certify.critical import (KRAWCZYK, SIGN_CHANGE, CriticalSearch, Exhaustion, _box_dist, _candidates,
+                                       _classify, _cluster, _overlap, exhaust)
 from analysis.certify.refute import _padded, ascend, call_mapped
 from analysis.certify.verify import (STATUSES, DecreaseResult, Resolution, Setting, _annulus_meets, _centres,
                                      _far_dist, _initial_boxes, _merge, _near_dist, _outside, _refute, _split,
@@ -445,8 +445,9 @@ class FakeEvaluator:
         return self.U(c), np.zeros(len(lo), bool)
 
 
-def _bnb(monkeypatch, U, **res):
-    st = setting(params(R=4.0, R_z=1.0, R_s=2.0, d_s=0.5, d_s_human=0.5), human=(-3.0, 0.0), offset=(3.0, 0.0))
+def _bnb(monkeypatch, U, rho1=0.0, **res):
+    st = setting(params(R=4.0, R_z=1.0, R_s=2.0, d_s=0.5, d_s_human=0.5), human=(-3.0, 0.0), offset=(3.0, 0.0),
+                 rho1=rho1)
     monkeypatch.setattr(verify, "_Evaluator", lambda s: FakeEvaluator(s, U))
     monkeypatch.setattr(verify, "ascend", lambda pm, lo, hi, rng: (np.zeros((len(lo), 6)), np.full(len(lo), -1.0)))
     return verify.verify_decrease(st, Resolution(**{"cell": 1.0, "initial": 2.0, **res}))
@@ -467,6 +468,11 @@ def test_the_box_budget_ends_the_search_with_the_rest_undecided(monkeypatch):
     r = _bnb(monkeypatch, lambda c: np.zeros(len(c)), max_boxes=4, batch=4)
     assert r.budget_exhausted and r.n_evaluated == 4
     assert r.count("proved") == 0 and r.count("undecided") > 0
+    # the boxes left when the budget runs out: undefined where the law may be, else undecided
+    r = _bnb(monkeypatch, lambda c: np.zeros(len(c)), rho1=0.25, max_boxes=4, batch=4)
+    und = law_undefined(r.setting, r.boxes[:, 0:2], r.boxes[:, 2:4])
+    assert r.budget_exhausted and und.any() and (~und).any()
+    assert np.array_equal(r.status == P("undefined"), und)
     free = _bnb(monkeypatch, lambda c: np.zeros(len(c)), max_boxes=10_000)
     assert not free.budget_exhausted and free.n_evaluated > 4
 
@@ -760,3 +766,332 @@ def test_ascent_with_w_undefined_everywhere_and_with_no_cells():
     assert W.tolist() == [-math.inf]
     z, W = ascend(pm, np.zeros((0, 2)), np.zeros((0, 2)), np.random.default_rng(0))
     assert z.shape == (0, 4) and W.shape == (0,)
+
+
+class TracingPM(ConcavePM):
+    """ConcavePM recording every z it is asked about."""
+
+    def __init__(self, c, radii=(0.5,)):
+        super().__init__(c, radii)
+        self.seen = []
+
+    def W(self, z):
+        self.seen.append(z.copy())
+        return super().W(z)
+
+
+def test_ascent_starts_at_the_centre_and_uniformly_in_the_cell_with_admissible_errors():
+    pm = TracingPM([0.0, 0.0], radii=(0.5, 0.25))
+    m = 3000
+    lo = np.tile([2.0, -1.0], (m, 1))
+    hi = np.tile([4.0, 3.0], (m, 1))
+    ascend(pm, lo, hi, np.random.default_rng(5), iters=0)
+    assert len(pm.seen) == 1  # no iteration: only the starts
+    z = pm.seen[0]
+    assert z.shape == (2 * m, 6)  # two starts per cell by default
+    np.testing.assert_array_equal(z[::2, 0:2], np.tile([3.0, 1.0], (m, 1)))  # the centre, with zero error
+    assert np.all(z[::2, 2:] == 0.0)
+    x = z[1::2, 0:2]
+    assert np.all((x >= [2.0, -1.0]) & (x <= [4.0, 3.0]))
+    np.testing.assert_allclose(x.mean(0), [3.0, 1.0], atol=0.06)  # uniform over the cell
+    np.testing.assert_allclose(x.var(0), [4.0 / 12, 16.0 / 12], rtol=0.08)
+    e1, e2 = np.linalg.norm(z[1::2, 2:4], axis=1), np.linalg.norm(z[1::2, 4:6], axis=1)
+    assert e1.max() <= 0.5 and e2.max() <= 0.25 and e1.mean() > 0.3 and e2.mean() > 0.15
+
+
+def test_each_ascent_step_moves_every_block_along_its_own_unit_gradient():
+    """From the centre (zero error) of the cell [0, 2] × [0, 4], W = 1 − ‖x − c‖² − ‖e‖² with
+    c = (1.5, 3): the first trial point is x + ½·(half the cell)·ĝ = (1, 2) + ½·(1, 2)·(0.5, 1)/‖·‖
+    (the errors' gradients are zero: they stay), then the steps go on at that fraction or half it."""
+    pm = TracingPM([1.5, 3.0], radii=(0.5,))
+    lo, hi = np.array([[0.0, 0.0]]), np.array([[2.0, 4.0]])
+    ascend(pm, lo, hi, np.random.default_rng(0), starts=1, iters=5)
+    assert len(pm.seen) == 1 + 5  # the starts, then one evaluation per iteration
+    g = np.array([0.5, 1.0]) / math.hypot(0.5, 1.0)
+    np.testing.assert_allclose(pm.seen[1][0, 0:2], [1.0, 2.0] + 0.5 * np.array([1.0, 2.0]) * g)
+    np.testing.assert_allclose(pm.seen[1][0, 2:4], [0.0, 0.0])
+    # a step that does not improve is undone and its fraction halved: every trial is within the cell
+    for zt in pm.seen[1:]:
+        assert np.all(zt[:, 0:2] >= lo) and np.all(zt[:, 0:2] <= hi)
+    # the errors move along their own unit gradient, scaled by their radius: from e = (0.1, 0) with
+    # c at the centre, the x block stays (zero gradient) and e steps by ½·0.5 toward 0 … and is
+    # projected back into its disc
+    pm = TracingPM([1.0, 2.0], radii=(0.5,))
+    pm.random_errors = lambda rng, n: np.tile([0.4, 0.0], (n, 1))
+    ascend(pm, lo, hi, np.random.default_rng(0), starts=2, iters=1)
+    np.testing.assert_allclose(pm.seen[1][1, 2:4], [0.4 - 0.25, 0.0])
+
+
+def test_ascent_returns_the_best_of_each_cells_starts():
+    """Two bumps: a low one at the cell's centre and a higher one in its corner; the centre's
+    start climbs the low one, a random start the high one: the cell's best is the high one."""
+    class TwoBumps(ConcavePM):
+        def W(self, z):
+            x = z[:, 0:2]
+            a = np.exp(-np.sum((x - [1.0, 1.0]) ** 2, 1) / 0.05)
+            b = 2.0 * np.exp(-np.sum((x - [1.9, 1.9]) ** 2, 1) / 0.05)
+            grad = np.zeros_like(z)
+            grad[:, 0:2] = (-2 / 0.05) * (a[:, None] * (x - [1.0, 1.0]) + b[:, None] * (x - [1.9, 1.9]))
+            return a + b, grad
+
+    pm = TwoBumps([0.0, 0.0])
+    z, W = ascend(pm, np.array([[0.0, 0.0]]), np.array([[2.0, 2.0]]), np.random.default_rng(1), starts=40, iters=30)
+    assert W[0] > 1.9 and np.linalg.norm(z[0, 0:2] - [1.9, 1.9]) < 0.05
+
+
+def test_project_scales_a_short_error_onto_a_smaller_disc():
+    pm = _pm([0.25])
+    p = pm.project(np.array([[0.0, 0.0, 0.3, 0.4]]), np.zeros((1, 2)), np.ones((1, 2)))
+    np.testing.assert_allclose(p[0, 2:4], [0.15, 0.2])  # norm 0.5 > 0.25: onto the circle
+
+
+def test_call_mapped_with_one_output_and_an_empty_one():
+    x = ca.SX.sym("x", 2)
+    one = ca.Function("one", [x], [2 * x])
+    (a,) = call_mapped(one, [np.arange(10.0).reshape(5, 2)], [])
+    np.testing.assert_array_equal(a, 2 * np.arange(10.0).reshape(5, 2))
+    empty = ca.Function("empty", [x], [x, ca.SX(0, 1)])
+    a, e = call_mapped(empty, [np.ones((3, 2))], [])
+    assert e.shape == (3, 0) and a.shape == (3, 2)
+
+
+@pytest.fixture(scope="module")
+def neighbour_setting():
+    p = params(R=30.0, d_s=2.1, R_z=8.0, R_s=12.0)
+    pl = params(R=28.0, d_s=2.6, R_z=8.0, R_s=12.0)
+    return Setting(p, pl, offset=(0.0, 6.0), human=(0.0, 0.0), neighbours=((6.0, 0.0),), v_max=0.5, follow=True,
+                   rho1=0.3, e_x=0.2, e_v=0.1, neighbour_error=0.15, gain=2.0)
+
+
+def test_a_point_model_with_a_neighbour(neighbour_setting):
+    pm = refute.PointModel(neighbour_setting)
+    assert pm.dim == 8
+    np.testing.assert_array_equal(pm.radii, [0.3, 0.2, 0.15])
+    np.testing.assert_array_equal(pm.Yv, [6.0, 0.0])
+
+
+def test_the_law_sees_the_estimates_where_the_errors_put_them(neighbour_setting):
+    """ĝ (the law's gradient) depends only on the estimates x_i + e_i, x_h + e_h, y + e_Y: the same
+    at (x, e) as at (x + e_i, 0) with the human and the neighbour moved by their errors."""
+    st = neighbour_setting
+    pm = refute.PointModel(st)
+    x = np.array([[3.0, 5.0]])
+    e = np.array([[0.1, -0.2, 0.05, 0.1, -0.1, 0.08]])
+    _, gh, _ = pm.values(np.hstack([x, e]))
+    from dataclasses import replace
+
+    moved = refute.PointModel(replace(st, human=(0.05, 0.1), neighbours=((5.9, 0.08),)))
+    _, gh2, _ = moved.values(np.hstack([x + [0.1, -0.2], np.zeros((1, 6))]))
+    np.testing.assert_allclose(gh, gh2, rtol=1e-12, atol=1e-14)
+
+
+def test_confirm_agrees_with_the_closed_loops_worst_case(neighbour_setting):
+    """`confirm` (safety.barriers' V_i by central difference along the motion) and closed_loop's W
+    (the symbolic derivative) are two computations of the same V̇ at the worst velocities: equal to
+    the difference's accuracy at admissible points, with a neighbour that follows the human."""
+    st = neighbour_setting
+    pm = refute.PointModel(st)
+    rng = np.random.default_rng(4)
+    x = np.column_stack([rng.uniform(-8, 8, 40), rng.uniform(2, 12, 40)])
+    z = np.hstack([x, pm.random_errors(rng, 40)])
+    W, vh, ev = pm.worst_velocities(z)
+    ok = np.isfinite(W)
+    assert ok.sum() >= 20
+    fd = refute.confirm(st, z[ok], vh[ok], ev[ok])
+    np.testing.assert_allclose(fd, W[ok], rtol=1e-5, atol=1e-7)
+    still = refute.PointModel(type(st)(**{**st.__dict__, "follow": False}))
+    W2, vh2, ev2 = still.worst_velocities(z[ok])
+    np.testing.assert_allclose(refute.confirm(still.st, z[ok], vh2, ev2), W2, rtol=1e-5, atol=1e-7)
+    assert not np.allclose(W2, W[ok])  # the neighbour's motion matters here
+
+
+# --- verify: more of the B&B's wiring ------------------------------------------------------------------------------
+def test_split_uses_each_groups_own_ratio_and_leaves_the_other_columns():
+    """ρ₁ = 1, e_x = 0.5, cell 1, error sides max(1, r/2) = 1 and 1: a box whose e_h group is the
+    widest relative to its limit (4 / 1) splits e_h; an x split leaves every error column as it is."""
+    st = setting(rho1=1.0, e_x=0.5)
+    res = Resolution(cell=1.0, initial=1.0)
+    lo = np.array([[0.0, 0.0, -1.0, -1.0, -2.0, -2.0], [0.0, 0.0, -0.5, -0.5, -0.5, -0.5]])
+    hi = np.array([[2.0, 2.0, 1.0, 1.0, 2.0, 2.0], [4.0, 4.0, 0.5, 0.5, 0.5, 0.5]])
+    clo, chi, final = _split(lo, hi, st, res)
+    assert not final.any()
+    kids_0 = [(a, b) for a, b in zip(clo, chi) if a[0] == 0.0 and b[0] == 2.0 and a[2] == -1.0]
+    # box 0: x ratio 2, e_i ratio 2, e_h ratio 4: e_h is halved, x and e_i kept
+    assert len(kids_0) == 4 and all(np.all(a[:4] == lo[0, :4]) and np.all(b[:4] == hi[0, :4]) for a, b in kids_0)
+    assert sorted((a[4], a[5]) for a, _ in kids_0) == [(-2.0, -2.0), (-2.0, 0.0), (0.0, -2.0), (0.0, 0.0)]
+    kids_1 = [(a, b) for a, b in zip(clo, chi) if b[0] - a[0] == 2.0 and a[2] == -0.5]
+    assert len(kids_1) == 4 and all(np.all(a[2:] == lo[1, 2:]) and np.all(b[2:] == hi[1, 2:]) for a, b in kids_1)
+    # without e_x nothing of e_h is split; with a small e_x (< 1) it is
+    st_small = setting(rho1=0.0, e_x=0.25)
+    lo2 = np.array([[0.0, 0.0, 0.0, 0.0, -0.25, -0.25]])
+    hi2 = np.array([[0.5, 0.5, 0.0, 0.0, 0.25, 0.25]])
+    clo, chi, final = _split(lo2, hi2, st_small, Resolution(cell=0.5, initial=0.5, error=0.1))
+    assert not final.any() and sorted(set(clo[:, 4].tolist())) == [-0.25, 0.0]
+
+
+def test_law_undefined_keeps_the_workspace_edge_beside_a_neighbour():
+    pV = params(R=20.0, d_s=1.0, d_s_human=1.0, R_z=3.0, R_s=5.0)
+    pL = params(R=10.0, d_s=1.5, d_s_human=1.0, R_z=3.0, R_s=5.0)
+    st = setting(pV, pL, human=(-5.0, 0.0), offset=(0.0, 3.0), neighbours=((5.0, -5.0),), rho1=1.0)
+    lo = np.array([[9.5, 0.0], [0.0, 0.0]])
+    assert law_undefined(st, lo, lo).tolist() == [True, False]  # beyond R_law − ρ₁ = 9, far from the neighbour
+
+
+class RefutingEvaluator(FakeEvaluator):
+    """Proved where x < −1; every other box's centre has W = −1 (no counterexample there), and the
+    final search finds W ≥ 0 in the boxes right of x = 1."""
+
+
+def _bnb_full(monkeypatch, prune=False, rng=None, rho1=0.0):
+    st = setting(params(R=4.0, R_z=1.0, R_s=2.0, d_s=0.5, d_s_human=0.5), human=(-3.0, 0.0), offset=(3.0, 0.0),
+                 rho1=rho1)
+    U = lambda c: np.where(c[:, 0] < -1.0, -1.0, 0.0)  # noqa: E731
+    seen = {}
+
+    def ascend(pm, lo, hi, rng):
+        seen.setdefault("rngs", set()).add(id(rng))
+        c = 0.5 * (lo + hi)
+        z = np.hstack([c, np.zeros((len(lo), 4))])
+        return z, np.where(c[:, 0] > 1.0, 1.0, -1.0)
+
+    class PM:
+        def worst_velocities(self, z):
+            # a box centre beyond x = 2.5 is a counterexample at once; the final search finds more
+            W = np.where(z[:, 0] > (1.0 if seen.get("final") else 2.5), 1.0, -1.0)
+            return W, np.zeros((len(z), 2)), np.zeros((len(z), 2))
+
+    def evaluator(s):
+        ev = FakeEvaluator(s, U)
+        ev.pm = PM()
+        return ev
+
+    monkeypatch.setattr(verify, "_Evaluator", evaluator)
+    monkeypatch.setattr(verify, "ascend", ascend)
+    monkeypatch.setattr(verify, "confirm", lambda st_, z, vh, ev: np.ones(len(z)))
+    real_final = verify._final_leaves
+
+    def final(ev, *a, **k):
+        seen["final"] = True
+        ev.pm = PM()
+        try:
+            return real_final(ev, *a, **k)
+        finally:
+            seen["final"] = False
+
+    monkeypatch.setattr(verify, "_final_leaves", final)
+    r = verify.verify_decrease(st, Resolution(cell=0.5, initial=2.0), rng=rng, prune=prune)
+    return r, seen
+
+
+def test_final_leaves_are_refuted_where_the_worst_case_search_confirms_a_point(monkeypatch):
+    rng = np.random.default_rng(9)
+    r, seen = _bnb_full(monkeypatch, rng=rng, rho1=0.25)
+    assert seen["rngs"] == {id(rng)}  # the caller's generator reaches the search
+    refuted = r.boxes[r.status == P("refuted")]
+    assert len(refuted) and np.all(refuted[:, 2] > 1.0)
+    assert r.count("proved") > 0 and len(r.counterexamples) == len(refuted)
+    # every leaf the law may be undefined in is marked so, and only those
+    # (a box where the law is defined has no such child: what meets the annuli, its parent meets)
+    und = law_undefined(r.setting, r.boxes[:, 0:2], r.boxes[:, 2:4])
+    assert und.any() and np.array_equal(r.status == P("undefined"), und)
+    assert np.all(r.boxes[und, 2] - r.boxes[und, 0] <= 0.5)  # refined in x down to the cell
+
+
+def test_prune_leaves_boxes_inside_the_farthest_counterexample_unrefined(monkeypatch):
+    full, _ = _bnb_full(monkeypatch)
+    pruned, _ = _bnb_full(monkeypatch, prune=True)
+    assert pruned.rho_certified == full.rho_certified
+    assert pruned.n_evaluated < full.n_evaluated
+    r_ref = pruned.rho_refuted
+    assert r_ref > 0
+    inside = _far_dist(pruned.boxes, pruned.setting.goal) <= r_ref
+    open_ = (pruned.status == P("undecided")) | (pruned.status == P("edge"))
+    sides = pruned.boxes[:, 2] - pruned.boxes[:, 0]
+    assert np.any(inside & open_ & (sides > 0.5))  # left at a coarser size than the cell
+
+
+def test_dense_cross_check_samples_the_cells_and_the_error_discs(monkeypatch):
+    seen = {}
+
+    class Ev:
+        def __init__(self, st):
+            pass
+
+        def point_values(self, x, ei, eh, eY):
+            seen.update(x=x, ei=ei, eh=eh, eY=eY)
+            W = np.where(x[:, 0] > 1.0, 1.0, -1.0)
+            return W, None, None
+
+    monkeypatch.setattr(verify, "_Evaluator", Ev)
+    st = setting(params(R=10.0), human=(-3.0, 0.0), offset=(3.0, 0.0), rho1=0.5, e_x=0.25,
+                 neighbours=((0.0, 5.0),), neighbour_error=0.125)
+    r = DecreaseResult(st, Resolution(), np.array([[-2.0, -2.0, 0.0, 2.0], [0.0, -2.0, 2.0, 2.0]]),
+                       np.array([P("proved"), P("refuted")]))
+    out = verify.dense_cross_check(r, n=4000)
+    assert set(out) == {"samples", "nonneg", "nonneg_in_proved_cells", "farthest_nonneg", "closest_nonneg",
+                        "nonneg_beyond_certified_rho"}
+    e1, e2, e3 = (np.linalg.norm(seen[k][:, 0:2], axis=1) for k in ("ei", "eh", "eY"))
+    assert e1.max() <= 0.5 and e2.max() <= 0.25 and e3.max() <= 0.125
+    assert np.mean(e1 ** 2) == pytest.approx(0.125, rel=0.05) and np.mean(e2 ** 2) == pytest.approx(0.03125, rel=0.05)
+    assert np.all(np.abs(seen["ei"]) <= 0.5)  # both components within the disc
+    x = seen["x"]
+    assert np.all((x >= [-2.0, -2.0]) & (x <= [2.0, 2.0])) and abs(np.mean(x[:, 0] > 0) - 0.5) < 0.05
+    assert out["samples"] == 4000 and out["nonneg"] == int(np.sum(x[:, 0] > 1.0))
+    assert out["nonneg_in_proved_cells"] == 0
+    d = np.linalg.norm(x[x[:, 0] > 1.0] - st.goal, axis=1)
+    assert out["farthest_nonneg"] == pytest.approx(d.max()) and out["closest_nonneg"] == pytest.approx(d.min())
+    again = verify.dense_cross_check(r, n=4000)
+    assert again == out  # the default generator is seeded: the same samples
+
+
+def test_exhaust_takes_more_than_one_batch_of_boxes():
+    fld = LinearField([[1.0, 0.0], [0.0, 1.0]], [-50.0, -50.0])  # its zero outside every box: all excluded
+    k = np.arange(5000, dtype=float)
+    lo = np.column_stack([k, np.zeros(5000)])
+    ex = exhaust(fld, lo, lo + 0.5, min_side=0.25, budget=100_000)
+    assert ex.evaluated == 5000 and ex.unresolved.shape == (0, 4) and ex.unique == []
+    assert fld.calls == 2 * 2  # two batches, each g and H over the boxes and at their centres
+
+
+def test_enclosures_touching_on_the_left_or_below_are_the_same_zero():
+    a = [0.0, 0.0, 1.0, 1.0]
+    assert _overlap(a, [-1.0, 0.0, 0.0, 1.0]) and _overlap(a, [0.0, -1.0, 1.0, 0.0])
+    assert not _overlap(a, [-1.0, 0.0, -1e-12, 1.0])
+
+
+@pytest.fixture(scope="module")
+def lone_field():
+    p = BarrierParams(R=29.0, x0=(0.1, 0.1), d_s=2.1)
+    return p, critical._Field(p, (0.0, 3.0), (0.0, 0.0), np.zeros((0, 2)))
+
+
+def _fd_hessian(p, x):
+    """∂g/∂x by central differences of safety.barriers' gradient (independent of closed_loop)."""
+    from safety.barriers import value_and_gradient
+
+    h, H = 1e-5, np.zeros((2, 2))
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = h
+        gp = value_and_gradient((x + e)[None], np.zeros(2), np.array([[0.0, 3.0]]), p)[1][0]
+        gm = value_and_gradient((x - e)[None], np.zeros(2), np.array([[0.0, 3.0]]), p)[1][0]
+        H[:, k] = (gp - gm) / (2 * h)
+    return np.linalg.eigvalsh(0.5 * (H + H.T))
+
+
+@pytest.mark.parametrize("r, kind", [(0.3, "minimum"), (0.6, "saddle"), (2.0, "maximum")])
+def test_an_uncertified_candidate_is_typed_by_its_float_hessian(lone_field, r, kind):
+    """Above the lone robot's goal (0, 3): at 0.3 m both eigenvalues are positive but below 1 (a
+    minimum), at 0.6 m of both signs, at 2 m both negative; as the difference Hessian says."""
+    p, fld = lone_field
+    x = np.array([0.0, 3.0 + r])
+    c = _candidates(fld, 4, "law", [x])[0]
+    ev = _fd_hessian(p, x)
+    np.testing.assert_allclose(c["eigenvalues_float"], ev, rtol=1e-5, atol=1e-8)
+    assert c["type_float"] == kind
+    if kind == "minimum":
+        assert 0 < min(ev) < 1
+    assert set(c) == {"robot", "field", "human", "centre", "distance_to_goal", "distance_to_human", "type_float",
+                      "eigenvalues_float", "gradient_norm", "why_uncertified"}
+    assert (c["robot"], c["field"], c["centre"]) == (4, "law", x.tolist())
+    assert c["distance_to_goal"] == pytest.approx(r) and c["distance_to_human"] == pytest.approx(3.0 + r)

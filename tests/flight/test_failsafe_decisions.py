@@ -1066,7 +1066,7 @@ def test_a_broken_assumption_raises_the_failsafe_as_on_violation_says(scen, on_v
             return "e_x exceeded"
 
     calls = []
-    a = SimpleNamespace(rho_track=0.0, sample=lambda *args: calls.append("sample"),
+    a = SimpleNamespace(rho_track=0.0, sample=lambda *args: calls.append("sample") or calls.append(args),
                         sample_nis=lambda t, nis: calls.append(("nis", nis)),
                         sample_human_set=lambda t, b: calls.append(("set", b)), take_fresh=lambda: [Episode()])
     stack = SimpleNamespace(params=None, e_x=0.1, e_v=0.2, own=SimpleNamespace(nis=np.array([1.0])),
@@ -1077,7 +1077,8 @@ def test_a_broken_assumption_raises_the_failsafe_as_on_violation_says(scen, on_v
     rec = SimpleNamespace(extras={}, x_hat=np.zeros((4, 2)), human_hat=np.zeros(2), human_vel_hat=np.zeros(2))
     loop = _Loop()
     f._assure(loop, 4.0, np.zeros((4, 2)), np.zeros(2), np.zeros(2), rec, np.zeros((4, 2)))
-    assert calls[0] == "sample" and calls[1][0] == "nis" and calls[2] == ("set", "bounds")
+    assert calls[0] == "sample" and calls[2][0] == "nis" and calls[3] == ("set", "bounds")
+    assert calls[2][1].tolist() == [1.0]  # the own filter's normalised innovations
     assert f.echoed[0] == "GUARANTEE'S ASSUMPTION BROKEN: e_x exceeded"
     if on_violation == "continue":
         assert loop.failsafe is None
@@ -1275,3 +1276,213 @@ def test_a_feasible_qp_passes_its_check(scen):
     lead = SimpleNamespace(times=np.array([0.0, 100.0]), points=np.array([[-10.0, 0.0], [-9.0, 0.0]]))
     c = _checks(scen, "robust", scen.initial_positions, lead, QP())["robust QP feasible at the measured start"]
     assert c.ok is True
+
+
+def test_runtime_assurance_gets_every_quantity_of_the_tick(scen, monkeypatch):
+    """What `_assure` hands the assumption watch: the time, the measured positions, the leader's
+    truth, the sent command, the law's estimates, the estimator's bounds and, with a tracking
+    margin, the law's estimated depths from its predicted positions."""
+    import analysis.monitor
+
+    got = {}
+    a = SimpleNamespace(rho_track=0.0, sample=lambda *args: got.setdefault("sample", args),
+                        sample_nis=lambda t, nis: got.setdefault("nis", (t, nis)),
+                        sample_human_set=lambda t, b: got.setdefault("set", (t, b)), take_fresh=lambda: [])
+    stack = SimpleNamespace(params="P", e_x=0.1, e_v=0.2, own=SimpleNamespace(nis="NIS"), human_set_bounds="B")
+    f = flight(scen, stack=stack)
+    f.watch = SimpleNamespace(assurance=a)
+    x, xh, vh, u = np.full((4, 2), 1.0), np.array([2.0, 3.0]), np.array([0.5, 0.0]), np.full((4, 2), 0.25)
+    rec = SimpleNamespace(extras={"x_pred": "PRED"}, x_hat="XHAT", human_hat="HH", human_vel_hat="HV")
+    depths = []
+    monkeypatch.setattr(analysis.monitor, "estimate_depths", lambda xl, hh, p: depths.append((xl, hh, p)) or "DEPTH")
+    f._assure(_Loop(), 4.5, x, xh, vh, rec, u)
+    t, x_, xh_, u_, n1, n2, hh, hv, vh_, e_x, e_v, depth = got["sample"]
+    assert t == 4.5 and x_ is x and xh_ is xh and u_ is u and (n1, n2) == (None, None)
+    assert (hh, hv, vh_ is vh, e_x, e_v, depth) == ("HH", "HV", True, 0.1, 0.2, None)  # no ρ_track: no depths
+    assert got["nis"] == (4.5, "NIS") and got["set"] == (4.5, "B") and depths == []
+    got.clear()
+    a.rho_track = 0.5
+    f._assure(_Loop(), 5.0, x, xh, vh, rec, u)
+    assert depths == [("PRED", "HH", "P")] and got["sample"][-1] == "DEPTH"
+    rec.extras = {}
+    f._assure(_Loop(), 5.5, x, xh, vh, rec, u)
+    assert depths[-1] == ("XHAT", "HH", "P")  # without a prediction: the estimates
+    f.stack = SimpleNamespace(params="P", e_x=0.1, e_v=0.2, own=SimpleNamespace(), human_set_bounds="B")
+    got.clear()
+    f._assure(_Loop(), 6.0, x, xh, vh, rec, u)
+    assert got["nis"] == (6.0, None)  # an own filter without innovations
+
+
+def test_the_emergency_landing_reports_the_watch_at_the_loops_time(scen):
+    f = flight(scen)
+    seen = []
+    f.watch = SimpleNamespace(finish=lambda t: seen.append(t) or {})
+    f._land_all = lambda lost: None
+    f._emergency_landing(SimpleNamespace(close=lambda o: None), _Loop(k=3, t=7.25), RuntimeError("x"))
+    assert seen == [7.25]
+
+
+def test_a_connectivity_domain_error_is_measured_from_x0(scen):
+    exc = BarrierDomainError(1, "connectivity (2)", 31.0, 30.0)
+    f = flight(scen, n=3, stack=StepStack(3, error=exc))
+    f.s = SimpleNamespace(offsets=np.zeros((3, 2)))
+    f.x0 = np.array([1.0, 1.0])
+    z_own = np.array([[0.0, 0.0], [4.0, 5.0], [0.0, 0.0]])
+    msg = f._domain_message(exc, z_own, np.zeros((3, 2)))
+    assert msg.endswith("the measured positions give 5, inside it")  # ‖(4, 5) − (1, 1)‖ = 5 < 30
+
+
+def test_with_origin_makes_a_geodetic_origin_once():
+    from flight.frames import GeodeticOrigin
+
+    assert runtime.with_origin(FlightOptions(origin=None)).origin is None
+    o = runtime.with_origin(FlightOptions(origin=[42.0, -83.0, 250.0]))
+    assert isinstance(o.origin, GeodeticOrigin) and (o.origin.lat, o.origin.lon, o.origin.alt) == (42.0, -83.0, 250.0)
+    same = o.origin
+    assert runtime.with_origin(o).origin is same
+
+
+def test_fly_builds_the_flight_and_runs_it_with_its_defaults(scen, monkeypatch):
+    seen = {}
+
+    class FakeFlight:
+        def __init__(self, scenario, urls, leader, law, opts, stack, mavsdk, echo, seed, hook, stop, clock):
+            seen.update(law=law, opts=opts, seed=seed, scenario=scenario)
+            self.progress = None
+
+        def run(self, out_dir, dry_run, force):
+            seen.update(out_dir=out_dir, dry_run=dry_run, force=force, progress=self.progress)
+            return "RAN"
+
+    destroyed = []
+    monkeypatch.setattr(runtime, "_Flight", FakeFlight)
+    monkeypatch.setattr(runtime, "new_mavsdk", lambda: SimpleNamespace(destroy=lambda: destroyed.append(1)))
+    monkeypatch.setattr(runtime, "ControlStack", lambda s, law, qp_filter=None: SimpleNamespace())
+    urls = [f"udpin://127.0.0.1:{24000 + k}" for k in range(4)]
+    assert runtime.fly(scen, urls, LeaderSpec("trajectory", path=scen.human_path), echo=lambda s: None) == "RAN"
+    assert seen["dry_run"] is False and seen["force"] is False and seen["progress"] is False
+    assert seen["out_dir"] is None and seen["law"] == "robust" and destroyed == [1]
+    assert seen["opts"].rate == 20.0 and seen["opts"].max_speed == 1.5  # the scenario's [flight] table
+    own = FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, origin=[42.0, -83.0, 1.0], rate=5.0)
+    runtime.fly(scen, urls, LeaderSpec("trajectory", path=scen.human_path), options=own, echo=lambda s: None)
+    assert seen["opts"] is own and seen["opts"].rate == 5.0 and hasattr(seen["opts"].origin, "lat")
+
+
+def test_metrics_json_is_indented_sorted_and_ends_with_a_newline(tmp_path):
+    write_metrics(tmp_path / "m.json", {"b": {"c": 1}, "a": 2})
+    assert (tmp_path / "m.json").read_text() == '{\n  "a": 2,\n  "b": {\n    "c": 1\n  }\n}\n'
+
+
+def test_sanitize_an_integer_command_without_truncating_it():
+    safe, replaced = sanitize_command([[3, 4], [1, 0]], 2.5)  # integers (a hand-written command)
+    np.testing.assert_allclose(safe, [[1.5, 2.0], [1.0, 0.0]])
+    assert safe.dtype == float and not replaced.any()
+
+
+def test_the_robust_qp_laws_preflight_checks_its_domain_with_the_human_estimate_error_too(scen):
+    checks = _checks(scen, "robust+qp", scen.initial_positions)
+    assert len([n for n in checks if "for every admissible error" in n]) == 2
+
+
+# --- arming, take-off and offboard ----------------------------------------------------------------------------------
+class ArmingLink(FakeLink):
+    """A vehicle that arms, climbs to what it is asked and enters offboard as soon as it is told to."""
+
+    def __init__(self, index, refuse=None):
+        super().__init__(index, armed=False, landed=LandedState.ON_GROUND, ned=(0.0, 0.0, 0.0))
+        self.state.rel_alt = 0.0
+        self.state.flight_mode = FlightMode.HOLD
+        self.arm_requested = self.takeoff_requested = self.offboard_started = False
+        self.asked = []
+        self.refuse = refuse
+        link = self
+
+        class Action:
+            def set_takeoff_altitude(self, h):
+                link.asked.append(("altitude", h))
+                link.altitude_asked = h
+
+            def arm(self):
+                link.asked.append("arm")
+                if link.refuse == "arm":
+                    raise RuntimeError("COMMAND_DENIED")
+                link.state.armed = True
+
+            def takeoff(self):
+                link.asked.append("takeoff")
+                link.state.rel_alt = link.altitude_asked
+
+        class Offboard:
+            def start(self):
+                link.asked.append("offboard")
+                if link.refuse == "offboard":
+                    raise RuntimeError("NO_SETPOINT_SET")
+                link.state.flight_mode = FlightMode.OFFBOARD
+
+        self.action, self.offboard = Action(), Offboard()
+
+    def error(self, stage, reason):
+        from flight.vehicles import FlightError
+
+        return FlightError(self.index, self.url, stage, reason)
+
+    def send_velocity(self, north, east, down, yaw):
+        self.asked.append(("setpoint", north, east, down, yaw))
+
+
+def test_arming_takes_off_to_z_h_sets_a_setpoint_then_starts_offboard(scen):
+    links = [ArmingLink(k) for k in range(4)]
+    o = FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, altitude=2.5, yaw_deg=15.0)
+    f = flight(scen, opts=o, links=links)
+    f._arm_takeoff_offboard()
+    for lk in links:
+        assert lk.asked == [("altitude", 2.5), "arm", "takeoff", ("setpoint", 0.0, 0.0, 0.0, 15.0), "offboard"]
+        assert lk.arm_requested and lk.takeoff_requested and lk.offboard_started
+
+
+def test_a_refused_arm_or_offboard_names_the_vehicle(scen):
+    from flight.vehicles import FlightError
+
+    links = [ArmingLink(0), ArmingLink(1, refuse="arm")]
+    f = flight(scen, n=2, links=links, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 2))
+    with pytest.raises(FlightError, match="vehicle 1 .*arm rejected: COMMAND_DENIED"):
+        f._arm_takeoff_offboard()
+    assert links[1].arm_requested  # asked for (it may have reached the vehicle)
+    links = [ArmingLink(0), ArmingLink(1, refuse="offboard")]
+    f = flight(scen, n=2, links=links, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 2))
+    with pytest.raises(FlightError, match="vehicle 1 .*offboard start rejected: NO_SETPOINT_SET"):
+        f._arm_takeoff_offboard()
+    assert links[0].offboard_started and not links[1].offboard_started  # vehicle 0's offboard must be stopped
+
+
+def test_the_monitor_reads_the_measured_positions_and_the_estimates(scen):
+    f = flight(scen)
+    seen = {}
+    f._observe = lambda loop, t, x, xh, rec: seen.setdefault("observe", (t, rec))
+    f._assure = lambda loop, t, x, xh, vh, rec, u: seen.setdefault("assure", (t, vh))
+    f.watch = SimpleNamespace(sample=lambda *a: seen.setdefault("sample", a))
+    u = np.full((4, 2), 0.5)
+    x = np.array([[0.0, 8.0], [0.0, -8.0], [8.0, 0.0], [-8.0, 0.0]]) + [1.0, 0.0]
+    xh = np.zeros(2)
+    f._monitor(_Loop(), 2.0, x, xh, None, u, np.array([0.1, 0.0]))
+    t_end, t, u_, vh_hat, goal = seen["sample"]
+    assert (t_end, t) == (2.0, 2.0) and u_ is u and not vh_hat.any()
+    np.testing.assert_allclose(goal, [1.0] * 4)  # each robot's distance to its goal x_h + d_i
+    assert "assure" not in seen  # no control step: no runtime assurance
+    rec = SimpleNamespace(human_vel_hat=np.full((4, 2), 0.3))
+    seen.clear()
+    f._monitor(_Loop(), 2.5, x, xh, rec, u, np.array([0.1, 0.0]))
+    assert seen["sample"][3] is rec.human_vel_hat and seen["assure"][0] == 2.5
+    seen.clear()
+    f._monitor(_Loop(failsafe=Failsafe("violation", 0, 1.0, "v")), 3.0, x, xh, rec, u, None)
+    assert "assure" not in seen  # nothing more to assure in the failsafe phase
+
+
+def test_the_log_is_in_memory_without_an_out_dir_and_chunked_on_disk(tmp_path):
+    from analysis.log import LogWriter, MemoryLog
+
+    assert isinstance(runtime._open_log(None, {"a": 1}), MemoryLog)
+    log = runtime._open_log(tmp_path, {"a": 1})
+    assert isinstance(log, LogWriter)
+    log.close({"completed": True})
+    assert (tmp_path / "log" / "meta.json").is_file()
