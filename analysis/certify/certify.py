@@ -74,7 +74,7 @@ def certify(scenario, law: Optional[str] = None, resolution: Optional[Resolution
             e_x: Optional[float] = None, e_v: Optional[float] = None,
             human_positions: Optional[np.ndarray] = None, seed: int = 0,
             progress: Optional[Callable[[str], None]] = None, bar: bool = True, measure: bool = True,
-            human_source: Optional[str] = None, worst_budget: int = 4000,
+            human_source: Optional[str] = None, worst_budget: int = 1000,
             neighbour_tube: Optional[float] = None) -> dict:
     """The certificate as a JSON-ready dict (see `formsafe certify`); also keeps the
     DecreaseResults under the key "_results" for the report (not serialised).

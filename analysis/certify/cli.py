@@ -37,9 +37,9 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
                         help="box budget per region: auto (the default) starts at 15000 and doubles while the "
                              "boxes still queued fit in the doubled budget, up to 120000; N: a fixed budget. "
                              "The critical-point search gets the start (15000 or N)")
-    parser.add_argument("--worst-boxes", type=int, default=4000,
+    parser.add_argument("--worst-boxes", type=int, default=1000,
                         help="box budget of the worst-case search of each region (all margins share one "
-                             "branch and bound), beyond the region's first pass (default 4000)")
+                             "branch and bound), beyond the region's first pass (default 1000)")
     parser.add_argument("--law", default=None, choices=_laws(), help="law to certify (default: the scenario's)")
     parser.add_argument("--e-x", type=float, default=None, help="bound on ‖x_h − x̂_h‖ [m] (default: from the estimator)")
     parser.add_argument("--e-v", type=float, default=None, help="bound on ‖v_h − v̂_h‖ [m/s] (default: from the estimator)")

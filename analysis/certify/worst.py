@@ -19,7 +19,7 @@ d_s_robust of the estimated human: the barrier's logarithms diverge) and toward 
 V_i's own domain, so the worst case is stated at margins m from both: R_m is the union of
 boxes none of whose points lies within m of where the law may be undefined (`verify.law_undefined`
 with every reach grown by m) or of the edge of V_i's domain (the workspace circle, the safety
-discs); boxes are split down to the side h = max(res.cell, 0.25 m)/2 where they are near an edge, so R_m holds
+discs); boxes are split down to the side h = max(res.cell, 0.5 m)/2 where they are near an edge, so R_m holds
 every point at least m + √2·h from those edges.  The ball of radius ρ_min around the goal that
 the decrease verification leaves out is left out the same way (V̇_i → 0 there).  All margins are
 searched by one branch and bound (`worst_at_margins`): each box knows the margins whose region
@@ -47,7 +47,8 @@ from .verify import (Resolution, Setting, _Evaluator, _annulus_meets, _initial_b
                      _split_x, law_undefined)
 
 MARGINS = (0.05, 0.15, 0.5)
-WORST_CELL = 0.25  # the coarsest cell the regions R_m are built from (h = cell/2)
+WORST_CELL = 0.5  # the finest cell the regions R_m are built from (h = cell/2 = 0.25 m: R_m holds every point
+# at least m + 0.354 m from the edges; at 0.25 m the first pass had twice the boxes for 1 % more area)
 
 
 @dataclass
@@ -126,8 +127,8 @@ def worst_at_margins(st: Setting, res: Resolution, margins, rng: np.random.Gener
     M = len(ms)
     radii = [r for r in (st.rho1, st.e_x) if r > 0]
     err = min(radii) / 16 if radii else None
-    # the regions are built at h = cell/2 with cell = res.cell, at most the default 0.25 m: a finer
-    # decrease resolution does not make the worst case's regions finer (it would only cost boxes)
+    # the regions are built at h = cell/2 with cell = max(res.cell, WORST_CELL): a finer decrease
+    # resolution does not make the worst case's regions finer (it would only cost boxes)
     base = replace(res, cell=max(res.cell, WORST_CELL), initial=max(res.initial, WORST_CELL), rho_min=res.inner)
     fine = replace(base, cell=base.cell / refine, error=err)
     loose = replace(base, cell=base.cell, error=err)
@@ -259,7 +260,7 @@ class _Best:
 
 
 def worst_cases(st: Setting, res: Resolution, rng: np.random.Generator, margins=MARGINS,
-                budget: int = 4000) -> dict:
+                budget: int = 1000) -> dict:
     """`decrease[].worst`: the worst case at each margin (the smallest first, its numbers also at the
     top level), and a sentence on how it grows toward the edge."""
     rows = [w.to_dict() for w in worst_at_margins(st, res, margins, rng, budget=budget)]

@@ -34,7 +34,7 @@ from scipy.optimize import minimize
 import paper_reference as ref
 from analysis.certify.certify import certify
 from analysis.certify.verify import Resolution, Setting
-from analysis.certify.worst import worst_case
+from analysis.certify.worst import WORST_CELL, worst_case
 from analysis.scenario import load_scenario
 from safety.params import BarrierParams
 
@@ -151,7 +151,7 @@ def _reference_W(x) -> float:
 
 
 def test_worst_case_bound_holds_against_an_independent_search_with_a_moving_human():
-    """The region R_m lies in {dist ≥ m} and holds {dist ≥ m + √2·h} (h = res.cell/2, worst.py's
+    """The region R_m lies in {dist ≥ m} and holds {dist ≥ m + √2·h} (h = max(res.cell, WORST_CELL)/2, worst.py's
     doc), and sup over R_m lies in [found, upper_bound]: so the transcription's maximum over the inner
     set is ≤ upper_bound and its maximum over the outer set is ≥ found."""
     m, res = 0.5, Resolution(cell=0.25)
@@ -160,7 +160,7 @@ def test_worst_case_bound_holds_against_an_independent_search_with_a_moving_huma
     assert w.found is not None and w.found > 0 and w.found <= w.upper_bound
     assert w.confirmed == pytest.approx(w.found, rel=1e-6) and w.gap == pytest.approx(w.upper_bound - w.found)
     goal = np.asarray(st.goal)
-    h = res.cell / 2  # the side at which the region is built
+    h = max(res.cell, WORST_CELL) / 2  # the side at which the region is built
 
     def region(margin):
         def inside(x) -> bool:
