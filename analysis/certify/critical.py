@@ -289,10 +289,13 @@ class _Field:
         return g, H
 
     def outside(self, lo: NDArray, hi: NDArray) -> NDArray:
+        """Boxes wholly outside V_i's domain: nearest point beyond R, or farthest within a safety disc
+        (_box_dist's own formulas, each distance computed only where it is used)."""
         p = self.params
-        out = _box_dist(lo, hi, np.asarray(p.x0, float))[0] >= p.R
+        x0 = np.asarray(p.x0, float)
+        out = np.hypot(*np.maximum(np.maximum(lo - x0, x0 - hi), 0.0).T) >= p.R
         for y, d in [(self.human, p.d_s_h)] + [(y, p.d_s) for y in self.Y]:
-            out |= _box_dist(lo, hi, y)[1] <= d
+            out |= np.hypot(*np.maximum(np.abs(lo - y), np.abs(hi - y)).T) <= d
         return out
 
     def on_edge(self, lo: NDArray, hi: NDArray) -> NDArray:
@@ -367,7 +370,7 @@ def _classify(H: I.Interval, k: int) -> tuple[str, list[float], list[float]]:
 def find_critical_points(params: BarrierParams, robot: int, offset, human, neighbours,
                          starts: Optional[NDArray] = None, grid: float = 1.5, goal_radius: float = 0.25,
                          field_name: str = "V", cells: Optional[NDArray] = None, min_side: float = 1 / 256,
-                         budget: int = 20_000, start_cell: float = 1 / 16) -> CriticalSearch:
+                         budget: int = 20_000, start_cell: float = 1 / 8) -> CriticalSearch:
     """The certified zeros of ∇_{x_i}V_i (module doc).  Without ``cells``: Newton from ``starts`` (rows:
     points) and a grid of side ``grid`` over the workspace disc (not exhaustive).  With ``cells`` (rows
     x_lo, y_lo, x_hi, y_hi: every cell where no zero was excluded beforehand): the exhaustive pass
