@@ -85,7 +85,7 @@ def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
     for st in (0, 4, 3, 2, 1):
         c = cells[cells[:, 4] == st]
         if len(c):
-            polys = [[(a, b), (cx, b), (cx, d), (a, d)] for a, b, cx, d in c[:, :4]]
+            polys = np.stack([c[:, [0, 1]], c[:, [2, 1]], c[:, [2, 3]], c[:, [0, 3]]], axis=1)  # (n, 4, 2) corners
             ax.add_collection(PolyCollection(polys, facecolors=COLOURS[st], edgecolors="none"))
     from matplotlib.lines import Line2D
 
