@@ -155,18 +155,20 @@ class Exhaustion:
         is dropped; a box that meets U is searched again (`exhaust`, down to a quarter of the smallest
         r, at most ``budget`` boxes) with its parts inside U dropped, and what that leaves stays."""
         covers, radii = [], []
-        for p in points:
-            if p.certificate != KRAWCZYK:
-                continue
-            c, enc = np.asarray(p.centre), np.asarray(p.enclosure)
-            r = np.asarray(_COVER_RADII)[:, None]
-            ulo, uhi = c[None] - r, c[None] + r
+        kp = [p for p in points if p.certificate == KRAWCZYK]
+        r = np.asarray(_COVER_RADII)
+        if kp:  # every zero's boxes c ± r in one Krawczyk call
+            C = np.asarray([p.centre for p in kp], float)
+            E = np.asarray([p.enclosure for p in kp], float)
+            ulo = (C[:, None, :] - r[None, :, None]).reshape(-1, 2)
+            uhi = (C[:, None, :] + r[None, :, None]).reshape(-1, 2)
             _, unique, _, _, _ = _krawczyk(fld, ulo, uhi)
-            ok = unique & np.all(ulo <= enc[None, 0:2], 1) & np.all(enc[None, 2:4] <= uhi, 1)
-            if ok.any():
-                k = int(np.flatnonzero(ok)[-1])  # the largest
-                covers.append(np.concatenate([ulo[k], uhi[k]]))
-                radii.append(float(r[k, 0]))
+            e = np.repeat(E, len(r), axis=0)
+            ok = (unique & np.all(ulo <= e[:, 0:2], 1) & np.all(e[:, 2:4] <= uhi, 1)).reshape(len(kp), len(r))
+            for j in np.flatnonzero(ok.any(1)):
+                k = int(np.flatnonzero(ok[j])[-1])  # the largest
+                covers.append(np.concatenate([ulo[j * len(r) + k], uhi[j * len(r) + k]]))
+                radii.append(float(r[k]))
         if not covers:
             return
         U, b = np.asarray(covers), self.unresolved
@@ -389,8 +391,8 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
         uncertified = _add_newton_points(fld, robot, field_name, out.points, _newton(fld, pts, goal_radius))
     else:
         ex = exhaust(fld, cells[:, 0:2], cells[:, 2:4], min_side, budget, goal_radius)
-        for lo_k, hi_k in ex.unique:
-            _add(out.points, _certify_point(fld, robot, field_name, lo_k, hi_k))
+        for cp in _certify_points(fld, robot, field_name, *_boxes_of(ex.unique)):
+            _add(out.points, cp)
         # every zero not certified by now is in a box left unresolved: Newton from their centres (one
         # per `start_cell` cell of a grid), each converged point certified on a box centred on it (a
         # zero on a box's edge fails the test on every box of the search's grid)
@@ -408,8 +410,8 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
     if out.exhaustion is not None:
         ex, n0 = out.exhaustion, len(out.exhaustion.unique)
         ex.cover(fld, out.points)
-        for lo_k, hi_k in ex.unique[n0:]:
-            _add(out.points, _certify_point(fld, robot, field_name, lo_k, hi_k))
+        for cp in _certify_points(fld, robot, field_name, *_boxes_of(ex.unique[n0:])):
+            _add(out.points, cp)
     rest = []
     for x in uncertified:
         cp = _sign_change_point(fld, robot, field_name, x, line, goal_radius) if line is not None else None
@@ -421,6 +423,12 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
     out.candidates = _cluster(_candidates(fld, robot, field_name, rest))
     out.symmetry_line = None if line is None else [list(map(float, line[0])), list(map(float, line[1]))]
     return out
+
+
+def _boxes_of(pairs) -> tuple[NDArray, NDArray]:
+    """(lo, hi) pairs as two (n, 2) arrays."""
+    pairs = list(pairs)
+    return (np.asarray([p[0] for p in pairs], float).reshape(-1, 2), np.asarray([p[1] for p in pairs], float).reshape(-1, 2))
 
 
 def _add(points: list[CriticalPoint], cp: CriticalPoint) -> bool:
@@ -455,14 +463,11 @@ def _add_newton_points(fld: "_Field", robot: int, field_name: str, points: list[
     hi = (X[:, None, :] + r[None, :, None]).reshape(-1, 2)
     _, unique, klo, khi, _ = _krawczyk(fld, lo, hi)
     unique = unique.reshape(n, m)
-    left = []
-    for j in range(n):
-        if unique[j].any():
-            k = j * m + int(np.flatnonzero(unique[j])[0])
-            _add(points, _certify_point(fld, robot, field_name, klo[k], khi[k]))
-        else:
-            left.append(X[j])
-    return left
+    hit = unique.any(1)
+    k = np.flatnonzero(hit) * m + np.argmax(unique[hit], axis=1)  # each point's smallest certified radius
+    for cp in _certify_points(fld, robot, field_name, klo[k], khi[k]):
+        _add(points, cp)
+    return [X[j] for j in range(n) if not hit[j]]
 
 
 def symmetry_line(params: BarrierParams, human, goal_or_offset, neighbours, offset: bool = False):
@@ -713,17 +718,35 @@ def _candidates(fld: _Field, robot: int, field_name: str, xs: list[NDArray]) -> 
 
 def _certify_point(fld: _Field, robot: int, field_name: str, lo: NDArray, hi: NDArray) -> CriticalPoint:
     """Tighten a unique zero's enclosure by X ← X ∩ K(X) and classify it by H over the result."""
-    lo, hi = lo[None].copy(), hi[None].copy()
+    return _certify_points(fld, robot, field_name, np.asarray(lo)[None], np.asarray(hi)[None])[0]
+
+
+def _certify_points(fld: _Field, robot: int, field_name: str, lo: NDArray, hi: NDArray) -> list[CriticalPoint]:
+    """`_certify_point` of every box (rows of lo, hi) in one Krawczyk call per round: each box is
+    tightened until its test fails or it shrinks by less than 10 % in both sides (at most 8 rounds),
+    exactly as it would be alone (the interval evaluation is per box)."""
+    lo, hi = np.array(lo, float).reshape(-1, 2), np.array(hi, float).reshape(-1, 2)
+    if not len(lo):
+        return []
+    act = np.ones(len(lo), bool)
     for _ in range(8):
-        _, unique, klo, khi, _ = _krawczyk(fld, lo, hi)
-        if not unique[0] or np.all(khi - klo >= 0.9 * (hi - lo)):
+        a = np.flatnonzero(act)
+        if not len(a):
             break
-        lo, hi = klo, khi
+        _, unique, klo, khi, _ = _krawczyk(fld, lo[a], hi[a])
+        stop = ~unique | np.all(khi - klo >= 0.9 * (hi[a] - lo[a]), axis=1)
+        go = a[~stop]
+        lo[go], hi[go] = klo[~stop], khi[~stop]
+        act[a[stop]] = False
     _, _, _, _, H = _krawczyk(fld, lo, hi)
-    kind, det, tr = _classify(H, 0)
-    c = 0.5 * (lo[0] + hi[0])
-    return CriticalPoint(robot, field_name, fld.human.tolist(), np.concatenate([lo[0], hi[0]]).tolist(), c.tolist(),
-                         float(np.linalg.norm(c - fld.goal)), float(np.linalg.norm(c - fld.human)), kind, det, tr)
+    out = []
+    for j in range(len(lo)):
+        kind, det, tr = _classify(H, j)
+        c = 0.5 * (lo[j] + hi[j])
+        out.append(CriticalPoint(robot, field_name, fld.human.tolist(), np.concatenate([lo[j], hi[j]]).tolist(),
+                                 c.tolist(), float(np.linalg.norm(c - fld.goal)), float(np.linalg.norm(c - fld.human)),
+                                 kind, det, tr))
+    return out
 
 
 def _grid(params: BarrierParams, h: float) -> tuple[NDArray, NDArray]:
