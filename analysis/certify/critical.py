@@ -372,7 +372,7 @@ def _classify(H: I.Interval, k: int) -> tuple[str, list[float], list[float]]:
 def find_critical_points(params: BarrierParams, robot: int, offset, human, neighbours,
                          starts: Optional[NDArray] = None, grid: float = 1.5, goal_radius: float = 0.25,
                          field_name: str = "V", cells: Optional[NDArray] = None, min_side: float = 1 / 256,
-                         budget: int = 20_000, start_cell: float = 1 / 8) -> CriticalSearch:
+                         budget: int = 20_000, start_cell: float = 1 / 16) -> CriticalSearch:
     """The certified zeros of ∇_{x_i}V_i (module doc).  Without ``cells``: Newton from ``starts`` (rows:
     points) and a grid of side ``grid`` over the workspace disc (not exhaustive).  With ``cells`` (rows
     x_lo, y_lo, x_hi, y_hi: every cell where no zero was excluded beforehand): the exhaustive pass
