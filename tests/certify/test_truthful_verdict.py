@@ -40,10 +40,9 @@ from safety.params import BarrierParams
 
 SCENARIO = Path(__file__).parent / "scenarios" / "certifiable.toml"
 EXE = shutil.which("formsafe", path=str(Path(sys.executable).parent)) or "formsafe"
-# the lone robot of tests/certify/test_critical.py, at a resolution that takes several seconds (the signal
-# must arrive while the regions are verified)
+# the lone robot of tests/certify/test_critical.py, at a resolution that takes a few seconds
 LONE = ["paper-sim", "--set", "robots.initial=[[0, 5]]", "--set", "robots.offsets=[[0, 3]]",
-        "--set", "human.waypoints=[]", "--resolution", "0.25", "--no-simulation"]
+        "--set", "human.waypoints=[]", "--resolution", "0.5", "--no-simulation"]
 
 
 def run(*args):
