@@ -136,6 +136,7 @@ class LockstepClock:
         self._base: dict[tuple[int, str], int] = {}
         self._commanded: dict[int, np.ndarray] = {}
         self._waiting_since: Optional[float] = None
+        self._stepping = False  # the fleet took a free-running step it has not published yet
         self.lockstep_active = False
         self.late_deliveries = 0  # waits that ended by delivery_timeout (a lost datagram), for tests
         self.late: list[str] = []  # what each of them waited for
@@ -150,8 +151,12 @@ class LockstepClock:
 
     # --- the runtime's side ----------------------------------------------------------------------
     def start_lockstep(self) -> None:
-        """From here time moves only through `sleep_until`; messages in flight count as delivered."""
+        """From here time moves only through `sleep_until`; messages in flight count as delivered.
+        A free-running step the fleet has taken is published first: read before it, the loop's
+        start would lie behind the vehicles' time and its first tick would be long (seen on a busy
+        machine: 0.068 s then 0.032 s instead of 0.05 s twice)."""
         with self._cv:
+            self._cv.wait_for(lambda: not self._stepping, timeout=self.delivery_timeout)
             self._target = self._now
             self._base = {k: self._sent[k] - self._delivered[k] for k in set(self._sent) | set(self._delivered)}
             self.lockstep_active = True
@@ -230,6 +235,7 @@ class LockstepClock:
                 if dt < tick:
                     return None
                 self._last_real = real
+                self._stepping = True
                 return self._now + dt, dt
             self._last_real = real
             if self._target is None or self._now >= self._target:
@@ -259,6 +265,7 @@ class LockstepClock:
         """The vehicles stepped to t and sent what was due: publish it."""
         with self._cv:
             self._now = t
+            self._stepping = False
             self._cv.notify_all()
 
 
