@@ -8,7 +8,7 @@ a sample's cost.  Here one Numba function runs up to BLOCK samples in a row on t
 those objects hold (the filter's mean and covariance, the estimator's state, the vehicles'
 positions) and calls the same compiled kernels (`estimation.kalman._joseph_update`,
 `estimation.active_passive_flow.update`, `safety.barriers._law_kernel`, `_margins`,
-`_distances`, `analysis.simulate._substep_bound`).  The random draws come from the run's own
+`_distances`, `_substep_bound`).  The random draws come from the run's own
 `numpy.random.Generator` inside the compiled code (Numba draws NumPy's streams), in the general
 loop's order, so a run gives the same numbers either way (tests/core/test_fastloop.py pins
 every logged array bit for bit).
@@ -214,8 +214,10 @@ def _law(mean, x_h, v_h, off, law, gain, max_speed, no_list, V, grad, u_law, u, 
 
 
 @njit(cache=True)
-def _substep_length(u, margins, kappa, h_min, ts, t, tau, dt):
-    """`_Interval._substep` for a sampled integrator; NaN where the general loop must judge."""
+def _substep_bound(u, margins, kappa):
+    """min_i κ·max(margin_i, 0)/(‖u_i‖ + 1e-12): the longest substep in which no robot covers more
+    than κ of its distance to the nearest barrier (NaN when a margin is NaN, as in NumPy); the
+    general loop's (`analysis.simulate._Interval`) and the blocks'."""
     best = np.inf
     for i in range(u.shape[0]):
         m = margins[i]
@@ -224,6 +226,13 @@ def _substep_length(u, margins, kappa, h_min, ts, t, tau, dt):
             best = step
             if step != step:
                 break
+    return best
+
+
+@njit(cache=True)
+def _substep_length(u, margins, kappa, h_min, ts, t, tau, dt):
+    """`_Interval._substep` for a sampled integrator; NaN where the general loop must judge."""
+    best = _substep_bound(u, margins, kappa)
     if not (best >= h_min):  # stiff, or NaN
         return np.nan
     t_next = t + dt

@@ -34,7 +34,6 @@ from pathlib import Path
 from typing import Any, Optional
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from estimation import human_measurements, own_measurements
@@ -43,6 +42,7 @@ from estimation.vehicle import VehicleDynamics
 from safety import BarrierDomainError, barrier_distances, constraint_value
 
 from . import __version__, fastloop
+from .fastloop import _substep_bound
 from .log import LogWriter, MemoryLog, write_json_atomic
 from .metrics import compute_metrics
 from .monitor import RunWatch
@@ -161,21 +161,6 @@ class _Interval:
         # as early as it likes: that is the path's sampling, not stiffness.
         t_next = next(b for b in breaks if b > t + tau + 1e-12)
         return min(h_bar, t_next - (t + tau))
-
-
-@njit(cache=True)
-def _substep_bound(u, margins, kappa):
-    """min_i κ·max(margin_i, 0)/(‖u_i‖ + 1e-12): the longest substep in which no robot covers more
-    than κ of its distance to the nearest barrier (NaN when a margin is NaN, as in NumPy)."""
-    best = np.inf
-    for i in range(u.shape[0]):
-        m = margins[i]
-        step = kappa * (m if (m > 0.0 or m != m) else 0.0) / (np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1]) + 1e-12)
-        if step < best or step != step:
-            best = step
-            if step != step:
-                break
-    return best
 
 
 class _Stiff(Exception):
