@@ -386,13 +386,7 @@ class _Evaluator:
         f = I.neg(I.add(I.mul(G[0], GH[0]), I.mul(G[1], GH[1])))
         if self.st.gain != 1.0:  # V̇ = −k g·ĝ + ...: the gain of u = v̂_h − k∇V_i (27)
             f = I.mul(I.Interval.of(np.full(B, float(self.st.gain))), f)
-        total = f
-        for vec, scale in ((S, self.st.v_max), (G, self.st.e_v)):
-            if scale == 0.0:
-                continue
-            m2 = I.add(I.sq(vec[0]), I.sq(vec[1]))
-            norm = I.sqrt(I.Interval(m2.hi, m2.hi, m2.bad))
-            total = I.add(total, I.mul(I.Interval.of(np.full(B, scale)), norm))
+        total = _plus_scaled_norms(f, ((S, self.st.v_max), (G, self.st.e_v)), B)
         return total.hi, total.bad
 
     def _upper_bound_exact(self, lo: NDArray, hi: NDArray, cc: NDArray, L: NDArray) -> tuple[NDArray, NDArray]:
@@ -414,12 +408,7 @@ class _Evaluator:
         terms = [(G, st.e_v)]
         if st.v_max != 0.0:
             terms.append(([_mean_value(out[2], out[3], cen[1], dx, r) for r in range(2)], st.v_max))
-        for vec, scale in terms:
-            if scale == 0.0:
-                continue
-            m2 = I.add(I.sq(vec[0]), I.sq(vec[1]))
-            norm = I.sqrt(I.Interval(m2.hi, m2.hi, m2.bad))
-            total = I.add(total, I.mul(I.Interval.of(np.full(B, scale)), norm))
+        total = _plus_scaled_norms(total, terms, B)
         return total.hi, total.bad
 
     @staticmethod
@@ -759,3 +748,15 @@ def _refute(ev: _Evaluator, st: Setting, pts: NDArray, owner: NDArray, n_boxes: 
                 e_i=pts[k, 2:4].tolist(), e_h=pts[k, 4:6].tolist(), v_h=vh[k].tolist(), eps_v=epsv[k].tolist(),
                 W=float(W[k]), Vdot_fd=float(f), e_Y=pts[k, 6:].reshape(-1, 2).tolist()))
     return found
+
+
+def _plus_scaled_norms(total, terms, B: int):
+    """total + Σ scale·‖vec‖ over the terms (vec a pair of component intervals), each norm
+    bounded above by √(sup ‖vec‖²): the v_max‖s‖ and e_v‖g‖ terms of the worst-case W."""
+    for vec, scale in terms:
+        if scale == 0.0:
+            continue
+        m2 = I.add(I.sq(vec[0]), I.sq(vec[1]))
+        norm = I.sqrt(I.Interval(m2.hi, m2.hi, m2.bad))
+        total = I.add(total, I.mul(I.Interval.of(np.full(B, scale)), norm))
+    return total
