@@ -384,7 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    from .signals import exit_code_of, install_termination_handlers
+    from .signals import exit_code_of, forget_signals, install_termination_handlers
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -396,7 +396,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from .stack import StackConfigError
 
     try:
-        return int(args.func(args))  # each command claims its --out once its inputs are validated
+        code = int(args.func(args))  # each command claims its --out once its inputs are validated
+        return _lost_signal_code(args, code)
     except (ScenarioError, InputError, FileNotFoundError, OutDirError, LogError, ParameterError,
             StackConfigError) as exc:
         print(f"formsafe {args.command}: error: {exc}", file=sys.stderr)
@@ -421,6 +422,22 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return EXIT_INTERNAL
     finally:
         finish_out(args)  # what the command wrote in its folder, for a later --overwrite
+        forget_signals()
+
+
+def _lost_signal_code(args: argparse.Namespace, code: int) -> int:
+    """The command's exit code, or the signal's when a signal arrived that the command never saw
+    (`analysis.signals.lost_interruption`): a Ctrl-C never ends in exit 0."""
+    from .signals import lost_interruption
+
+    lost = lost_interruption()
+    if lost is None or code == lost.exit_code:  # none, or the command ended as the signal asked
+        return code
+    claim = getattr(args, "out_claim", None)
+    where = f"its results are in {claim.folder}" if claim is not None else "it wrote nothing"
+    print(f"formsafe {args.command}: interrupted ({lost.signal_name}); the signal arrived where Python could not "
+          f"raise it, so the command ran to its end (exit {code}); {where}", file=sys.stderr)
+    return lost.exit_code
 
 
 if __name__ == "__main__":

@@ -29,17 +29,39 @@ class Terminated(KeyboardInterrupt):
         self.exit_code = 128 + int(signum)
 
 
+_received: list[int] = []  # every signal `_raise` saw, in order (see `lost_interruption`)
+
+
 def _raise(signum: int, _frame: object) -> None:
+    _received.append(int(signum))
     raise Terminated(signum)
 
 
 def install_termination_handlers() -> None:
-    """SIGTERM and SIGHUP raise `Terminated` in the main thread (SIGINT keeps Python's own
-    KeyboardInterrupt, exit 130).  A no-op outside the main thread."""
+    """SIGINT, SIGTERM and SIGHUP raise `Terminated` in the main thread (a KeyboardInterrupt:
+    exit 130 for Ctrl-C, 128 + signum for the others) and are remembered, so that one whose
+    exception Python swallowed is still seen (`lost_interruption`).  A no-op outside the main thread."""
     if threading.current_thread() is not threading.main_thread():
         return
-    for sig in (signal.SIGTERM, signal.SIGHUP):
+    _received.clear()
+    for sig in SIGNALS:
         signal.signal(sig, _raise)
+
+
+def lost_interruption() -> Optional[Terminated]:
+    """The first signal received, as a `Terminated`, or None when none arrived.
+
+    Called where a run ends *without* a KeyboardInterrupt: a signal received there was lost.  Python
+    runs a signal's handler at the next bytecode of the main thread, and when that bytecode belongs to
+    a finaliser (``__del__``, a weakref callback run by the garbage collector) the KeyboardInterrupt
+    it raises is printed as "Exception ignored" and dropped; the run would go on to its end and exit
+    as if the user had never pressed Ctrl-C.  The caller ends it as interrupted instead."""
+    return Terminated(_received[0]) if _received else None
+
+
+def forget_signals() -> None:
+    """Forget the signals received (the end of a command run in-process: the next starts clean)."""
+    _received.clear()
 
 
 def is_interruption(exc: BaseException) -> bool:

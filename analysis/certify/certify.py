@@ -18,7 +18,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..progress import progress_bar
-from ..signals import Terminated, exit_code_of, interruption_of, is_interruption
+from ..signals import Terminated, exit_code_of, interruption_of, is_interruption, lost_interruption
 from .advice import advice
 from .bounds import identity_test, rho1_bound, sphere_bounds
 from .checks import ROBUST_LAWS, Check, check_scenario, human_speed_max
@@ -131,6 +131,11 @@ def certify(scenario, law: Optional[str] = None, resolution: Optional[Resolution
             raise
         exc = interruption_of(caught)  # a Ctrl-C inside compiled code arrives wrapped in a SystemError
         cert["interrupted"] = {"signal": getattr(exc, "signal_name", "Ctrl-C"), "exit_code": exit_code_of(exc)}
+    if cert["interrupted"] is None and (lost := lost_interruption()) is not None:
+        # its KeyboardInterrupt was dropped (raised inside a finaliser): what ran after it is not
+        # claimed either, the run ends as the signal asked
+        finished = False
+        cert["interrupted"] = {"signal": lost.signal_name, "exit_code": lost.exit_code}
     exhausted = [e for e in cert["decrease"] if e.get("budget_exhausted")]
     cert["complete"] = finished and not exhausted and len(cert["decrease"]) == _n_regions(law, scenario, H)
     cert["_checks"] = checks
