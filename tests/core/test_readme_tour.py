@@ -15,6 +15,7 @@ import socket
 import subprocess
 import sys
 from pathlib import Path
+from typing import Optional
 
 import pytest
 
@@ -123,16 +124,63 @@ def _as_tested(line: str) -> str:
     return code + (" &" if background else "")
 
 
-def _script() -> str:
-    """The tour as a bash script that prints each line's exit code (`__rc k code`) and stops
-    the background vehicles if it ends early."""
-    out = ["set -u", "trap 'kill $(jobs -p) 2>/dev/null' EXIT"]
-    for k, line in enumerate(LINES):
-        code = _as_tested(line)
-        if code.endswith("&"):
-            out += [code, f"echo __rc {k} 0"]
-        else:
-            out += [code, f"echo __rc {k} $?"]
+def _writes(line: str) -> list[str]:
+    """The folders a line's commands write (their --out)."""
+    return [b for cmd in _commands(line) for a, b in zip(cmd, cmd[1:]) if a == "--out"]
+
+
+def _reads(line: str) -> list[str]:
+    """The arguments of a line's commands that may name a file or folder."""
+    return [a.split("=", 1)[-1].replace("$PWD/", "") for cmd in _commands(line) for a in cmd[1:]]
+
+
+def _chains() -> list[list[int]]:
+    """The tour's lines (after the first, `source`) in groups that run on their own, each in order:
+    a line joins the group of every line above whose --out it reads, and the lines from a background
+    start (`&`) to the `kill %1` that stops it are one group.  Groups run in parallel (each in its own
+    folder), so the tour takes as long as its longest group, not as the sum of its lines."""
+    group = list(range(len(LINES)))
+
+    def root(k: int) -> int:
+        while group[k] != k:
+            k = group[k]
+        return k
+
+    written: dict[str, int] = {}
+    background: Optional[int] = None
+    for k, line in enumerate(LINES[1:], start=1):
+        for path in _reads(line):
+            for folder, writer in written.items():
+                if path == folder or path.startswith(folder + "/"):
+                    group[root(k)] = root(writer)
+        if background is not None:
+            group[root(k)] = root(background)
+            if line.startswith("kill %1"):
+                background = None
+        elif _as_tested(line).endswith("&"):
+            background = k
+        for folder in _writes(line):
+            written[folder] = k
+    chains: dict[int, list[int]] = {}
+    for k in range(1, len(LINES)):
+        chains.setdefault(root(k), []).append(k)
+    return list(chains.values())
+
+
+CHAINS = _chains()
+
+
+def _script(chain: list[int], again: bool) -> str:
+    """The chain's lines after the tour's first as a bash script that prints each line's exit code
+    (`__rc k code`) and stops the background vehicles if it ends early.  ``again``: a new user's
+    second try, the lines that write an --out (and the vehicles they fly) over the first try's
+    results; the lines that only read or print ran the first time."""
+    out = ["set -u", "trap 'kill $(jobs -p) 2>/dev/null' EXIT", _as_tested(LINES[0])]
+    for k in chain:
+        code = _as_tested(LINES[k])
+        if again and not (_writes(LINES[k]) or code.endswith("&") or code.startswith("kill %1")):
+            continue
+        out += [code, f"echo __rc {k} {0 if code.endswith('&') else '$?'}"]
     out.append("wait")
     return "\n".join(out) + "\n"
 
@@ -147,16 +195,14 @@ def _ports_free() -> bool:
     return True
 
 
-@pytest.fixture
-def tour_folder(tmp_path_factory):
+def _tour_folder(root: Path, vehicles: bool) -> Path:
     """A folder laid out like a clone beside the shared PX4 data: .venv, examples and
     scenarios linked to this checkout's, ../shared to the data the tour reads."""
     shared = REPO.parent / "shared" / "px4-sih"
     if not shared.is_dir():
         pytest.skip(f"{shared}: the PX4 SIH recordings the tour's identify line reads are not here")
-    if not _ports_free():
+    if vehicles and not _ports_free():
         pytest.skip(f"UDP ports {TOUR_PORTS.start}-{TOUR_PORTS.stop - 1} (the tour's vehicles) are in use")
-    root = tmp_path_factory.mktemp("tour")
     (root / "shared").symlink_to(REPO.parent / "shared")
     repo = root / "repo"
     repo.mkdir()
@@ -166,29 +212,53 @@ def tour_folder(tmp_path_factory):
     return repo
 
 
-def _run_tour(folder: Path) -> dict[int, int]:
+def _run_chain(folder: Path, chain: list[int], again: bool) -> None:
     env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV",)}
     env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep)
                                   if not p.startswith(str(Path(sys.prefix))))  # the tour's first line adds it
-    proc = subprocess.run(["bash", "-c", _script()], cwd=folder, env=env, capture_output=True, text=True,
+    script = _script(chain, again)
+    proc = subprocess.run(["bash", "-c", script], cwd=folder, env=env, capture_output=True, text=True,
                           timeout=1500)
     codes = {int(k): int(c) for k, c in re.findall(r"^__rc (\d+) (\d+)$", proc.stdout, re.M)}
-    assert len(codes) == len(LINES), proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert len(codes) == script.count("echo __rc"), proc.stdout[-3000:] + proc.stderr[-3000:]
     wrong = {LINES[k]: (c, _expected_code(LINES[k])) for k, c in codes.items() if c != _expected_code(LINES[k])}
     assert not wrong, f"{wrong}\n{proc.stderr[-4000:]}"
-    return codes
+
+
+def _newest(folder: Path) -> int:
+    return max(p.stat().st_mtime_ns for p in folder.rglob("*") if p.is_file())
+
+
+def test_the_chains_hold_every_line_once_in_order():
+    assert sorted(k for chain in CHAINS for k in chain) == list(range(1, len(LINES)))
+    assert all(chain == sorted(chain) for chain in CHAINS)
+    [vehicles] = [c for c in CHAINS if any(LINES[k].startswith("formsafe sim-vehicles") for k in c)]
+    assert {k for k, ln in enumerate(LINES) if ln.startswith(("formsafe fly", "kill %1"))} <= set(vehicles)
+    report = next(k for k, ln in enumerate(LINES) if ln.startswith("formsafe report out/sim"))
+    simulate = next(k for k, ln in enumerate(LINES) if "--out out/sim " in ln)
+    assert any({report, simulate} <= set(c) for c in CHAINS)  # a line that reads a result runs after it
 
 
 @pytest.mark.timeout(1600)
-def test_the_tour_runs_as_written_and_again_over_its_own_results(tour_folder):
-    """One test, not two: the tour's vehicles take fixed ports, and pytest-xdist could run two
-    tests of this module at once on different workers."""
-    _run_tour(tour_folder)
-    assert (tour_folder / "out" / "flight" / "predict.json").is_file()
-    assert (tour_folder / "out" / "demo" / "paper" / "fig8.png").is_file()
-    before = (tour_folder / "out" / "sim" / "metrics.json").stat().st_mtime_ns
-    _run_tour(tour_folder)  # a new user's second try: every --out holds the first run's results
-    assert (tour_folder / "out" / "sim" / "metrics.json").stat().st_mtime_ns > before
+@pytest.mark.parametrize("chain", CHAINS, ids=["+".join(dict.fromkeys(LINES[k].split()[1] if LINES[k].startswith(
+    "formsafe") else LINES[k].split()[0] for k in c)) for c in CHAINS])
+def test_the_tour_runs_as_written_and_again_over_its_own_results(chain, tmp_path):
+    """Each chain of the tour in its own folder, then again over its own results: a new user's
+    second try, every --out holding the first run's files (rewritten, not refused)."""
+    vehicles = any(_as_tested(LINES[k]).endswith("&") for k in chain)
+    folder = _tour_folder(tmp_path, vehicles)
+    _run_chain(folder, chain, again=False)
+    outs = [folder / f for k in chain for f in _writes(LINES[k])]
+    for out in outs:
+        assert out.is_dir() and any(out.iterdir()), out
+    if any("formsafe predict out/flight" in LINES[k] for k in chain):
+        assert (folder / "out" / "flight" / "predict.json").is_file()
+    if any(LINES[k].startswith("formsafe demo") for k in chain):
+        assert (folder / "out" / "demo" / "paper" / "fig8.png").is_file()
+    before = {out: _newest(out) for out in outs}
+    _run_chain(folder, chain, again=True)
+    for out in outs:
+        assert _newest(out) > before[out], f"{out} was not written again"
 
 
 @pytest.mark.parametrize("k", range(len(_python_blocks())))
