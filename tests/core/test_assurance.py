@@ -20,6 +20,7 @@ from scipy.sparse.csgraph import connected_components
 
 from analysis.budget import margin_budget, smallest_offsets
 from analysis.certify.checks import check_scenario
+from analysis.certify.vehicle_checks import vehicle_checks
 from analysis.cli import run_exit_code
 from analysis.monitor import BoundRecord, sensing_connected
 from analysis.scenario import ScenarioError, load_scenario
@@ -128,13 +129,19 @@ def test_rho1_from_the_vehicle_filter_holds_and_is_tight():
 
 @pytest.mark.parametrize("law", ["robust", "robust+qp"])
 def test_paper_sim_px4_is_safe_and_every_assumption_holds(law):
+    """The PX4 preset passes every pre-flight check of its vehicle, and its runs are safe, converge
+    (gain 5 against the vehicle's lag and wander: mean goal error < 1.5 m; gain 1 leaves metres) and
+    keep every assumption and bound the guarantee rests on."""
+    s = load_scenario("paper-sim-px4")
+    assert all(c.passed for c in vehicle_checks(s, law, flight=True))
     for seed in (1, 4):
-        m = simulate(load_scenario("paper-sim-px4"), law=law, seed=seed).metrics
+        m = simulate(s, law=law, seed=seed).metrics
         assert m["completed"] and m["safe"], m
         assert m["assumption_breaches"] == 0, m["first_assumption_breach"]
         for name, rec in m["bounds"].items():
             assert rec["held_fraction"] >= 0.997, (name, rec)
         assert m["min_human_distance"] > 2.1
+        assert m["margin_held_fraction"] >= 0.99 and m["mean_goal_error_last_20pct"] < 1.5
 
 
 def test_a_broken_certified_bound_exits_7_with_the_breach_logged(tmp_path):

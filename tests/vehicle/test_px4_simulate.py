@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from analysis.certify.vehicle_checks import vehicle_checks
 from analysis.scenario import load_scenario
 from analysis.simulate import simulate
 
@@ -23,15 +22,6 @@ def test_paper_sim_consistent_with_the_identified_vehicle_is_safe(law):
     assert m["completed"] and m["safe"] and m["safety_violations"] == 0, m.get("stop_message")
     assert m["margin_held_fraction"] >= 0.99
     assert m["min_interrobot_distance"] > 2.1 and m["min_human_distance"] > 2.1
-
-
-@pytest.mark.parametrize("law", ["robust", "robust+qp"])
-def test_paper_sim_px4_converges_safely_and_passes_every_check(law):
-    s = load_scenario("paper-sim-px4")
-    assert all(c.passed for c in vehicle_checks(s, law, flight=True))
-    m = simulate(s, law=law, seed=3).metrics
-    assert m["completed"] and m["safe"] and m["margin_held_fraction"] >= 0.99
-    assert m["mean_goal_error_last_20pct"] < 1.5  # gain 5 against the lag and the wander (gain 1: metres)
 
 
 def test_the_paper_filter_on_the_same_vehicle_breaks_its_margin():
