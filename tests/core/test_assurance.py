@@ -112,36 +112,32 @@ def test_a_filter_margin_needs_the_reported_position_error():
     assert "vehicle.position_error_std" in str(err.value) and "> 0" in str(err.value)
 
 
-def test_rho1_from_the_vehicle_filter_holds_and_is_tight():
-    """ρ₁ (P = 0.9995 per robot and step) against the true own-position errors of simulations in
-    which the vehicle's reported position is exactly the modelled x + b (+ its white part)."""
-    s = load_scenario("paper-sim-px4", {"duration": 60.0})
-    err, rho = [], []
-    for seed in (1, 2):
-        a = simulate(s, seed=seed).arrays
-        err.append(np.linalg.norm(a["x_true"] - a["x_hat"], axis=-1).ravel())
-        rho.append(a["rho1"].ravel())
-    err, rho = np.concatenate(err), np.concatenate(rho)
-    assert np.mean(err <= rho) >= 0.997
-    assert np.quantile(err / rho, 0.99) > 0.6  # a bound far above what it bounds is a finding
-    assert s.rho1 < 0.9 < 1.34  # and well below the paper's Σ_ε-based 3·sqrt(0.2)
-
-
 @pytest.mark.parametrize("law", ["robust", "robust+qp"])
 def test_paper_sim_px4_is_safe_and_every_assumption_holds(law):
     """The PX4 preset passes every pre-flight check of its vehicle, and its runs are safe, converge
     (gain 5 against the vehicle's lag and wander: mean goal error < 1.5 m; gain 1 leaves metres) and
-    keep every assumption and bound the guarantee rests on."""
+    keep every assumption and bound the guarantee rests on.  Among them ρ₁ (P = 0.9995 per robot and
+    step) of the vehicle's own filter, against the true own-position errors of runs in which the
+    vehicle's reported position is exactly the modelled x + b (+ its white part): it holds, and it
+    is tight (a bound far above what it bounds is a finding)."""
     s = load_scenario("paper-sim-px4")
     assert all(c.passed for c in vehicle_checks(s, law, flight=True))
+    assert s.rho1 < 0.9 < 1.34  # well below the paper's Σ_ε-based 3·sqrt(0.2)
+    err, rho = [], []
     for seed in (1, 4):
-        m = simulate(s, law=law, seed=seed).metrics
+        r = simulate(s, law=law, seed=seed)
+        err.append(np.linalg.norm(r.arrays["x_true"] - r.arrays["x_hat"], axis=-1).ravel())
+        rho.append(r.arrays["rho1"].ravel())
+        m = r.metrics
         assert m["completed"] and m["safe"], m
         assert m["assumption_breaches"] == 0, m["first_assumption_breach"]
         for name, rec in m["bounds"].items():
             assert rec["held_fraction"] >= 0.997, (name, rec)
         assert m["min_human_distance"] > 2.1
         assert m["margin_held_fraction"] >= 0.99 and m["mean_goal_error_last_20pct"] < 1.5
+    err, rho = np.concatenate(err), np.concatenate(rho)
+    assert np.mean(err <= rho) >= 0.997
+    assert np.quantile(err / rho, 0.99) > 0.6
 
 
 def test_a_broken_certified_bound_exits_7_with_the_breach_logged(tmp_path):
