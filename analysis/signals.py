@@ -13,6 +13,7 @@ MAVSDK call or log write is cut in half.
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from typing import Optional
 
@@ -46,6 +47,24 @@ def install_termination_handlers() -> None:
     _received.clear()
     for sig in SIGNALS:
         signal.signal(sig, _raise)
+    if sys.unraisablehook is not _unraisable:
+        global _default_unraisable
+        _default_unraisable = sys.unraisablehook
+        sys.unraisablehook = _unraisable
+
+
+_default_unraisable = sys.unraisablehook
+
+
+def _unraisable(info: "sys.UnraisableHookArgs") -> None:
+    """A signal's KeyboardInterrupt raised inside a finaliser: one line instead of Python's
+    "Exception ignored" traceback (the run ends as interrupted through `lost_interruption`);
+    anything else goes to Python's own hook."""
+    if isinstance(info.exc_value, Terminated):
+        print(f"formsafe: {info.exc_value.signal_name} arrived inside a finaliser, where Python cannot raise it; "
+              "the command goes on to its end, then exits as interrupted", file=sys.stderr, flush=True)
+        return
+    _default_unraisable(info)
 
 
 def lost_interruption() -> Optional[Terminated]:

@@ -46,7 +46,8 @@ def _run(target: str, *argv: str) -> subprocess.CompletedProcess:
 def test_a_dropped_ctrl_c_in_certify_marks_the_certificate_interrupted(tmp_path):
     out = tmp_path / "cert"
     r = _run("analysis.certify.certify.verify_decrease", "certify", *LONE, "--out", str(out))
-    assert "Exception ignored" in r.stderr  # the interruption was indeed dropped on the way
+    # the interruption was indeed dropped on the way, said in one line, not Python's traceback
+    assert "formsafe: Ctrl-C arrived inside a finaliser" in r.stderr and "Traceback" not in r.stderr
     assert r.returncode == 130, (r.stdout, r.stderr[-2000:])
     cert = json.loads((out / "certificate.json").read_text())
     assert cert["interrupted"] == {"signal": "Ctrl-C", "exit_code": 130}
@@ -58,7 +59,7 @@ def test_a_dropped_ctrl_c_in_simulate_never_exits_0(tmp_path):
     out = tmp_path / "sim"
     r = _run("analysis.simulate.simulate", "simulate", "paper-sim", "--set", "duration=1",
              "--out", str(out), "--no-progress")
-    assert "Exception ignored" in r.stderr
+    assert "formsafe: Ctrl-C arrived inside a finaliser" in r.stderr and "Traceback" not in r.stderr
     assert r.returncode == 130, (r.stdout, r.stderr[-2000:])
     [line] = [ln for ln in r.stderr.splitlines() if ln.startswith("formsafe simulate:")]
     assert line.startswith("formsafe simulate: interrupted (Ctrl-C); the signal arrived where Python could not "
