@@ -23,14 +23,8 @@ import sys
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
-from flight.cli import (add_fly_arguments, add_px4_homes_arguments, add_sim_vehicles_arguments, run_fly,
-                        run_px4_homes, run_sim_vehicles)
-
 from . import __version__
-from .campaign.cli import add_campaign_arguments, run_campaign
-from .certify.cli import add_certify_arguments, run_certify
 from .cli_options import add_vehicle_model_argument
-from .compare import add_compare_arguments, run_compare
 from .options import MAX_SEEDS, InputError, check_count
 from .outdir import claim_out
 from .progress import add_progress_arguments, progress_choice
@@ -304,6 +298,20 @@ def run_margins(args: argparse.Namespace) -> int:
 Command = tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]
 
 
+def _lazy(module: str, name: str) -> Callable:
+    """``module.name``, imported when first called: a command's module (campaign's runner and its
+    Parquet store, compare's metrics, the flight stack) is loaded only when that command's parser or
+    run is needed, so `formsafe certify` does not pay for every other command's imports at start."""
+    def call(*args, **kwargs):
+        import importlib
+
+        return getattr(importlib.import_module(module), name)(*args, **kwargs)
+
+    call.__name__ = call.__qualname__ = name
+    call.__doc__ = f"{module}.{name}, imported on first call."
+    return call
+
+
 def commands() -> list[Command]:
     """(name, help, add_arguments, run) for every subcommand."""
     return [
@@ -315,24 +323,24 @@ def commands() -> list[Command]:
          "index.html (~4 min; --quick ~1 min)", add_demo_arguments, run_demo),
         ("report", "metrics, plots and report.html for a simulation or flight log", add_report_arguments,
          run_report),
-        ("compare", "the same scenario and seeds under several laws, side by side", add_compare_arguments,
-         run_compare),
+        ("compare", "the same scenario and seeds under several laws, side by side",
+         _lazy("analysis.compare", "add_compare_arguments"), _lazy("analysis.compare", "run_compare")),
         ("certify", "check every assumption, compute the bounds, verify the decrease regions soundly",
-         add_certify_arguments, run_certify),
+         _lazy("analysis.certify.cli", "add_certify_arguments"), _lazy("analysis.certify.cli", "run_certify")),
         ("campaign", "Monte Carlo campaigns: scenario × laws × sweep × M trials, local or on Dask, resumable",
-         add_campaign_arguments, run_campaign),
+         _lazy("analysis.campaign.cli", "add_campaign_arguments"), _lazy("analysis.campaign.cli", "run_campaign")),
         ("identify", "fit the vehicle model (a [vehicle] table) to recorded commands and telemetry",
          add_identify_arguments, run_identify),
         ("predict", "simulate a flight as it was flown and compare: does the simulator predict it?",
          add_predict_arguments, run_predict),
         ("margins", "the margin budget: every term of the robust margins, its source and (--measure) the largest "
          "value measured", add_margins_arguments, run_margins),
-        ("fly", "fly the formation on PX4 vehicles through MAVSDK offboard velocity control", add_fly_arguments,
-         run_fly),
+        ("fly", "fly the formation on PX4 vehicles through MAVSDK offboard velocity control",
+         _lazy("flight.cli", "add_fly_arguments"), _lazy("flight.cli", "run_fly")),
         ("sim-vehicles", "start N simulated MAVLink vehicles (PX4-like) on 127.0.0.1 for dry runs",
-         add_sim_vehicles_arguments, run_sim_vehicles),
+         _lazy("flight.cli", "add_sim_vehicles_arguments"), _lazy("flight.cli", "run_sim_vehicles")),
         ("px4-homes", "PX4_HOME_LAT/LON/ALT that put each PX4 SITL instance at the scenario's start",
-         add_px4_homes_arguments, run_px4_homes),
+         _lazy("flight.cli", "add_px4_homes_arguments"), _lazy("flight.cli", "run_px4_homes")),
     ]
 
 
@@ -366,7 +374,10 @@ class Parser(argparse.ArgumentParser):
         super().error(message)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: Optional[str] = None) -> argparse.ArgumentParser:
+    """The `formsafe` parser: every subcommand with its help and options.  only: the one subcommand
+    whose options are added (its module imported); the others are listed with their help alone,
+    which is all argparse needs to run that one (main passes the command it was given)."""
     parser = Parser(prog="formsafe", description="Robust leader-follower formation control "
                     "around a human leader.", epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"formsafe {__version__}")
@@ -374,6 +385,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name, help_text, add, run in commands():
         p = sub.add_parser(name, help=help_text, description=help_text, epilog=EPILOG,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
+        if only is not None and name != only:
+            continue  # listed (its name and help), its options not built: this run does not parse them
         add(p)
         if name in OUT_COMMANDS:
             p.add_argument("--overwrite", action="store_true",
@@ -383,10 +396,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _command_of(argv: Sequence[str]) -> Optional[str]:
+    """The subcommand named by argv when its first word is one (the top level takes no option but
+    --help and --version, which come first); None otherwise (help, a typo: the whole parser)."""
+    names = {c[0] for c in commands()}
+    return argv[0] if argv and argv[0] in names else None
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     from .signals import exit_code_of, install_termination_handlers
 
-    parser = build_parser()
+    parser = build_parser(_command_of(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     install_termination_handlers()
     from safety import ParameterError
