@@ -51,8 +51,10 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 from fractions import Fraction
+from functools import lru_cache
 from typing import Optional
 
+import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
@@ -66,6 +68,17 @@ from .compiled import compiled, compiled_float
 TYPES = ("minimum", "saddle", "maximum", "undetermined")
 KRAWCZYK = "unique zero in the enclosure (Krawczyk)"
 SIGN_CHANGE = "exists (sign change on the symmetry line), type undetermined"
+
+# Newton from the exhaustive pass's boxes (`find_critical_points` with cells): a start whose ‖g‖ is still
+# above LEVEL after STEPS steps is dropped (not near a zero it will reach).  Most of those starts (the
+# centres of boxes left around the rings of nearly critical points) creep at ‖g‖ ~ 1e-4 … 1e-1 for all 60
+# steps and never converge.  Measured on every start of paper-sim and paper-sim-printed (32 searches
+# each), every zero the 60-step search finds is found by a start that passed these gates; they cut the
+# steps taken to 35–39 %.  A heuristic of the search alone: what is certified is certified by Krawczyk,
+# and a zero it misses stays in a box the exhaustive pass leaves unresolved (the search says incomplete).
+# Not for starts far from every zero (the grid without cells): those may crawl at ‖g‖ ~ 1e-2 for 40
+# steps before they converge (tests/certify/test_speed_shortcuts.py shows one).
+_NEWTON_GATES = ((5, 1e-2), (10, 1e-3), (20, 1e-4))  # (STEPS, LEVEL)
 
 
 @dataclass
@@ -272,13 +285,24 @@ def _box_dist(lo: NDArray, hi: NDArray, p: NDArray) -> tuple[NDArray, NDArray]:
     return near, far
 
 
+@lru_cache(maxsize=16)
+def _gradient_only(f: ca.Function) -> ca.Function:
+    """The first output (g) of the (g, H) Function f alone, with f's inputs: CasADi keeps only the
+    instructions g needs (about a third of f's), and the enclosure of g is the same."""
+    sx = f.sx_in()
+    return ca.Function(f"{f.name()}_g", sx, [f.call(sx)[0]], f.name_in(), [f.name_out(0)])
+
+
 class _Field:
     """Interval g and H of V_i for one robot: human at rest at x_h, neighbours fixed at Y."""
 
     def __init__(self, params: BarrierParams, offset, human, neighbours):
         Y = np.asarray(neighbours, float).reshape(-1, 2)
         self.K = len(Y)
-        self.f = compiled(closed_loop(self.K, params.delta).hessian)  # .f: the CasADi Function
+        hessian = closed_loop(self.K, params.delta).hessian
+        self.f = compiled(hessian)  # .f: the CasADi Function
+        self.g_only = _gradient_only(hessian)  # where H is not needed (Krawczyk's g(c), φ on the mirror line)
+        self.fg = compiled(self.g_only)
         self.params, self.Y = params, Y
         self.fixed = [np.asarray(human, float), np.asarray(offset, float), Y.reshape(-1), param_vector(params)]
         self.human = np.asarray(human, float)
@@ -290,6 +314,11 @@ class _Field:
         g, H = self.f(ins)
         return g, H
 
+    def gradient(self, lo: NDArray, hi: NDArray) -> I.Interval:
+        """g (2, n) alone enclosed over the boxes (the same enclosure as __call__'s g)."""
+        ins = [(lo.T, hi.T)] + [(v.reshape(-1, 1), v.reshape(-1, 1)) for v in self.fixed]
+        return self.fg(ins)[0]
+
     def outside(self, lo: NDArray, hi: NDArray) -> NDArray:
         """Boxes wholly outside V_i's domain: nearest point beyond R, or farthest within a safety disc
         (_box_dist's own formulas, each distance computed only where it is used)."""
@@ -298,6 +327,16 @@ class _Field:
         out = np.hypot(*np.maximum(np.maximum(lo - x0, x0 - hi), 0.0).T) >= p.R
         for y, d in [(self.human, p.d_s_h)] + [(y, p.d_s) for y in self.Y]:
             out |= np.hypot(*np.maximum(np.abs(lo - y), np.abs(hi - y)).T) <= d
+        return out
+
+    def outside_points(self, x: NDArray) -> NDArray:
+        """`outside` of the degenerate boxes x ± 0 (rows of x), without building them: at lo = hi = x
+        both of its distances are ‖x − c‖, computed here from the same |x − c| (max(x − c, c − x) = |x − c|
+        exactly in floating point), so the answer is bit for bit outside(x, x)'s."""
+        p = self.params
+        out = np.hypot(*np.abs(x - np.asarray(p.x0, float)).T) >= p.R
+        for y, d in [(self.human, p.d_s_h)] + [(y, p.d_s) for y in self.Y]:
+            out |= np.hypot(*np.abs(x - y).T) <= d
         return out
 
     def on_edge(self, lo: NDArray, hi: NDArray) -> NDArray:
@@ -320,7 +359,7 @@ def _krawczyk(fld: _Field, lo: NDArray, hi: NDArray):
     n = len(lo)
     g, H = fld(lo, hi)
     c = 0.5 * (lo + hi)
-    gc, _ = fld(c, c)
+    gc = fld.gradient(c, c)
     bad = g.bad.any(0) | H.bad.any(0) | gc.bad.any(0)
     excluded = ~bad & (((g.lo[0] > 0) | (g.hi[0] < 0)) | ((g.lo[1] > 0) | (g.hi[1] < 0)))
     # Y ≈ mid(H)⁻¹ (any Y is sound; a good one makes K small)
@@ -372,13 +411,16 @@ def _classify(H: I.Interval, k: int) -> tuple[str, list[float], list[float]]:
 def find_critical_points(params: BarrierParams, robot: int, offset, human, neighbours,
                          starts: Optional[NDArray] = None, grid: float = 1.5, goal_radius: float = 0.25,
                          field_name: str = "V", cells: Optional[NDArray] = None, min_side: float = 1 / 256,
-                         budget: int = 20_000, start_cell: float = 1 / 16) -> CriticalSearch:
+                         budget: int = 20_000, start_cell: float = 1 / 16,
+                         newton_gates: tuple = _NEWTON_GATES) -> CriticalSearch:
     """The certified zeros of ∇_{x_i}V_i (module doc).  Without ``cells``: Newton from ``starts`` (rows:
     points) and a grid of side ``grid`` over the workspace disc (not exhaustive).  With ``cells`` (rows
     x_lo, y_lo, x_hi, y_hi: every cell where no zero was excluded beforehand): the exhaustive pass
     `exhaust` over them, then Newton from the centres of the boxes it left (one per ``start_cell``
     cell), ``starts`` unused.  Either way, on V_i's mirror line (`symmetry_line`) when there is one, the
-    roots of the gradient along it."""
+    roots of the gradient along it.  newton_gates (`_NEWTON_GATES`): the early stops of Newton from the
+    exhaustive pass's boxes, where a zero they miss stays in an unresolved box (said in the summary); the
+    grid's starts, far from the zeros and with nothing to catch a miss, always take every step."""
     fld = _Field(params, offset, human, neighbours)
     out = CriticalSearch()
     uncertified: list[NDArray] = []
@@ -386,7 +428,7 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
         lo, hi = _grid(params, grid)
         pts = np.vstack([0.5 * (lo + hi), _band_starts(fld)] + ([] if starts is None else
                                                               [np.asarray(starts, float).reshape(-1, 2)]))
-        pts = pts[~fld.outside(pts, pts)]
+        pts = pts[~fld.outside_points(pts)]
         out.evaluated = len(pts)
         uncertified = _add_newton_points(fld, robot, field_name, out.points, _newton(fld, pts, goal_radius))
     else:
@@ -401,7 +443,8 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
         _, first = np.unique(np.floor(pts / start_cell), axis=0, return_index=True)
         pts = pts[np.sort(first)]
         out.evaluated = len(pts)
-        uncertified = _add_newton_points(fld, robot, field_name, out.points, _newton(fld, pts, goal_radius))
+        uncertified = _add_newton_points(fld, robot, field_name, out.points,
+                                         _newton(fld, pts, goal_radius, gates=newton_gates))
         out.exhaustion = ex
     line = symmetry_line(fld.params, fld.fixed[0], fld.fixed[1], fld.Y, offset=True)
     if line is not None:
@@ -575,14 +618,14 @@ def _line_roots(fld: "_Field", line, goal_radius: float, h: float = 1 / 512) -> 
     if disc <= 0:
         return []
     t = tc + np.arange(-np.sqrt(disc), np.sqrt(disc), h / L)
-    f = compiled_float(fld.f.f)
+    f = compiled_float(fld.g_only)
     fixed = [v.reshape(-1, 1) for v in fld.fixed]
 
     def phi(tt):
         x = a[None] + tt[:, None] * u[None]
         g = f([x.T] + fixed)[0]
         out = g[0] * u[0] + g[1] * u[1]
-        return np.where(fld.outside(x, x) | ~np.isfinite(out), np.nan, out)
+        return np.where(fld.outside_points(x) | ~np.isfinite(out), np.nan, out)
 
     v = phi(t)
     k = np.flatnonzero(np.isfinite(v[:-1]) & np.isfinite(v[1:]) & (np.sign(v[:-1]) * np.sign(v[1:]) < 0))
@@ -616,10 +659,14 @@ def _band_starts(fld: _Field, n_angles: int = 48) -> NDArray:
     return np.vstack([c + r * ring for c in [fld.human, *fld.Y] for r in radii])
 
 
-def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: float = 1e-11) -> list[NDArray]:
+
+
+def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: float = 1e-11,
+            gates: tuple = ()) -> list[NDArray]:
     """Levenberg–Marquardt steps on g from every row of x (Newton's step where it lowers ‖g‖,
     shorter and closer to −Hᵀg where it does not; steps ≤ 0.5 m, kept inside V_i's domain);
-    returns the distinct converged points (‖g‖ ≤ tol, farther than goal_radius from the goal)."""
+    returns the distinct converged points (‖g‖ ≤ tol, farther than goal_radius from the goal).
+    gates: (steps, level) pairs: a start with ‖g‖ > level after that many steps stops (`_NEWTON_GATES`)."""
     f = compiled_float(fld.f.f)
     fixed = [v.reshape(-1, 1) for v in fld.fixed]
 
@@ -631,9 +678,12 @@ def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: f
     ng = np.where(np.all(np.isfinite(g), 1), np.linalg.norm(g, axis=1), np.inf)
     mu = np.full(len(x), 1e-6)
     done = np.zeros(len(x), bool)
-    for _ in range(iters):
+    for it in range(iters):
         # only the points still moving: converged ones, and ones whose damping has run away, stop
         done |= (ng <= tol) | (mu > 1e6) | ~np.isfinite(ng)
+        for steps, level in gates:
+            if it >= steps:
+                done |= ng > level  # still far from any zero after that many steps
         act = np.flatnonzero(~done)
         if not len(act):
             break
@@ -663,7 +713,7 @@ def _lm_step(fld: _Field, gH, x, g, H, ng, mu):
     step *= np.minimum(1.0, 0.5 / np.maximum(n, 1e-300))[:, None]
     xn = x - step
     gn, Hn = gH(xn)
-    ngn = np.where(np.all(np.isfinite(gn), 1) & ~fld.outside(xn, xn), np.linalg.norm(gn, axis=1), np.inf)
+    ngn = np.where(np.all(np.isfinite(gn), 1) & ~fld.outside_points(xn), np.linalg.norm(gn, axis=1), np.inf)
     up = ngn < ng
     x, g, H, ng = np.where(up[:, None], xn, x), np.where(up[:, None], gn, g), np.where(up[:, None], Hn, H), \
         np.where(up, ngn, ng)

@@ -526,6 +526,10 @@ class LinearField:
         Hcol = self.A.reshape(-1, order="F")[:, None].repeat(n, 1)
         return _iv(np.array(g_lo), np.array(g_hi)), _iv(Hcol)
 
+    def gradient(self, lo, hi):
+        """g alone, as critical._Field.gradient (Krawczyk's g at the centres): __call__'s g."""
+        return self(lo, hi)[0]
+
     def outside(self, lo, hi):
         return self._outside(lo, hi)
 

@@ -1,0 +1,106 @@
+"""The critical-point search's shortcuts (issue 20 item 10) against the slow paths they replace:
+the g-only enclosure against (g, H)'s g, the point test against the box test on degenerate boxes,
+and Newton with its early stops against Newton without them (the same zeros)."""
+
+import numpy as np
+import pytest
+
+from analysis.certify import critical as K
+from analysis.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def field():
+    """paper-sim's robot 0 (goal (0, 3)) with three neighbours at their goals, the human at the origin."""
+    p = load_scenario("paper-sim").nominal_params()
+    return K._Field(p, (0.0, 3.0), (0.0, 0.0), [(3.0, 0.0), (-3.0, 0.0), (0.0, -3.0)])
+
+
+def test_gradient_only_encloses_exactly_what_the_hessian_function_gives_for_g(field):
+    rng = np.random.default_rng(1)
+    lo = rng.uniform(-30, 30, (500, 2))
+    hi = lo + rng.uniform(0, 0.5, (500, 2)) * (rng.random((500, 1)) < 0.5)  # boxes and points
+    g, _ = field(lo, hi)
+    g1 = field.gradient(lo, hi)
+    assert np.array_equal(g.bad, g1.bad)
+    ok = ~g.bad
+    assert np.array_equal(g.lo[ok], g1.lo[ok]) and np.array_equal(g.hi[ok], g1.hi[ok])
+
+
+def test_outside_points_is_outside_of_the_degenerate_boxes(field):
+    rng = np.random.default_rng(2)
+    x = np.vstack([rng.uniform(-60, 60, (4000, 2)),
+                   # on and near the circles: the safety discs of the human and a neighbour, the workspace's edge
+                   np.c_[0.0, 0.0] + field.params.d_s_h * np.c_[np.cos(t := rng.uniform(0, 7, 200)), np.sin(t)],
+                   np.c_[3.0, 0.0] + field.params.d_s * np.c_[np.cos(t), np.sin(t)],
+                   np.asarray(field.params.x0) + field.params.R * np.c_[np.cos(t), np.sin(t)]])
+    assert np.array_equal(field.outside_points(x), field.outside(x, x))
+    assert field.outside_points(x).any() and not field.outside_points(x).all()
+
+
+def test_newton_gates_do_stop_far_starts_that_would_converge(field):
+    """Why the gates are for the exhaustive pass's boxes only: from a 0.25 m grid over 16 m × 16 m the
+    60-step search without gates finds a zero near (4.25, 4.17) only from starts that crawl at
+    ‖g‖ ~ 1e-2 for 40 steps; with the gates it is missed (the grid search never uses them)."""
+    g = np.arange(-8, 8, 0.25) + 0.1
+    x = np.array(np.meshgrid(g, g)).reshape(2, -1).T
+    x = x[~field.outside_points(x)]
+    plain = np.asarray(K._newton(field, x.copy(), 0.25))
+    gated = np.asarray(K._newton(field, x.copy(), 0.25, gates=K._NEWTON_GATES))
+    d = np.linalg.norm(plain[:, None] - gated[None], axis=2)
+    assert np.all(d.min(0) < 1e-9)  # the gated zeros are the plain search's ...
+    assert (d.min(1) > 1e-3).sum() >= 1  # ... but not all of them
+
+
+def _key(p):
+    return (p.type, p.certificate, tuple(np.round(p.centre, 7)))
+
+
+@pytest.mark.parametrize("human, neighbours", [((0.0, 0.0), []), ((0.0, 0.0), [(3.0, 0.0), (-3.0, 0.0), (0.0, -3.0)])])
+def test_exhaustive_search_certifies_the_same_zeros_with_and_without_the_gates(human, neighbours):
+    """The exhaustive pass over the cells a decrease region (Theorem 1, human at rest, 0.25 m cells)
+    leaves unproved, then Newton from its boxes: the same certified zeros and the same uncertified
+    candidates with the gates as without (the reference: every start takes all 60 steps)."""
+    from analysis.certify.verify import Resolution, Setting, verify_decrease
+
+    p = load_scenario("paper-sim").nominal_params()
+    st = Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=human, neighbours=tuple(neighbours))
+    r = verify_decrease(st, Resolution(cell=0.25, max_boxes=20_000))
+    cells = r.boxes[r.status != 0]
+    a = K.find_critical_points(p, 0, (0.0, 3.0), human, neighbours, cells=cells, budget=4000)
+    b = K.find_critical_points(p, 0, (0.0, 3.0), human, neighbours, cells=cells, budget=4000, newton_gates=())
+    assert len(a.points) >= 1
+    assert sorted(map(_key, a.points)) == sorted(map(_key, b.points))
+    assert [c["centre"] for c in a.candidates] == [c["centre"] for c in b.candidates]
+    assert a.summary()["complete"] == b.summary()["complete"]
+
+
+def test_a_static_human_verifies_theorem_1_once_and_both_entries_are_that_region():
+    """With no human path (v_max = 0) Theorem 1's problem is Theorem 1-at-rest's: one region serves both,
+    and it is what verify_decrease gives for that problem on its own (the reference)."""
+    from analysis.certify.certify import THEOREM_1_AT_REST, certify
+    from analysis.certify.verify import Resolution, Setting, verify_decrease
+
+    sc = load_scenario("paper-sim").with_overrides(
+        {"robots.initial": [[0.0, 5.0]], "robots.offsets": [[0.0, 3.0]], "human.waypoints": []})
+    res = Resolution(cell=0.5, initial=2.0, max_boxes=4000)
+    cert = certify(sc, law="nominal", resolution=res, bar=False, measure=False)
+    regions = {th: r for th, _, _, r in cert["_results"]}
+    assert set(regions) == {1, THEOREM_1_AT_REST} and regions[1] is regions[THEOREM_1_AT_REST]
+    p = sc.nominal_params()
+    ref = verify_decrease(Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0),
+                                  gain=float(sc.get("control.gain"))), res)
+    assert np.array_equal(ref.boxes, regions[1].boxes) and np.array_equal(ref.status, regions[1].status)
+    e1, e0 = ([e for e in cert["decrease"] if e["theorem"] == th][0] for th in (1, THEOREM_1_AT_REST))
+    assert e1["areas"] == e0["areas"] and e1["rho_certified"] == e0["rho_certified"]
+
+
+def test_a_moving_human_still_verifies_theorem_1_apart():
+    from analysis.certify.certify import THEOREM_1_AT_REST, certify
+    from analysis.certify.verify import Resolution
+
+    sc = load_scenario("paper-sim").with_overrides({"robots.initial": [[0.0, 5.0]], "robots.offsets": [[0.0, 3.0]]})
+    cert = certify(sc, law="nominal", resolution=Resolution(cell=1.0, initial=2.0, max_boxes=2000), bar=False,
+                   measure=False, human_positions=np.array([[0.0, 0.0]]))
+    regions = {th: r for th, _, _, r in cert["_results"]}
+    assert regions[1] is not regions[THEOREM_1_AT_REST]
