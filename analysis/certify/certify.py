@@ -244,6 +244,9 @@ def _regions(cert: dict, scenario, law: str, H: np.ndarray, eb: ErrorBounds, res
     N = scenario.n_robots
     tasks = [(th, i, k) for th in _theorems(law) for i in range(N) for k in range(len(H))]
     pbar = _bar(len(tasks), bar)
+    # a region already verified for an equal problem is that problem's answer: where the human never
+    # moves (v_max = 0) Theorem 1's setting is Theorem 1-at-rest's, field for field (Setting's equality)
+    solved: list = []  # (Setting, prune, DecreaseResult)
     try:
         for th, i, k in tasks:
             if progress:
@@ -254,7 +257,11 @@ def _regions(cert: dict, scenario, law: str, H: np.ndarray, eb: ErrorBounds, res
                 # beside Theorem 4 only its refutation matters, so cells inside its farthest counterexample
                 # are not refined; where it is the verdict's theorem (the nominal law) its areas and
                 # annuli are the result, so every cell is refined
-                res = verify_decrease(st, resolution, rng, prune=th == 1 and _theorems(law)[0] != 1)
+                prune = th == 1 and _theorems(law)[0] != 1
+                res = next((r for s_, p_, r in solved if p_ == prune and s_ == st), None)
+                if res is None:
+                    res = verify_decrease(st, resolution, rng, prune=prune)
+                    solved.append((st, prune, res))
             except Exception as exc:  # noqa: BLE001 - e.g. a parameter the barrier refuses
                 _pass_interruption(exc)
                 cert["decrease"].append({"theorem": th, "robot": i, "human": H[k].tolist(), "error": str(exc)})
