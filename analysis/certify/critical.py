@@ -355,20 +355,42 @@ def _row(iv: I.Interval, r: int) -> I.Interval:
 
 
 def _krawczyk(fld: _Field, lo: NDArray, hi: NDArray):
-    """Per box: (no zero, unique zero, K(X) ∩ X as lo/hi, H over X).  n boxes at once."""
-    n = len(lo)
+    """Per box: (no zero, unique zero, K(X) ∩ X as lo/hi, H over X).  n boxes at once.
+
+    A box whose enclosure of g over X (bounded, with H's) excludes 0 holds no zero: g(c) and K are
+    computed only for the others that have an invertible mid(H) (the excluded ones were most of the
+    work); for the rest the returned K ∩ X is X itself (no caller reads it where no zero is proved)."""
     g, H = fld(lo, hi)
-    c = 0.5 * (lo + hi)
-    gc = fld.gradient(c, c)
-    bad = g.bad.any(0) | H.bad.any(0) | gc.bad.any(0)
+    bad = g.bad.any(0) | H.bad.any(0)
     excluded = ~bad & (((g.lo[0] > 0) | (g.hi[0] < 0)) | ((g.lo[1] > 0) | (g.hi[1] < 0)))
     # Y ≈ mid(H)⁻¹ (any Y is sound; a good one makes K small)
     with np.errstate(invalid="ignore"):  # an unbounded entry (both ends infinite) gives no midpoint
         Hm = np.where(np.isfinite(H.lo) & np.isfinite(H.hi), 0.5 * (H.lo + H.hi), 0.0)
     det = Hm[0] * Hm[3] - Hm[2] * Hm[1]
-    ok = ~bad & (np.abs(det) > 1e-300)
+    ok = ~bad & ~excluded & (np.abs(det) > 1e-300)
+    inside, misses = np.zeros(len(lo), bool), np.zeros(len(lo), bool)
+    Klo, Khi = lo.copy(), hi.copy()
+    k = np.flatnonzero(ok)
+    if len(k):
+        klo, khi, kin, kmiss = _krawczyk_operator(fld, lo[k], hi[k], _sub(H, k), Hm[:, k], det[k])
+        Klo[k], Khi[k], inside[k], misses[k] = klo, khi, kin, kmiss
+    return excluded | misses, inside, Klo, Khi, H
+
+
+def _sub(iv: I.Interval, k: NDArray) -> I.Interval:
+    """The columns k of an (m, n) interval."""
+    return I.Interval(iv.lo[:, k], iv.hi[:, k], iv.bad[:, k])
+
+
+def _krawczyk_operator(fld: _Field, lo: NDArray, hi: NDArray, H: I.Interval, Hm: NDArray, det: NDArray):
+    """K(X) = c − Y g(c) + (I − Y H(X))(X − c), Y = mid(H)⁻¹ (module doc), on boxes where mid(H) is
+    invertible: (K ∩ X lo, hi, K(X) ⊂ int X, K(X) ∩ X = ∅).  A box whose g(c) is not bounded proves nothing."""
+    n = len(lo)
+    c = 0.5 * (lo + hi)
+    gc = fld.gradient(c, c)
+    ok = ~gc.bad.any(0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        Yi = np.stack([Hm[3], -Hm[1], -Hm[2], Hm[0]]) / np.where(ok, det, 1.0)  # column-major inverse
+        Yi = np.stack([Hm[3], -Hm[1], -Hm[2], Hm[0]]) / det  # column-major inverse
     P = lambda a: I.Interval.of(np.where(np.isfinite(a), a, 0.0))  # noqa: E731 - a point interval
     dev = [I.sub(I.Interval.of(lo[:, r], hi[:, r]), I.Interval.of(c[:, r])) for r in range(2)]
     Hr = [[_row(H, r + 2 * q) for q in range(2)] for r in range(2)]  # Hr[r][q] = H_rq
@@ -386,7 +408,7 @@ def _krawczyk(fld: _Field, lo: NDArray, hi: NDArray):
     Khi = np.stack([K[0].hi, K[1].hi], 1)
     inside = ok & np.all((Klo > lo) & (Khi < hi), axis=1)
     misses = ok & np.any((Khi < lo) | (Klo > hi), axis=1)
-    return excluded | misses, inside, np.maximum(Klo, lo), np.minimum(Khi, hi), H
+    return np.maximum(Klo, lo), np.minimum(Khi, hi), inside, misses
 
 
 def _classify(H: I.Interval, k: int) -> tuple[str, list[float], list[float]]:

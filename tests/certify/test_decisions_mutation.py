@@ -1054,7 +1054,8 @@ def test_exhaust_takes_more_than_one_batch_of_boxes():
     lo = np.column_stack([k, np.zeros(5000)])
     ex = exhaust(fld, lo, lo + 0.5, min_side=0.25, budget=100_000)
     assert ex.evaluated == 5000 and ex.unresolved.shape == (0, 4) and ex.unique == []
-    assert fld.calls == 2 * 2  # two batches, each g and H over the boxes and at their centres
+    # two batches of g and H over the boxes; every box is excluded there, so no centre is evaluated
+    assert fld.calls == 2
 
 
 def test_enclosures_touching_on_the_left_or_below_are_the_same_zero():

@@ -104,3 +104,28 @@ def test_a_moving_human_still_verifies_theorem_1_apart():
                    measure=False, human_positions=np.array([[0.0, 0.0]]))
     regions = {th: r for th, _, _, r in cert["_results"]}
     assert regions[1] is not regions[THEOREM_1_AT_REST]
+
+
+def test_krawczyk_evaluates_centres_only_where_the_box_test_left_the_box_open(field):
+    """Boxes far from every zero are excluded by g over X alone (no g(c) evaluated for them); a small box
+    around a zero Newton finds is proved to hold exactly one, with that zero in K(X) ∩ X."""
+    calls = []
+    real = field.gradient
+
+    def counting(lo, hi):
+        calls.append(len(lo))
+        return real(lo, hi)
+
+    field.gradient = counting
+    try:
+        far = np.array([[20.0, 20.0], [-25.0, 10.0]])
+        none, one, *_ = K._krawczyk(field, far, far + 0.1)
+        assert none.all() and not one.any() and calls == []
+        g = np.arange(-8, 8, 0.5) + 0.1
+        x = np.array(np.meshgrid(g, g)).reshape(2, -1).T
+        z = np.asarray(K._newton(field, x[~field.outside_points(x)], 0.25))[0]
+        none, one, klo, khi, _ = K._krawczyk(field, (z - 1e-6)[None], (z + 1e-6)[None])
+        assert one[0] and not none[0] and calls == [1]
+        assert np.all(klo[0] <= z) and np.all(z <= khi[0])
+    finally:
+        del field.gradient
