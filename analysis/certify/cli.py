@@ -207,7 +207,7 @@ def run_certify(args: argparse.Namespace) -> int:
 def _certify_and_write(args: argparse.Namespace, scenario, res, H, source) -> int:
     """Certify, synthesise if asked, write both files (also when a signal ended the run), print."""
     from .certify import certify, scope_lines
-    from .report import write_certificate, write_report
+    from .report import _clean, write_certificate, write_report
 
     cert = certify(scenario, law=args.law, resolution=res, e_x=args.e_x, e_v=args.e_v, human_positions=H,
                    seed=args.seed, bar=progress_choice(args), measure=not args.no_simulation, human_source=source,
@@ -223,8 +223,9 @@ def _certify_and_write(args: argparse.Namespace, scenario, res, H, source) -> in
             cert["synthesis"] = {"mode": args.synthesize, "interrupted": True,
                                  "statement": "interrupted before the synthesis finished", "table": []}
             refresh_verdict(cert)
-    cpath = write_certificate(cert, args.out)
-    rpath = write_report(cert, args.out)
+    clean = _clean(cert)  # one JSON-ready copy for both files (nothing changes cert in between)
+    cpath = write_certificate(cert, args.out, clean)
+    rpath = write_report(cert, args.out, clean)
     for line in scope_lines(cert["scope"]):
         print(line)
     v = cert["verdict"]

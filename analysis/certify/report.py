@@ -8,6 +8,7 @@ import io
 import json
 import math
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -32,9 +33,11 @@ def _clean(obj):
     return obj
 
 
-def write_certificate(cert: dict, out: Path) -> Path:
+def write_certificate(cert: dict, out: Path, clean: Optional[dict] = None) -> Path:
+    """certificate.json.  clean: `_clean(cert)` when the caller has it already (it writes the report
+    from the same dict: the whole certificate walked once, not twice)."""
     path = Path(out) / "certificate.json"
-    write_text_atomic(path, json.dumps(_clean(cert), indent=1, allow_nan=False))
+    write_text_atomic(path, json.dumps(_clean(cert) if clean is None else clean, indent=1, allow_nan=False))
     return path
 
 
@@ -360,8 +363,8 @@ def _scope_section(c: dict) -> str:
     return f"<h2>Scope</h2><p>{html.escape(lines[0])}</p><ul>{items}</ul>{extra}"
 
 
-def render_html(cert: dict) -> str:
-    c = _clean(cert)
+def render_html(cert: dict, clean: Optional[dict] = None) -> str:
+    c = _clean(cert) if clean is None else clean
     v = c["verdict"]
     parts = [f"<h1>Certification of {html.escape(c['scenario'])}</h1>",
              f"<p>formsafe {html.escape(str(c['formsafe_version']))}, law <b>{html.escape(c['law'])}</b>, "
@@ -465,7 +468,8 @@ _SELF_CHECK = (
 )
 
 
-def write_report(cert: dict, out: Path) -> Path:
+def write_report(cert: dict, out: Path, clean: Optional[dict] = None) -> Path:
+    """report.html (clean: as for `write_certificate`)."""
     path = Path(out) / "report.html"
-    write_text_atomic(path, render_html(cert))
+    write_text_atomic(path, render_html(cert, clean))
     return path
