@@ -810,7 +810,7 @@ def _certify_points(fld: _Field, robot: int, field_name: str, lo: NDArray, hi: N
         go = a[~stop]
         lo[go], hi[go] = klo[~stop], khi[~stop]
         act[a[stop]] = False
-    _, _, _, _, H = _krawczyk(fld, lo, hi)
+    _, H = fld(lo, hi)  # the Hessian over each final enclosure (what `_krawczyk` returns as H), for its type
     out = []
     for j in range(len(lo)):
         kind, det, tr = _classify(H, j)
