@@ -72,13 +72,15 @@ SIGN_CHANGE = "exists (sign change on the symmetry line), type undetermined"
 # Newton from the exhaustive pass's boxes (`find_critical_points` with cells): a start whose ‖g‖ is still
 # above LEVEL after STEPS steps is dropped (not near a zero it will reach).  Most of those starts (the
 # centres of boxes left around the rings of nearly critical points) creep at ‖g‖ ~ 1e-4 … 1e-1 for all 60
-# steps and never converge.  Measured on every start of paper-sim and paper-sim-printed (32 searches
-# each), every zero the 60-step search finds is found by a start that passed these gates; they cut the
-# steps taken to 35–39 %.  A heuristic of the search alone: what is certified is certified by Krawczyk,
+# steps and never converge.  Measured on every start of crossing, paper-sim, paper-sim-consistent and
+# paper-sim-printed (24–32 searches each), every zero the 60-step search finds is found by a start that
+# passed these gates, which cut the steps taken to 65 %; the tightest gates that still did were
+# (15, 1e-2), (18, 1e-3), (30, 1e-4) (gates at 5 and 10 steps lost zeros on crossing and
+# paper-sim-consistent), so these keep a few steps of slack.  A heuristic of the search alone: what is certified is certified by Krawczyk,
 # and a zero it misses stays in a box the exhaustive pass leaves unresolved (the search says incomplete).
 # Not for starts far from every zero (the grid without cells): those may crawl at ‖g‖ ~ 1e-2 for 40
 # steps before they converge (tests/certify/test_speed_shortcuts.py shows one).
-_NEWTON_GATES = ((5, 1e-2), (10, 1e-3), (20, 1e-4))  # (STEPS, LEVEL)
+_NEWTON_GATES = ((20, 1e-2), (25, 1e-3), (35, 1e-4))  # (STEPS, LEVEL)
 
 
 @dataclass

@@ -38,18 +38,22 @@ def test_outside_points_is_outside_of_the_degenerate_boxes(field):
     assert field.outside_points(x).any() and not field.outside_points(x).all()
 
 
-def test_newton_gates_do_stop_far_starts_that_would_converge(field):
-    """Why the gates are for the exhaustive pass's boxes only: from a 0.25 m grid over 16 m × 16 m the
-    60-step search without gates finds a zero near (4.25, 4.17) only from starts that crawl at
-    ‖g‖ ~ 1e-2 for 40 steps; with the gates it is missed (the grid search never uses them)."""
+def test_early_newton_gates_lose_zeros_from_far_starts_and_the_default_ones_do_not(field):
+    """From a 0.25 m grid over 16 m × 16 m (starts far from most zeros) the 60-step search without gates
+    finds a zero near (4.25, 4.17) only from starts that crawl at ‖g‖ ~ 1e-2 for 40 steps: gates after
+    5, 10, 20 steps miss it (why the gates sit later, and why the grid search, with no exhaustive pass
+    to catch a miss, takes every step); the default gates keep every zero of this grid."""
     g = np.arange(-8, 8, 0.25) + 0.1
     x = np.array(np.meshgrid(g, g)).reshape(2, -1).T
     x = x[~field.outside_points(x)]
     plain = np.asarray(K._newton(field, x.copy(), 0.25))
+    early = np.asarray(K._newton(field, x.copy(), 0.25, gates=((5, 1e-2), (10, 1e-3), (20, 1e-4))))
+    d = np.linalg.norm(plain[:, None] - early[None], axis=2)
+    assert np.all(d.min(0) < 1e-9)  # the early-gated zeros are the plain search's ...
+    assert (d.min(1) > 1e-3).sum() >= 1  # ... but not all of them
     gated = np.asarray(K._newton(field, x.copy(), 0.25, gates=K._NEWTON_GATES))
     d = np.linalg.norm(plain[:, None] - gated[None], axis=2)
-    assert np.all(d.min(0) < 1e-9)  # the gated zeros are the plain search's ...
-    assert (d.min(1) > 1e-3).sum() >= 1  # ... but not all of them
+    assert np.all(d.min(0) < 1e-9) and np.all(d.min(1) < 1e-9)
 
 
 def _key(p):
