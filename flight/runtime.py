@@ -210,6 +210,47 @@ def flown_scenario(scenario: Scenario, opts: FlightOptions) -> Scenario:
     return scenario.with_overrides({"robots.max_speed": float(limit)})
 
 
+def telemetry_rate(opts: FlightOptions) -> float:
+    """The rate [Hz] asked of every vehicle's position streams: ``flight.telemetry_rate``, by
+    default twice the control rate (each tick then finds a sample at most half a period old),
+    at most 50 Hz (what PX4 streams over a serial link without dropping others)."""
+    return opts.telemetry_rate or min(50.0, 2.0 * opts.rate)
+
+
+def request_rates(link: VehicleLink, rate: float) -> list[Optional[BaseException]]:
+    """Ask one vehicle for its global and local position streams at `rate` and its landed state
+    at `LANDED_RATE` (MAVSDK asks for 1 Hz, which confirms a touchdown up to a second late).
+    Returns each request's refusal, in that order (None: accepted); none is raised."""
+    tel = link.telemetry
+    return [_ask(tel.set_rate_position, rate), _ask(tel.set_rate_position_velocity_ned, rate),
+            _ask(tel.set_rate_landed_state, LANDED_RATE)]
+
+
+def has_position(frame: str, s: Sample) -> bool:
+    """Whether a telemetry sample holds the position `frame` maps into the world: a global
+    one (latitude) for ``"geodetic"``, a local NED one for ``"offsets"``."""
+    return bool(np.isfinite(s.lat if frame == "geodetic" else s.ned[0]))
+
+
+def late_systems_refusal(extra: Sequence[int], everyone: Sequence[VehicleLink]) -> Optional[FlightError]:
+    """The refusal of systems that spoke up after their URL's discovery window (`extra`, their
+    ids; on one of the URLs: every connection is this run's), naming every URL and the
+    vehicles' own ids; None when there are none.  Raised before anything arms."""
+    if not extra:
+        return None
+    return FlightError(-1, ", ".join(lk.url for lk in everyone), "connect",
+                       f"system id(s) {', '.join(map(str, extra))} also speak on these URLs besides the "
+                       f"vehicles' ({', '.join(f'{lk.name}: {lk.system_id}' for lk in everyone)}); refusing to fly")
+
+
+def frame_description(opts: FlightOptions) -> str:
+    """The plan's line for the world frame: the geodetic origin (to 1 cm), or the offsets."""
+    if opts.frame != "geodetic":
+        return "per-vehicle offsets"
+    o = opts.origin
+    return f"geodetic, origin lat {o.lat:.7f} lon {o.lon:.7f} alt {o.alt:.2f}"
+
+
 class _Flight:
     def __init__(self, scenario: Scenario, urls: Sequence[str], leader: LeaderSpec, law: str, opts: FlightOptions,
                  stack: ControlStack, mavsdk: Any, echo: Callable[[str], None], seed: Optional[int],
@@ -269,37 +310,24 @@ class _Flight:
         self.links, self.leader = connect(self.mavsdk, self.urls, o.connect_timeout, self.leader_spec.url,
                                           expected=ids + [leader_id], window=o.discovery_window, clock=self.clock)
         everyone = self.links + ([self.leader] if self.leader else [])
-        rate = o.telemetry_rate or min(50.0, 2.0 * o.rate)
+        rate = telemetry_rate(o)
         # A refused rate request is not fatal: PX4 may already stream faster (telemetry is checked below).
-        # MAVSDK asks for the landed state at 1 Hz, which confirms a touchdown up to a second late.
-        parallel(everyone, lambda lk: [_ask(call, r) for call, r in ((lk.telemetry.set_rate_position, rate),
-                                                                     (lk.telemetry.set_rate_position_velocity_ned, rate),
-                                                                     (lk.telemetry.set_rate_landed_state, LANDED_RATE))])
+        parallel(everyone, lambda lk: request_rates(lk, rate))
+        # only the followers are armed: of a leader vehicle only its position telemetry is awaited
         wait_until(self.links, lambda lk: not lk.health_missing(), o.health_timeout, "health",
                    lambda lk: "not healthy: " + ", ".join(lk.health_missing()) + " still false")
-        needs = (lambda s: np.isfinite(s.lat)) if o.frame == "geodetic" else (lambda s: np.isfinite(s.ned[0]))
-        wait_until(everyone, lambda lk: needs(lk.sample()), o.health_timeout, "telemetry",
+        wait_until(everyone, lambda lk: has_position(o.frame, lk.sample()), o.health_timeout, "telemetry",
                    lambda lk: "no position telemetry")
-        self._refuse_late_systems(everyone)
+        refusal = late_systems_refusal(unclaimed_systems(self.mavsdk, {lk.system_id for lk in everyone}), everyone)
+        if refusal is not None:
+            raise refusal
         self.world = _World(o, self.links, self.leader)
-
-    def _refuse_late_systems(self, everyone: list[VehicleLink]) -> None:
-        """A system that spoke up after its URL's discovery window (on one of the URLs: all
-        connections are this run's) is refused before anything arms, naming every URL."""
-        extra = unclaimed_systems(self.mavsdk, {lk.system_id for lk in everyone})
-        if extra:
-            raise FlightError(-1, ", ".join(lk.url for lk in everyone), "connect",
-                              f"system id(s) {', '.join(map(str, extra))} also speak on these URLs besides the "
-                              f"vehicles' ({', '.join(f'{lk.name}: {lk.system_id}' for lk in everyone)}); "
-                              "refusing to fly")
 
     def _plan(self, x_start: NDArray, pre: PreflightReport) -> str:
         o = self.o
-        frame = (f"geodetic, origin lat {o.origin.lat:.7f} lon {o.origin.lon:.7f} alt {o.origin.alt:.2f}"
-                 if o.frame == "geodetic" else "per-vehicle offsets")
         lines = [f"formsafe fly: scenario {self.s.name}, law {self.law}, {len(self.links)} vehicles, "
                  f"{o.rate:g} Hz, z_h = {o.altitude:g} m, speed limit {self.max_speed:g} m/s",
-                 f"  leader: {self.leader_spec.describe()}", f"  world frame: {frame}",
+                 f"  leader: {self.leader_spec.describe()}", f"  world frame: {frame_description(o)}",
                  f"  duration: {self._duration():g} s; failsafe: {o.failsafe_action} "
                  f"(telemetry timeout {o.telemetry_timeout:g} s, hold {o.hold_time:g} s), then land"]
         for lk, x in zip(self.links, x_start):

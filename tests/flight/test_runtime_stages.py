@@ -1,0 +1,699 @@
+"""The runtime's stages that talk to vehicles, without vehicles: connecting and checking them
+(the rates asked for, the health and telemetry waits, a system that spoke up late), the plan
+printed before arming, the log's meta, the formation's set-up and ending, and `fly`'s own
+refusals and defaults.
+
+The flights (tests/flight/test_flights.py, test_setup_failures.py) show these stages end to
+end on simulated MAVLink vehicles in seconds each; these tests pin each stage's decisions and
+texts in milliseconds, on fake links (tests/flight/test_failsafe_decisions.py's), so that
+`make mutation` can afford them.  Every wait here is on links that are ready, or refused on
+their first look (a timeout of 0 s): nothing sleeps."""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from mavsdk.plugins.telemetry import FlightMode, LandedState
+from flight_helpers import HERE
+from test_failsafe_decisions import FakeClock, FakeLink, FakeStop, flight
+
+from analysis.flight_options import FlightOptions
+from analysis.scenario import load_scenario
+from flight import runtime
+from flight.failsafe import Check, Failsafe, PreflightReport
+from flight.frames import FrameError, GeodeticOrigin
+from flight.leader import LeaderSpec
+from flight.runtime import (_Loop, _World, frame_description, has_position, late_systems_refusal, request_rates,
+                            telemetry_rate)
+from flight.vehicles import FlightError, Sample
+
+URLS4 = [f"udpin://127.0.0.1:{24000 + k}" for k in range(4)]
+
+
+@pytest.fixture(scope="module")
+def scen():
+    return load_scenario(HERE / "formation4.toml")
+
+
+# --- the rates asked for, and which telemetry counts as a position ----------------------------------------------------
+def test_the_telemetry_rate_is_the_options_or_twice_the_control_rate_up_to_50_hz():
+    assert telemetry_rate(FlightOptions(rate=20.0)) == 40.0
+    assert telemetry_rate(FlightOptions(rate=10.0)) == 20.0
+    assert telemetry_rate(FlightOptions(rate=30.0)) == 50.0  # 60 Hz would be asked: capped
+    assert telemetry_rate(FlightOptions(rate=25.0)) == 50.0  # exactly the cap
+    assert telemetry_rate(FlightOptions(rate=20.0, telemetry_rate=7.5)) == 7.5
+    assert telemetry_rate(FlightOptions(rate=100.0, telemetry_rate=80.0)) == 80.0  # an explicit rate is not capped
+
+
+class FakeTelemetry:
+    """The rate requests and the home position of one vehicle's MAVSDK telemetry plugin."""
+
+    def __init__(self, refuse=(), home=(42.5, -83.25, 250.5)):
+        self.asked = []
+        self.refuse = set(refuse)
+        self._home = home
+
+    def _request(self, stream, rate):
+        self.asked.append((stream, rate))
+        if stream in self.refuse:
+            raise RuntimeError(f"{stream} unsupported")
+
+    def set_rate_position(self, rate):
+        self._request("position", rate)
+
+    def set_rate_position_velocity_ned(self, rate):
+        self._request("ned", rate)
+
+    def set_rate_landed_state(self, rate):
+        self._request("landed", rate)
+
+    def home(self):
+        lat, lon, alt = self._home
+        return SimpleNamespace(latitude_deg=lat, longitude_deg=lon, absolute_altitude_m=alt)
+
+
+def test_each_vehicle_is_asked_for_both_positions_at_the_rate_and_its_landed_state_at_5_hz():
+    lk = SimpleNamespace(telemetry=FakeTelemetry())
+    assert request_rates(lk, 40.0) == [None, None, None]
+    assert lk.telemetry.asked == [("position", 40.0), ("ned", 40.0), ("landed", 5.0)]
+
+
+def test_a_refused_rate_request_is_returned_in_its_place_and_the_others_still_asked():
+    lk = SimpleNamespace(telemetry=FakeTelemetry(refuse={"ned"}))
+    got = request_rates(lk, 12.0)
+    assert got[0] is None and got[2] is None
+    assert isinstance(got[1], RuntimeError) and str(got[1]) == "ned unsupported"
+    assert [s for s, _ in lk.telemetry.asked] == ["position", "ned", "landed"]
+
+
+def test_a_position_is_a_latitude_in_the_geodetic_frame_and_a_ned_north_in_the_offsets_frame():
+    nothing = Sample()
+    global_only = Sample(lat=42.0, lon=-83.0, abs_alt=250.0)
+    local_only = Sample(ned=(1.0, 2.0, -3.0))
+    assert has_position("geodetic", global_only) is True and has_position("geodetic", local_only) is False
+    assert has_position("offsets", local_only) is True and has_position("offsets", global_only) is False
+    assert has_position("geodetic", nothing) is False and has_position("offsets", nothing) is False
+    assert has_position("offsets", Sample(ned=(0.0, np.nan, np.nan))) is True  # north is what is looked at
+
+
+# --- a system that spoke up late -------------------------------------------------------------------------------------
+def test_no_late_system_is_no_refusal():
+    assert late_systems_refusal([], [FakeLink(0)]) is None
+
+
+def test_a_late_system_is_refused_naming_every_url_and_every_vehicles_id():
+    everyone = [FakeLink(0), FakeLink(1), FakeLink(None)]  # ids 1, 2 and the leader's 1
+    everyone[2].system_id = 9
+    err = late_systems_refusal([5, 7], everyone)
+    assert isinstance(err, FlightError)
+    assert (err.vehicle, err.stage) == (-1, "connect")
+    assert err.url == "udpin://127.0.0.1:24000, udpin://127.0.0.1:24001, udpin://127.0.0.1:24099"
+    assert err.reason == ("system id(s) 5, 7 also speak on these URLs besides the vehicles' "
+                          "(vehicle 0: 1, vehicle 1: 2, leader: 9); refusing to fly")
+    assert str(err).startswith("vehicles (udpin://127.0.0.1:24000, ")  # the whole team, not one vehicle
+
+
+# --- the connect stage ------------------------------------------------------------------------------------------------
+class ConnectLink(FakeLink):
+    """A link as `connect` returns it: telemetry rates, health flags and a position sample."""
+
+    def __init__(self, index, missing=(), ned=(0.0, 0.0, -0.0), lat=np.nan, refuse=()):
+        super().__init__(index, ned=ned, armed=False, landed=LandedState.ON_GROUND)
+        self.state.lat, self.state.lon, self.state.abs_alt = lat, -83.0, 250.0
+        self.missing = list(missing)
+        self.telemetry = FakeTelemetry(refuse=refuse)
+
+    def health_missing(self):
+        return list(self.missing)
+
+    def error(self, stage, reason):
+        return FlightError(self.index, self.url, stage, str(reason))
+
+
+class FakeMavsdk:
+    """The systems one MAVSDK instance has heard (their ids)."""
+
+    def __init__(self, ids):
+        self.ids = list(ids)
+
+    def get_systems(self):
+        return [SimpleNamespace(get_system_id=lambda i=i: i) for i in self.ids]
+
+
+def connecting(scen, monkeypatch, links, leader=None, heard=None, leader_spec=None, **opts):
+    """A `_Flight` whose `connect` returns `links` (and `leader`), recording what it was asked."""
+    o = FlightOptions(**{"frame": "offsets", "offsets": [[0.0, 0.0]] * len(links), **opts})
+    o.health_timeout = 0.0  # below the options' range: a wait refuses on its first look, it never sleeps
+    f = flight(scen, n=len(links), opts=o, clock=FakeClock())
+    f.links, f.leader, f.world = [], None, None
+    if leader_spec is not None:
+        f.leader_spec = leader_spec
+    everyone = links + ([leader] if leader is not None else [])
+    f.mavsdk = FakeMavsdk(heard if heard is not None else [lk.system_id for lk in everyone])
+    asked = {}
+
+    def fake_connect(mavsdk, urls, timeout, leader_url=None, expected=None, window=0.0, clock=None):
+        asked.update(mavsdk=mavsdk, urls=urls, timeout=timeout, leader_url=leader_url, expected=expected,
+                     window=window, clock=clock)
+        return links, leader
+
+    monkeypatch.setattr(runtime, "connect", fake_connect)
+    return f, asked
+
+
+def test_connecting_asks_for_each_url_its_expected_id_then_checks_and_maps_every_vehicle(scen, monkeypatch):
+    links = [ConnectLink(k, ned=(1.0 * k, 2.0, -0.1)) for k in range(4)]
+    f, asked = connecting(scen, monkeypatch, links, connect_timeout=7.5, discovery_window=0.75, rate=10.0)
+    f._connect_and_check()
+    assert asked["mavsdk"] is f.mavsdk and asked["urls"] == URLS4 and asked["timeout"] == 7.5
+    assert asked["leader_url"] is None and asked["window"] == 0.75 and asked["clock"] is f.clock
+    assert asked["expected"] == [1, 2, 3, 4, 5]  # PX4 SITL's k + 1, then the leader's N + 1
+    assert f.links == links and f.leader is None
+    for lk in links:
+        assert lk.telemetry.asked == [("position", 20.0), ("ned", 20.0), ("landed", 5.0)]
+    assert isinstance(f.world, _World) and f.world.mode == "offsets"
+    x, _, _, _ = f._world_positions()
+    np.testing.assert_allclose(x, [[2.0, 0.0], [2.0, 1.0], [2.0, 2.0], [2.0, 3.0]])  # (east, north)
+
+
+def test_connecting_asks_for_the_configured_system_ids_and_the_leaders(scen, monkeypatch):
+    links = [ConnectLink(k) for k in range(4)]
+    leader = ConnectLink(None)
+    leader.system_id = 42
+    f, asked = connecting(scen, monkeypatch, links, leader=leader, system_ids=[11, 12, 13, 14], leader_system_id=42,
+                          leader_offset=[0.0, 0.0],
+                          leader_spec=LeaderSpec("vehicle", url="udpin://127.0.0.1:24099"))
+    f._connect_and_check()
+    assert asked["expected"] == [11, 12, 13, 14, 42] and asked["leader_url"] == "udpin://127.0.0.1:24099"
+    assert f.leader is leader
+    assert leader.telemetry.asked == [("position", 40.0), ("ned", 40.0), ("landed", 5.0)]  # the leader too
+
+
+def test_a_refused_rate_request_does_not_stop_the_connection(scen, monkeypatch):
+    links = [ConnectLink(k, refuse={"position", "ned", "landed"}) for k in range(4)]
+    f, _ = connecting(scen, monkeypatch, links)
+    f._connect_and_check()
+    assert f.world is not None
+
+
+def test_an_unhealthy_vehicle_is_refused_naming_its_missing_flags(scen, monkeypatch):
+    links = [ConnectLink(0), ConnectLink(1, missing=["is_home_position_ok", "is_armable"]), ConnectLink(2),
+             ConnectLink(3, missing=["is_armable"])]
+    f, _ = connecting(scen, monkeypatch, links)
+    with pytest.raises(FlightError) as err:
+        f._connect_and_check()
+    assert (err.value.vehicle, err.value.stage) == (1, "health")
+    assert err.value.reason == "not healthy: is_home_position_ok, is_armable still false after 0 s (also vehicle 3)"
+    assert f.world is None  # nothing mapped, nothing armed
+
+
+def test_a_leader_vehicle_need_not_be_armable(scen, monkeypatch):
+    links = [ConnectLink(k) for k in range(4)]
+    leader = ConnectLink(None, missing=["is_armable", "is_home_position_ok"])
+    f, _ = connecting(scen, monkeypatch, links, leader=leader, leader_offset=[0.0, 0.0],
+                      leader_spec=LeaderSpec("vehicle", url="udpin://127.0.0.1:24099"))
+    f._connect_and_check()
+    assert f.leader is leader and f.world is not None
+
+
+def test_a_vehicle_without_position_telemetry_in_the_frame_is_refused(scen, monkeypatch):
+    # offsets: a NED position is needed; vehicle 2 has only a global one
+    links = [ConnectLink(k) for k in range(4)]
+    links[2].state.ned, links[2].state.lat = (np.nan, np.nan, np.nan), 42.0
+    f, _ = connecting(scen, monkeypatch, links)
+    with pytest.raises(FlightError) as err:
+        f._connect_and_check()
+    assert (err.value.vehicle, err.value.stage, err.value.reason) == (2, "telemetry", "no position telemetry after 0 s")
+
+
+def test_in_the_geodetic_frame_a_global_position_is_needed_and_vehicle_0s_home_is_the_origin(scen, monkeypatch):
+    links = [ConnectLink(k, lat=42.0) for k in range(4)]
+    links[3].state.lat = np.nan  # only a NED position: not enough in the geodetic frame
+    f, _ = connecting(scen, monkeypatch, links, frame="geodetic", offsets=None)
+    with pytest.raises(FlightError, match="vehicle 3 .*telemetry: no position telemetry"):
+        f._connect_and_check()
+    links[3].state.lat = 42.0
+    f._connect_and_check()
+    assert f.world.mode == "geodetic"
+    assert (f.o.origin.lat, f.o.origin.lon, f.o.origin.alt) == (42.5, -83.25, 250.5)  # vehicle 0's home
+
+
+def test_a_leader_without_position_telemetry_is_refused(scen, monkeypatch):
+    links = [ConnectLink(k) for k in range(4)]
+    leader = ConnectLink(None, ned=(np.nan, np.nan, np.nan))
+    f, _ = connecting(scen, monkeypatch, links, leader=leader, leader_offset=[0.0, 0.0],
+                      leader_spec=LeaderSpec("vehicle", url="udpin://127.0.0.1:24099"))
+    with pytest.raises(FlightError) as err:
+        f._connect_and_check()
+    assert err.value.vehicle is None and err.value.stage == "telemetry"
+
+
+def test_a_system_heard_besides_the_vehicles_and_the_leader_is_refused(scen, monkeypatch):
+    links = [ConnectLink(k) for k in range(4)]
+    leader = ConnectLink(None)
+    leader.system_id = 5
+    spec = LeaderSpec("vehicle", url="udpin://127.0.0.1:24099")
+    # the leader's own id is claimed: heard, but not refused
+    f, _ = connecting(scen, monkeypatch, links, leader=leader, leader_offset=[0.0, 0.0], leader_spec=spec)
+    f._connect_and_check()
+    assert f.world is not None
+    f, _ = connecting(scen, monkeypatch, links, leader=leader, heard=[1, 2, 3, 4, 5, 8, 6], leader_offset=[0.0, 0.0],
+                      leader_spec=spec)
+    with pytest.raises(FlightError) as err:
+        f._connect_and_check()
+    assert (err.value.vehicle, err.value.stage) == (-1, "connect")
+    assert err.value.reason.startswith("system id(s) 6, 8 also speak on these URLs")
+    assert "leader: 5" in err.value.reason and f.world is None
+
+
+def test_a_bad_frame_is_found_after_the_checks_pass(scen, monkeypatch):
+    links = [ConnectLink(k) for k in range(4)]
+    f, _ = connecting(scen, monkeypatch, links)
+    f.o.offsets = [[0.0, 0.0]] * 3  # one offset short
+    with pytest.raises(FrameError, match="expected 4 finite"):
+        f._connect_and_check()
+
+
+# --- the plan ---------------------------------------------------------------------------------------------------------
+def test_the_world_frame_line_gives_the_origin_to_a_centimetre_or_says_offsets():
+    o = FlightOptions(origin=GeodeticOrigin(42.29361234, -83.7101, 270.456))
+    assert frame_description(o) == "geodetic, origin lat 42.2936123 lon -83.7101000 alt 270.46"
+    assert frame_description(FlightOptions(frame="offsets", offsets=[[0, 0]])) == "per-vehicle offsets"
+
+
+def test_the_plan_names_every_setting_every_vehicle_and_ends_with_the_checks(scen, monkeypatch):
+    import analysis.budget
+
+    budget = []
+    monkeypatch.setattr(analysis.budget, "preflight_budget_text",
+                        lambda s, law: budget.append((s, law)) or "BUDGET LINES")
+    o = FlightOptions(origin=GeodeticOrigin(42.0, -83.5, 270.0), rate=20.0, altitude=2.5, max_speed=2.0,
+                      duration=12.5, failsafe_action="land", telemetry_timeout=0.75, hold_time=3.0)
+    f = flight(scen, opts=o)
+    f.leader_spec = SimpleNamespace(describe=lambda: "LEADER", path=None)
+    pre = PreflightReport([Check("first", True, "1 < 2"), Check("second", False, "")])
+    x = np.array([[1.0, 2.0], [-3.456, 4.0], [0.0, 0.0], [10.125, -7.5]])
+    lines = f._plan(x, pre).split("\n")
+    assert lines[:4] == [
+        "formsafe fly: scenario flight-formation4, law robust, 4 vehicles, 20 Hz, z_h = 2.5 m, speed limit 1.5 m/s",
+        "  leader: LEADER",
+        "  world frame: geodetic, origin lat 42.0000000 lon -83.5000000 alt 270.00",
+        "  duration: 12.5 s; failsafe: land (telemetry timeout 0.75 s, hold 3 s), then land"]
+    assert lines[4:8] == [
+        "  vehicle 0: udpin://127.0.0.1:24000 (system 1) at x = (1.00, 2.00) m, goal offset [0.0, 8.0]",
+        "  vehicle 1: udpin://127.0.0.1:24001 (system 2) at x = (-3.46, 4.00) m, goal offset [0.0, -8.0]",
+        "  vehicle 2: udpin://127.0.0.1:24002 (system 3) at x = (0.00, 0.00) m, goal offset [8.0, 0.0]",
+        "  vehicle 3: udpin://127.0.0.1:24003 (system 4) at x = (10.12, -7.50) m, goal offset [-8.0, 0.0]"]
+    assert lines[8:] == ["BUDGET LINES", "pre-flight checks:", pre.text().split("\n")[0], pre.text().split("\n")[1]]
+    assert budget == [(f.s, "robust")]
+
+
+def test_the_plan_says_offsets_and_the_scenarios_duration(scen, monkeypatch):
+    import analysis.budget
+
+    monkeypatch.setattr(analysis.budget, "preflight_budget_text", lambda s, law: "B")
+    f = flight(scen, n=4)
+    lines = f._plan(np.zeros((4, 2)), PreflightReport()).split("\n")
+    assert lines[2] == "  world frame: per-vehicle offsets"
+    assert lines[3].startswith("  duration: 14 s; failsafe: hold (telemetry timeout 0.5 s, hold 2 s)")
+
+
+# --- the log's meta -----------------------------------------------------------------------------------------------------
+def test_the_logs_meta_holds_the_scenario_the_law_the_vehicles_the_options_and_the_checks(scen):
+    from analysis import __version__
+
+    params = SimpleNamespace(R=29.0, d_s=2.5, d_s_h=3.5, R_z=12.0, R_s=15.0, delta=3.0)
+    stack = SimpleNamespace(params=params, own_kind="kalman", human_kind="measurement")
+    o = FlightOptions(origin=GeodeticOrigin(42.0, -83.5, 270.25), rate=10.0)
+    f = flight(scen, opts=o, stack=stack)
+    f.leader_spec = SimpleNamespace(describe=lambda: "LEADER")
+    f.links[2].system_id = 33
+    pre = PreflightReport([Check("a", True, "1 < 2"), Check("b", False, "")])
+    meta = f._meta(pre)
+    assert set(meta) == {"scenario", "scenario_source", "scenario_sha256", "scenario_data", "law", "seed",
+                         "formsafe_version", "n_robots", "estimators", "params", "source", "vehicles",
+                         "flight_mode_names", "leader", "flight_options", "preflight"}
+    assert meta["scenario"] == "flight-formation4" and meta["scenario_source"] == scen.source
+    assert meta["scenario_sha256"] == scen.digest() and meta["scenario_data"] is scen.data
+    assert (meta["law"], meta["seed"], meta["formsafe_version"], meta["n_robots"]) == ("robust", 1, __version__, 4)
+    assert meta["estimators"] == {"own": "kalman", "human": "measurement"}
+    assert meta["params"] == {"R": 29.0, "d_s": 2.5, "d_s_h": 3.5, "R_z": 12.0, "R_s": 15.0, "delta": 3.0,
+                              "rho1": scen.rho1}
+    assert meta["source"] == "flight" and meta["leader"] == "LEADER"
+    assert meta["vehicles"] == [{"url": "udpin://127.0.0.1:24000", "system_id": 1},
+                                {"url": "udpin://127.0.0.1:24001", "system_id": 2},
+                                {"url": "udpin://127.0.0.1:24002", "system_id": 33},
+                                {"url": "udpin://127.0.0.1:24003", "system_id": 4}]
+    names = meta["flight_mode_names"]
+    assert names[int(FlightMode.OFFBOARD)] == "OFFBOARD" and names[int(FlightMode.HOLD)] == "HOLD"
+    assert len(names) == len(FlightMode) and all(isinstance(k, int) for k in names)
+    opts = meta["flight_options"]
+    assert set(opts) == {fl.name for fl in fields(FlightOptions)}
+    assert opts["origin"] == [42.0, -83.5, 270.25] and opts["rate"] == 10.0 and opts["frame"] == "geodetic"
+    assert meta["preflight"] == [{"name": "a", "ok": True, "detail": "1 < 2"}, {"name": "b", "ok": False, "detail": ""}]
+
+
+def test_the_meta_of_a_flight_without_an_origin_keeps_it_none(scen):
+    stack = SimpleNamespace(params=SimpleNamespace(R=1, d_s=1, d_s_h=1, R_z=1, R_s=1, delta=1), own_kind="o",
+                            human_kind="h")
+    f = flight(scen, stack=stack)
+    f.leader_spec = SimpleNamespace(describe=lambda: "L")
+    meta = f._meta(PreflightReport())
+    assert meta["flight_options"]["origin"] is None and meta["flight_options"]["frame"] == "offsets"
+    assert meta["flight_options"]["offsets"] == [[0.0, 0.0]] * 4 and meta["preflight"] == []
+
+
+# --- the formation's set-up and ending -----------------------------------------------------------------------------------
+class RecordingLog:
+    """A log that keeps a copy of each outcome it is closed with, and its events."""
+
+    def __init__(self):
+        self.closed, self.events = [], []
+
+    def close(self, outcome):
+        self.closed.append(dict(outcome))
+
+    def event(self, record):
+        self.events.append(record)
+
+    def arrays(self):
+        return {}
+
+
+class FakeWatch:
+    """`analysis.monitor.RunWatch`: what it was built and attached with, and its summary."""
+
+    built = []
+
+    def __init__(self, scenario, params, sink):
+        FakeWatch.built.append(self)
+        self.scenario, self.params, self.sink = scenario, params, sink
+        self.attached, self.finished = None, []
+
+    def attach(self, scenario, stack, flight=False):
+        self.attached = (scenario, stack, flight)
+
+    def finish(self, t):
+        self.finished.append(t)
+        return {"safe": True, "violations": 0}
+
+
+def formation(scen, monkeypatch, loop_does, landing=None):
+    """A `_Flight` whose formation loop is `loop_does(flight, log, loop)`, on a recording log and
+    watch, wall times 1000 s, 1003 s, 1004.5 s, ... and a landing that records what it is told."""
+    stack = SimpleNamespace(params="PARAMS")
+    f = flight(scen, stack=stack)
+    log = RecordingLog()
+    opened = []
+    monkeypatch.setattr(runtime, "_open_log", lambda out_dir, meta: opened.append((out_dir, meta)) or log)
+    FakeWatch.built.clear()
+    monkeypatch.setattr(runtime, "RunWatch", FakeWatch)
+    walls = iter([1000.0, 1003.0, 1004.5, 1006.0, 1007.0])
+    monkeypatch.setattr(runtime, "time", SimpleNamespace(time=lambda: next(walls)))
+    f._meta = lambda pre: {"meta of": pre}
+    f._run_loop = lambda log_, loop: loop_does(f, log_, loop)
+    landed = []
+    f._land_all = lambda lost, signals=None: landed.append((lost, signals, len(log.closed))) or (
+        landing if landing is not None else {"vehicle 0": {"landed": True}})
+    f.x_start = np.zeros((4, 2))
+    return f, log, opened, landed
+
+
+def test_the_formation_logs_what_flew_before_it_awaits_the_landing(scen, monkeypatch):
+    def loop_does(f, log, loop):
+        loop.k, loop.t, loop.stop_reason = 280, 14.0, "duration"
+        f.stop.count = 1  # a signal during the formation (already met by the loop)
+
+    f, log, opened, landed = formation(scen, monkeypatch, loop_does)
+    pre = PreflightReport()
+    res = f._formation(None, pre, "PLAN")
+    assert opened == [(None, {"meta of": pre})]
+    watch = FakeWatch.built[0]
+    assert (watch.scenario, watch.params) == (f.s, "PARAMS") and watch.attached == (f.s, f.stack, True)
+    assert watch.finished == [14.0]
+    first = log.closed[0]  # on disk before the landing: what flew, the landing in progress
+    assert first == {"completed": True, "stop_reason": "duration", "steps": 280, "landing": {}, "all_landed": True,
+                     "safe": True, "violations": 0, "landing_state": "in progress", "wall_time_s": 3.0}
+    assert landed == [(set(), 1, 1)]  # the log was closed once when the landing began
+    final = log.closed[1]
+    assert final == {"completed": True, "stop_reason": "duration", "steps": 280,
+                     "landing": {"vehicle 0": {"landed": True}}, "all_landed": True, "safe": True, "violations": 0,
+                     "wall_time_s": 4.5}
+    assert res.exit_code == 0 and res.outcome == final and res.plan == "PLAN" and res.preflight is pre
+    assert res.metrics is None and res.log_dir is None
+
+
+@pytest.mark.parametrize("failsafe, lost", [(Failsafe("link_lost", 2, 3.0, "lost"), {2}),
+                                            (Failsafe("telemetry_stale", 1, 3.0, "stale"), {1}),
+                                            (Failsafe("left_workspace", 3, 3.0, "left"), set()),
+                                            (Failsafe("violation", 0, 3.0, "close"), set())])
+def test_only_a_vehicle_whose_link_failed_is_landed_as_lost(scen, monkeypatch, failsafe, lost):
+    def loop_does(f, log, loop):
+        loop.k, loop.t, loop.failsafe = 60, 3.0, failsafe
+
+    f, log, _, landed = formation(scen, monkeypatch, loop_does, landing={"vehicle 0": {"landed": False}})
+    res = f._formation(None, PreflightReport(), "PLAN")
+    assert landed[0][0] == lost
+    assert log.closed[0]["stop_reason"] == failsafe.reason and log.closed[0]["failsafe"] == failsafe.as_dict()
+    assert res.exit_code == 5  # a failsafe (3), and a landing not confirmed
+
+
+def test_a_signal_while_the_log_is_written_still_ends_the_landing_wait(scen, monkeypatch):
+    """The landing wait counts the signals from before the log was closed: one that arrives
+    while the log is written is already a further signal for it."""
+    def loop_does(f, log, loop):
+        loop.stop_reason = "interrupted"
+        f.stop.count = 1
+
+    f, log, _, landed = formation(scen, monkeypatch, loop_does)
+    closing = log.close
+
+    def close_and_signal(outcome):
+        f.stop.count += 1
+        closing(outcome)
+
+    log.close = close_and_signal
+    f._formation(None, PreflightReport(), "PLAN")
+    assert landed[0][1] == 1
+
+
+def test_a_bug_in_the_formation_loop_lands_every_vehicle_and_is_raised(scen, monkeypatch):
+    def loop_does(f, log, loop):
+        loop.k = 3
+        raise ZeroDivisionError("bug")
+
+    f, log, _, landed = formation(scen, monkeypatch, loop_does)
+    seen = []
+    f._emergency_landing = lambda log_, loop, exc: seen.append((log_, loop.k, exc))
+    with pytest.raises(ZeroDivisionError):
+        f._formation(None, PreflightReport(), "PLAN")
+    assert seen[0][0] is log and seen[0][1] == 3 and str(seen[0][2]) == "bug"
+    assert landed == []  # the emergency landing did it
+
+
+def test_the_watchs_events_go_to_the_log_with_their_wall_time(scen, monkeypatch):
+    def loop_does(f, log, loop):
+        FakeWatch.built[0].sink({"kind": "violation", "t": 2.5})
+
+    f, log, _, _ = formation(scen, monkeypatch, loop_does)
+    f._formation(None, PreflightReport(), "PLAN")
+    assert log.events == [{"kind": "violation", "t": 2.5, "wall_time": 1003.0}]
+
+
+class ProgressBar:
+    def __init__(self):
+        self.closed = 0
+
+    def close(self):
+        self.closed += 1
+
+
+@pytest.mark.parametrize("fails", [False, True])
+def test_the_formation_runs_under_a_progress_bar_that_is_always_closed(scen, monkeypatch, fails):
+    asked, bar = [], ProgressBar()
+    monkeypatch.setattr(runtime, "progress_bar", lambda *a, **k: asked.append((a, k)) or bar)
+    f = flight(scen, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, duration=12.34))
+    f.progress = True
+    ran = []
+
+    def loop_ticks(log, loop, bar_):
+        ran.append((log, loop, bar_))
+        if fails:
+            raise RuntimeError("stopped")
+
+    f._loop_ticks = loop_ticks
+    loop = _Loop()
+    if fails:
+        with pytest.raises(RuntimeError):
+            f._run_loop("LOG", loop)
+    else:
+        f._run_loop("LOG", loop)
+    assert asked == [((True, 12.3, "formation", "s"), {"bar_format": "{desc}: {n:.1f}/{total} s |{bar}| {elapsed}"})]
+    assert ran == [("LOG", loop, bar)] and bar.closed == 1
+
+
+def test_without_progress_the_formation_has_no_bar(scen, monkeypatch):
+    asked = []
+    monkeypatch.setattr(runtime, "progress_bar", lambda enabled, *a, **k: asked.append(enabled) and None)
+    f = flight(scen)  # `fly` sets progress; a flight without it shows none
+    ran = []
+    f._loop_ticks = lambda log, loop, bar: ran.append(bar)
+    f._run_loop("LOG", _Loop())
+    assert asked == [False] and ran == [None]
+
+
+class LockstepRecorder(FakeClock):
+    def __init__(self):
+        super().__init__()
+        self.calls = []
+
+    def start_lockstep(self):
+        self.calls.append("start")
+
+    def stop_lockstep(self):
+        self.calls.append("stop")
+
+
+@pytest.mark.parametrize("fails", [False, True])
+def test_the_ticks_run_at_the_control_period_inside_the_clocks_lockstep(scen, fails):
+    clock = LockstepRecorder()
+    f = flight(scen, clock=clock, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, rate=8.0, duration=5.0))
+    ran = []
+
+    def ticks(log, loop, bar, clock_, period, duration):
+        ran.append((log, loop, bar, clock_, period, duration, list(clock.calls)))
+        if fails:
+            raise RuntimeError("stopped")
+
+    f._ticks = ticks
+    loop = _Loop()
+    if fails:
+        with pytest.raises(RuntimeError):
+            f._loop_ticks("LOG", loop, "BAR")
+    else:
+        f._loop_ticks("LOG", loop, "BAR")
+    assert ran == [("LOG", loop, "BAR", clock, 0.125, 5.0, ["start"])]
+    assert clock.calls == ["start", "stop"]  # stopped on every path: simulated vehicles move on
+
+
+# --- the flight's own settings ----------------------------------------------------------------------------------------
+def new_flight(scen, opts=None, seed=None):
+    return runtime._Flight(scen, URLS4, LeaderSpec("trajectory", path=getattr(scen, "human_path", None)), "robust",
+                           opts or FlightOptions(), SimpleNamespace(), None, print, seed, None, FakeStop(), FakeClock())
+
+
+def test_a_flight_starts_with_no_vehicles_the_scenarios_seed_and_the_smaller_speed_limit(scen):
+    f = new_flight(scen)
+    assert f.links == [] and f.leader is None and f.urls == URLS4
+    assert f.seed == 7  # the scenario's
+    assert f.max_speed == 1.5  # the scenario's 1.5 m/s below the options' 2 m/s
+    np.testing.assert_allclose(f.x0, [0.1, 0.1])
+    assert new_flight(scen, FlightOptions(max_speed=1.0)).max_speed == 1.0
+    # a scenario without a speed limit of its own: the options'
+    unlimited = SimpleNamespace(get={"seed": 5, "robots.max_speed": None, "workspace.x0": [1.0, 2.0]}.get)
+    f = new_flight(unlimited, FlightOptions(max_speed=1.75))
+    assert f.max_speed == 1.75 and f.seed == 5
+
+
+def test_a_given_seed_wins_and_seeds_the_measurement_noise(scen):
+    a, b, c = new_flight(scen, seed=3), new_flight(scen, seed=np.int64(3)), new_flight(scen, seed=4)
+    assert a.seed == 3 and type(b.seed) is int
+    first = a.rng.normal(size=4)
+    np.testing.assert_array_equal(first, b.rng.normal(size=4))
+    assert not np.array_equal(first, c.rng.normal(size=4))
+    d, e = new_flight(scen), new_flight(scen, seed=7)  # no seed: the scenario's 7
+    np.testing.assert_array_equal(d.rng.normal(size=4), e.rng.normal(size=4))
+
+
+# --- fly: its refusals before anything connects, and what it hands the flight ------------------------------------------
+class Spy:
+    """`fly`'s collaborators: the MAVSDK instance, the control stack and the flight, recorded."""
+
+    def __init__(self, monkeypatch, run=None):
+        self.made, self.destroyed, self.stacks, self.flights = 0, 0, [], []
+        spy = self
+
+        def new_mavsdk():
+            spy.made += 1
+            return SimpleNamespace(destroy=lambda: setattr(spy, "destroyed", spy.destroyed + 1))
+
+        def control_stack(scenario, law, qp_filter=None):
+            if law == "no-such-law":
+                raise ValueError("unknown law 'no-such-law'")
+            spy.stacks.append((scenario, law, qp_filter))
+            return SimpleNamespace(name="STACK")
+
+        class Flight:
+            def __init__(self, *args):
+                (self.scenario, self.urls, self.leader, self.law, self.opts, self.stack, self.mavsdk, self.echo,
+                 self.seed, self.hook, self.stop, self.clock) = args
+                self.raising_at_start = self.stop.raising
+                spy.flights.append(self)
+
+            def run(self, out_dir, dry_run, force):
+                self.ran = (out_dir, dry_run, force, self.progress)
+                if run is not None:
+                    return run(self)
+                return "RESULT"
+
+        monkeypatch.setattr(runtime, "new_mavsdk", new_mavsdk)
+        monkeypatch.setattr(runtime, "ControlStack", control_stack)
+        monkeypatch.setattr(runtime, "_Flight", Flight)
+
+
+def trajectory(scen):
+    return LeaderSpec("trajectory", path=scen.human_path)
+
+
+def test_fly_hands_the_flight_everything_it_was_given(scen, monkeypatch):
+    spy = Spy(monkeypatch)
+    echo, hook, qp, clock = (lambda s: None), (lambda *a: a), object(), FakeClock()
+    opts = FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, max_speed=1.0)
+    res = runtime.fly(scen, URLS4, trajectory(scen), law="nominal", options=opts, out_dir="OUT", dry_run=True,
+                      force=True, seed=11, measurement_hook=hook, qp_filter=qp, echo=echo, progress="lines",
+                      clock=clock)
+    assert res == "RESULT" and spy.made == 1 and spy.destroyed == 1
+    fl = spy.flights[0]
+    assert fl.urls == URLS4 and fl.law == "nominal" and fl.opts is opts and fl.stack.name == "STACK"
+    assert fl.echo is echo and fl.seed == 11 and fl.hook is hook and fl.clock is clock
+    assert fl.ran == ("OUT", True, True, "lines")
+    assert fl.raising_at_start is True  # until the formation a signal ends a setup stage at once
+    flown, law, qp_seen = spy.stacks[0]
+    assert law == "nominal" and qp_seen is qp
+    assert flown.get("robots.max_speed") == 1.0 and fl.scenario is flown  # the flight's own speed limit
+
+
+def test_fly_defaults_to_the_scenarios_law_and_the_default_clock(scen, monkeypatch):
+    spy = Spy(monkeypatch)
+    sentinel = FakeClock()
+    monkeypatch.setattr(runtime, "default_clock", lambda: sentinel)
+    runtime.fly(scen, URLS4, trajectory(scen), echo=lambda s: None)
+    fl = spy.flights[0]
+    assert fl.law == "robust" and spy.stacks[0][1] == "robust" and spy.stacks[0][2] is None
+    assert fl.clock is sentinel and fl.seed is None and fl.hook is None
+    assert fl.ran == (None, False, False, False)
+
+
+def test_the_mavsdk_instance_is_destroyed_when_the_flight_raises(scen, monkeypatch):
+    def run(fl):
+        raise RuntimeError("bug")
+
+    spy = Spy(monkeypatch, run=run)
+    with pytest.raises(RuntimeError, match="bug"):
+        runtime.fly(scen, URLS4, trajectory(scen), echo=lambda s: None)
+    assert spy.destroyed == 1
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"law": "no-such-law"}, "unknown law 'no-such-law'"),
+    ({"options": FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, system_ids=[1, 2])},
+     "flight.system_ids = [1, 2]: expected 4 ids, one per vehicle"),
+])
+def test_bad_input_is_refused_before_anything_connects(scen, monkeypatch, kwargs, message):
+    spy = Spy(monkeypatch)
+    res = runtime.fly(scen, URLS4, trajectory(scen), echo=lambda s: None, **kwargs)
+    assert res.exit_code == 2 and res.outcome == {"completed": False, "stop_reason": "bad_input", "message": message}
+    assert spy.made == 0 and spy.flights == []
