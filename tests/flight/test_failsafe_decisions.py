@@ -1163,12 +1163,16 @@ def test_a_ticks_record_holds_each_robots_own_distances_and_ages(scen):
     np.testing.assert_allclose(r["rho1"], [0.5] * 3)
     np.testing.assert_allclose(r["v_meas"], [[-0.2, 0.3]] * 3)
     assert np.isnan(r["x_hat"]).all() and np.isnan(r["V"]).all() and not r["saturated"].any()
+    assert np.isnan(r["human_hat"]).all() and np.isnan(r["human_vel_hat"]).all() and np.isnan(r["u_law"]).all()
+    np.testing.assert_array_equal(r["flight_mode"], [int(FlightMode.OFFBOARD)] * 3)
+    np.testing.assert_array_equal(r["command_replaced"], [False] * 3)
     rec = SimpleNamespace(x_hat=x + 0.2, human_hat=xh + 0.1, human_vel_hat=np.zeros(2),
                           record=lambda: {"u_law": u * 2, "V": np.ones(3), "saturated": np.array([True, False, False]),
                                           "u_cmd": "the stack's"})
     r = f._record(2.0, PHASE_FORMATION, x, x, xh, np.zeros(2), rec, u, np.ones(3), np.full(3, 10.0), 10.0,
                   np.zeros(3), np.ones(3, bool), samples)
     np.testing.assert_allclose(r["x_hat"], x + 0.2)
+    np.testing.assert_allclose(r["human_hat"], xh + 0.1)
     assert r["u_cmd"] is u  # what was sent, not what the stack proposed
     np.testing.assert_allclose(r["u_law"], u * 2)
 

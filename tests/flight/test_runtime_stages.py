@@ -697,3 +697,445 @@ def test_bad_input_is_refused_before_anything_connects(scen, monkeypatch, kwargs
     res = runtime.fly(scen, URLS4, trajectory(scen), echo=lambda s: None, **kwargs)
     assert res.exit_code == 2 and res.outcome == {"completed": False, "stop_reason": "bad_input", "message": message}
     assert spy.made == 0 and spy.flights == []
+
+
+# --- the stages in order: what each hands the next --------------------------------------------------------------------
+class Stages:
+    """`_Flight.run` with its stages replaced by recorders: the measured start, the pre-flight
+    checks (given), the plan, arming (or its failure) and the formation."""
+
+    def __init__(self, scen, monkeypatch, failures=(), arm=None):
+        self.f = f = flight(scen)
+        self.x = np.arange(8.0).reshape(4, 2)
+        self.pre = PreflightReport([Check("ok", True, "")] + [Check(n, False, "") for n in failures])
+        self.got = {}
+        f.stack = SimpleNamespace(qp_filter="QP")
+        f.leader_spec = SimpleNamespace(path="PATH", describe=lambda: "L")
+        f._connect_and_check = lambda: None
+        f._world_positions = lambda: (self.x, "ALT", "STAMPS", "SAMPLES")
+
+        def preflight(s, law, x_start, path, qp):
+            self.got["preflight"] = (s, law, x_start, path, qp)
+            return self.pre
+
+        monkeypatch.setattr(runtime, "preflight_checks", preflight)
+        f._plan = lambda x_start, pre: self.got.setdefault("plan", (x_start, pre)) and "THE PLAN"
+        f.echoed = []
+        f.echo = f.echoed.append
+        f._land_all = lambda lost, signals=None: {"vehicle 0": {"landed": True}}
+
+        def arming():
+            if arm is not None:
+                raise arm
+
+        f._arm_takeoff_offboard = arming
+        f._formation = lambda out_dir, pre, plan: ("FORMATION", out_dir, pre, plan)
+
+
+def test_the_measured_start_goes_to_the_checks_and_the_plan_and_the_plan_is_echoed(scen, monkeypatch):
+    st = Stages(scen, monkeypatch)
+    res = st.f.run("OUT", False, False)
+    assert res == ("FORMATION", "OUT", st.pre, "THE PLAN")
+    s, law, x_start, path, qp = st.got["preflight"]
+    assert s is st.f.s and law == "robust" and x_start is st.x and path == "PATH" and qp == "QP"
+    assert st.got["plan"] == (st.x, st.pre) and st.f.echoed == ["THE PLAN"]
+    assert st.f.x_start is st.x
+
+
+def test_a_dry_run_returns_the_checks_the_plan_and_the_measured_start(scen, monkeypatch):
+    st = Stages(scen, monkeypatch, failures=["b", "c"])
+    res = st.f.run(None, True, False)
+    assert res.exit_code == 4 and res.preflight is st.pre and res.plan == "THE PLAN" and res.x_start is st.x
+    assert res.outcome["message"] == "nothing armed; pre-flight checks failed: b; c"
+    res = Stages(scen, monkeypatch).f.run(None, True, False)
+    assert res.exit_code == 0 and res.outcome["completed"] is True
+
+
+def test_a_refused_flight_returns_every_failed_check_the_plan_and_the_start(scen, monkeypatch):
+    st = Stages(scen, monkeypatch, failures=["b", "c"])
+    res = st.f.run(None, False, False)
+    assert res.exit_code == 4 and res.outcome["message"] == "b; c (use --force to fly anyway)"
+    assert res.preflight is st.pre and res.plan == "THE PLAN" and res.x_start is st.x
+
+
+def test_a_failed_arming_returns_its_message_the_landing_the_checks_and_the_plan(scen, monkeypatch):
+    st = Stages(scen, monkeypatch, arm=FlightError(1, "udpin://x:2", "arm", "not armed"))
+    res = st.f.run(None, False, False)
+    assert res.exit_code == 3 and res.preflight is st.pre and res.plan == "THE PLAN"
+    assert res.outcome == {"completed": False, "stop_reason": "setup",
+                           "message": "vehicle 1 (udpin://x:2): arm: not armed",
+                           "landing": {"vehicle 0": {"landed": True}}}
+
+
+def test_an_interrupted_arming_returns_its_landing_the_checks_and_the_plan(scen, monkeypatch):
+    from analysis.signals import StopFlag
+
+    st = Stages(scen, monkeypatch, arm=KeyboardInterrupt())
+    st.f.stop = StopFlag()
+    res = st.f.run(None, False, False)
+    assert res.exit_code == 130 and res.preflight is st.pre and res.plan == "THE PLAN"
+    assert res.outcome == {"completed": False, "stop_reason": "interrupted",
+                           "message": "interrupted (Ctrl-C) during arming/take-off",
+                           "landing": {"vehicle 0": {"landed": True}}}
+    assert st.f.echoed[-1] == "interrupted (Ctrl-C) before the formation: landing every vehicle"
+
+
+# --- one tick: what each part of it is given ------------------------------------------------------------------------
+class Bar:
+    def __init__(self):
+        self.n, self.seen = 0.0, []
+
+    def update(self, delta):
+        self.n += delta
+        self.seen.append(self.n)
+
+
+def test_each_tick_hands_its_measurements_to_the_checks_and_the_step(scen):
+    clock = FakeClock(t=50.0)
+    o = FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, rate=20.0, duration=0.3, hold_time=0.2)
+    f = flight(scen, opts=o, clock=clock)
+    x, alt, stamps, samples = np.ones((4, 2)), np.full(4, 2.0), np.full(4, 49.9), ["S"] * 4
+    f._world_positions = lambda: (x, alt, stamps, samples)
+    checked, steps = [], []
+
+    def check_links(now, stamps_, t):
+        checked.append(("links", now, stamps_, t))
+        return Failsafe("link_lost", 1, t, "lost") if t >= 0.2 - 1e-9 else None
+
+    f._check_links = check_links
+    f._check_workspace = lambda x_, t: checked.append(("workspace", x_, t)) and None
+    f._step = lambda *args: steps.append(args) or setattr(args[1], "retreating", False)  # nobody backs away
+    bar, loop = Bar(), _Loop()
+    f._ticks("LOG", loop, bar, clock, 0.05, 0.3)
+    assert checked[0] == ("links", 50.0, stamps, 0.0) and checked[1] == ("workspace", x, 0.0)
+    assert checked[2][0] == "links" and checked[2][1] == pytest.approx(50.05) and checked[2][2] is stamps
+    log, loop_, t, now, period, x_, alt_, stamps_, samples_ = steps[1]
+    assert (log, loop_, period, x_, alt_, stamps_, samples_) == ("LOG", loop, 0.05, x, alt, stamps, samples)
+    assert t == pytest.approx(0.05) and now == pytest.approx(50.05)
+    # the bar in tenths of a second, at most the formation's duration while the failsafe phase goes on
+    assert steps[-1][2] > 0.3 + 1e-6  # the failsafe phase outlives the duration
+    assert all(abs(10 * n - round(10 * n)) < 1e-9 for n in bar.seen) and bar.seen[2] == pytest.approx(0.1)
+    assert bar.n == pytest.approx(0.3) and bar.seen == sorted(bar.seen)
+
+
+class TickStack:
+    """A control stack that records what it is given and proposes a fixed command."""
+
+    def __init__(self, n, fail=False):
+        self.params = SimpleNamespace(d_s_h=1.0)
+        self.rho1, self.own, self.fail, self.got = 0.5, SimpleNamespace(cov=np.zeros((n, 2, 2))), fail, []
+        self.qp_filter = None
+
+    def advance(self, u, h):
+        self.got.append(("advance", h))
+
+    def reset(self, z_own, z_hp, z_hv):
+        self.got.append(("reset", z_own, z_hp, z_hv))
+
+    def command(self):
+        if self.fail:
+            raise RuntimeError("boom")
+        n = len(self.own.cov)
+        return SimpleNamespace(u_cmd=np.full((n, 2), 0.1), extras={}, x_hat=np.zeros((n, 2)), human_hat=np.zeros(2),
+                               human_vel_hat=np.zeros(2), record=lambda: {"u_law": np.zeros((n, 2)), "V": np.zeros(n),
+                                                                          "saturated": np.zeros(n, bool)})
+
+
+class RowLog:
+    def __init__(self):
+        self.rows = []
+
+    def append(self, r):
+        self.rows.append(r)
+
+
+def stepping(scen, fail=False):
+    stack = TickStack(4, fail=fail)
+    f = flight(scen, stack=stack)
+    hooked, monitored = [], []
+    z_hv_hooked = np.full((4, 2), 0.25)
+
+    def hook(t, z_own, z_hp, z_hv):
+        hooked.append((t, z_own.copy(), z_hp.shape, z_hv.shape))
+        return z_own + 1.0, z_hp, z_hv_hooked
+
+    f.hook = hook
+    f._leader_truth = lambda t: (np.array([-10.0, 0.0]), np.array([0.5, 0.0]))
+    f._monitor = lambda *args: monitored.append(args)
+    return f, stack, hooked, monitored, z_hv_hooked
+
+
+def test_a_step_hands_the_hooks_measurements_to_the_stack_and_the_true_positions_to_the_monitor(scen):
+    f, stack, hooked, monitored, z_hv = stepping(scen)
+    x = np.array([[0.0, 8.0], [0.0, -8.0], [8.0, 0.0], [-8.0, 0.0]])
+    loop = _Loop()
+    f._step(RowLog(), loop, 0.5, 100.5, 0.05, x, np.full(4, 2.0), np.full(4, 100.4),
+            [lk.sample() for lk in f.links])
+    t, z_own, hp_shape, hv_shape = hooked[0]
+    assert t == 0.5 and np.array_equal(z_own, x) and hp_shape == (4, 2) and hv_shape == (4, 2)
+    _, own_seen, _, hv_seen = stack.got[0]
+    np.testing.assert_array_equal(own_seen, x + 1.0)
+    assert hv_seen is z_hv  # the hook's human velocity measurements, not the drawn ones
+    assert loop.initialised is True and loop.failsafe is None
+    loop_, t_, x_, xh, rec, u, vh = monitored[0]
+    assert loop_ is loop and t_ == 0.5 and x_ is x and rec is not None
+    np.testing.assert_array_equal(xh, [-10.0, 0.0])
+    np.testing.assert_array_equal(vh, [0.5, 0.0])
+
+
+def test_a_failed_control_step_raises_its_failsafe_and_leaves_the_filter_uninitialised(scen):
+    f, stack, _, monitored, _ = stepping(scen, fail=True)
+    loop = _Loop()
+    f._step(RowLog(), loop, 0.5, 100.5, 0.05, np.zeros((4, 2)), np.full(4, 2.0), np.full(4, 100.4),
+            [lk.sample() for lk in f.links])
+    assert loop.initialised is False  # the next step resets the estimators again
+    assert loop.failsafe == Failsafe("control_error", None, 0.5, "control step failed: RuntimeError: boom")
+
+
+# --- the runtime monitor: what it reads ---------------------------------------------------------------------------------
+class MonitorWatch:
+    def __init__(self, found=()):
+        self.observed, self.sampled = [], []
+        self.found = list(found)
+        watch = self
+        self.monitor = SimpleNamespace(observe=lambda *a: watch.observed.append(a) or watch.found)
+
+    def sample(self, *a):
+        self.sampled.append(a)
+
+
+def test_the_monitor_observes_the_measured_positions_and_the_estimates_then_assures(scen):
+    f = flight(scen)
+    f.watch = MonitorWatch()
+    assured = []
+    f._assure = lambda *a: assured.append(a)
+    x, xh, vh = np.full((4, 2), 2.0), np.array([1.0, -1.0]), np.array([0.5, 0.0])
+    u = np.full((4, 2), 0.3)
+    rec = SimpleNamespace(x_hat=np.full((4, 2), 2.1), human_hat=np.array([1.1, -0.9]),
+                          human_vel_hat=np.full((4, 2), 0.4))
+    loop = _Loop()
+    f._monitor(loop, 3.0, x, xh, rec, u, vh)
+    t, x_, xh_, x_hat, human_hat = f.watch.observed[0]
+    assert t == 3.0 and x_ is x and xh_ is xh and x_hat is rec.x_hat and human_hat is rec.human_hat
+    assert assured == [(loop, 3.0, x, xh, vh, rec, u)]
+    f._monitor(loop, 3.5, x, xh, None, u, vh)
+    assert f.watch.observed[1][3:] == (None, None)
+    _, _, u_, vh_hat, _ = f.watch.sampled[1]
+    assert u_ is u and vh_hat.shape == u.shape and not vh_hat.any()  # no estimate: a human at rest
+
+
+def test_a_violation_raises_its_failsafe_at_its_time_with_its_description(scen):
+    class V:
+        robots = [3, 1]
+
+        def describe(self):
+            return "robots 3 and 1 at 1.9 m < d_s = 2.1 m"
+
+    f = flight(scen, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, on_violation="hold"))
+    f.watch = MonitorWatch(found=[V()])
+    loop = _Loop()
+    f._observe(loop, 6.5, np.zeros((4, 2)), np.zeros(2), None)
+    assert loop.failsafe == Failsafe("violation", 3, 6.5, "robots 3 and 1 at 1.9 m < d_s = 2.1 m")
+
+
+# --- the geodetic frame -------------------------------------------------------------------------------------------------
+def test_the_geodetic_frame_maps_the_global_position_and_stamps_with_its_arrival():
+    origin = GeodeticOrigin(42.2936, -83.7101, 270.0)
+    o = FlightOptions(origin=origin)
+    w = _World(o, [FakeLink(0)], None)
+    lat, lon, alt = origin.to_geodetic(np.array([3.0, -4.0]), alt=2.0)  # 2 m up: the height is passed on too
+    s = Sample(t_global=7.5, t_ned=6.0, lat=lat, lon=lon, abs_alt=alt, ned=(100.0, 100.0, -2.0))
+    np.testing.assert_allclose(w.position(s, 0), [3.0, -4.0], atol=1e-6)  # not the NED position
+    assert w.stamp(s) == 7.5  # the global position's arrival time, not the NED one
+    offsets = _World(FlightOptions(frame="offsets", offsets=[[0, 0]]), [FakeLink(0)], None)
+    assert offsets.stamp(s) == 6.0
+
+
+def test_without_an_origin_vehicle_0s_home_becomes_it():
+    links = [ConnectLink(0), ConnectLink(1)]
+    links[0].telemetry = FakeTelemetry(home=(42.25, -83.5, 261.5))
+    links[1].telemetry = FakeTelemetry(home=(10.0, 10.0, 10.0))
+    o = FlightOptions()
+    w = _World(o, links, None)
+    assert (w.origin.lat, w.origin.lon, w.origin.alt) == (42.25, -83.5, 261.5) and o.origin is w.origin
+
+
+# --- the results: metrics and where they are written -------------------------------------------------------------------
+def test_a_flight_with_an_out_dir_reads_its_log_back_and_writes_its_metrics(scen, monkeypatch, tmp_path):
+    read, computed = [], []
+    monkeypatch.setattr(runtime, "read_log", lambda folder: read.append(folder) or ({}, {"t": np.arange(3.0)}))
+    monkeypatch.setattr(runtime, "_metrics", lambda s, law, seed, arrays, outcome: computed.append(
+        (s, law, seed, arrays, outcome)) or {"steps": 3, "law": law})
+    f = flight(scen)
+    f.x_start = np.ones((4, 2))
+    outcome = {"stop_reason": "duration", "all_landed": True}
+    pre = PreflightReport()
+    res = f._finish(RecordingLog(), tmp_path, outcome, pre, "PLAN")
+    assert read == [tmp_path / "log"] and res.log_dir == tmp_path / "log"
+    s, law, seed, arrays, outcome_ = computed[0]
+    assert s is f.s and law == "robust" and seed == 1 and outcome_ is outcome
+    np.testing.assert_array_equal(arrays["t"], [0.0, 1.0, 2.0])
+    assert (tmp_path / "metrics.json").read_text() == '{\n  "law": "robust",\n  "steps": 3\n}\n'
+    assert res.metrics == {"steps": 3, "law": "robust"} and res.arrays is arrays
+    assert res.outcome is outcome and res.preflight is pre and res.plan == "PLAN" and res.x_start is f.x_start
+
+
+def test_a_flight_in_memory_computes_its_metrics_from_the_logs_arrays(scen, monkeypatch):
+    computed = []
+    monkeypatch.setattr(runtime, "_metrics", lambda s, law, seed, arrays, outcome: computed.append(
+        (s, law, seed, arrays, outcome)) or {"m": 1})
+    f = flight(scen)
+    f.x_start = None  # never measured: the flight stopped before
+    arrays = {"t": np.zeros(2)}
+    log = RecordingLog()
+    log.arrays = lambda: arrays
+    outcome = {"stop_reason": "duration", "all_landed": True}
+    res = f._finish(log, None, outcome, PreflightReport(), "PLAN")
+    assert computed == [(f.s, "robust", 1, arrays, outcome)]
+    assert res.metrics == {"m": 1} and res.arrays is arrays and res.log_dir is None
+    plain = SimpleNamespace(close=lambda o: None)  # a log that keeps no arrays
+    res = f._finish(plain, None, outcome, PreflightReport(), "PLAN")
+    assert res.metrics is None and res.arrays == {} and len(computed) == 1
+
+
+def test_the_metrics_replace_non_finite_numbers_by_null_with_their_reasons(scen, monkeypatch):
+    import analysis.metrics
+
+    got = []
+    made = {"rmse": np.float64(np.nan), "steps": np.int64(3), "null_reasons": {"own_error": "no truth in a flight"}}
+    monkeypatch.setattr(analysis.metrics, "flight_metrics",
+                        lambda s, law, seed, arrays, outcome: got.append((s, law, seed, arrays, outcome)) or made)
+    m = runtime._metrics("S", "robust", 5, {"t": 1}, {"o": 1})
+    assert got == [("S", "robust", 5, {"t": 1}, {"o": 1})]
+    assert m == {"rmse": None, "steps": 3, "null_reasons": {"own_error": "no truth in a flight",
+                                                             "rmse": "nan (not a number JSON can hold)"}}
+    monkeypatch.setattr(analysis.metrics, "flight_metrics", lambda *a: {"steps": 3})
+    assert runtime._metrics("S", "robust", 5, {}, {}) == {"steps": 3}  # nothing null: no reasons
+
+
+def test_the_log_on_disk_is_chunked_at_most_every_second_and_every_10000_steps(tmp_path):
+    log = runtime._open_log(tmp_path, {"a": 1})
+    assert log.folder == tmp_path / "log" and log.chunk_steps == 10_000 and log.flush_seconds == 1.0
+    log.close({"completed": True})
+
+
+# --- landing and arming details ------------------------------------------------------------------------------------------
+class CountingTime:
+    """`time` for `_land_all`: each look at the monotonic clock is 0.5 s after the last; no sleep."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def monotonic(self):
+        self.t += 0.5
+        return self.t
+
+    def sleep(self, s):
+        pass
+
+
+class HoveringLink(FakeLink):
+    """Reports ON_GROUND after the landing command while still `height` m up (a landing detector's
+    early call, or a vehicle on a roof)."""
+
+    def __init__(self, index, height):
+        super().__init__(index)
+        self.height = height
+
+    def sample(self):
+        if self.landing:
+            self.state.landed, self.state.ned, self.state.rel_alt = LandedState.ON_GROUND, (0, 0, -self.height), \
+                self.height
+        return self.state
+
+
+def test_a_touchdown_is_on_the_ground_below_30_cm_then_the_disarm_is_awaited(scen, monkeypatch):
+    monkeypatch.setattr(runtime, "time", CountingTime())
+    links = [FakeLink(0), HoveringLink(1, 0.3), HoveringLink(2, 0.29)]
+    f = flight(scen, n=3, links=links, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 3, land_timeout=20.0))
+    infos = f._land_all(set())
+    assert infos["vehicle 1"]["landed"] is False  # 0.3 m up is not down
+    assert infos["vehicle 2"]["landed"] is True and infos["vehicle 2"]["disarmed"] is False  # it never disarms
+    v0 = infos["vehicle 0"]
+    assert v0["landed"] is True and v0["disarmed"] is True
+    assert 0.0 < v0["time_to_land"] <= v0["time_to_disarm"] < 20.0
+
+
+def test_a_vehicle_whose_landing_command_fails_is_recorded_with_its_url_and_error(scen):
+    f = flight(scen, n=2, links=[FakeLink(0), FakeLink(1)])
+    commanding = f._command_landing
+
+    def command(lk, lost):
+        if lk.index == 1:
+            raise RuntimeError("link gone")
+        return commanding(lk, lost)
+
+    f._command_landing = command
+    infos = f._land_all(set())
+    assert infos["vehicle 1"] == {"url": "udpin://127.0.0.1:24001", "error": "link gone", "landed": False}
+    assert infos["vehicle 0"]["landed"] is True
+
+
+def test_a_vehicle_that_never_armed_is_landed_and_disarmed_as_it_stands(scen):
+    lk = FakeLink(0, armed=False, landed=LandedState.ON_GROUND, ned=(0, 0, -0.05))
+    lk.arm_requested = False
+    info = flight(scen, n=1, links=[lk])._command_landing(lk, set())
+    assert info == {"url": lk.url, "commanded": False, "landed": True, "time_to_land": 0.0,
+                    "final_altitude": pytest.approx(0.05), "disarmed": True}
+
+
+def test_each_arming_stage_names_itself_when_it_fails(scen):
+    from test_failsafe_decisions import ArmingLink
+
+    def fails(refuse_at, **opts):
+        links = [ArmingLink(0), ArmingLink(1)]
+        o = FlightOptions(frame="offsets", offsets=[[0, 0]] * 2, altitude=2.5)
+        for k, v in opts.items():
+            setattr(o, k, v)  # 0 s bounds: a wait refuses on its first look
+        refuse_at(links[1])
+        f = flight(scen, n=2, links=links, opts=o)
+        with pytest.raises(FlightError) as err:
+            f._arm_takeoff_offboard()
+        return err.value
+
+    def no_altitude(lk):
+        def refuse(h):
+            raise RuntimeError("DENIED")
+        lk.action.set_takeoff_altitude = refuse
+
+    err = fails(no_altitude)
+    assert (err.vehicle, err.stage, err.reason) == (1, "takeoff altitude", "DENIED")
+
+    def never_armed(lk):
+        lk.action.arm = lambda: lk.asked.append("arm")
+
+    err = fails(never_armed, arm_timeout=0.0)
+    assert (err.vehicle, err.stage, err.reason) == (1, "arm", "not armed after 0 s")
+
+    def no_takeoff(lk):
+        def refuse():
+            raise RuntimeError("TAKEOFF DENIED")
+        lk.action.takeoff = refuse
+
+    err = fails(no_takeoff)
+    assert (err.vehicle, err.stage, err.reason) == (1, "takeoff rejected", "TAKEOFF DENIED")
+
+    def stays_low(lk):
+        lk.action.takeoff = lambda: setattr(lk.state, "rel_alt", 1.25)
+
+    err = fails(stays_low, takeoff_timeout=0.0)
+    assert (err.vehicle, err.stage, err.reason) == (1, "takeoff", "altitude 1.25 m below z_h = 2.5 after 0 s")
+
+
+def test_several_bad_urls_are_named_together(scen):
+    res = runtime.fly(scen, ["bogus", URLS4[1], "nonsense", URLS4[3]], trajectory(scen), echo=lambda s: None)
+    assert res.exit_code == 2
+    first, second = res.outcome["message"].split("; vehicle 2: ")
+    assert first.startswith("vehicle 0: 'bogus': not a MAVSDK connection URL (schemes: udpin://, ")
+    assert second.startswith("'nonsense': not a MAVSDK connection URL")
+
+
+def test_setpoints_sent_are_flags(scen):
+    f = flight(scen, n=2, links=[FakeLink(0), FakeLink(1, fail_send=True)])
+    sent, _ = f._send(np.zeros((2, 2)), np.zeros(2), None, np.zeros(2))
+    assert sent.dtype == bool and sent.tolist() == [True, False]
