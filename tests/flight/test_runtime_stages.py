@@ -11,6 +11,7 @@ their first look (a timeout of 0 s): nothing sleeps."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import fields
 from types import SimpleNamespace
 
@@ -1021,17 +1022,18 @@ def test_the_log_on_disk_is_chunked_at_most_every_second_and_every_10000_steps(t
 
 # --- landing and arming details ------------------------------------------------------------------------------------------
 class CountingTime:
-    """`time` for `_land_all`: each look at the monotonic clock is 0.5 s after the last; no sleep."""
+    """`time` for `_land_all`: each look at the monotonic clock is 0.5 s after the last (from
+    1000 s: a boot long ago), and a sleep only records how long it was asked to be."""
 
     def __init__(self):
-        self.t = 0.0
+        self.t, self.slept = 1000.0, []
 
     def monotonic(self):
         self.t += 0.5
         return self.t
 
     def sleep(self, s):
-        pass
+        self.slept.append(s)
 
 
 class HoveringLink(FakeLink):
@@ -1050,10 +1052,12 @@ class HoveringLink(FakeLink):
 
 
 def test_a_touchdown_is_on_the_ground_below_30_cm_then_the_disarm_is_awaited(scen, monkeypatch):
-    monkeypatch.setattr(runtime, "time", CountingTime())
+    clock = CountingTime()
+    monkeypatch.setattr(runtime, "time", clock)
     links = [FakeLink(0), HoveringLink(1, 0.3), HoveringLink(2, 0.29)]
     f = flight(scen, n=3, links=links, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 3, land_timeout=20.0))
     infos = f._land_all(set())
+    assert clock.slept and max(clock.slept) <= 0.1  # looks at least ten times a second: the landed state is at 5 Hz
     assert infos["vehicle 1"]["landed"] is False  # 0.3 m up is not down
     assert infos["vehicle 2"]["landed"] is True and infos["vehicle 2"]["disarmed"] is False  # it never disarms
     v0 = infos["vehicle 0"]
@@ -1139,3 +1143,263 @@ def test_setpoints_sent_are_flags(scen):
     f = flight(scen, n=2, links=[FakeLink(0), FakeLink(1, fail_send=True)])
     sent, _ = f._send(np.zeros((2, 2)), np.zeros(2), None, np.zeros(2))
     assert sent.dtype == bool and sent.tolist() == [True, False]
+
+
+# --- one formation step end to end (fake stack, fake links): the record it logs --------------------------------------------
+def formation_step(scen, hook=None, u_prev=None, initialised=False, error=None):
+    """One `_step` in the formation phase of four robots on fake links (clock at 100.5 s), with
+    the real measurements, control step, setpoints and record, and the monitor replaced."""
+    stack = TickStack(4)
+    if error is not None:
+        def command():
+            raise error
+        stack.command = command
+    stack.measured = []
+    stack.measure = lambda z_own, z_hp, z_hv, h: stack.measured.append((z_own, z_hp, z_hv, h))
+    f = flight(scen, stack=stack, clock=FakeClock(t=100.5))
+    f.s = scen.with_overrides({"noise.delta_p": 0.0, "noise.delta_v": 0.0})  # measurements = truth
+    f.hook = hook
+    truth_at, monitored = [], []
+    xh, vh = np.array([-10.0, 1.0]), np.array([0.5, -0.25])
+    f._leader_truth = lambda t: truth_at.append(t) or (xh, vh)
+    f._monitor = lambda *args: monitored.append(args)
+    x = np.array([[0.0, 8.0], [0.0, -8.0], [8.0, 0.0], [-8.0, 0.0]])
+    alt, stamps = np.array([2.0, 2.1, 1.9, 2.0]), np.array([100.4, 100.3, 100.45, 100.5])
+    loop = _Loop(initialised=initialised, u_prev=u_prev, t_control=None if u_prev is None else 0.4)
+    log = RowLog()
+    f._step(log, loop, 0.5, 100.5, 0.05, x, alt, stamps, [lk.sample() for lk in f.links])
+    return SimpleNamespace(f=f, stack=stack, loop=loop, row=log.rows[0], x=x, xh=xh, vh=vh, alt=alt, stamps=stamps,
+                           truth_at=truth_at, monitored=monitored)
+
+
+def test_a_formation_step_logs_the_truth_the_measurements_and_what_was_sent(scen):
+    st = formation_step(scen)
+    r = st.row
+    assert st.truth_at == [0.5]
+    assert r["t"] == 0.5 and r["phase"] == runtime.PHASE_FORMATION and r["substeps"] == 1
+    assert r["x_true"] is st.x
+    np.testing.assert_array_equal(r["x_meas"], st.x)
+    assert r["human_true"] is st.xh and r["human_vel_true"] is st.vh and r["altitude"] is st.alt
+    np.testing.assert_allclose(r["u_cmd"], np.full((4, 2), 0.1))  # the stack's command, within the limit
+    np.testing.assert_allclose(r["telemetry_age"], [0.1, 0.2, 0.05, 0.0], atol=1e-9)
+    np.testing.assert_allclose(r["latency"], [0.1, 0.2, 0.05, 0.0], atol=1e-9)  # sent at 100.5 s
+    np.testing.assert_array_equal(r["setpoint_sent"], [True] * 4)
+    assert r["retreat"].dtype == bool and not r["retreat"].any()
+    np.testing.assert_allclose(r["min_dist_human"], np.linalg.norm(st.x - [-10.0, 1.0], axis=1))
+    assert r["min_dist_human"][3] == pytest.approx(math.hypot(2.0, 1.0))  # (−8, 0) from (−10, 1)
+    np.testing.assert_allclose(r["max_radius"], [math.hypot(0.1, 7.9), math.hypot(0.1, 8.1), math.hypot(7.9, 0.1),
+                                                 math.hypot(8.1, 0.1)])  # from x0 = (0.1, 0.1)
+    np.testing.assert_array_equal(r["x_cov"], np.zeros((4, 2, 2)))
+    np.testing.assert_array_equal(r["human_vel_hat"], [0.0, 0.0])
+    assert r["command_replaced"].dtype == bool and r["saturated"].dtype == bool
+    for lk in st.f.links:  # (north, east) = (u_y, u_x), and the altitude hold towards z_h = 2.5 m
+        assert lk.sent[0][:2] == (0.1, 0.1)
+    assert st.f.links[0].sent[0][2] == pytest.approx(-0.5)  # 0.5 m below: climb (NED: negative is up)
+    # the monitor sees the true positions, the leader's truth, the step's estimate and the sent command
+    loop, t, x, xh, rec, u, vh = st.monitored[0]
+    assert t == 0.5 and x is st.x and xh is st.xh and vh is st.vh and rec is not None
+    np.testing.assert_allclose(u, r["u_cmd"])
+    # what the next step propagates the estimators with: this command, from this time
+    assert st.loop.u_prev is u and st.loop.t_control == 0.5
+
+
+def test_the_first_step_resets_the_estimators_on_the_measurements_and_the_next_measure_them(scen):
+    st = formation_step(scen)
+    _, z_own, z_hp, z_hv = st.stack.got[0]
+    np.testing.assert_allclose(z_own, st.x)
+    np.testing.assert_allclose(z_hp, np.tile(st.xh, (4, 1)))  # noise-free: each robot measures the truth
+    np.testing.assert_allclose(z_hv, np.tile(st.vh, (4, 1)))
+    st = formation_step(scen, u_prev=np.full((4, 2), 0.2), initialised=True)
+    assert st.stack.got[0] == ("advance", pytest.approx(0.1))  # from t_control 0.4 to 0.5
+    z_own, z_hp, z_hv, h = st.stack.measured[0]
+    np.testing.assert_allclose(z_own, st.x)
+    np.testing.assert_allclose(z_hp, np.tile(st.xh, (4, 1)))
+    np.testing.assert_allclose(z_hv, np.tile(st.vh, (4, 1)))
+    assert h == pytest.approx(0.1)
+
+
+def test_the_estimators_are_propagated_with_the_command_in_force(scen):
+    u_prev = np.full((4, 2), 0.2)
+    advanced = []
+    stack = TickStack(4)
+    stack.advance = lambda u, h: advanced.append(u)
+    stack.measure = lambda *a: None
+    f = flight(scen, stack=stack, clock=FakeClock(t=100.5))
+    f._leader_truth = lambda t: (np.zeros(2), np.zeros(2))
+    f._monitor = lambda *a: None
+    f._step(RowLog(), _Loop(initialised=True, u_prev=u_prev, t_control=0.4), 0.5, 100.5, 0.05, np.zeros((4, 2)),
+            np.full(4, 2.0), np.full(4, 100.5), [lk.sample() for lk in f.links])
+    assert advanced[0] is u_prev
+
+
+def test_estimates_leaving_the_domain_raise_the_failsafe_naming_the_robot(scen):
+    from safety import BarrierDomainError
+
+    st = formation_step(scen, error=BarrierDomainError(2, "human distance (10)", 1.5, 2.0, "human"))
+    fs = st.loop.failsafe
+    assert (fs.reason, fs.vehicle, fs.t) == ("barrier_domain", 2, 0.5)
+    assert fs.message.startswith("estimates left the barriers' domain")
+    np.testing.assert_array_equal(st.row["u_cmd"], np.zeros((4, 2)))  # braked
+    assert st.loop.u_prev is None  # no estimate to propagate
+
+
+def test_the_control_step_measures_each_kind_of_measurement_in_its_place(scen):
+    stack = TickStack(3)
+    got = []
+    stack.measure = lambda z_own, z_hp, z_hv, h: got.append((z_own, z_hp, z_hv, h))
+    stack.reset = lambda z_own, z_hp, z_hv: got.append((z_own, z_hp, z_hv))
+    stack.own = SimpleNamespace(cov=np.zeros((3, 2, 2)))
+    f = flight(scen, n=3, stack=stack)
+    a, b, c = np.full((3, 2), 1.0), np.full((3, 2), 2.0), np.full((3, 2), 3.0)
+    f._control(runtime.PHASE_FORMATION, False, a, b, c, 0.05)
+    f._control(runtime.PHASE_FORMATION, True, a, b, c, 0.07)
+    assert got[0][0] is a and got[0][1] is b and got[0][2] is c
+    assert got[1][0] is a and got[1][1] is b and got[1][2] is c and got[1][3] == 0.07
+
+
+def test_a_domain_error_brakes_every_robot_in_the_plane(scen):
+    from safety import BarrierDomainError
+
+    stack = TickStack(3)
+    stack.measure = lambda *a: None
+    stack.command = lambda: (_ for _ in ()).throw(BarrierDomainError(1, "connectivity (2)", 31.0, 30.0))
+    f = flight(scen, n=3, stack=stack)
+    z = np.zeros((3, 2))
+    out, u, err = f._control(runtime.PHASE_FORMATION, True, z, z, z, 0.05)
+    assert out is None and u.shape == (3, 2) and not u.any() and err[:2] == ("barrier_domain", 1)
+
+
+# --- the rest of the stages' details -------------------------------------------------------------------------------------
+def test_a_violation_seen_by_the_monitor_raises_the_loops_failsafe(scen):
+    class V:
+        robots = [0]
+
+        def describe(self):
+            return "too close"
+
+    f = flight(scen, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, on_violation="land"))
+    f.watch = MonitorWatch(found=[V()])
+    loop = _Loop()
+    f._monitor(loop, 2.0, np.zeros((4, 2)), np.zeros(2), None, np.zeros((4, 2)), None)
+    assert loop.failsafe == Failsafe("violation", 0, 2.0, "too close") and loop.hold_until == 2.0
+
+
+def test_the_formations_log_goes_to_its_folder_and_the_loop_and_the_result(scen, monkeypatch, tmp_path):
+    def loop_does(f, log, loop):
+        loop.seen_log = log
+        loop.failsafe = Failsafe("left_workspace", 1, 2.0, "left")
+
+    f, log, opened, _ = formation(scen, monkeypatch, loop_does)
+    finished = []
+    f._finish = lambda *args: finished.append(args) or "DONE"
+    pre = PreflightReport()
+    assert f._formation(tmp_path, pre, "PLAN") == "DONE"
+    assert opened[0][0] == tmp_path
+    log_, out_dir, outcome, pre_, plan = finished[0]
+    assert log_ is log and out_dir == tmp_path and pre_ is pre and plan == "PLAN"
+    assert outcome["failsafe"] == Failsafe("left_workspace", 1, 2.0, "left").as_dict()  # in the final outcome too
+    assert outcome["stop_reason"] == "left_workspace" and outcome["landing"] == {"vehicle 0": {"landed": True}}
+
+
+def test_the_formation_loop_writes_to_the_flights_log(scen, monkeypatch):
+    seen = []
+    f, log, _, _ = formation(scen, monkeypatch, lambda f, log_, loop: seen.append(log_))
+    f._formation(None, PreflightReport(), "PLAN")
+    assert seen == [log]
+
+
+def test_an_abort_lands_the_connected_vehicles_with_none_lost(scen):
+    f = flight(scen)
+    landed = []
+    f._land_all = lambda lost, signals=None: landed.append(lost)
+    f._abort_all()
+    assert landed == [set()]
+    f.links = []
+    f._abort_all()  # nothing connected: nothing to land
+    assert landed == [set()]
+
+
+def test_a_vehicle_armed_without_being_asked_is_disarmed_where_it_stands(scen):
+    lk = FakeLink(0, armed=True, landed=LandedState.ON_GROUND, ned=(0, 0, 0))
+    lk.arm_requested = lk.takeoff_requested = False  # armed by someone else (a remote control)
+    info = flight(scen, n=1, links=[lk])._command_landing(lk, set())
+    assert lk.action.calls == ["disarm"] and info["landed"] is False
+
+
+def test_after_connecting_the_leader_vehicle_is_mapped_with_its_offset(scen, monkeypatch):
+    links = [ConnectLink(k) for k in range(4)]
+    leader = ConnectLink(None, ned=(3.0, 4.0, -1.0))
+    f, _ = connecting(scen, monkeypatch, links, leader=leader, leader_offset=[1.0, -1.0],
+                      leader_spec=LeaderSpec("vehicle", url="udpin://127.0.0.1:24099"))
+    f._connect_and_check()
+    xh, _ = f._leader_truth(0.0)
+    np.testing.assert_allclose(xh, [5.0, 2.0])  # (east, north) + the leader's offset
+
+
+def test_a_vehicle_leader_without_its_offset_is_refused_saying_what_to_set():
+    with pytest.raises(FrameError) as err:
+        _World(FlightOptions(frame="offsets", offsets=[[0, 0]]), [FakeLink(0)], FakeLink(None))
+    assert str(err.value) == 'frame = "offsets" with a vehicle leader needs flight.leader_offset = [x, y]'
+
+
+def test_fly_hands_the_flight_its_leader_and_its_mavsdk(scen, monkeypatch):
+    spy = Spy(monkeypatch)
+    leader = trajectory(scen)
+    runtime.fly(scen, URLS4, leader, echo=lambda s: None)
+    fl = spy.flights[0]
+    assert fl.leader is leader and fl.mavsdk is not None and hasattr(fl.mavsdk, "destroy")
+
+
+def test_a_non_finite_metric_is_named_even_without_reasons_of_its_own(monkeypatch):
+    import analysis.metrics
+
+    monkeypatch.setattr(analysis.metrics, "flight_metrics", lambda *a: {"rmse": float("inf")})
+    assert runtime._metrics("S", "robust", 5, {}, {}) == {"rmse": None, "null_reasons": {
+        "rmse": "inf (not a number JSON can hold)"}}
+
+
+def test_the_setpoint_and_offboard_stages_name_themselves_when_they_fail(scen):
+    from test_failsafe_decisions import ArmingLink
+
+    links = [ArmingLink(0), ArmingLink(1)]
+    sending = links[1].send_velocity
+
+    def refuse(north, east, down, yaw):
+        sending(north, east, down, yaw)
+        raise RuntimeError("CONNECTION_ERROR")
+
+    links[1].send_velocity = refuse
+    f = flight(scen, n=2, links=links, opts=FlightOptions(frame="offsets", offsets=[[0, 0]] * 2))
+    with pytest.raises(FlightError) as err:
+        f._arm_takeoff_offboard()
+    assert (err.value.vehicle, err.value.stage, err.value.reason) == (1, "setpoint", "CONNECTION_ERROR")
+    links = [ArmingLink(0), ArmingLink(1)]
+    links[1].offboard.start = lambda: None  # accepted, but the vehicle stays in HOLD
+    o = FlightOptions(frame="offsets", offsets=[[0, 0]] * 2)
+    o.offboard_timeout = 0.0
+    f = flight(scen, n=2, links=links, opts=o)
+    with pytest.raises(FlightError) as err:
+        f._arm_takeoff_offboard()
+    assert (err.value.vehicle, err.value.stage, err.value.reason) == (1, "offboard",
+                                                                      "flight mode still HOLD after 0 s")
+
+
+def test_a_take_off_30_cm_short_of_z_h_is_high_enough(scen):
+    from test_failsafe_decisions import ArmingLink
+
+    links = [ArmingLink(0)]
+    links[0].action.takeoff = lambda: setattr(links[0].state, "rel_alt", 2.2)  # z_h = 2.5: exactly 0.3 short
+    o = FlightOptions(frame="offsets", offsets=[[0, 0]], altitude=2.5)
+    o.takeoff_timeout = 0.0  # a wait refuses on its first look
+    flight(scen, n=1, links=links, opts=o)._arm_takeoff_offboard()
+    assert links[0].state.flight_mode == FlightMode.OFFBOARD
+
+
+def test_a_loop_exactly_two_periods_late_catches_up_without_dropping_a_tick(scen):
+    from test_failsafe_decisions import TickFlight
+
+    # 0.5 s periods (exact in binary); tick 0 takes 1.5 s: ends exactly two periods behind tick 1
+    tf = TickFlight(scen, rate=2.0, duration=3.0, stall=(0.0, 1.5))
+    tf.run()
+    # ticks 1-3 (due at 0.5, 1.0, 1.5 s) run at once at 1.5 s, none is dropped; tick 4 on time
+    assert [t for t, _ in tf.steps][:5] == [0.0, 1.5, 1.5, 1.5, 2.0]
