@@ -1164,6 +1164,8 @@ def test_a_ticks_record_holds_each_robots_own_distances_and_ages(scen):
     np.testing.assert_allclose(r["v_meas"], [[-0.2, 0.3]] * 3)
     assert np.isnan(r["x_hat"]).all() and np.isnan(r["V"]).all() and not r["saturated"].any()
     assert np.isnan(r["human_hat"]).all() and np.isnan(r["human_vel_hat"]).all() and np.isnan(r["u_law"]).all()
+    assert r["x_hat"].shape == r["u_law"].shape == (3, 2) and r["V"].shape == (3,)  # the columns a step with one has
+    assert r["saturated"].dtype == bool and r["command_replaced"].dtype == bool
     np.testing.assert_array_equal(r["flight_mode"], [int(FlightMode.OFFBOARD)] * 3)
     np.testing.assert_array_equal(r["command_replaced"], [False] * 3)
     rec = SimpleNamespace(x_hat=x + 0.2, human_hat=xh + 0.1, human_vel_hat=np.zeros(2),
