@@ -212,8 +212,8 @@ def flown_scenario(scenario: Scenario, opts: FlightOptions) -> Scenario:
 
 def telemetry_rate(opts: FlightOptions) -> float:
     """The rate [Hz] asked of every vehicle's position streams: ``flight.telemetry_rate``, by
-    default twice the control rate (each tick then finds a sample at most half a period old),
-    at most 50 Hz (what PX4 streams over a serial link without dropping others)."""
+    default twice the control rate (each tick then finds a sample about half a period old at
+    most), capped at 50 Hz."""
     return opts.telemetry_rate or min(50.0, 2.0 * opts.rate)
 
 
