@@ -1095,3 +1095,81 @@ def test_an_uncertified_candidate_is_typed_by_its_float_hessian(lone_field, r, k
                       "eigenvalues_float", "gradient_norm", "why_uncertified"}
     assert (c["robot"], c["field"], c["centre"]) == (4, "law", x.tolist())
     assert c["distance_to_goal"] == pytest.approx(r) and c["distance_to_human"] == pytest.approx(3.0 + r)
+
+
+# --- the critical-point search's summaries and small helpers, on boxes with unequal sides ------------------------------
+def test_a_box_is_measured_from_the_human_and_the_goal_by_its_own_corners():
+    """The box x ∈ [1, 3], y ∈ [2, 5]: from the human at the origin its nearest corner is (1, 2) (√5)
+    and its farthest (3, 5) (√34); from the goal (10, 10), nearest (7, 5) away (√74), farthest (9, 8)
+    (√145); its area 2 × 3 = 6, with the unit box beside it 7."""
+    box = np.array([[1.0, 2.0, 3.0, 5.0]])
+    ex = Exhaustion([], box, 0, False, np.array([10.0, 10.0]), np.zeros(2), 0.25, 10.0, np.zeros(1, bool))
+    w = ex._where(box)
+    assert w["boxes"] == 1 and w["area"] == 6.0
+    assert w["distance_to_human"] == [pytest.approx(math.sqrt(5)), pytest.approx(math.sqrt(34))]
+    assert w["distance_to_goal"] == [pytest.approx(math.sqrt(74)), pytest.approx(math.sqrt(145))]
+    two = np.vstack([box, [[0.0, 0.0, 1.0, 1.0]]])
+    assert ex._where(two)["area"] == 7.0 and ex._where(two)["boxes"] == 2
+    assert ex._where(np.zeros((0, 4))) is None
+
+
+def test_a_box_is_at_the_goal_when_its_farthest_corner_is_within_the_goal_radius():
+    """The box [1, 3] × [2, 5] from the goal (4, 6): farthest corner (1, 2), 3-4-5: 5 m."""
+    box = np.array([[1.0, 2.0, 3.0, 5.0]])
+    at = lambda r: Exhaustion([], box, 0, False, np.array([4.0, 6.0]), np.zeros(2), r, 1.0,  # noqa: E731
+                              np.zeros(1, bool))._at_goal()
+    assert at(5.0).tolist() == [True] and at(4.8).tolist() == [False]
+
+
+def test_the_exhaustions_summary_counts_the_unresolved_area_and_names_every_part():
+    box = np.array([[1.0, 2.0, 3.0, 5.0]])  # far from the goal (100, 100): 6 m² unresolved, interior
+    ex = Exhaustion([], box, 4, True, np.array([100.0, 100.0]), np.zeros(2), 0.25, 50.0, np.zeros(1, bool),
+                    covered=3, covered_area=0.5)
+    s = ex.summary()
+    assert s["unresolved_area"] == 6.0 and s["complete"] is False
+    assert s["budget_exhausted"] is True and s["covered_by_certified_zeros"] == {"boxes": 3, "area": 0.5}
+    assert s["goal_ball"] == "unresolved boxes within 0.25 m of the goal hold its own degenerate zero"
+    assert s["note"].startswith("every box of the searched cells holds no zero, exactly one certified zero, or is "
+                                "unresolved (listed; a zero certified only to exist, on the mirror line, stays in its "
+                                "unresolved boxes: the rest of them may hold other zeros); boxes inside a certified "
+                                "zero's uniqueness box hold no other zero (covered_by_certified_zeros); the rest of the "
+                                "domain was excluded by the decrease region's proved cells (V̇ < 0 there implies ∇V ≠ 0)")
+    # only boxes on the domain's edge left: still not complete
+    edge = Exhaustion([], box, 4, False, np.array([100.0, 100.0]), np.zeros(2), 0.25, 50.0, np.ones(1, bool))
+    assert edge.summary()["complete"] is False and edge.summary()["unresolved_where"] is None
+
+
+def test_the_search_summary_counts_zeros_certified_unique_apart_from_those_only_shown_to_exist():
+    pts = [SimpleNamespace(certificate=KRAWCZYK), SimpleNamespace(certificate=KRAWCZYK),
+           SimpleNamespace(certificate=SIGN_CHANGE)]
+    s = CriticalSearch(points=pts, evaluated=3, symmetry_line=[[0.0, 0.0], [0.0, 3.0]]).summary()
+    assert s["certified_unique"] == 2 and s["certified_exist_only"] == 1 and s["certified"] == 3
+    assert s["symmetry_line"] == [[0.0, 0.0], [0.0, 3.0]]
+    assert s["method"] == ("Levenberg–Marquardt from the starts (and from the centre of every box the exhaustive "
+                           "pass left), each zero certified unique in its enclosure by Krawczyk, or, on the exact "
+                           "mirror line of V_i where no Krawczyk box passes, to exist by a certified sign change of "
+                           "the gradient along the line (uniqueness off the line and type not proved)")
+    assert s["note"] == "not an exhaustive search: zeros whose basin holds no start may be missing"
+
+
+def test_a_point_is_inside_an_enclosure_up_to_the_pad_on_each_side():
+    """The enclosure [1, 3] × [2, 5] with a pad of 0.25 (exact in binary): each edge ± the pad."""
+    enc = [1.0, 2.0, 3.0, 5.0]
+    inside = lambda x, y, pad=0.25: critical._inside(np.array([x, y]), enc, pad)  # noqa: E731
+    assert inside(2.0, 3.0)
+    for x, y in [(0.75, 3.0), (3.25, 3.0), (2.0, 1.75), (2.0, 5.25)]:  # on each padded edge: inside
+        assert inside(x, y), (x, y)
+    for x, y in [(0.5, 3.0), (3.5, 3.0), (2.0, 1.5), (2.0, 5.5)]:  # beyond it
+        assert not inside(x, y), (x, y)
+    assert not inside(10.0, 3.0) and not inside(2.0, 10.0)  # one coordinate out is out
+    assert critical._inside(np.array([3.0 + 1e-6, 5.0 + 1e-6]), enc)  # the default pad: a micrometre
+    assert not critical._inside(np.array([3.0 + 3e-6, 3.0]), enc)
+
+
+def test_box_pairs_become_two_float_arrays_of_corners():
+    lo, hi = critical._boxes_of([([0, 1], [2, 3]), ([4, 5], [6, 7])])
+    assert lo.dtype == float and hi.dtype == float
+    np.testing.assert_array_equal(lo, [[0.0, 1.0], [4.0, 5.0]])
+    np.testing.assert_array_equal(hi, [[2.0, 3.0], [6.0, 7.0]])
+    lo, hi = critical._boxes_of(iter([]))
+    assert lo.shape == (0, 2) and hi.shape == (0, 2)
