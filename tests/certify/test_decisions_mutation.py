@@ -1173,3 +1173,16 @@ def test_box_pairs_become_two_float_arrays_of_corners():
     np.testing.assert_array_equal(hi, [[2.0, 3.0], [6.0, 7.0]])
     lo, hi = critical._boxes_of(iter([]))
     assert lo.shape == (0, 2) and hi.shape == (0, 2)
+
+
+def test_a_point_of_the_mirror_line_is_boxed_exactly():
+    """a + t (b − a) with a = (1, 2), b = (3, 6): t = 1/2 is (2, 4), a float point; t = 1/3 is
+    (5/3, 10/3), boxed by the two floats around each coordinate."""
+    from fractions import Fraction
+
+    a, b = (Fraction(1), Fraction(2)), (Fraction(3), Fraction(6))
+    lo, hi = critical._on_line(a, b, Fraction(1, 2))
+    assert lo.tolist() == [2.0, 4.0] and hi.tolist() == [2.0, 4.0]
+    lo, hi = critical._on_line(a, b, Fraction(1, 3))
+    for k, exact in enumerate((Fraction(5, 3), Fraction(10, 3))):
+        assert Fraction(lo[k]) < exact < Fraction(hi[k]) and math.nextafter(lo[k], math.inf) == hi[k]

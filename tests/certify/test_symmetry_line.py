@@ -44,6 +44,8 @@ def test_sign_change_holds_the_reference_zero_and_only_there():
     y = float(mp.findroot(_dVds, (RIDGE - 1e-3, RIDGE + 1e-3), solver="bisect", tol=1e-25))
     cp = _sign_change_point(fld, 0, "V", np.array([0.0, RIDGE]), line, 0.25)
     assert cp is not None and cp.certificate == SIGN_CHANGE and cp.type == "undetermined"
+    assert cp.human == [0.0, 0.0] and cp.distance_to_human == pytest.approx(y) and cp.distance_to_goal == \
+        pytest.approx(abs(y - 3.0))  # the goal (0, 3), on the line too
     lo, hi = np.asarray(cp.enclosure[:2]), np.asarray(cp.enclosure[2:])
     assert lo[0] <= 0.0 <= hi[0] and lo[1] <= y <= hi[1] and hi[1] - lo[1] < 1e-9
     # along the line dV/ds falls through zero there (the transcription): not a minimum
