@@ -89,3 +89,30 @@ def test_cover_drops_only_the_boxes_inside_a_certified_zeros_uniqueness_box():
     moved = type(p)(**{**p.to_dict(), "enclosure": [1.0, 1.0, 1.0 + 1e-12, 1.0 + 1e-12]})
     far.cover(fld, [moved])
     assert far.covered == 0 and len(far.unresolved) == 3
+
+
+def test_the_line_roots_and_the_sign_change_move_with_the_geometry():
+    """The same field moved by (1, −2) and turned a quarter (the goal 3 m from the human along x
+    instead of y): the gradient's roots on the mirror line move and turn with it, and so does the
+    ridge's sign change, its distance to the human unchanged."""
+    from analysis.certify.critical import _line_roots
+
+    def roots(x0, human, offset):
+        p = BarrierParams(R=29.0, x0=x0, d_s=2.1)
+        fld = _Field(p, offset, human, np.zeros((0, 2)))
+        line = symmetry_line(p, human, offset, np.zeros((0, 2)), offset=True)
+        return fld, line, np.array(sorted(map(tuple, _line_roots(fld, line, 0.25))))
+
+    _, _, base = roots((0.0, 0.0), (0.0, 0.0), (0.0, 3.0))
+    assert len(base) >= 2 and np.abs(base[:, 0]).max() < 1e-12  # on the y axis, the ridge among them
+    assert np.min(np.abs(base[:, 1] - RIDGE)) < 1e-9
+    fld, line, moved = roots((1.0, -2.0), (1.0, -2.0), (0.0, 3.0))
+    np.testing.assert_allclose(moved, base + [1.0, -2.0], atol=1e-9)
+    _, _, turned = roots((0.0, 0.0), (0.0, 0.0), (3.0, 0.0))
+    np.testing.assert_allclose(turned, np.array(sorted((y, x) for x, y in base)), atol=1e-9)
+    cp = _sign_change_point(fld, 0, "V", np.array([1.0, RIDGE - 2.0]), line, 0.25)
+    assert cp is not None and cp.human == [1.0, -2.0]
+    lo, hi = np.asarray(cp.enclosure[:2]), np.asarray(cp.enclosure[2:])
+    assert lo[0] <= 1.0 <= hi[0] and lo[1] - 1e-9 <= RIDGE - 2.0 <= hi[1] + 1e-9
+    assert cp.distance_to_human == pytest.approx(RIDGE, abs=1e-8)
+    assert cp.distance_to_goal == pytest.approx(RIDGE - 3.0, abs=1e-8)
