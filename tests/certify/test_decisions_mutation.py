@@ -1095,6 +1095,8 @@ def test_an_uncertified_candidate_is_typed_by_its_float_hessian(lone_field, r, k
                       "eigenvalues_float", "gradient_norm", "why_uncertified"}
     assert (c["robot"], c["field"], c["centre"]) == (4, "law", x.tolist())
     assert c["distance_to_goal"] == pytest.approx(r) and c["distance_to_human"] == pytest.approx(3.0 + r)
+    assert c["why_uncertified"] == ("Hessian nearly singular: no box x̃ ± r (r = 1e-11 … 1e-3 m) passes the "
+                                    "Krawczyk test")
 
 
 # --- the critical-point search's summaries and small helpers, on boxes with unequal sides ------------------------------

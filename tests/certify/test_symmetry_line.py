@@ -116,3 +116,12 @@ def test_the_line_roots_and_the_sign_change_move_with_the_geometry():
     assert lo[0] <= 1.0 <= hi[0] and lo[1] - 1e-9 <= RIDGE - 2.0 <= hi[1] + 1e-9
     assert cp.distance_to_human == pytest.approx(RIDGE, abs=1e-8)
     assert cp.distance_to_goal == pytest.approx(RIDGE - 3.0, abs=1e-8)
+
+
+def test_the_search_on_a_mirror_line_reports_the_line_and_the_ridges_sign_change_for_its_robot():
+    cs = find_critical_points(P, 7, np.array([0.0, 3.0]), np.zeros(2), np.zeros((0, 2)))
+    assert sorted(cs.symmetry_line) == [[0.0, 0.0], [0.0, 3.0]]  # x0 and the human at the origin, the goal
+    ridge = [p for p in cs.points if p.certificate == SIGN_CHANGE]
+    assert len(ridge) == 1 and ridge[0].robot == 7 and ridge[0].field == "V"
+    assert ridge[0].centre[1] == pytest.approx(RIDGE, abs=1e-8) and abs(ridge[0].centre[0]) < 1e-12
+    assert cs.summary()["certified_exist_only"] == 1
