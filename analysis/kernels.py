@@ -21,6 +21,8 @@ import sys
 import time
 import warnings
 
+import numpy as np
+
 
 def _large_team() -> None:
     """81 robots on a 4 m grid at their goals around a standing human: the neighbour-list,
@@ -62,6 +64,11 @@ def compile_all() -> None:
         warnings.simplefilter("ignore", RuntimeWarning)
         setting = Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0))
         verify_decrease(setting, Resolution(cell=1 / 4))
+    # the critical-point search's Krawczyk operator (certify.krawczyk): one box compiles its one signature
+    from .certify.krawczyk import krawczyk_bounds
+
+    one, col = np.zeros((1, 2)), np.zeros((2, 1))
+    krawczyk_bounds(one, one, one, col, col, np.zeros((4, 1)), np.zeros((4, 1)), np.eye(2).reshape(4, 1))
 
 
 def main() -> int:

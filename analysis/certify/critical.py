@@ -64,6 +64,7 @@ from safety.params import BarrierParams
 from . import intervals as I
 from .closed_loop import closed_loop
 from .compiled import compiled, compiled_float
+from .krawczyk import krawczyk_bounds
 
 TYPES = ("minimum", "saddle", "maximum", "undetermined")
 KRAWCZYK = "unique zero in the enclosure (Krawczyk)"
@@ -386,7 +387,23 @@ def _sub(iv: I.Interval, k: NDArray) -> I.Interval:
 
 def _krawczyk_operator(fld: _Field, lo: NDArray, hi: NDArray, H: I.Interval, Hm: NDArray, det: NDArray):
     """K(X) = c − Y g(c) + (I − Y H(X))(X − c), Y = mid(H)⁻¹ (module doc), on boxes where mid(H) is
-    invertible: (K ∩ X lo, hi, K(X) ⊂ int X, K(X) ∩ X = ∅).  A box whose g(c) is not bounded proves nothing."""
+    invertible: (K ∩ X lo, hi, K(X) ⊂ int X, K(X) ∩ X = ∅).  A box whose g(c) is not bounded proves nothing.
+    The interval arithmetic of K in one compiled loop (`krawczyk`: bit for bit the bounds of
+    `_krawczyk_operator_numpy`, the same operations in the same order, without NumPy's per-array cost)."""
+    c = 0.5 * (lo + hi)
+    gc = fld.gradient(c, c)
+    ok = ~gc.bad.any(0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Yi = np.stack([Hm[3], -Hm[1], -Hm[2], Hm[0]]) / det  # column-major inverse
+    Klo, Khi = krawczyk_bounds(lo, hi, c, gc.lo, gc.hi, H.lo, H.hi, Yi)
+    inside = ok & np.all((Klo > lo) & (Khi < hi), axis=1)
+    misses = ok & np.any((Khi < lo) | (Klo > hi), axis=1)
+    return np.maximum(Klo, lo), np.minimum(Khi, hi), inside, misses
+
+
+def _krawczyk_operator_numpy(fld: _Field, lo: NDArray, hi: NDArray, H: I.Interval, Hm: NDArray, det: NDArray):
+    """`_krawczyk_operator` in `intervals`' NumPy arithmetic, one array operation at a time: the
+    reference the compiled operator is tested against."""
     n = len(lo)
     c = 0.5 * (lo + hi)
     gc = fld.gradient(c, c)
