@@ -69,6 +69,11 @@ def compile_all() -> None:
 
     one, col = np.zeros((1, 2)), np.zeros((2, 1))
     krawczyk_bounds(one, one, one, col, col, np.zeros((4, 1)), np.zeros((4, 1)), np.eye(2).reshape(4, 1))
+    # and its Newton (Levenberg–Marquardt) step (certify.lm)
+    from .certify.lm import lm_step
+
+    lm_step(lambda p: (np.ones((1, 2)), np.ones((1, 4))), np.zeros((1, 2)), np.ones((1, 2)), np.ones((1, 4)),
+            np.ones(1), np.ones(1), np.zeros(2), 1.0, np.ones((1, 2)), np.ones(1))
 
 
 def main() -> int:

@@ -65,6 +65,7 @@ from . import intervals as I
 from .closed_loop import closed_loop
 from .compiled import compiled, compiled_float
 from .krawczyk import krawczyk_bounds
+from .lm import lm_step
 
 TYPES = ("minimum", "saddle", "maximum", "undetermined")
 KRAWCZYK = "unique zero in the enclosure (Krawczyk)"
@@ -740,7 +741,16 @@ def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: f
 
 
 def _lm_step(fld: _Field, gH, x, g, H, ng, mu):
-    """One Levenberg–Marquardt step per point, kept where it lowers ‖g‖ (μ shrinks), else undone (μ grows)."""
+    """One Levenberg–Marquardt step per point, kept where it lowers ‖g‖ (μ shrinks), else undone (μ grows):
+    `lm.lm_step`, the compiled loops of `_lm_step_numpy`'s operations (the same numbers, bit for bit)."""
+    p = fld.params
+    C = np.vstack([fld.human.reshape(1, 2), fld.Y.reshape(-1, 2)])
+    D = np.array([p.d_s_h] + [p.d_s] * len(fld.Y), float)
+    return lm_step(gH, x, g, H, ng, mu, np.asarray(p.x0, float), p.R, C, D)
+
+
+def _lm_step_numpy(fld: _Field, gH, x, g, H, ng, mu):
+    """`_lm_step` one NumPy array operation at a time: the reference the compiled step is tested against."""
     # (HᵀH + μ‖H‖²I) s = Hᵀg, per point (2×2, column-major H: h0 h1 / h2 h3 → [[h0, h2], [h1, h3]])
     h0, h1, h2, h3 = (np.nan_to_num(H[:, k]) for k in range(4))
     a11, a12, a22 = h0 * h0 + h1 * h1, h0 * h2 + h1 * h3, h2 * h2 + h3 * h3

@@ -133,3 +133,31 @@ def test_krawczyk_evaluates_centres_only_where_the_box_test_left_the_box_open(fi
         assert np.all(klo[0] <= z) and np.all(z <= khi[0])
     finally:
         del field.gradient
+
+
+def test_compiled_lm_step_is_the_numpy_step_bit_for_bit(field):
+    """`_lm_step` (compiled loops, `analysis.certify.lm`) against `_lm_step_numpy` (the NumPy operations it
+    replaced) over 40 steps from a grid that meets the safety discs and the workspace's edge: the same
+    points, gradients, Hessians, norms and damping, bit for bit, with steps both kept and undone."""
+    from analysis.certify.compiled import compiled_float
+
+    f = compiled_float(field.f.f)
+    fixed = [v.reshape(-1, 1) for v in field.fixed]
+    gH = lambda p: tuple(a.T for a in f([p.T] + fixed))  # noqa: E731
+    g = np.arange(-30, 30, 0.37) + 0.01
+    x = np.array(np.meshgrid(g, g)).reshape(2, -1).T
+    x = x[~field.outside_points(x)]
+    g0, H0 = gH(x)
+    a = (x, g0, H0, np.where(np.all(np.isfinite(g0), 1), np.linalg.norm(g0, axis=1), np.inf), np.full(len(x), 1e-6))
+    a = tuple(v[np.isfinite(a[3])] for v in a)
+    b = tuple(v.copy() for v in a)
+    kept = undone = 0
+    for _ in range(40):
+        a2 = K._lm_step(field, gH, *a)
+        b2 = K._lm_step_numpy(field, gH, *b)
+        for u, v in zip(a2, b2):
+            assert np.array_equal(u, v, equal_nan=True)
+        kept += int((a2[3] < a[3]).sum())
+        undone += int((a2[4] > a[4]).sum())
+        a, b = a2, b2
+    assert kept > 1000 and undone > 1000
