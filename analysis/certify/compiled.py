@@ -35,7 +35,11 @@ from numpy.typing import ArrayLike
 from .intervals import _LIBM_ULPS, Interval, UnsupportedOperation
 
 _ULPS = _LIBM_ULPS + 1
-_CHUNK = 256
+# boxes (points) per pass over the program: its work arrays are (instructions × _CHUNK) — lo, hi and the
+# flag, 17 bytes an entry: 1385 × 128 × 17 ≈ 3 MB for V_i's (g, H) stays nearer the 2 MB L2 than 256's
+# 6 MB (the interval kernel ~12 % faster on 4000 boxes, certify paper-sim ~3 %); results are per box,
+# whatever the chunk
+_CHUNK = 128
 
 # op codes of the program (not CasADi's numbering)
 (CONST, INPUT, OUTPUT, ASSIGN, NEG, SQ, TWICE, SQRT, LOG, EXP, FABS, INV, NOT, SIGN, ADD, SUB, MUL, DIV,
