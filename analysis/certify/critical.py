@@ -64,6 +64,8 @@ from safety.params import BarrierParams
 from . import intervals as I
 from .closed_loop import closed_loop
 from .compiled import compiled, compiled_float
+from .krawczyk import krawczyk_bounds
+from .lm import lm_step
 
 TYPES = ("minimum", "saddle", "maximum", "undetermined")
 KRAWCZYK = "unique zero in the enclosure (Krawczyk)"
@@ -386,7 +388,23 @@ def _sub(iv: I.Interval, k: NDArray) -> I.Interval:
 
 def _krawczyk_operator(fld: _Field, lo: NDArray, hi: NDArray, H: I.Interval, Hm: NDArray, det: NDArray):
     """K(X) = c − Y g(c) + (I − Y H(X))(X − c), Y = mid(H)⁻¹ (module doc), on boxes where mid(H) is
-    invertible: (K ∩ X lo, hi, K(X) ⊂ int X, K(X) ∩ X = ∅).  A box whose g(c) is not bounded proves nothing."""
+    invertible: (K ∩ X lo, hi, K(X) ⊂ int X, K(X) ∩ X = ∅).  A box whose g(c) is not bounded proves nothing.
+    The interval arithmetic of K in one compiled loop (`krawczyk`: bit for bit the bounds of
+    `_krawczyk_operator_numpy`, the same operations in the same order, without NumPy's per-array cost)."""
+    c = 0.5 * (lo + hi)
+    gc = fld.gradient(c, c)
+    ok = ~gc.bad.any(0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Yi = np.stack([Hm[3], -Hm[1], -Hm[2], Hm[0]]) / det  # column-major inverse
+    Klo, Khi = krawczyk_bounds(lo, hi, c, gc.lo, gc.hi, H.lo, H.hi, Yi)
+    inside = ok & np.all((Klo > lo) & (Khi < hi), axis=1)
+    misses = ok & np.any((Khi < lo) | (Klo > hi), axis=1)
+    return np.maximum(Klo, lo), np.minimum(Khi, hi), inside, misses
+
+
+def _krawczyk_operator_numpy(fld: _Field, lo: NDArray, hi: NDArray, H: I.Interval, Hm: NDArray, det: NDArray):
+    """`_krawczyk_operator` in `intervals`' NumPy arithmetic, one array operation at a time: the
+    reference the compiled operator is tested against."""
     n = len(lo)
     c = 0.5 * (lo + hi)
     gc = fld.gradient(c, c)
@@ -723,7 +741,16 @@ def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: f
 
 
 def _lm_step(fld: _Field, gH, x, g, H, ng, mu):
-    """One Levenberg–Marquardt step per point, kept where it lowers ‖g‖ (μ shrinks), else undone (μ grows)."""
+    """One Levenberg–Marquardt step per point, kept where it lowers ‖g‖ (μ shrinks), else undone (μ grows):
+    `lm.lm_step`, the compiled loops of `_lm_step_numpy`'s operations (the same numbers, bit for bit)."""
+    p = fld.params
+    C = np.vstack([fld.human.reshape(1, 2), fld.Y.reshape(-1, 2)])
+    D = np.array([p.d_s_h] + [p.d_s] * len(fld.Y), float)
+    return lm_step(gH, x, g, H, ng, mu, np.asarray(p.x0, float), p.R, C, D)
+
+
+def _lm_step_numpy(fld: _Field, gH, x, g, H, ng, mu):
+    """`_lm_step` one NumPy array operation at a time: the reference the compiled step is tested against."""
     # (HᵀH + μ‖H‖²I) s = Hᵀg, per point (2×2, column-major H: h0 h1 / h2 h3 → [[h0, h2], [h1, h3]])
     h0, h1, h2, h3 = (np.nan_to_num(H[:, k]) for k in range(4))
     a11, a12, a22 = h0 * h0 + h1 * h1, h0 * h2 + h1 * h3, h2 * h2 + h3 * h3
