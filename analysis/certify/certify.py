@@ -12,7 +12,7 @@ law (15) with perfect knowledge.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import Callable, Optional
 
 import numpy as np

@@ -817,13 +817,9 @@ def _candidates(fld: _Field, robot: int, field_name: str, xs: list[NDArray]) -> 
     return out
 
 
-def _certify_point(fld: _Field, robot: int, field_name: str, lo: NDArray, hi: NDArray) -> CriticalPoint:
-    """Tighten a unique zero's enclosure by X ← X ∩ K(X) and classify it by H over the result."""
-    return _certify_points(fld, robot, field_name, np.asarray(lo)[None], np.asarray(hi)[None])[0]
-
-
 def _certify_points(fld: _Field, robot: int, field_name: str, lo: NDArray, hi: NDArray) -> list[CriticalPoint]:
-    """`_certify_point` of every box (rows of lo, hi) in one Krawczyk call per round: each box is
+    """Tighten each unique zero's enclosure by X ← X ∩ K(X) and classify it by H over the result, for
+    every box (rows of lo, hi) in one Krawczyk call per round: each box is
     tightened until its test fails or it shrinks by less than 10 % in both sides (at most 8 rounds),
     exactly as it would be alone (the interval evaluation is per box)."""
     lo, hi = np.array(lo, float).reshape(-1, 2), np.array(hi, float).reshape(-1, 2)

@@ -46,6 +46,7 @@ def test_compiled_operator_is_the_numpy_operator_bit_for_bit(field):
     assert a[2].sum() >= len(z) and a[3].sum() > 1000  # both decisions exercised
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # inf·0 and overflow are the point of these inputs
 def test_compiled_bounds_with_unbounded_and_zero_entries():
     """Infinite enclosures (0·∞ = 0, ∞ − ∞ the whole line) and exact zeros, against `intervals`."""
     rng = np.random.default_rng(8)
