@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -449,9 +450,11 @@ class Scenario:
     def law_params(self, law: str) -> BarrierParams:
         return self.nominal_params() if law == "nominal" else self.robust_params()
 
-    @property
+    @functools.cached_property
     def vehicle(self) -> "VehicleModel":
-        """The vehicle model of the [vehicle] table (the paper's integrator when absent)."""
+        """The vehicle model of the [vehicle] table (the paper's integrator when absent).  Built
+        once per scenario (a frozen VehicleModel of a validated table no one changes): the robust
+        law's margins ask for it at every step, and building it costs ≈ 0.3 ms."""
         from estimation.vehicle import VehicleModel
 
         return VehicleModel.from_dict(self.data.get("vehicle") or {})

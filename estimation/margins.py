@@ -27,6 +27,7 @@ margins at once, the union bound gives ≥ 1 − N(1 − p).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -83,16 +84,24 @@ def rho_for_probability(cov: ArrayLike, p: float) -> NDArray[np.float64]:
     uniq, inv = np.unique(flat.reshape(-1, 4), axis=0, return_inverse=True)
     out = np.empty(len(uniq))
     for k, row in enumerate(uniq):
-        S = row.reshape(2, 2)
-        hi = math.sqrt(max(float(_eig(S).max()), 0.0))
-        if hi == 0.0:
-            out[k] = 0.0
-            continue
-        # ρ between the 1-D quantile of the largest axis and that of the trace.
-        hi_b = math.sqrt(2.0 * float(np.trace(S)) * -math.log(1.0 - p)) + 5.0 * hi
-        l1, l2 = (float(v) for v in _eig(S))
-        out[k] = optimize.brentq(lambda r: _probability_scalar(l1, l2, r) - p, 0.0, hi_b, xtol=1e-12)
+        out[k] = _rho_solved(row.tobytes(), float(p))
     return out[inv.ravel()].reshape(c.shape[:-2])
+
+
+@functools.lru_cache(maxsize=4096)
+def _rho_solved(cov_bytes: bytes, p: float) -> float:
+    """ρ for one covariance (its four float64 entries as bytes), solved once: a filter's Σ(t)
+    repeats exactly (it does not depend on the data and settles to its steady state), and so
+    does it in every run of a scenario, so a simulation asks for a few hundred distinct Σ, not
+    one root of a quadrature per step."""
+    S = np.frombuffer(cov_bytes, dtype=float).reshape(2, 2)
+    hi = math.sqrt(max(float(_eig(S).max()), 0.0))
+    if hi == 0.0:
+        return 0.0
+    # ρ between the 1-D quantile of the largest axis and that of the trace.
+    hi_b = math.sqrt(2.0 * float(np.trace(S)) * -math.log(1.0 - p)) + 5.0 * hi
+    l1, l2 = (float(v) for v in _eig(S))
+    return optimize.brentq(lambda r: _probability_scalar(l1, l2, r) - p, 0.0, hi_b, xtol=1e-12)
 
 
 def rho1_paper(sigma_eps: ArrayLike) -> float:

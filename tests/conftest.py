@@ -37,3 +37,26 @@ def quick_demo(tmp_path_factory):
     proc = subprocess.run([exe, "demo", "--quick", "--out", str(out), "--no-progress"], capture_output=True,
                           text=True, timeout=900)
     return proc, out
+
+
+# FORMSAFE_TEST_CPU=FILE appends one line per test phase to FILE: the CPU seconds the test used in
+# this process and in the child processes it waited for (a `formsafe` run, a vehicle), which does not
+# move with the machine's load as wall time does: where to look when the suite grows slow.
+_CPU_LOG = os.environ.get("FORMSAFE_TEST_CPU")
+if _CPU_LOG:
+    import json
+    import resource
+
+    def _cpu_seconds() -> tuple[float, float]:
+        own = resource.getrusage(resource.RUSAGE_SELF)
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return own.ru_utime + own.ru_stime, kids.ru_utime + kids.ru_stime
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        own0, kids0 = _cpu_seconds()
+        yield
+        own1, kids1 = _cpu_seconds()
+        with open(_CPU_LOG, "a") as log:
+            log.write(json.dumps({"test": item.nodeid, "own": round(own1 - own0, 3),
+                                  "children": round(kids1 - kids0, 3)}) + "\n")
