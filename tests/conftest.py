@@ -9,13 +9,12 @@ root goes on sys.path too, so the real (regular) packages win whether pytest is 
 from __future__ import annotations
 
 import os
-import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 from hypothesis import settings
+from session_runs import QUICK_DEMO_ARGS, run_once_per_session
 
 # The property tests draw the same examples on every run (a CI failure reproduces); set
 # FORMSAFE_HYPOTHESIS=explore to draw new ones when hunting for bugs.
@@ -30,13 +29,10 @@ if _ROOT not in sys.path:
 
 @pytest.fixture(scope="session")
 def quick_demo(tmp_path_factory):
-    """`formsafe demo --quick` run once per session (about a minute on a busy machine): the
-    completed process and its output folder."""
-    out = tmp_path_factory.mktemp("demo") / "out"
-    exe = shutil.which("formsafe", path=str(Path(sys.executable).parent)) or "formsafe"
-    proc = subprocess.run([exe, "demo", "--quick", "--out", str(out), "--no-progress"], capture_output=True,
-                          text=True, timeout=900)
-    return proc, out
+    """`formsafe demo --quick` run once per test session, by whichever worker asks first (the
+    others wait on a lock: an event, not a duration): the completed process and its output
+    folder, which no test writes to (the README tour copies it)."""
+    return run_once_per_session(tmp_path_factory, "quick-demo", QUICK_DEMO_ARGS)
 
 
 # FORMSAFE_TEST_CPU=FILE appends one line per test phase to FILE: the CPU seconds the test used in

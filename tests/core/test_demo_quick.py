@@ -102,15 +102,16 @@ _WIDTH_PROBE = """<script>window.addEventListener('load', () => {
 def _laid_out_width(page, tmp_path) -> tuple[int, int, str]:
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     assert chromium, "headless Chromium is needed: apt-get install -y chromium"
-    probe = page.with_name("_probe_" + page.name)       # beside the page: its images and links resolve
-    probe.write_text(page.read_text().replace("</body>", _WIDTH_PROBE + "</body>"))
-    try:
-        res = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
-                              f"--user-data-dir={tmp_path / 'ud'}", "--window-size=1400,900",
-                              "--hide-scrollbars", "--virtual-time-budget=5000", "--dump-dom", probe.as_uri()],
-                             capture_output=True, text=True, timeout=180)
-    finally:
-        probe.unlink()
+    # in this test's own folder (the demo's is shared with other tests and is never written to),
+    # its images and links resolved against the page's folder by a <base>
+    probe = tmp_path / ("_probe_" + page.name)
+    base = f'<base href="{page.parent.as_uri()}/">'
+    assert "<head>" in page.read_text(), page
+    probe.write_text(page.read_text().replace("<head>", "<head>" + base, 1).replace("</body>", _WIDTH_PROBE + "</body>"))
+    res = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                          f"--user-data-dir={tmp_path / 'ud'}", "--window-size=1400,900",
+                          "--hide-scrollbars", "--virtual-time-budget=5000", "--dump-dom", probe.as_uri()],
+                         capture_output=True, text=True, timeout=180)
     m = re.search(r'data-probe="(\d+)\|(\d+)\|([^"]*)"', res.stdout)
     assert m, res.stderr[-2000:]
     return int(m.group(1)), int(m.group(2)), html.unescape(m.group(3))

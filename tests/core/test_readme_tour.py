@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import re
 import shlex
+import shutil
 import socket
 import subprocess
 import sys
@@ -20,6 +21,7 @@ from typing import Optional
 import pytest
 
 import analysis.cli as cli
+from session_runs import QUICK_DEMO_ARGS
 
 REPO = Path(__file__).resolve().parents[2]
 TOUR_PORTS = range(14540, 14544)  # the tour's vehicles, as written in it
@@ -225,6 +227,31 @@ def _run_chain(folder: Path, chain: list[int], again: bool) -> None:
     assert not wrong, f"{wrong}\n{proc.stderr[-4000:]}"
 
 
+def _quick_demo_line(k: int) -> bool:
+    """Whether tour line k, as tested, is the session's quick demo (`conftest.QUICK_DEMO_ARGS`)
+    with an --out of its own."""
+    [argv] = _commands(_as_tested(LINES[k]))
+    return (argv[:2] == ["formsafe", "demo"] and _writes(LINES[k]) != []
+            and sorted(a for a in argv[1:] if a not in ("--out", *_writes(LINES[k]))) == sorted(QUICK_DEMO_ARGS))
+
+
+def _first_run_is_the_sessions_quick_demo(quick_demo, k: int, folder: Path) -> None:
+    """The tour's demo line's first run is the session's `formsafe demo --quick` (the same command,
+    which tests/core/test_demo_quick.py checks section by section: ≈ 40 s of CPU once, not twice):
+    its exit code is the line's, and its folder, copied with every file's time (which the
+    manifest records), is the first run's results that the second run writes over."""
+    proc, out = quick_demo
+    assert proc.returncode == _expected_code(LINES[k]), proc.stderr[-3000:]
+    [target] = _writes(LINES[k])
+    shutil.copytree(out, folder / target, symlinks=True)
+
+
+def test_the_tours_demo_line_is_the_sessions_quick_demo():
+    demos = [k for k, ln in enumerate(LINES) if ln.startswith("formsafe demo")]
+    assert demos and all(_quick_demo_line(k) for k in demos)
+    assert [c for c in CHAINS if demos[0] in c] == [[demos[0]]]  # a chain of its own: nothing reads it
+
+
 def _newest(folder: Path) -> int:
     return max(p.stat().st_mtime_ns for p in folder.rglob("*") if p.is_file())
 
@@ -242,12 +269,15 @@ def test_the_chains_hold_every_line_once_in_order():
 @pytest.mark.timeout(1600)
 @pytest.mark.parametrize("chain", CHAINS, ids=["+".join(dict.fromkeys(LINES[k].split()[1] if LINES[k].startswith(
     "formsafe") else LINES[k].split()[0] for k in c)) for c in CHAINS])
-def test_the_tour_runs_as_written_and_again_over_its_own_results(chain, tmp_path):
+def test_the_tour_runs_as_written_and_again_over_its_own_results(chain, tmp_path, request):
     """Each chain of the tour in its own folder, then again over its own results: a new user's
     second try, every --out holding the first run's files (rewritten, not refused)."""
     vehicles = any(_as_tested(LINES[k]).endswith("&") for k in chain)
     folder = _tour_folder(tmp_path, vehicles)
-    _run_chain(folder, chain, again=False)
+    if [_quick_demo_line(k) for k in chain] == [True]:
+        _first_run_is_the_sessions_quick_demo(request.getfixturevalue("quick_demo"), chain[0], folder)
+    else:
+        _run_chain(folder, chain, again=False)
     outs = [folder / f for k in chain for f in _writes(LINES[k])]
     for out in outs:
         assert out.is_dir() and any(out.iterdir()), out
