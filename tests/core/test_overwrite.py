@@ -19,8 +19,10 @@ EXIT_OK, EXIT_INPUT = 0, 2
 SHORT = ("--set", "duration=1", "--no-progress")
 
 
-def _simulate(scenario: str | Path, out: Path, *extra: str) -> int:
-    return main(["simulate", str(scenario), *SHORT, "--out", str(out), *extra])
+def _simulate(scenario: str | Path, out: Path, *extra: str, plots: bool = False) -> int:
+    """A one-second simulation into out; its plots only when asked (≈ 1.5 s of matplotlib each
+    time, and what --overwrite decides does not depend on which files a run wrote)."""
+    return main(["simulate", str(scenario), *SHORT, *([] if plots else ["--no-plots"]), "--out", str(out), *extra])
 
 
 def _tree(folder: Path) -> dict[str, bytes]:
@@ -54,11 +56,11 @@ def test_user_files_beside_a_run_refuse_the_overwrite_and_survive(tmp_path, caps
 
 def test_overwrite_clears_exactly_what_the_earlier_run_wrote(tmp_path):
     out = tmp_path / "D"
-    assert _simulate("paper-sim", out) == EXIT_OK
+    assert _simulate("paper-sim", out, plots=True) == EXIT_OK
     manifest = json.loads((out / ".formsafe-manifest.json").read_text())
     written = {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()} - {".formsafe-manifest.json"}
     assert set(manifest["files"]) == written and "log" in manifest["folders"]
-    assert _simulate("paper-sim", out, "--overwrite", "--no-plots") == EXIT_OK
+    assert _simulate("paper-sim", out, "--overwrite") == EXIT_OK
     assert not (out / "report.html").exists() and not list(out.glob("*.png"))  # the old plots went
     assert (out / "metrics.json").is_file()
 
@@ -135,15 +137,15 @@ def test_an_unreadable_manifest_claims_nothing(tmp_path, capsys):
     (out / ".formsafe-manifest.json").write_text("{not json")
     capsys.readouterr()
     assert _simulate("paper-sim", out, "--overwrite") == EXIT_INPUT
-    assert "(not written by formsafe)" in capsys.readouterr().err
+    assert f"holds {out / 'log'} (a folder formsafe did not make)" in capsys.readouterr().err
     assert (out / "metrics.json").is_file()
 
 
 def test_report_has_overwrite_and_keeps_the_run_it_reads(tmp_path, capsys):
     run = tmp_path / "D" / "run"
-    assert _simulate("paper-sim", run, "--no-plots") == EXIT_OK
+    assert _simulate("paper-sim", run) == EXIT_OK
     other = tmp_path / "other"
-    assert _simulate("paper-sim", other, "--no-plots") == EXIT_OK
+    assert _simulate("paper-sim", other) == EXIT_OK
     capsys.readouterr()
     assert main(["report", str(run), "--out", str(other)]) == EXIT_INPUT
     assert "already holds a run" in capsys.readouterr().err
@@ -175,6 +177,6 @@ def test_a_killed_run_leaves_its_files_unclaimed_and_overwrite_refuses(tmp_path,
     (out / ".formsafe-manifest.json").unlink()   # what a run killed before its end leaves
     capsys.readouterr()
     assert _simulate("paper-sim", out, "--overwrite") == EXIT_INPUT
-    assert "not written by formsafe" in capsys.readouterr().err
+    assert f"holds {out / 'log'} (a folder formsafe did not make)" in capsys.readouterr().err
     shutil.rmtree(out)
     assert not os.path.exists(out)
