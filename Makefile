@@ -11,6 +11,12 @@ JOBS   ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
 
 .PHONY: demo test bench install clean chromium kernels mutation
 
+# Python caches compiled modules in __pycache__ (git ignores it) even where the environment says
+# not to: make test starts ~250 Python processes, and without the cache each compiles formsafe's
+# modules again and every pytest worker rewrites every test module again (collection 8.5 s → 3.4 s
+# of CPU per worker, each formsafe process ≈ 0.15 s less).
+unexport PYTHONDONTWRITEBYTECODE
+
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "formsafe needs Python >= 3.11 (set PYTHON=...)")'
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
