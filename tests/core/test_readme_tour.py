@@ -230,7 +230,10 @@ def _run_chain(folder: Path, chain: list[int], again: bool) -> None:
 def _quick_demo_line(k: int) -> bool:
     """Whether tour line k, as tested, is the session's quick demo (`conftest.QUICK_DEMO_ARGS`)
     with an --out of its own."""
-    [argv] = _commands(_as_tested(LINES[k]))
+    commands = _commands(_as_tested(LINES[k]))
+    if len(commands) != 1:
+        return False
+    argv = commands[0]
     return (argv[:2] == ["formsafe", "demo"] and _writes(LINES[k]) != []
             and sorted(a for a in argv[1:] if a not in ("--out", *_writes(LINES[k]))) == sorted(QUICK_DEMO_ARGS))
 
