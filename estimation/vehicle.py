@@ -234,15 +234,22 @@ class AxisParams:
 
 
 # --- exact steps ----------------------------------------------------------------------
-def first_order_step(v: NDArray, target: NDArray, tau: NDArray, h: float) -> tuple[NDArray, NDArray]:
-    """(v(h), ∫₀ʰ v) for v̇ = (target − v)/τ, target constant; τ = 0 means v = target at once."""
+def step_coefficients(tau: NDArray, h: float) -> tuple[NDArray, NDArray]:
+    """The step's two factors for v̇ = (target − v)/τ over h: e^{−h/τ} and τ(1 − e^{−h/τ})
+    (0 and 0 where τ = 0: v = target at once)."""
     tau = np.asarray(tau, float)
     safe = np.where(tau > 0.0, tau, 1.0)
     decay = np.where(tau > 0.0, np.exp(-h / safe), 0.0)
+    return decay, np.where(tau > 0.0, safe * (1.0 - decay), 0.0)
+
+
+def first_order_step(v: NDArray, target: NDArray, tau: NDArray, h: float,
+                     coefficients: Optional[tuple[NDArray, NDArray]] = None) -> tuple[NDArray, NDArray]:
+    """(v(h), ∫₀ʰ v) for v̇ = (target − v)/τ, target constant; τ = 0 means v = target at once.
+    ``coefficients``: `step_coefficients(tau, h)` when the caller has them already."""
+    decay, factor = step_coefficients(tau, h) if coefficients is None else coefficients
     gap = v - target
-    v_new = target + gap * decay
-    integral = target * h + gap * np.where(tau > 0.0, safe * (1.0 - decay), 0.0)
-    return v_new, integral
+    return target + gap * decay, target * h + gap * factor
 
 
 def ou_step(sigma: NDArray, tau: NDArray, h: float) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
@@ -275,6 +282,11 @@ class LagResponse:
         held = v0 / self.K
         self.t = 0.0
         self._pipe: list[tuple[float, NDArray]] = [(-math.inf, held)]  # (time issued, command)
+        # each mode's gain (the products of its target α·K·u, (1 − α)·K·u, in the same order) and its
+        # step's factors per step length: a run steps by a few lengths (dt and the dead time's
+        # fractions of it) tens of thousands of times
+        self._gain_f, self._gain_s = self.alpha * self.K, (1.0 - self.alpha) * self.K
+        self._factors: dict[float, tuple[tuple[NDArray, NDArray], tuple[NDArray, NDArray]]] = {}
 
     @property
     def velocity(self) -> NDArray[np.float64]:
@@ -326,10 +338,20 @@ class LagResponse:
         self._prune()
         return disp
 
+    def _step_factors(self, h: float) -> tuple[tuple[NDArray, NDArray], tuple[NDArray, NDArray]]:
+        """`step_coefficients` of the fast and the slow mode for a step of h, computed once per h."""
+        found = self._factors.get(h)
+        if found is None:
+            if len(self._factors) >= 256:
+                self._factors.clear()
+            found = self._factors[h] = (step_coefficients(self.tau_f, h), step_coefficients(self.tau_s, h))
+        return found
+
     def _segment(self, u_d: NDArray, h: float) -> NDArray[np.float64]:
         if self.p.accel_max is None:
-            self.v_f, i_f = first_order_step(self.v_f, self.alpha * self.K * u_d, self.tau_f, h)
-            self.v_s, i_s = first_order_step(self.v_s, (1.0 - self.alpha) * self.K * u_d, self.tau_s, h)
+            fast, slow = self._step_factors(h)
+            self.v_f, i_f = first_order_step(self.v_f, self._gain_f * u_d, self.tau_f, h, fast)
+            self.v_s, i_s = first_order_step(self.v_s, self._gain_s * u_d, self.tau_s, h, slow)
             return i_f + i_s
         return self._limited_segment(u_d, h)
 
@@ -339,9 +361,10 @@ class LagResponse:
         steps = max(1, int(math.ceil(h / ACCEL_STEP)))
         dh = h / steps
         disp = np.zeros_like(u_d)
+        fast, slow = self._step_factors(dh)
         for _ in range(steps):
-            d_f = first_order_step(self.v_f, self.alpha * self.K * u_d, self.tau_f, dh)[0] - self.v_f
-            d_s = first_order_step(self.v_s, (1.0 - self.alpha) * self.K * u_d, self.tau_s, dh)[0] - self.v_s
+            d_f = first_order_step(self.v_f, self._gain_f * u_d, self.tau_f, dh, fast)[0] - self.v_f
+            d_s = first_order_step(self.v_s, self._gain_s * u_d, self.tau_s, dh, slow)[0] - self.v_s
             acc = np.linalg.norm(d_f + d_s, axis=1) / dh
             scale = np.where(acc > self.p.accel_max, self.p.accel_max / np.maximum(acc, 1e-300), 1.0)[:, None]
             v_before = self.velocity
