@@ -401,6 +401,28 @@ def test_commands_are_held_deduplicated_and_advance_refuses_bad_steps():
     assert len(r._pipe) <= 4
 
 
+def test_many_step_lengths_follow_the_two_mode_step_response_with_a_bounded_cache():
+    """A held command u from rest through two modes (no dead time), stepped by 600 different
+    lengths: velocity and displacement are the closed-form step response at every step,
+    v(t) = Ku(1 − αe^{−t/τ_f} − (1 − α)e^{−t/τ_s}) and its integral, x and y each with their own
+    numbers; the response keeps the factors of at most 256 step lengths."""
+    K, tau_f, tau_s, alpha, u = np.array([0.9, 1.1]), np.array([0.2, 0.35]), np.array([1.5, 2.5]), 0.6, 0.8
+    p = VehicleModel(model="lag", gain=K.tolist(), delay=0.0, tau_fast=tau_f.tolist(), tau_slow=tau_s.tolist(),
+                     alpha=alpha).axes()
+    r = LagResponse(p, 1, 2)
+    r.command([[u, u]])
+    t, x = 0.0, np.zeros(2)
+    for k in range(600):
+        h = 0.002 + 1e-5 * ((7 * k) % 600)  # 600 distinct lengths, not in order
+        x = x + r.advance(h)[0]
+        t += h
+        v = K * u * (1 - alpha * np.exp(-t / tau_f) - (1 - alpha) * np.exp(-t / tau_s))
+        travelled = K * u * (t - alpha * tau_f * (1 - np.exp(-t / tau_f)) - (1 - alpha) * tau_s * (1 - np.exp(-t / tau_s)))
+        np.testing.assert_allclose(r.velocity[0], v, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(x, travelled, rtol=1e-11, atol=1e-14)
+        assert len(r._factors) <= 256
+
+
 def test_axis_response_at_any_times_matches_the_ode():
     """axis_response (identification's closed form) against solve_ivp: velocity and the position
     from the first query time, at times between and across the delayed switches."""
