@@ -7,6 +7,7 @@ import html
 import io
 import json
 import math
+import textwrap
 from pathlib import Path
 from typing import Optional
 
@@ -42,12 +43,20 @@ def write_certificate(cert: dict, out: Path, clean: Optional[dict] = None) -> Pa
 
 
 def _png(fig) -> str:
+    """The figure as base64 PNG, drawn once: each figure sets its own margins (`_margins`) instead of
+    bbox_inches="tight", which lays out and draws the whole figure a second time to measure it."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=90)
     import matplotlib.pyplot as plt
 
     plt.close(fig)
     return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _margins(fig, left: float, bottom: float, right: float, top: float, **kw) -> None:
+    """Margins in inches (room for the tick and axis labels, the title) as figure fractions."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, bottom=bottom / h, right=1 - right / w, top=1 - top / h, **kw)
 
 
 MARKERS = {"minimum": ("o", "#d50000", "certified spurious minimum (deadlock)"),
@@ -83,13 +92,18 @@ def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
     from matplotlib.collections import PolyCollection
     from matplotlib.patches import Circle, Patch
 
-    fig, ax = plt.subplots(figsize=(6, 6))
+    # the title wrapped to the figure's width (9 pt, ≈ 80 characters in 6 in), every word of it shown
+    lines = textwrap.wrap(title, 80) or [""]
+    top = 0.12 + 0.16 * len(lines)
+    fig, ax = plt.subplots(figsize=(6, 5.6 + top))
+    _margins(fig, 0.65, 0.5, 0.15, top)
     cells = np.asarray(entry["cells"], float).reshape(-1, 5)
     for st in (0, 4, 3, 2, 1):
         c = cells[cells[:, 4] == st]
         if len(c):
             polys = np.stack([c[:, [0, 1]], c[:, [2, 1]], c[:, [2, 3]], c[:, [0, 3]]], axis=1)  # (n, 4, 2) corners
-            ax.add_collection(PolyCollection(polys, facecolors=COLOURS[st], edgecolors="none"))
+            # the limits are set below from the cells: no data limits to compute from thousands of paths
+            ax.add_collection(PolyCollection(polys, facecolors=COLOURS[st], edgecolors="none"), autolim=False)
     from matplotlib.lines import Line2D
 
     marks = []
@@ -116,7 +130,7 @@ def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
         ax.set_xlim(cells[:, 0].min(), cells[:, 2].max())
         ax.set_ylim(cells[:, 1].min(), cells[:, 3].max())
     ax.set_aspect("equal")
-    ax.set_title(title, fontsize=9)
+    ax.set_title("\n".join(lines), fontsize=9)
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
     extra = _critical_on_map(ax, cert, entry) if cert else []
@@ -132,6 +146,7 @@ def _sphere_figure(spheres: list[dict]) -> str:
     import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.4))
+    _margins(fig, 0.75, 0.5, 0.1, 0.1, wspace=0.3)
     for s in spheres:
         if "radii" not in s:
             continue
