@@ -22,12 +22,13 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from estimation import (ActivePassiveConfig, ActivePassiveEstimator, ConfigError, KalmanConfig, KalmanFilter,
-                        LowPassConfig, LowPassEstimator, SetMembershipConfig, SetMembershipEstimator,
-                        path_accel_needed)
-from estimation.kalman import VehicleKalmanFilter
+from estimation.config import ActivePassiveConfig, ConfigError, KalmanConfig, LowPassConfig, SetMembershipConfig
 from estimation.passthrough import MeasurementHumanEstimator, MeasurementOwnEstimator
+from estimation.set_membership import SetMembershipEstimator, path_accel_needed
 from estimation.vehicle import VehicleModel
+
+# The Kalman filters (and the margins' SciPy integrate/optimize) and the active–passive and low-pass
+# estimators load in `own_estimator` and `human_estimator`, when one runs: certify reads only the configs.
 
 DERIVED_KALMAN_KEYS = ("sigma_eps", "variant")
 
@@ -135,6 +136,8 @@ def own_estimator(kind: str, data: Mapping[str, Any], n: int, dt: float):
     error) otherwise; "kalman-q" adds the white process noise Q to either."""
     noise = data["noise"]
     if kind in ("kalman", "kalman-q"):
+        from estimation.kalman import KalmanFilter, VehicleKalmanFilter
+
         config = kalman_config(data, kind)
         if runs_vehicle_filter(kind, data):
             return VehicleKalmanFilter(n, config, vehicle_model(data), dt=dt)
@@ -148,6 +151,8 @@ def own_estimator(kind: str, data: Mapping[str, Any], n: int, dt: float):
 
 def human_estimator(kind: str, data: Mapping[str, Any], n: int):
     """The human-state estimator `kind` for n robots."""
+    from estimation.active_passive import ActivePassiveEstimator, LowPassEstimator
+
     if kind == "active-passive":
         # positions relative to the workspace centre, which every robot knows: the leaks of
         # (19) pull there, and the whole loop stays translation invariant

@@ -50,7 +50,6 @@ from safety.qp_exact import compile_kernels as _compile_qp_kernels
 
 from estimation import ConfigError
 
-from .estimators import check_set_membership, human_estimator, own_estimator, runs_vehicle_filter
 from .scenario import LAWS, Scenario
 
 class StackConfigError(ValueError):
@@ -117,6 +116,8 @@ def check_stack(scenario: Scenario, law: Optional[str] = None, own: Optional[str
     """(law, own, human estimator) of a stack, or `StackConfigError` for a choice the scenario's
     own validation cannot see (a law or an estimator given on the command line): simulate and
     campaign call it before any run, so that no trial runs into it."""
+    from .estimators import runs_vehicle_filter  # here: `estimator_kinds` alone (certify) loads no estimator
+
     law = law or scenario.get("law")
     if law not in LAWS:
         raise StackConfigError(f"law {law!r}: must be one of {', '.join(LAWS)}")
@@ -149,6 +150,8 @@ class ControlStack:
         self.escape_band = tracking.rho if np.isfinite(tracking.rho) else 0.0
         self.controller = FormationController(self.params, scenario.offsets, max_speed=None,
                                              gain=scenario.get("control.gain"))
+        from .estimators import human_estimator, own_estimator
+
         n, dt = scenario.n_robots, scenario.get("dt")
         self.own = own_estimator(self.own_kind, scenario.data, n, dt)
         self.human = human_estimator(self.human_kind, scenario.data, n)
@@ -257,6 +260,8 @@ class ControlStack:
         self._human_e = (np.nan, np.nan, np.nan)
         if not self._human_set:
             return
+        from .estimators import check_set_membership
+
         try:
             check_set_membership(scenario.data, scenario.human_path, float(dt))
         except ConfigError as err:
