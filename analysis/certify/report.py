@@ -7,6 +7,7 @@ import html
 import io
 import json
 import math
+import re
 import textwrap
 from pathlib import Path
 from typing import Optional
@@ -38,8 +39,37 @@ def write_certificate(cert: dict, out: Path, clean: Optional[dict] = None) -> Pa
     """certificate.json.  clean: `_clean(cert)` when the caller has it already (it writes the report
     from the same dict: the whole certificate walked once, not twice)."""
     path = Path(out) / "certificate.json"
-    write_text_atomic(path, json.dumps(_clean(cert) if clean is None else clean, indent=1, allow_nan=False))
+    write_text_atomic(path, _dumps(_clean(cert) if clean is None else clean))
     return path
+
+
+def _numeric(v) -> bool:
+    return isinstance(v, (int, float)) or (isinstance(v, list) and all(isinstance(u, (int, float)) for u in v))
+
+
+def _dumps(obj) -> str:
+    """JSON indented one space a level, except that a list of numbers or of lists of numbers (the cells
+    and boxes, most of the file, and every point, enclosure, interval) is written on one line.  Those lists go through
+    json's C encoder, which `indent` turns off for the whole document: the same values, parsed back
+    equal, at a fraction of the time and half the size."""
+    big: list = []
+
+    def swap(o):
+        if isinstance(o, dict):
+            return {k: swap(v) for k, v in o.items()}
+        if isinstance(o, list):
+            if o and all(_numeric(v) for v in o):
+                big.append(o)
+                return f"\0{len(big) - 1}\0"
+            return [swap(v) for v in o]
+        return o
+
+    text = json.dumps(swap(obj), indent=1, allow_nan=False)
+    parts = re.split(r'"\\u0000(\d+)\\u0000"', text)
+    if len(parts) != 2 * len(big) + 1:  # a string of the certificate that looks like a marker: no shortcut
+        return json.dumps(obj, indent=1, allow_nan=False)
+    parts[1::2] = [json.dumps(big[int(k)], allow_nan=False) for k in parts[1::2]]
+    return "".join(parts)
 
 
 def _png(fig) -> str:
