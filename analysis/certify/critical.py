@@ -262,7 +262,7 @@ def exhaust(fld: "_Field", lo: NDArray, hi: NDArray, min_side: float, budget: in
             if not len(blo):
                 continue
         n += len(blo)
-        none, one, klo, khi, _ = _krawczyk(fld, blo, bhi)
+        none, one, klo, khi, _ = _krawczyk(fld, blo, bhi, g_first=True)
         unique += [(klo[k], khi[k]) for k in np.flatnonzero(one & ~none)]
         open_ = ~none & ~one
         side = (bhi - blo).max(axis=1)
@@ -358,15 +358,33 @@ def _row(iv: I.Interval, r: int) -> I.Interval:
     return I.Interval(iv.lo[r], iv.hi[r], iv.bad[r])
 
 
-def _krawczyk(fld: _Field, lo: NDArray, hi: NDArray):
+def _excludes_zero(g: I.Interval) -> NDArray:
+    """Boxes where a component of g's enclosure lies wholly on one side of 0."""
+    return ((g.lo[0] > 0) | (g.hi[0] < 0)) | ((g.lo[1] > 0) | (g.hi[1] < 0))
+
+
+def _krawczyk(fld: _Field, lo: NDArray, hi: NDArray, g_first: bool = False):
     """Per box: (no zero, unique zero, K(X) ∩ X as lo/hi, H over X).  n boxes at once.
 
     A box whose enclosure of g over X (bounded, with H's) excludes 0 holds no zero: g(c) and K are
     computed only for the others that have an invertible mid(H) (the excluded ones were most of the
-    work); for the rest the returned K ∩ X is X itself (no caller reads it where no zero is proved)."""
+    work); for the rest the returned K ∩ X is X itself (no caller reads it where no zero is proved).
+
+    g_first (the exhaustive pass, where most boxes are excluded): g alone over X first (`_Field.gradient`,
+    a third of the instructions, the same enclosure as (g, H)'s g), and (g, H) only for the boxes it does
+    not exclude; a box it excludes holds no zero (g defined on all of X and 0 outside its enclosure) and
+    gets no H (None is returned for H)."""
+    if g_first:
+        g = fld.gradient(lo, hi)
+        none = ~g.bad.any(0) & _excludes_zero(g)
+        inside, Klo, Khi = np.zeros(len(lo), bool), lo.copy(), hi.copy()
+        k = np.flatnonzero(~none)
+        if len(k):
+            none[k], inside[k], Klo[k], Khi[k], _ = _krawczyk(fld, lo[k], hi[k])
+        return none, inside, Klo, Khi, None
     g, H = fld(lo, hi)
     bad = g.bad.any(0) | H.bad.any(0)
-    excluded = ~bad & (((g.lo[0] > 0) | (g.hi[0] < 0)) | ((g.lo[1] > 0) | (g.hi[1] < 0)))
+    excluded = ~bad & _excludes_zero(g)
     # Y ≈ mid(H)⁻¹ (any Y is sound; a good one makes K small)
     with np.errstate(invalid="ignore"):  # an unbounded entry (both ends infinite) gives no midpoint
         Hm = np.where(np.isfinite(H.lo) & np.isfinite(H.hi), 0.5 * (H.lo + H.hi), 0.0)

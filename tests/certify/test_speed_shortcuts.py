@@ -135,6 +135,39 @@ def test_krawczyk_evaluates_centres_only_where_the_box_test_left_the_box_open(fi
         del field.gradient
 
 
+def test_krawczyk_g_first_decides_every_box_as_the_full_test_and_skips_h_where_g_excludes(field):
+    """The exhaustive pass's g-first mode: the same (no zero, unique, K ∩ X) for every box as the test that
+    evaluates (g, H) on all of them, with (g, H) evaluated only on the boxes that g alone does not exclude."""
+    rng = np.random.default_rng(3)
+    lo = rng.uniform(-30, 30, (3000, 2))
+    hi = lo + rng.uniform(1e-4, 1.0, (3000, 1))
+    g = np.arange(-8, 8, 0.5) + 0.1
+    x = np.array(np.meshgrid(g, g)).reshape(2, -1).T
+    z = np.asarray(K._newton(field, x[~field.outside_points(x)], 0.25))
+    lo, hi = np.vstack([lo, z - 1e-6, z - 1e-3]), np.vstack([hi, z + 1e-6, z + 1e-3])  # boxes that hold zeros
+    keep = ~field.outside(lo, hi)
+    lo, hi = lo[keep], hi[keep]
+    full = K._krawczyk(field, lo, hi)
+    calls = []
+    real = type(field).__call__
+
+    def counting(self, a, b):
+        calls.append(len(a))
+        return real(self, a, b)
+
+    type(field).__call__ = counting
+    try:
+        first = K._krawczyk(field, lo, hi, g_first=True)
+    finally:
+        type(field).__call__ = real
+    for a, b in zip(full[:4], first[:4]):
+        assert np.array_equal(a, b)
+    assert first[1].any() and first[0].any() and not (first[0] & first[1]).any()
+    gx = field.gradient(lo, hi)
+    excluded = ~gx.bad.any(0) & K._excludes_zero(gx)
+    assert excluded.sum() > len(lo) // 4 and calls == [int((~excluded).sum())]
+
+
 def test_compiled_lm_step_is_the_numpy_step_bit_for_bit(field):
     """`_lm_step` (compiled loops, `analysis.certify.lm`) against `_lm_step_numpy` (the NumPy operations it
     replaced) over 40 steps from a grid that meets the safety discs and the workspace's edge: the same
