@@ -626,15 +626,17 @@ def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[n
         _leaf(leaves_b, leaves_s, ulo[~wide], uhi[~wide], 3)
         queued = [_split_x(ulo[wide], uhi[wide])] if wide.any() else []
         if len(blo):
-            n_eval += len(blo)
-            U, _ = ev.upper_bound(blo, bhi)
-            proved = U < 0
-            _leaf(leaves_b, leaves_s, blo[proved], bhi[proved], 0)
-            blo, bhi = blo[~proved], bhi[~proved]
-            # try the box centres first: a counterexample ends the box at any size
+            n_eval += len(blo)  # every box of the batch counts against the budget, refuted or bounded
+            # the box centres first: a confirmed counterexample ends the box at any size, and no sound bound
+            # over a box that holds a point with W ≥ 0 is < 0, so those boxes skip the interval program (on
+            # paper-sim every Theorem 4 box ends here: a fifth of the closed loop's interval evaluations)
             ref = _refute(ev, st, _centres(blo, bhi, st), np.arange(len(blo)), len(blo), cex, max_counterexamples)
             _leaf(leaves_b, leaves_s, blo[ref], bhi[ref], 1)
             blo, bhi = blo[~ref], bhi[~ref]
+            U, _ = ev.upper_bound(blo, bhi) if len(blo) else (np.zeros(0), None)
+            proved = U < 0
+            _leaf(leaves_b, leaves_s, blo[proved], bhi[proved], 0)
+            blo, bhi = blo[~proved], bhi[~proved]
             if prune and cex:
                 r_ref = max(c.dist_to_goal for c in cex)
                 inside = _far_dist(np.hstack([blo[:, 0:2], bhi[:, 0:2]]), st.goal) <= r_ref

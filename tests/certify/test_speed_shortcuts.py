@@ -194,3 +194,47 @@ def test_compiled_lm_step_is_the_numpy_step_bit_for_bit(field):
         undone += int((a2[4] > a[4]).sum())
         a, b = a2, b2
     assert kept > 1000 and undone > 1000
+
+
+def _refuted_and_bounded(monkeypatch, theorem: int, cell: float):
+    """verify_decrease on paper-sim's robot 0 (human at the origin) with the boxes refuted at their centres
+    and the boxes given to the interval bound recorded."""
+    from analysis.certify import verify
+    from analysis.certify.certify import _error_bounds, _settings
+
+    sc = load_scenario("paper-sim")
+    st = _settings(sc, sc.get("law"), 0, np.zeros(2), _error_bounds(sc, None, None), theorem)
+    refuted, bounded, at_centres = [], [], []
+    real_refute, real_bound, real_centres = verify._refute, verify._Evaluator.upper_bound, verify._centres
+
+    def centres(lo, hi, s):
+        at_centres.append(np.hstack([lo, hi]))
+        return real_centres(lo, hi, s)
+
+    def refute(ev, s, pts, owner, n, cex, mx):
+        found = real_refute(ev, s, pts, owner, n, cex, mx)
+        if at_centres:
+            refuted.append(at_centres.pop()[found])
+        return found
+
+    def bound(self, lo, hi):
+        bounded.append(np.hstack([lo, hi]))
+        return real_bound(self, lo, hi)
+
+    monkeypatch.setattr(verify, "_centres", centres)
+    monkeypatch.setattr(verify, "_refute", refute)
+    monkeypatch.setattr(verify._Evaluator, "upper_bound", bound)
+    res = verify.verify_decrease(st, verify.Resolution(cell=cell, max_boxes=4000))
+    return res, np.vstack(refuted + [np.zeros((0, 12))]), np.vstack(bounded + [np.zeros((0, 12))])
+
+
+def test_decrease_refutes_box_centres_before_bounding_and_bounds_only_the_rest(monkeypatch):
+    """verify_decrease confirms counterexamples at the box centres first: a box refuted there is never
+    given to the interval bound (no sound bound < 0 holds over a point with W ≥ 0), every other box is,
+    and each box of a batch is counted once against the budget."""
+    res, R, B = _refuted_and_bounded(monkeypatch, 1, 2.0)  # Theorem 1, the human walking: most boxes refuted
+    assert len(R) > len(B) > 0 and res.count("refuted") > 0
+    assert not set(map(tuple, R.tolist())) & set(map(tuple, B.tolist()))
+    assert res.n_evaluated == len(R) + len(B)
+    res, R, B = _refuted_and_bounded(monkeypatch, 4, 2.0)  # Theorem 4: every evaluated box refuted at its centre
+    assert len(R) == res.n_evaluated > 0 and len(B) == 0
