@@ -408,6 +408,15 @@ def _scope_section(c: dict) -> str:
     return f"<h2>Scope</h2><p>{html.escape(lines[0])}</p><ul>{items}</ul>{extra}"
 
 
+def _same_map(a: dict, b: dict) -> bool:
+    """Two decrease entries whose maps are the same picture but for the title: the same robot, human and
+    goal, the same cells, counterexamples and circles, and the same field's critical points (law for
+    Theorem 4, V otherwise) — Theorem 1 and Theorem 1 at rest when the human never moves."""
+    keys = ("robot", "human", "goal", "rho_certified", "rho_max_paper", "cells", "counterexamples")
+    return (a["theorem"] == 4) == (b["theorem"] == 4) and all(a.get(k) == b.get(k) for k in keys) \
+        and where_certified(a) == where_certified(b)
+
+
 def render_html(cert: dict, clean: Optional[dict] = None) -> str:
     c = _clean(cert) if clean is None else clean
     v = c["verdict"]
@@ -485,12 +494,20 @@ def render_html(cert: dict, clean: Optional[dict] = None) -> str:
     parts.append(_dense_table(c["decrease"]))
     parts.append(_critical_section(c))
     parts.append(_synthesis_section(c))
-    shown = set()
+    shown, maps = set(), []
     for e in c["decrease"]:
         if "error" in e or (e["theorem"], e["robot"]) in shown:
             continue
         shown.add((e["theorem"], e["robot"]))
-        title = f"Theorem {e['theorem']}, robot {e['robot']}, human at {e['human']}: {where_certified(e)}"
+        same = next((m for m in maps if _same_map(m[0], e)), None)
+        if same is None:
+            maps.append([e])
+        else:  # one region answering two theorems (the human never moves): one map, both named
+            same.append(e)
+    for m in maps:
+        e = m[0]
+        title = (f"Theorem {' and '.join(str(x['theorem']) for x in m)}, robot {e['robot']}, human at {e['human']}: "
+                 f"{where_certified(e)}")
         parts.append(f"<figure><img alt='{html.escape(title)}' src='data:image/png;base64,{_map_figure(e, title, c)}'>"
                      f"<figcaption>{html.escape(title)}</figcaption></figure>")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}table{border-collapse:collapse;"

@@ -65,3 +65,20 @@ def test_report_opens_in_headless_chromium(run, tmp_path):
     assert total >= 5 and loaded == total
     assert 'data-errors="0"' in dom
     assert "CONSOLE" not in res.stderr or not re.search(r"CONSOLE.*(Error|error)", res.stderr)
+
+
+def test_one_map_for_one_region_answering_two_theorems():
+    """Theorem 1 and Theorem 1 at rest with a human that never moves are one region: one map names both;
+    a different region (other cells, or Theorem 4's field) keeps its own map."""
+    import copy
+
+    from analysis.certify.report import _same_map
+
+    e = {"theorem": 1, "robot": 0, "human": [0.0, 0.0], "goal": [0.0, 3.0], "rho_certified": 31.9,
+         "rho_max_paper": None, "cells": [[0.0, 0.0, 1.0, 1.0, 0]], "counterexamples": [], "annuli": [],
+         "rho_certified_off_edge": 8.7, "workspace_reach": 50.0, "areas": {}, "counts": {}}
+    rest = {**copy.deepcopy(e), "theorem": "1 (human at rest)"}
+    assert _same_map(e, rest)
+    assert not _same_map(e, {**rest, "cells": [[0.0, 0.0, 1.0, 1.0, 2]]})
+    assert not _same_map(e, {**rest, "theorem": 4})
+    assert not _same_map(e, {**rest, "robot": 1})
