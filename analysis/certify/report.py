@@ -7,6 +7,8 @@ import html
 import io
 import json
 import math
+import re
+import textwrap
 from pathlib import Path
 from typing import Optional
 
@@ -37,17 +39,54 @@ def write_certificate(cert: dict, out: Path, clean: Optional[dict] = None) -> Pa
     """certificate.json.  clean: `_clean(cert)` when the caller has it already (it writes the report
     from the same dict: the whole certificate walked once, not twice)."""
     path = Path(out) / "certificate.json"
-    write_text_atomic(path, json.dumps(_clean(cert) if clean is None else clean, indent=1, allow_nan=False))
+    write_text_atomic(path, _dumps(_clean(cert) if clean is None else clean))
     return path
 
 
+def _numeric(v) -> bool:
+    return isinstance(v, (int, float)) or (isinstance(v, list) and all(isinstance(u, (int, float)) for u in v))
+
+
+def _dumps(obj) -> str:
+    """JSON indented one space a level, except that a list of numbers or of lists of numbers (the cells
+    and boxes, most of the file, and every point, enclosure, interval) is written on one line.  Those lists go through
+    json's C encoder, which `indent` turns off for the whole document: the same values, parsed back
+    equal, at a fraction of the time and half the size."""
+    big: list = []
+
+    def swap(o):
+        if isinstance(o, dict):
+            return {k: swap(v) for k, v in o.items()}
+        if isinstance(o, list):
+            if o and all(_numeric(v) for v in o):
+                big.append(o)
+                return f"\0{len(big) - 1}\0"
+            return [swap(v) for v in o]
+        return o
+
+    text = json.dumps(swap(obj), indent=1, allow_nan=False)
+    parts = re.split(r'"\\u0000(\d+)\\u0000"', text)
+    if len(parts) != 2 * len(big) + 1:  # a string of the certificate that looks like a marker: no shortcut
+        return json.dumps(obj, indent=1, allow_nan=False)
+    parts[1::2] = [json.dumps(big[int(k)], allow_nan=False) for k in parts[1::2]]
+    return "".join(parts)
+
+
 def _png(fig) -> str:
+    """The figure as base64 PNG, drawn once: each figure sets its own margins (`_margins`) instead of
+    bbox_inches="tight", which lays out and draws the whole figure a second time to measure it."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=90)
     import matplotlib.pyplot as plt
 
     plt.close(fig)
     return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _margins(fig, left: float, bottom: float, right: float, top: float, **kw) -> None:
+    """Margins in inches (room for the tick and axis labels, the title) as figure fractions."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, bottom=bottom / h, right=1 - right / w, top=1 - top / h, **kw)
 
 
 MARKERS = {"minimum": ("o", "#d50000", "certified spurious minimum (deadlock)"),
@@ -83,13 +122,18 @@ def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
     from matplotlib.collections import PolyCollection
     from matplotlib.patches import Circle, Patch
 
-    fig, ax = plt.subplots(figsize=(6, 6))
+    # the title wrapped to the figure's width (9 pt, ≈ 80 characters in 6 in), every word of it shown
+    lines = textwrap.wrap(title, 80) or [""]
+    top = 0.12 + 0.16 * len(lines)
+    fig, ax = plt.subplots(figsize=(6, 5.6 + top))
+    _margins(fig, 0.65, 0.5, 0.15, top)
     cells = np.asarray(entry["cells"], float).reshape(-1, 5)
     for st in (0, 4, 3, 2, 1):
         c = cells[cells[:, 4] == st]
         if len(c):
             polys = np.stack([c[:, [0, 1]], c[:, [2, 1]], c[:, [2, 3]], c[:, [0, 3]]], axis=1)  # (n, 4, 2) corners
-            ax.add_collection(PolyCollection(polys, facecolors=COLOURS[st], edgecolors="none"))
+            # the limits are set below from the cells: no data limits to compute from thousands of paths
+            ax.add_collection(PolyCollection(polys, facecolors=COLOURS[st], edgecolors="none"), autolim=False)
     from matplotlib.lines import Line2D
 
     marks = []
@@ -116,7 +160,7 @@ def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
         ax.set_xlim(cells[:, 0].min(), cells[:, 2].max())
         ax.set_ylim(cells[:, 1].min(), cells[:, 3].max())
     ax.set_aspect("equal")
-    ax.set_title(title, fontsize=9)
+    ax.set_title("\n".join(lines), fontsize=9)
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
     extra = _critical_on_map(ax, cert, entry) if cert else []
@@ -132,6 +176,7 @@ def _sphere_figure(spheres: list[dict]) -> str:
     import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.4))
+    _margins(fig, 0.75, 0.5, 0.1, 0.1, wspace=0.3)
     for s in spheres:
         if "radii" not in s:
             continue
@@ -363,6 +408,15 @@ def _scope_section(c: dict) -> str:
     return f"<h2>Scope</h2><p>{html.escape(lines[0])}</p><ul>{items}</ul>{extra}"
 
 
+def _same_map(a: dict, b: dict) -> bool:
+    """Two decrease entries whose maps are the same picture but for the title: the same robot, human and
+    goal, the same cells, counterexamples and circles, and the same field's critical points (law for
+    Theorem 4, V otherwise) — Theorem 1 and Theorem 1 at rest when the human never moves."""
+    keys = ("robot", "human", "goal", "rho_certified", "rho_max_paper", "cells", "counterexamples")
+    return (a["theorem"] == 4) == (b["theorem"] == 4) and all(a.get(k) == b.get(k) for k in keys) \
+        and where_certified(a) == where_certified(b)
+
+
 def render_html(cert: dict, clean: Optional[dict] = None) -> str:
     c = _clean(cert) if clean is None else clean
     v = c["verdict"]
@@ -440,12 +494,20 @@ def render_html(cert: dict, clean: Optional[dict] = None) -> str:
     parts.append(_dense_table(c["decrease"]))
     parts.append(_critical_section(c))
     parts.append(_synthesis_section(c))
-    shown = set()
+    shown, maps = set(), []
     for e in c["decrease"]:
         if "error" in e or (e["theorem"], e["robot"]) in shown:
             continue
         shown.add((e["theorem"], e["robot"]))
-        title = f"Theorem {e['theorem']}, robot {e['robot']}, human at {e['human']}: {where_certified(e)}"
+        same = next((m for m in maps if _same_map(m[0], e)), None)
+        if same is None:
+            maps.append([e])
+        else:  # one region answering two theorems (the human never moves): one map, both named
+            same.append(e)
+    for m in maps:
+        e = m[0]
+        title = (f"Theorem {' and '.join(str(x['theorem']) for x in m)}, robot {e['robot']}, human at {e['human']}: "
+                 f"{where_certified(e)}")
         parts.append(f"<figure><img alt='{html.escape(title)}' src='data:image/png;base64,{_map_figure(e, title, c)}'>"
                      f"<figcaption>{html.escape(title)}</figcaption></figure>")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}table{border-collapse:collapse;"
