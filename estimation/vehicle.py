@@ -243,11 +243,14 @@ def step_coefficients(tau: NDArray, h: float) -> tuple[NDArray, NDArray]:
     return decay, np.where(tau > 0.0, safe * (1.0 - decay), 0.0)
 
 
-def first_order_step(v: NDArray, target: NDArray, tau: NDArray, h: float,
-                     coefficients: Optional[tuple[NDArray, NDArray]] = None) -> tuple[NDArray, NDArray]:
-    """(v(h), ∫₀ʰ v) for v̇ = (target − v)/τ, target constant; τ = 0 means v = target at once.
-    ``coefficients``: `step_coefficients(tau, h)` when the caller has them already."""
-    decay, factor = step_coefficients(tau, h) if coefficients is None else coefficients
+def first_order_step(v: NDArray, target: NDArray, tau: NDArray, h: float) -> tuple[NDArray, NDArray]:
+    """(v(h), ∫₀ʰ v) for v̇ = (target − v)/τ, target constant; τ = 0 means v = target at once."""
+    return factored_step(v, target, step_coefficients(tau, h), h)
+
+
+def factored_step(v: NDArray, target: NDArray, factors: tuple[NDArray, NDArray], h: float) -> tuple[NDArray, NDArray]:
+    """`first_order_step` with its `step_coefficients` (τ's, for this h) given."""
+    decay, factor = factors
     gap = v - target
     return target + gap * decay, target * h + gap * factor
 
@@ -350,8 +353,8 @@ class LagResponse:
     def _segment(self, u_d: NDArray, h: float) -> NDArray[np.float64]:
         if self.p.accel_max is None:
             fast, slow = self._step_factors(h)
-            self.v_f, i_f = first_order_step(self.v_f, self._gain_f * u_d, self.tau_f, h, fast)
-            self.v_s, i_s = first_order_step(self.v_s, self._gain_s * u_d, self.tau_s, h, slow)
+            self.v_f, i_f = factored_step(self.v_f, self._gain_f * u_d, fast, h)
+            self.v_s, i_s = factored_step(self.v_s, self._gain_s * u_d, slow, h)
             return i_f + i_s
         return self._limited_segment(u_d, h)
 
@@ -363,8 +366,8 @@ class LagResponse:
         disp = np.zeros_like(u_d)
         fast, slow = self._step_factors(dh)
         for _ in range(steps):
-            d_f = first_order_step(self.v_f, self._gain_f * u_d, self.tau_f, dh, fast)[0] - self.v_f
-            d_s = first_order_step(self.v_s, self._gain_s * u_d, self.tau_s, dh, slow)[0] - self.v_s
+            d_f = factored_step(self.v_f, self._gain_f * u_d, fast, dh)[0] - self.v_f
+            d_s = factored_step(self.v_s, self._gain_s * u_d, slow, dh)[0] - self.v_s
             acc = np.linalg.norm(d_f + d_s, axis=1) / dh
             scale = np.where(acc > self.p.accel_max, self.p.accel_max / np.maximum(acc, 1e-300), 1.0)[:, None]
             v_before = self.velocity
