@@ -68,3 +68,40 @@ def test_the_scope_states_the_tube_and_what_it_implies_for_the_team():
     assert s["neighbour_tube"] == 0.4 and "within τ = 0.4 m of its goal" in s["neighbours"]
     assert "outside its tube voids" in s["team"]
     assert any("team:" in line for line in scope_lines(s))
+
+
+# --- pinned by mutation testing: the tube and the estimates' discs are two-sided --------------
+def _robust_setting(tau):
+    return Setting(params_V=P, params_law=P, offset=OFFSET, human=HUMAN, neighbours=(NB,), v_max=VMAX,
+                   neighbour_tube=tau, rho1=0.3, e_x=0.2, e_v=0.1, neighbour_error=0.25)
+
+
+def test_the_interval_inputs_hold_every_neighbour_in_its_tube_and_every_estimate_in_its_disc():
+    """The closed loop's interval inputs over a box: the true neighbour anywhere within τ of its
+    position, on both sides of each axis, and its estimate within τ + the neighbour error."""
+    from analysis.certify.verify import _Evaluator
+
+    ev = _Evaluator(_robust_setting(TAU))
+    lo, hi = np.array([[1.0, 1.0, -0.1, -0.1, -0.1, -0.1]]), np.array([[1.5, 1.5, 0.1, 0.1, 0.1, 0.1]])
+    inputs = ev._inputs(lo, hi, point_neighbours=False)
+    (y_lo, y_hi), (yh_lo, yh_hi) = inputs[3], inputs[6]
+    np.testing.assert_allclose(y_lo[:, 0], np.asarray(NB) - TAU)
+    np.testing.assert_allclose(y_hi[:, 0], np.asarray(NB) + TAU)
+    np.testing.assert_allclose(yh_lo[:, 0], np.asarray(NB) - TAU - 0.25)
+    np.testing.assert_allclose(yh_hi[:, 0], np.asarray(NB) + TAU + 0.25)
+
+
+def test_the_tubes_bound_is_above_the_bound_at_every_corner_of_the_tube():
+    """The upper bound of W over a box with the neighbour anywhere in its tube is at least the bound
+    with the neighbour pinned at each of the tube's four outermost axis points (an enclosure of a
+    larger set, the pinned neighbour's estimate disc inside the tube's): a tube shifted to one side,
+    or one missing a side, is below one of them."""
+    from analysis.certify.verify import _Evaluator
+
+    lo, hi = np.array([[0.5, 3.0, -0.05, -0.05, -0.05, -0.05]]), np.array([[0.75, 3.25, 0.05, 0.05, 0.05, 0.05]])
+    tube = _Evaluator(_robust_setting(TAU)).upper_bound(lo, hi)[0][0]
+    for dx, dy in ((TAU, 0.0), (-TAU, 0.0), (0.0, TAU), (0.0, -TAU)):
+        moved = Setting(params_V=P, params_law=P, offset=OFFSET, human=HUMAN, neighbours=((NB[0] + dx, NB[1] + dy),),
+                        v_max=VMAX, rho1=0.3, e_x=0.2, e_v=0.1, neighbour_error=0.25)  # its estimate's disc inside the tube's
+        pinned = _Evaluator(moved).upper_bound(lo, hi)[0][0]
+        assert np.isfinite(tube) and tube >= pinned - 1e-12, (dx, dy, tube, pinned)
