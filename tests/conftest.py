@@ -56,3 +56,25 @@ if _CPU_LOG:
         with open(_CPU_LOG, "a") as log:
             log.write(json.dumps({"test": item.nodeid, "own": round(own1 - own0, 3),
                                   "children": round(kids1 - kids0, 3)}) + "\n")
+
+
+# Under mutation testing (mutmut sets MUTANT_UNDER_TEST for each mutant's run) every test starts
+# with formsafe's memo caches empty: mutmut forks each mutant's run from a process whose earlier
+# tests filled them, and a result cached before the mutation would hide the mutated function (the
+# tracking margin, the error bounds, ρ per covariance, the compiled Functions), so its mutants
+# would survive whatever the tests check.
+_MEMO_DICTS = ("_TRACKING_MARGINS", "_DERIVED", "_BOUNDS")
+
+
+@pytest.fixture(autouse=True)
+def _fresh_memo_caches_under_mutation():
+    if os.environ.get("MUTANT_UNDER_TEST"):
+        for name, module in list(sys.modules.items()):
+            if module is None or name.split(".")[0] not in ("analysis", "estimation", "safety", "flight"):
+                continue
+            for attr, value in list(vars(module).items()):
+                if attr in _MEMO_DICTS and isinstance(value, dict):
+                    value.clear()
+                elif callable(getattr(value, "cache_clear", None)) and getattr(value, "__module__", None) == name:
+                    value.cache_clear()
+    yield
