@@ -506,7 +506,7 @@ def render_html(cert: dict, clean: Optional[dict] = None) -> str:
             same.append(e)
     for m in maps:
         e = m[0]
-        title = (f"Theorem {' and '.join(str(x['theorem']) for x in m)}, robot {e['robot']}, human at {e['human']}: "
+        title = (f"{' and '.join('Theorem ' + str(x['theorem']) for x in m)}, robot {e['robot']}, human at {e['human']}: "
                  f"{where_certified(e)}")
         parts.append(f"<figure><img alt='{html.escape(title)}' src='data:image/png;base64,{_map_figure(e, title, c)}'>"
                      f"<figcaption>{html.escape(title)}</figcaption></figure>")

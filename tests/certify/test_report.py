@@ -82,3 +82,20 @@ def test_one_map_for_one_region_answering_two_theorems():
     assert not _same_map(e, {**rest, "cells": [[0.0, 0.0, 1.0, 1.0, 2]]})
     assert not _same_map(e, {**rest, "theorem": 4})
     assert not _same_map(e, {**rest, "robot": 1})
+
+
+def test_the_shared_map_names_each_theorem_in_full(tmp_path):
+    """The lone robot with a human that never moves: the one map's title reads "Theorem 1 and
+    Theorem 1 (human at rest)", not "Theorem 1 and 1 (...)"."""
+    import re
+
+    from analysis.cli import main
+
+    out = tmp_path / "lone"
+    assert main(["certify", "paper-sim", "--law", "nominal", "--set", "robots.initial=[[0,5]]", "--set",
+                 "robots.offsets=[[0,3]]", "--set", "human.waypoints=[]", "--resolution", "4", "--initial-cell", "4",
+                 "--max-boxes", "200", "--no-simulation", "--no-progress", "--out", str(out)]) == 4
+    page = (out / "report.html").read_text()
+    titles = re.findall(r"Theorem 1 and Theorem 1 \(human at rest\), robot 0", page)
+    assert titles and "Theorem 1 and 1" not in page
+
