@@ -311,6 +311,9 @@ class VehicleKalmanFilter:
         """Correct with the samples z (N, 2); rows with NaN/inf are skipped (dropped samples)."""
         z = _as_rows("z", z, self.n)
         ok = _rows_finite(z)
+        # NaN for every robot without a sample: a sample of an earlier update must not be counted
+        # again by the consistency check (analysis.monitor.AssumptionWatch.sample_nis)
+        self.nis = np.full(self.n, np.nan)
         if not ok.any():
             return
         P, s, H = self.P[ok], self.state[ok], self.H
@@ -319,7 +322,6 @@ class VehicleKalmanFilter:
         innov = z[ok] - np.einsum("i,rai->ra", H, s)
         # ν_aᵀ S_a⁻¹ ν_a summed over the two independent axes: χ²(2) when the model is right (the
         # flight's consistency check: no truth there, only the measurements' own surprise)
-        self.nis = np.full(self.n, np.nan)
         self.nis[ok] = np.sum(innov * innov / S, axis=1)
         self.state[ok] = s + K * innov[:, :, None]
         IK = np.eye(3) - K[..., :, None] * H[None, None, None, :]

@@ -474,13 +474,15 @@ class _Flight:
         z_hp, z_hv = human_measurements(self.rng, s, len(x), xh, vh)
         if self.hook is not None:
             z_own, z_hp, z_hv = self.hook(t, z_own, z_hp, z_hv)
+        z_filter = _fresh_samples(z_own, stamps, loop.stamps)
+        loop.stamps = stamps
         phase = PHASE_FORMATION if loop.failsafe is None else PHASE_HOLD
         # the time since the last control step, not the nominal period: a busy loop drops ticks,
         # and the estimators must be propagated over the time that really passed
         h = period if loop.t_control is None else t - loop.t_control
         if loop.u_prev is not None:
             self.stack.advance(loop.u_prev, h)
-        rec, u, err = self._control(phase, loop.initialised, z_own, z_hp, z_hv, h)
+        rec, u, err = self._control(phase, loop.initialised, z_filter, z_hp, z_hv, h)
         loop.initialised = loop.initialised or rec is not None
         if err is not None and loop.failsafe is None:
             self._raise_failsafe(loop, t, Failsafe(err[0], err[1], t, err[2]))
@@ -769,6 +771,19 @@ class _Flight:
         return FlightResult(code, outcome, pre, plan, log_dir, metrics, arrays, self.x_start)
 
 
+def _fresh_samples(z_own: NDArray, stamps: NDArray, previous: Optional[NDArray]) -> NDArray:
+    """The own-position samples for the filter (26): a vehicle whose position sample is the one
+    the last tick read (its telemetry slower than the control rate, or its process or link
+    stalled) gets a NaN row, a dropped sample the filter predicts through.  Fed again, the same
+    sample would count as a new measurement while the filter moves the estimate on: the
+    filter grows over-confident and its innovations fail the consistency check."""
+    if previous is None:
+        return z_own
+    z = np.array(z_own, float, copy=True)
+    z[np.asarray(stamps) == previous] = np.nan
+    return z
+
+
 def _unreachable(failsafe: Optional[Failsafe]) -> Optional[int]:
     """The vehicle a lost-link failsafe is about (no setpoint reaches it), or None."""
     if failsafe is not None and failsafe.reason in ("link_lost", "telemetry_stale"):
@@ -837,3 +852,4 @@ class _Loop:
     retreating: bool = False  # a robot backing away from the human in the failsafe phase (failsafe.retreat_command)
     u_prev: Optional[NDArray] = None  # the command in force since t_control (None: no estimate to propagate)
     t_control: Optional[float] = None
+    stamps: Optional[NDArray] = None  # each vehicle's position-sample time the last tick read

@@ -89,8 +89,14 @@ def test_leaving_w_c_holds_or_lands_the_others_and_exits_6(scenario, fleet_facto
     fs = meta["outcome"]["failsafe"]
     assert fs["reason"] == "left_workspace" and fs["vehicle"] == 3 and meta["outcome"]["safe"] is False
     reported = float(fs["message"].split("= ")[1].split(" m")[0])
-    # the first telemetry radius at or beyond R0 (PX4's reported position follows a jump with a lag)
-    assert R0 <= reported <= radius[3] + 0.5
+    # the first telemetry radius at or beyond R0: the failsafe tick's, every tick before it inside W_c
+    # (how far beyond the placed 0.5 m it is depends on how long the vehicle flew on before the next
+    # tick read it: PX4's reported position follows a jump with a lag, a busy machine adds to it)
+    x0 = np.asarray(scenario.get("workspace.x0"), float)
+    r = np.linalg.norm(a["x_meas"] - x0, axis=2)
+    [k] = np.flatnonzero(a["t"] == fs["t"])
+    assert np.all(r[:k] < R0) and r[k, 3] >= R0 and reported == pytest.approx(r[k, 3], abs=0.005)
+    assert radius[3] > R0
     ev = [e for e in read_events(out / "log") if e["event"] == "violation" and e["kind"] == "workspace"]
     assert ev and 3 in ev[0]["robots"]
     if action == "hold":

@@ -833,6 +833,9 @@ class TickStack:
     def reset(self, z_own, z_hp, z_hv):
         self.got.append(("reset", z_own, z_hp, z_hv))
 
+    def measure(self, z_own, z_hp, z_hv, dt):
+        self.got.append(("measure", z_own, z_hp, z_hv))
+
     def command(self):
         if self.fail:
             raise RuntimeError("boom")
@@ -882,6 +885,27 @@ def test_a_step_hands_the_hooks_measurements_to_the_stack_and_the_true_positions
     assert loop_ is loop and t_ == 0.5 and x_ is x and rec is not None
     np.testing.assert_array_equal(xh, [-10.0, 0.0])
     np.testing.assert_array_equal(vh, [0.5, 0.0])
+
+
+def test_a_position_sample_read_before_is_a_dropped_sample_for_the_filter_not_a_new_measurement(scen):
+    """A vehicle whose telemetry did not move on since the last tick (its stream slower than the
+    control rate, its process or link stalled) gives the own filter a NaN row (a dropped sample
+    it predicts through), not its old position again: fed twice, one sample would make the
+    filter over-confident and fail the flight's consistency check."""
+    f, stack, hooked, _, _ = stepping(scen)
+    x = np.array([[0.0, 8.0], [0.0, -8.0], [8.0, 0.0], [-8.0, 0.0]])
+    loop, samples = _Loop(), [lk.sample() for lk in f.links]
+    f._step(RowLog(), loop, 0.5, 100.5, 0.05, x, np.full(4, 2.0), np.array([100.4, 100.4, 100.4, 100.4]), samples)
+    log = RowLog()
+    f._step(log, loop, 0.55, 100.55, 0.05, x, np.full(4, 2.0), np.array([100.53, 100.4, 100.52, 100.4]), samples)
+    kind, own_seen, _, _ = stack.got[-1]
+    assert kind == "measure"
+    np.testing.assert_array_equal(own_seen[[0, 2]], x[[0, 2]] + 1.0)  # the hook's, as before
+    assert np.isnan(own_seen[[1, 3]]).all()
+    np.testing.assert_array_equal(log.rows[0]["x_meas"], x + 1.0)  # the log keeps what was read
+    f._step(RowLog(), loop, 0.6, 100.6, 0.05, x, np.full(4, 2.0), np.array([100.58, 100.57, 100.52, 100.4]), samples)
+    own_seen = stack.got[-1][1]
+    assert np.isfinite(own_seen[[0, 1]]).all() and np.isnan(own_seen[[2, 3]]).all()
 
 
 def test_a_failed_control_step_raises_its_failsafe_and_leaves_the_filter_uninitialised(scen):

@@ -92,3 +92,20 @@ def test_dropped_samples_are_skipped_and_the_covariance_grows():
     assert np.all(np.isfinite(kf.mean))
     with pytest.raises(ValueError, match="first sample must be finite"):
         kf.reset([[np.nan, 0.0], [0.0, 0.0]])
+
+
+def test_the_normalised_innovation_is_nan_for_every_robot_without_a_sample_this_update():
+    """nis is this update's: a robot that sampled nothing (a NaN row) has NaN, and an update
+    in which no robot sampled leaves no earlier value behind for the consistency check to
+    count again."""
+    kf = VehicleKalmanFilter(2, KalmanConfig(sigma_eps=[[R, 0], [0, R]]), MODEL, dt=0.05)
+    kf.reset([[0.0, 0.0], [1.0, 1.0]])
+    kf.predict([[0.5, 0.0], [0.5, 0.0]], 0.05)
+    kf.update([[0.1, 0.0], [1.0, 1.0]])
+    assert np.all(np.isfinite(kf.nis)) and kf.nis[0] > kf.nis[1]  # 0.1 m off its prediction; robot 1 on it (dead time 0.2 s)
+    kf.predict([[0.5, 0.0], [0.5, 0.0]], 0.05)
+    kf.update([[np.nan, np.nan], [1.05, 1.0]])
+    assert np.isnan(kf.nis[0]) and np.isfinite(kf.nis[1])
+    kf.predict([[0.5, 0.0], [0.5, 0.0]], 0.05)
+    kf.update(np.full((2, 2), np.nan))
+    assert np.isnan(kf.nis).all()
