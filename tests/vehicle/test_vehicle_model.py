@@ -449,6 +449,21 @@ def test_axis_response_at_any_times_matches_the_ode():
     assert v0.tolist() == [0.0, 0.0, 1.5] and X0.tolist() == [0.0, 0.0, 0.75]
 
 
+def test_axis_response_asked_only_after_the_commands_took_effect_and_at_one_time():
+    """Query times that start after the first command took effect (t_cmd + θ < t_query[0]), and a
+    single query time: the same values as the ODE's."""
+    from estimation.vehicle import axis_response
+
+    t_cmd, u = np.array([0.0, 0.4, 1.5]), np.array([1.0, -0.5, 0.8])
+    ref = reference_response(t_cmd, u, 0.98, 0.17, 0.35, 6.5, 0.67, 4.0)
+    tq = np.array([0.9, 1.3, 2.0, 3.5])
+    v, X = axis_response(t_cmd, u, 0.98, 0.17, 0.35, 6.5, 0.67, tq)
+    np.testing.assert_allclose(v, [ref(t)[0] + ref(t)[1] for t in tq], atol=1e-9)
+    np.testing.assert_allclose(X, [ref(t)[2] - ref(tq[0])[2] for t in tq], atol=1e-9)
+    v1, X1 = axis_response(t_cmd, u, 0.98, 0.17, 0.35, 6.5, 0.67, [2.0])
+    assert v1[0] == pytest.approx(ref(2.0)[0] + ref(2.0)[1], abs=1e-9) and X1.tolist() == [0.0]
+
+
 def test_the_accel_limit_is_reached_per_vehicle_and_not_exceeded():
     """Two vehicles: one commanded hard (its response rate sits at accel_max), one gently (never
     limited, it follows the unlimited response exactly)."""
@@ -657,3 +672,141 @@ def test_a_gentle_accel_limit_below_one_is_reached():
         rates.append(np.linalg.norm(dyn.reported_velocity - v_prev) / 0.01)
         v_prev = dyn.reported_velocity.copy()
     assert max(rates) == pytest.approx(0.5, rel=1e-9)
+
+
+# --- the tracking margin's turn-round time: a rate-limited response, the horizon, a fast vehicle -----------------
+@pytest.mark.parametrize("K, U", [(2.0, 0.5), (0.5, 2.0)])
+def test_a_rate_limited_turn_round_just_inside_the_horizon_in_closed_form(K, U):
+    """With accel_max a and a response far faster than it (τ = 10 ms), the reversal is the rate
+    limit's straight line: v = KU − a·s after θ, zero at KU/a, so the response travels
+    KU·θ + (KU)²/(2a) and T_stop = θ + KU/a.  a is set so that the turn-round estimate
+    θ + 5τ + 2KU/a is 118.15 s, just inside the 120 s horizon: the margin is finite, and
+    exact (the straight line is integrated without error, its zero interpolated)."""
+    theta, tau, dt = 0.1, 0.01, 0.05
+    a = 2.0 / 118.0  # 2KU/a = 118 s (KU = 1)
+    model = VehicleModel(model="lag", gain=K, delay=theta, tau_fast=tau, accel_max=a)
+    m = tracking_margin(model, U, dt)
+    KU = K * U
+    assert m.t_stop == pytest.approx(theta + KU / a, rel=1e-6)
+    assert m.parts["response"] == pytest.approx(KU * theta + KU ** 2 / (2 * a), rel=1e-6)
+    assert m.rho == pytest.approx(KU * dt + KU * theta + KU ** 2 / (2 * a), rel=1e-6)
+
+
+def test_a_turn_round_beyond_the_horizon_has_no_margin_and_says_why():
+    """A rate limit whose turn-round alone takes 2KU/a = 125 s (> 120 s): no finite margin,
+    said with the estimate, the axis it is about and what makes it long."""
+    model = VehicleModel(model="lag", gain=1.0, delay=0.1, tau_fast=0.01, accel_max=2.0 / 125.0,
+                         wander_std=[0.01, 0.02])
+    m = tracking_margin(model, 1.0, 0.05)
+    assert (m.rho, m.t_stop, m.speed, m.dominates) == (math.inf, math.inf, 1.0, False)
+    assert m.w_bar == pytest.approx(0.03)
+    assert m.parts == {"axis": "x", "reason": "the response turns round in about 125 s, beyond 120 s "
+                                              "(delay, tau_fast, tau_slow, accel_max, speed)"}
+
+
+def test_the_horizon_itself_is_inside_it_and_a_slow_axis_beyond_it_is_the_margins():
+    """The turn-round estimate θ + 5·max(τ_f, τ_s) exactly 120 s (θ = 0, τ_s = 24 s) still has a
+    margin; τ_s = 25 s on the y axis (125 s) has none, and that axis is the margin's."""
+    edge = VehicleModel(model="lag", gain=1.0, delay=0.0, tau_fast=0.3, tau_slow=24.0, alpha=0.2)
+    m = tracking_margin(edge, 1.0, 0.05)
+    # α = 0.2: 0.2e^{−t/0.3} + 0.8e^{−t/24} = 1/2 at t = 24 ln 1.6 = 11.28 s (the fast mode long gone)
+    assert math.isfinite(m.rho) and m.t_stop == pytest.approx(24.0 * math.log(1.6), rel=1e-5)
+    slow_y = VehicleModel(model="lag", gain=1.0, delay=0.0, tau_fast=0.3, tau_slow=[1.0, 25.0], alpha=0.2,
+                          wander_std=[0.0, 0.05])
+    s = tracking_margin(slow_y, 1.0, 0.05)
+    assert (s.rho, s.t_stop, s.dominates) == (math.inf, math.inf, False) and s.w_bar == pytest.approx(0.15)
+    assert s.parts["axis"] == "y" and "turns round in about 125 s, beyond 120 s" in s.parts["reason"]
+
+
+def test_a_fast_vehicle_turns_round_well_within_a_second_in_closed_form():
+    """θ = 0, τ = 50 ms: T_stop = τ ln 2 ≈ 35 ms, ρ_track = (KU + w̄)dt + KUτ(1 − ln 2) + w̄τ ln 2.
+    The zero is interpolated linearly within a 1 ms step (off by up to step²/(8τ) = 2.5 µs), and
+    the crossing step's distance taken pro rata (off by up to |v̇|·step²/2 = KU/τ·step²/2 = 10 µm)."""
+    model = VehicleModel(model="lag", gain=1.0, delay=0.0, tau_fast=0.05, wander_std=0.02)
+    m = tracking_margin(model, 1.0, 0.05)
+    w, tau = 0.06, 0.05
+    assert m.t_stop == pytest.approx(tau * math.log(2.0), abs=2.5e-6)
+    assert m.rho == pytest.approx((1.0 + w) * 0.05 + tau * (1 - math.log(2.0)) + w * tau * math.log(2.0), abs=1e-5)
+
+
+def test_a_rate_limit_below_one_m_s2_holds_the_response_to_its_slope():
+    """accel_max = 0.5 m/s² against a first-order response whose own initial rate is 1/1.5 =
+    0.67 m/s² (between the limit and 1): v = 0.5·t until (1 − v)/τ falls to 0.5 at v = 0.25."""
+    from estimation.vehicle import LagResponse
+
+    model = VehicleModel(model="lag", gain=1.0, delay=0.0, tau_fast=1.5, accel_max=0.5)
+    r = LagResponse(model.axes(), 1, 1)
+    r.command(np.array([[1.0]]))
+    x = r.advance(0.4)
+    assert r.velocity[0, 0] == pytest.approx(0.2, abs=1e-12) and x[0, 0] == pytest.approx(0.04, abs=1e-12)
+
+
+def test_a_rate_limited_response_does_not_depend_on_the_step_lengths_it_is_advanced_in():
+    """The rate-limited phase and its release (accel_max = 1.5 m/s², a 2 m/s step) advanced in
+    six steps of 0.5 s and in 1500 of 2 ms: the same response to the explicit pieces' accuracy
+    (both integrate in pieces of at most 2 ms, which the dead time's break cuts differently:
+    1e-5 m/s apart; one piece per step would be 6e-3 m/s and 7 mm off)."""
+    from estimation.vehicle import LagResponse
+
+    model = VehicleModel(**SIH, accel_max=1.5)
+    coarse, fine = LagResponse(model.axes(), 1, 1), LagResponse(model.axes(), 1, 1)
+    coarse.command(np.array([[2.0]]))
+    fine.command(np.array([[2.0]]))
+    x_coarse = sum(coarse.advance(0.5)[0, 0] for _ in range(6))
+    x_fine = sum(fine.advance(0.002)[0, 0] for _ in range(1500))
+    assert coarse.velocity[0, 0] == pytest.approx(fine.velocity[0, 0], abs=1e-4)
+    assert x_coarse == pytest.approx(x_fine, abs=1e-4)
+    assert 1.5 < coarse.velocity[0, 0] < 1.96  # released from the limit, not yet at K·u
+
+
+def test_advancing_by_zero_moves_nothing_and_is_allowed():
+    from estimation.vehicle import LagResponse
+
+    r = LagResponse(VehicleModel(**SIH).axes(), 2, 2)
+    r.command(np.ones((2, 2)))
+    r.advance(0.3)
+    v = r.velocity.copy()
+    assert np.array_equal(r.advance(0.0), np.zeros((2, 2))) and np.array_equal(r.velocity, v)
+
+
+def test_the_reported_velocitys_white_noise_is_drawn_per_vehicle_and_axis():
+    """velocity_noise σ_v: independent draws for every vehicle and axis, of standard deviation σ_v."""
+    model = VehicleModel(model="lag", gain=1.0, delay=0.1, tau_fast=0.3, velocity_noise=[0.1, 0.2])
+    dyn = VehicleDynamics(model, np.zeros((4000, 2)), np.random.default_rng(3))
+    _, v = dyn.sample_telemetry()
+    assert np.std(v, axis=0) == pytest.approx([0.1, 0.2], rel=0.05)
+    assert abs(np.corrcoef(v[:, 0], v[:, 1])[0, 1]) < 0.05 and len(np.unique(v[:, 0])) == 4000
+
+
+def test_a_zero_step_and_a_noise_free_velocity_draw_no_random_number():
+    """What draws from the run's Generator is fixed (a run is reproduced from its seed, and the
+    compiled loop replays NumPy's stream): a wander advanced by 0 s, or a reported velocity
+    without white noise, leaves the Generator where it was."""
+    from estimation.vehicle import OUProcess
+
+    rng = np.random.default_rng(11)
+    ou = OUProcess([0.2, 0.1], [3.0, 2.5], 3, rng=rng)
+    before = rng.bit_generator.state
+    assert np.array_equal(ou.advance(0.0), np.zeros((3, 2))) and rng.bit_generator.state == before
+    quiet = VehicleDynamics(VehicleModel(model="lag", gain=1.0, delay=0.1, tau_fast=0.3), np.zeros((3, 2)),
+                            np.random.default_rng(4))
+    before = quiet.rng.bit_generator.state
+    quiet.sample_telemetry()
+    assert quiet.rng.bit_generator.state == before
+
+
+def test_a_long_step_after_short_ones_retires_every_command_it_outlived():
+    """Commands changed every 50 ms with a 0.2 s dead time keep four in the pipe; a 1 s step then
+    outlives all of them at once: the same response as the same second in 50 ms steps."""
+    from estimation.vehicle import LagResponse
+
+    long, short = (LagResponse(VehicleModel(**SIH).axes(), 1, 2) for _ in range(2))
+    for r in (long, short):
+        for k in range(6):
+            r.command(np.full((1, 2), 0.1 * k))
+            r.advance(0.05)
+    x_long = long.advance(1.0)
+    x_short = sum(short.advance(0.05) for _ in range(20))
+    np.testing.assert_allclose(x_long, x_short, rtol=1e-12)
+    np.testing.assert_allclose(long.velocity, short.velocity, rtol=1e-12)
+    assert len(long._pipe) == 1
