@@ -377,7 +377,8 @@ class Parser(argparse.ArgumentParser):
 def build_parser(only: Optional[str] = None) -> argparse.ArgumentParser:
     """The `formsafe` parser: every subcommand with its help and options.  only: the one subcommand
     whose options are added (its module imported); the others are listed with their help alone,
-    which is all argparse needs to run that one (main passes the command it was given)."""
+    which is all argparse needs to run that one (main passes the command it was given, or "" for
+    none: the top-level help and a mistyped command need only the names)."""
     parser = Parser(prog="formsafe", description="Robust leader-follower formation control "
                     "around a human leader.", epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"formsafe {__version__}")
@@ -406,14 +407,15 @@ def _command_of(argv: Sequence[str]) -> Optional[str]:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     from .signals import exit_code_of, forget_signals, install_termination_handlers
 
-    parser = build_parser(_command_of(sys.argv[1:] if argv is None else argv))
+    # without a command (`formsafe --help`, a typo) only the commands' names and help are needed
+    parser = build_parser(_command_of(sys.argv[1:] if argv is None else argv) or "")
     args = parser.parse_args(argv)
     install_termination_handlers()
     from safety import ParameterError
 
     from .log import LogError
+    from .options import StackConfigError
     from .outdir import OutDirError, finish_out
-    from .stack import StackConfigError
 
     try:
         code = int(args.func(args))  # each command claims its --out once its inputs are validated

@@ -10,6 +10,11 @@ from __future__ import annotations
 MAX_SEEDS = 1000  # compare, predict: each seed is a whole simulation (a campaign is the tool for more)
 
 
+class StackConfigError(ValueError):
+    """The law, estimators and options do not go together (a clear bad-input error; raised by
+    `analysis.stack`, defined here so that the CLI catches it without loading the stack)."""
+
+
 class InputError(Exception):
     """A user error the CLI reports in one line with exit code 2."""
 

@@ -50,11 +50,8 @@ from safety.qp_exact import compile_kernels as _compile_qp_kernels
 
 from estimation import ConfigError
 
+from .options import StackConfigError  # noqa: F401 - raised here, defined where the CLI catches it
 from .scenario import LAWS, Scenario
-
-class StackConfigError(ValueError):
-    """The law, estimators and options do not go together (a clear bad-input error)."""
-
 
 QPHook = Callable[[NDArray, NDArray, NDArray, NDArray], tuple[NDArray, Any]]
 QP_LAWS = ("robust+qp", "qp")

@@ -85,3 +85,23 @@ def test_certify_usage_lists_its_laws():
         build_parser().parse_args(["certify", "paper-sim", "--out", "x", "--law", "robustt"])
     usage = build_parser()._subparsers._group_actions[0].choices["certify"].format_usage()
     assert "{nominal,robust,robust+qp,qp}" in usage
+
+
+def test_the_top_level_help_and_the_scenario_loader_load_no_command_and_no_kernel():
+    """`formsafe --help` (and a mistyped command) needs the commands' names only: no command's
+    module, no Numba, no solver is imported for it; `from safety import BarrierParams` (what the
+    scenario loader takes) loads safety/params.py alone."""
+    import subprocess
+    import sys
+
+    probe = ("import sys, contextlib, io\n"
+             "from analysis.cli import main\n"
+             "with contextlib.redirect_stdout(io.StringIO()):\n"
+             "    try: main(['--help'])\n"
+             "    except SystemExit: pass\n"
+             "from safety import BarrierParams\n"
+             "print(sorted(m for m in ('numba', 'cvxpy', 'osqp', 'casadi', 'analysis.compare', 'analysis.stack',"
+             " 'analysis.certify.cli', 'analysis.campaign.cli', 'flight.cli', 'safety.barriers', 'safety.qp_filter')"
+             " if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
