@@ -443,8 +443,10 @@ def worst_first_spread(cex: list, n: int, spacing: float) -> list:
     order = sorted(cex, key=lambda c: -c.Vdot_fd)
     kept, rest = [], []
     for c in order:
+        if len(kept) >= n:
+            break  # the answer is kept[:n]: what follows would only join rest
         far = all(math.dist(c.x, k.x) >= spacing for k in kept)
-        (kept if far and len(kept) < n else rest).append(c)
+        (kept if far else rest).append(c)
     return (kept + rest)[:n]
 
 

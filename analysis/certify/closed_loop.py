@@ -34,6 +34,22 @@ import casadi as ca
 from safety.barriers import PARAM_NAMES, _norm, connectivity_term, symbolic_barrier
 
 
+def _function(name: str, ins: list, outs: list, names_in: Optional[list] = None,
+              names_out: Optional[list] = None) -> ca.Function:
+    """ca.Function with common subexpressions merged (CasADi's ``cse``): an expression built twice (g inside
+    its own Jacobian, the bump inside every term's derivative, ĝ beside g) becomes one instruction, whose
+    value it is wherever it occurs.  The numbers are the same, bit for bit, in floating point and in the
+    interval evaluators (each instruction's result is a function of its operands alone); the instruction
+    lists are shorter (the clamped closed loop of three neighbours 6738 → 3604 instructions).  Only where
+    the evaluators run many points (the verifier's, the worst case's, the critical points' and the
+    counterexample search's Functions); the plain V, F, values and terms keep CasADi's own graph (ipopt's
+    sphere bounds differentiate V, and a merged graph moved its floating-point optimum in the last digits)."""
+    opts = {"cse": True}
+    if names_in is None:
+        return ca.Function(name, ins, outs, opts)
+    return ca.Function(name, ins, outs, names_in, names_out, opts)
+
+
 class BarrierExpr(NamedTuple):
     x: ca.SX
     human: ca.SX
@@ -260,22 +276,22 @@ def closed_loop(K: int, delta: float) -> ClosedLoop:
     gc, Jgc, ghc, Jghc, sc, Jsc = _fields(tc, ec, delta, K, fc)
     ins_c = [tc.x, tc.human, tc.offset, ca.vec(tc.neighbours), ec.x, ec.human, ca.vec(ec.neighbours), tc.params,
              ec.params, fc, tc.lower, ec.lower]
-    Fc = ca.Function(f"closed_loop_clamped_K{K}", ins_c, [ca.densify(e) for e in (gc, Jgc, ghc, Jghc, sc, Jsc)],
+    Fc = _function(f"closed_loop_clamped_K{K}", ins_c, [ca.densify(e) for e in (gc, Jgc, ghc, Jghc, sc, Jsc)],
                      names_in + ["L", "Lhat"], ["g", "Jg", "ghat", "Jghat", "s", "Js"])
-    values_c = ca.Function(f"closed_loop_values_clamped_K{K}", ins_c, [ca.densify(e) for e in (gc, ghc, sc)],
+    values_c = _function(f"closed_loop_values_clamped_K{K}", ins_c, [ca.densify(e) for e in (gc, ghc, sc)],
                            names_in + ["L", "Lhat"], ["g", "ghat", "s"])
     # without estimation errors (x̂ = x, the law's parameters V's own) ĝ = g: g, s and their
     # Jacobians suffice (`exact`), and g alone with the human at rest (`exact_rest`)
     ins_e = [tc.x, tc.human, tc.offset, ca.vec(tc.neighbours), tc.params, fc, tc.lower]
     names_e = ["x", "x_h", "d", "Y", "P_V", "follow", "L"]
-    exact = ca.Function(f"closed_loop_exact_K{K}", ins_e, [ca.densify(e) for e in (gc, Jgc, sc, Jsc)], names_e,
+    exact = _function(f"closed_loop_exact_K{K}", ins_e, [ca.densify(e) for e in (gc, Jgc, sc, Jsc)], names_e,
                         ["g", "Jg", "s", "Js"])
-    exact_values = ca.Function(f"closed_loop_exact_values_K{K}", ins_e, [ca.densify(e) for e in (gc, sc)], names_e,
+    exact_values = _function(f"closed_loop_exact_values_K{K}", ins_e, [ca.densify(e) for e in (gc, sc)], names_e,
                                ["g", "s"])
-    exact_rest = ca.Function(f"closed_loop_rest_K{K}", ins_e, [ca.densify(e) for e in (gc, Jgc)], names_e, ["g", "Jg"])
-    exact_rest_values = ca.Function(f"closed_loop_rest_values_K{K}", ins_e, [ca.densify(gc)], names_e, ["g"])
+    exact_rest = _function(f"closed_loop_rest_K{K}", ins_e, [ca.densify(e) for e in (gc, Jgc)], names_e, ["g", "Jg"])
+    exact_rest_values = _function(f"closed_loop_rest_values_K{K}", ins_e, [ca.densify(gc)], names_e, ["g"])
     return ClosedLoop(K, F, Vf, T, values, _worst_case_W(K, true, est, g, ghat, s, follow),
-                      ca.Function(f"grad_hess_K{K}", [true.x, true.human, true.offset, Yv, true.params],
+                      _function(f"grad_hess_K{K}", [true.x, true.human, true.offset, Yv, true.params],
                                   [ca.densify(g), ca.densify(Jg)], ["x", "x_h", "d", "Y", "P"], ["g", "H"]),
                       Fc, values_c, exact, exact_values, exact_rest, exact_rest_values)
 
@@ -292,7 +308,7 @@ def _worst_case_W(K: int, true: BarrierExpr, est: BarrierExpr, g, ghat, s, follo
                        [true.x + e_i, true.human + e_h, Yv + e_Y, true.offset])
     W = -k * ca.dot(g, gh[0]) + v_max * ca.sqrt(ca.dot(s, s)) + e_v * ca.sqrt(ca.dot(g, g))
     z = ca.vertcat(true.x, e_i, e_h, e_Y)
-    return ca.Function(f"worst_W_K{K}", [z, true.human, true.offset, Yv, true.params, est.params, follow, k, v_max, e_v],
+    return _function(f"worst_W_K{K}", [z, true.human, true.offset, Yv, true.params, est.params, follow, k, v_max, e_v],
                        [W, ca.gradient(W, z)], ["z", "x_h", "d", "Y", "P_V", "P_law", "follow", "k", "v_max", "e_v"],
                        ["W", "dW"])
 

@@ -294,7 +294,7 @@ def _gradient_only(f: ca.Function) -> ca.Function:
     """The first output (g) of the (g, H) Function f alone, with f's inputs: CasADi keeps only the
     instructions g needs (about a third of f's), and the enclosure of g is the same."""
     sx = f.sx_in()
-    return ca.Function(f"{f.name()}_g", sx, [f.call(sx)[0]], f.name_in(), [f.name_out(0)])
+    return ca.Function(f"{f.name()}_g", sx, [f.call(sx)[0]], f.name_in(), [f.name_out(0)], {"cse": True})
 
 
 class _Field:

@@ -232,15 +232,16 @@ class DecreaseResult:
         bad = self._unproved()
         g = self.setting.goal
         lo2, hi2 = self.boxes[bad, 0:2], self.boxes[bad, 2:4]
-        spans = sorted(zip(_near_dist(lo2, hi2, g), _far_dist(self.boxes[bad], g)))
         reach = self.reach
+        near, far = _near_dist(lo2, hi2, g), _far_dist(self.boxes[bad], g)
+        order = np.lexsort((far, near))  # the spans (near, far) in ascending order, then the end (reach, reach)
+        a, b = np.append(near[order], reach), np.append(far[order], reach)
         width = 2 * self.resolution.cell if min_width is None else min_width
-        out, start = [], self.resolution.inner
-        for a, b in spans + [(reach, reach)]:
-            if a - start >= width:
-                out.append((float(start), float(a)))
-            start = max(start, b)
-        return out
+        # each span's start: the largest far end of the spans before it (at least ρ_min); a gap of
+        # ``width`` or more before its near end is an annulus
+        start = np.maximum.accumulate(np.concatenate([[self.resolution.inner], b[:-1]]))
+        gap = np.flatnonzero(a - start >= width)
+        return [(float(start[k]), float(a[k])) for k in gap]
 
     @property
     def rho_refuted(self) -> float:
