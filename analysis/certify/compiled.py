@@ -40,6 +40,9 @@ _ULPS = _LIBM_ULPS + 1
 # 6 MB (the interval kernel ~12 % faster on 4000 boxes, certify paper-sim ~3 %); results are per box,
 # whatever the chunk
 _CHUNK = 128
+# the floating-point kernel's work array is a third of the interval one's (8 bytes an entry, no flag): 256 points
+# per pass (1270 × 256 × 8 ≈ 2.6 MB for V_i's g, H) ran Newton's evaluations 8 % faster than 128
+_FLOAT_CHUNK = 256
 
 # op codes of the program (not CasADi's numbering)
 (CONST, INPUT, OUTPUT, ASSIGN, NEG, SQ, TWICE, SQRT, LOG, EXP, FABS, INV, NOT, SIGN, ADD, SUB, MUL, DIV,
@@ -513,7 +516,7 @@ class CompiledFloatFunction:
             ins[r:r + m] = np.broadcast_to(c, (m, n))
             r += m
         out = np.empty((self.program.n_out, n))
-        _run_float(self.program.code, self.program.const, ins, out, _CHUNK)
+        _run_float(self.program.code, self.program.const, ins, out, _FLOAT_CHUNK)
         result, r = [], 0
         for m in self.out_sizes:
             result.append(out[r:r + m])

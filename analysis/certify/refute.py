@@ -145,6 +145,15 @@ class PointModel:
         return np.hstack(out)
 
 
+def ascent_draws(pm: PointModel, m: int, rng: np.random.Generator, starts: int = 2) -> None:
+    """Advance rng exactly as `ascend` over m cells would (its random starts), without the ascent: where
+    the search can find nothing (`verify.verify_decrease` at rest without errors) the later regions and
+    worst cases of a run still draw the numbers they drew before."""
+    if m:
+        rng.random((m * starts, 2))
+        pm.random_errors(rng, m * starts)
+
+
 def ascend(pm: PointModel, lo: NDArray, hi: NDArray, rng: np.random.Generator, starts: int = 2,
            iters: int = 5) -> tuple[NDArray, NDArray]:
     """Projected gradient ascent of W over each cell (rows of lo, hi: x-boxes) and all admissible

@@ -60,7 +60,7 @@ from safety.params import BarrierParams
 from . import intervals as I
 from .closed_loop import closed_loop
 from .compiled import compiled
-from .refute import Counterexample, PointModel, ascend, confirm
+from .refute import Counterexample, PointModel, ascend, ascent_draws, confirm
 
 STATUSES = ("proved", "refuted", "undecided", "undefined", "edge")
 
@@ -424,6 +424,17 @@ class _Evaluator:
         return self.pm.worst_velocities(np.hstack([x, ei, eh, eY]))
 
 
+def nothing_to_refute(st: Setting) -> bool:
+    """The human at rest, no estimation error and no velocity error, the law's parameters V's own:
+    W = −k‖g‖² ≤ 0 at every state, 0 exactly where ∇V_i = 0.  No counterexample search can find a point
+    with W > 0, and the points with W = 0 are V_i's critical points, which the critical-point search finds
+    and certifies in the cells the region leaves (certify's `critical_points`): the region skips the search
+    (its boxes end proved, undecided or edge, never refuted; no preset's region of Theorem 1 at rest ever
+    had a counterexample)."""
+    return st.rho1 == 0 and st.e_x == 0 and st.ne == 0 and st.v_max == 0 and st.e_v == 0 and \
+        np.array_equal(param_vector(st.params_V), param_vector(st.params_law))
+
+
 def _inactive(L: NDArray, row: int, near: NDArray, p: BarrierParams) -> None:
     """Where every admissible state keeps x_i at least R_s from the obstacle (``near``: a lower bound
     of that distance), the collision term (11)–(12) is exactly 0 (σ = 0) whatever its logarithms'
@@ -530,9 +541,10 @@ def _outside(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
     return out
 
 
-def _split(lo: NDArray, hi: NDArray, st: Setting, res: Resolution) -> tuple[NDArray, NDArray, NDArray]:
+def _split(lo: NDArray, hi: NDArray, st: Setting, res: Resolution, parents: bool = False):
     """Bisect each box in its widest group (relative to that group's limit); returns the
-    children and a mask of the boxes that could not be split any more."""
+    children and a mask of the boxes that could not be split any more (and with ``parents``
+    each child's parent, an index into the boxes that were split: ``lo[~final]``)."""
     w = hi - lo
     mins = np.array([res.cell, res.error_side(st.rho1), res.error_side(st.e_x)])
     ratio = np.stack([w[:, 2 * k:2 * k + 2].max(1) / mins[k] for k in range(3)], 1)
@@ -559,6 +571,8 @@ def _split(lo: NDArray, hi: NDArray, st: Setting, res: Resolution) -> tuple[NDAr
     keep = np.ones(len(clo), bool)
     for k, radius in ((1, st.rho1), (2, st.e_x)):
         keep &= _near_dist(clo[:, 2 * k:2 * k + 2], chi[:, 2 * k:2 * k + 2], np.zeros(2)) <= radius
+    if parents:
+        return clo[keep], chi[keep], final, np.tile(np.arange(int((~final).sum())), 4)[keep]
     return clo[keep], chi[keep], final
 
 
@@ -598,6 +612,7 @@ def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[n
     (for a claim refuted far from the goal, where only the refutation matters)."""
     rng = np.random.default_rng(0) if rng is None else rng
     ev = _Evaluator(st)
+    searchless = nothing_to_refute(st)
     lo, hi = _initial_boxes(st, res)
     out = _outside(st, lo, hi)
     lo, hi = lo[~out], hi[~out]
@@ -631,7 +646,8 @@ def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[n
             # the box centres first: a confirmed counterexample ends the box at any size, and no sound bound
             # over a box that holds a point with W ≥ 0 is < 0, so those boxes skip the interval program (on
             # paper-sim every Theorem 4 box ends here: a fifth of the closed loop's interval evaluations)
-            ref = _refute(ev, st, _centres(blo, bhi, st), np.arange(len(blo)), len(blo), cex, max_counterexamples)
+            ref = np.zeros(len(blo), bool) if searchless else \
+                _refute(ev, st, _centres(blo, bhi, st), np.arange(len(blo)), len(blo), cex, max_counterexamples)
             _leaf(leaves_b, leaves_s, blo[ref], bhi[ref], 1)
             blo, bhi = blo[~ref], bhi[~ref]
             U, _ = ev.upper_bound(blo, bhi) if len(blo) else (np.zeros(0), None)
@@ -665,6 +681,10 @@ def _final_leaves(ev: _Evaluator, st: Setting, flo: NDArray, fhi: NDArray, rng: 
     x-box, over the box and every admissible error; refuted where a confirmed point is found."""
     xb, inv = np.unique(np.hstack([flo[:, 0:2], fhi[:, 0:2]]), axis=0, return_inverse=True)
     inv = inv.ravel()
+    if nothing_to_refute(st):  # W = −k‖∇V_i‖² ≤ 0: nothing to find
+        ascent_draws(ev.pm, len(xb), rng)
+        _leaf(leaves_b, leaves_s, flo, fhi, _open_status(st, flo, fhi))
+        return
     z, W = ascend(ev.pm, xb[:, 0:2], xb[:, 2:4], rng)
     cand = np.flatnonzero(W >= 0)
     ref_x = np.zeros(len(xb), bool)

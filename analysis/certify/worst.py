@@ -177,13 +177,12 @@ def worst_at_margins(st: Setting, res: Resolution, margins, rng: np.random.Gener
         parts, lvs = [], []
         for m_, r in ((~inf, fine), (inf, loose)):
             plo, phi, plv, pU = lo[pick][m_], hi[pick][m_], lv[pick][m_], U[pick][m_]
-            clo, chi, final = _split(plo, phi, st, r)
+            clo, chi, final, parent = _split(plo, phi, st, r, parents=True)
             for k in range(M):
                 sel = final & (plv > k)
                 final_U[k] = max(final_U[k], float(pU[sel].max(initial=-np.inf)))
             parts.append((clo, chi))
-            # _split's children: 4 per split box, in blocks of the split boxes, the outside ones dropped
-            lvs.append(_child_levels(plo[~final], phi[~final], plv[~final], clo, chi))
+            lvs.append(plv[~final][parent])  # each child inherits the level of the box it was split from
         new_lo, new_hi = np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts])
         new_lv = np.concatenate(lvs)
         lo, hi, U, lv = lo[rest], hi[rest], U[rest], lv[rest]
@@ -214,20 +213,6 @@ def _ascend(ev: _Evaluator, lo: NDArray, hi: NDArray, U: NDArray, lv: NDArray, M
         xb, xl = xb[pick], xl[pick]
     z, W = ascend(ev.pm, xb[:, 0:2], xb[:, 2:4], rng, starts=3, iters=8)
     return z, W, xl
-
-
-def _child_levels(plo: NDArray, phi: NDArray, plv: NDArray, clo: NDArray, chi: NDArray) -> NDArray:
-    """Each child box inherits the level of the parent that contains it."""
-    if not len(clo):
-        return np.zeros(0, np.int64)
-    c = 0.5 * (clo + chi)
-    out = np.zeros(len(clo), np.int64)
-    found = np.zeros(len(clo), bool)
-    for j in range(len(plo)):  # few parents per call (≤ 512): a loop over parents, vectorised over children
-        inside = ~found & np.all((c >= plo[j]) & (c <= phi[j]), axis=1)
-        out[inside] = plv[j]
-        found |= inside
-    return out
 
 
 class _Best:

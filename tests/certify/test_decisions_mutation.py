@@ -450,6 +450,8 @@ def _bnb(monkeypatch, U, rho1=0.0, **res):
                  rho1=rho1)
     monkeypatch.setattr(verify, "_Evaluator", lambda s: FakeEvaluator(s, U))
     monkeypatch.setattr(verify, "ascend", lambda pm, lo, hi, rng: (np.zeros((len(lo), 6)), np.full(len(lo), -1.0)))
+    # the fake W is not −k‖∇V_i‖²: the counterexample search runs as it does for a moving human
+    monkeypatch.setattr(verify, "nothing_to_refute", lambda s: False)
     return verify.verify_decrease(st, Resolution(**{"cell": 1.0, "initial": 2.0, **res}))
 
 
@@ -972,6 +974,7 @@ def _bnb_full(monkeypatch, prune=False, rng=None, rho1=0.0):
     monkeypatch.setattr(verify, "_Evaluator", evaluator)
     monkeypatch.setattr(verify, "ascend", ascend)
     monkeypatch.setattr(verify, "confirm", lambda st_, z, vh, ev: np.ones(len(z)))
+    monkeypatch.setattr(verify, "nothing_to_refute", lambda s: False)  # the fake W is not −k‖∇V_i‖²
     real_final = verify._final_leaves
 
     def final(ev, *a, **k):

@@ -238,3 +238,55 @@ def test_decrease_refutes_box_centres_before_bounding_and_bounds_only_the_rest(m
     assert res.n_evaluated == len(R) + len(B)
     res, R, B = _refuted_and_bounded(monkeypatch, 4, 2.0)  # Theorem 4: every evaluated box refuted at its centre
     assert len(R) == res.n_evaluated > 0 and len(B) == 0
+
+
+def test_split_names_each_childs_parent_the_box_that_holds_it():
+    """worst.py takes a child's margin level from `_split`'s parent index (it searched for the parent
+    whose box holds the child's centre before): every child lies in its parent, in no other box of the
+    split, and every split box's children are its own."""
+    from analysis.certify.verify import Resolution, Setting, _initial_boxes, _split
+
+    p = load_scenario("paper-sim").nominal_params()
+    st = Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0), rho1=0.6, e_x=0.9)
+    res = Resolution(cell=0.5, initial=2.0)
+    lo, hi = _initial_boxes(st, res)
+    for _ in range(3):  # x, then errors: children of both kinds of split
+        clo, chi, final, parent = _split(lo, hi, st, res, parents=True)
+        plo, phi = lo[~final], hi[~final]
+        assert len(parent) == len(clo) and parent.min() == 0 and parent.max() == len(plo) - 1
+        assert np.all(plo[parent] <= clo) and np.all(chi <= phi[parent])
+        c = 0.5 * (clo + chi)
+        holders = np.all((c[:, None] >= plo[None]) & (c[:, None] <= phi[None]), axis=2)
+        assert np.array_equal(np.argmax(holders, axis=1), parent) and np.all(holders.sum(1) == 1)
+        lo, hi = clo[::7], chi[::7]
+
+
+def test_at_rest_without_errors_the_region_skips_the_counterexample_search_and_ends_the_same(monkeypatch):
+    """With the human at rest and no error W = −k‖∇V_i‖² ≤ 0: the centres' test and the leaves' ascent can
+    find nothing, and the region skips them (`verify.nothing_to_refute`) with the same cells, statuses and
+    box count as with the search, and the random stream where the search would have left it."""
+    from analysis.certify import verify as Vf
+    from analysis.certify.refute import PointModel, ascend, ascent_draws
+    from analysis.certify.verify import Resolution, Setting, verify_decrease
+
+    p = load_scenario("paper-sim").nominal_params()
+    st = Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0),
+                 neighbours=((3.0, 0.0), (-3.0, 0.0)))
+    res = Resolution(cell=0.125, max_boxes=40_000)
+    r1, g1 = np.random.default_rng(5), np.random.default_rng(5)
+    fast = verify_decrease(st, res, r1)
+    assert Vf.nothing_to_refute(st)
+    monkeypatch.setattr(Vf, "nothing_to_refute", lambda s: False)
+    slow = verify_decrease(st, res, g1)
+    assert fast.count("undecided") > 0 and fast.count("proved") > 0  # leaves were left to search
+    assert np.array_equal(fast.boxes, slow.boxes) and np.array_equal(fast.status, slow.status)
+    assert fast.n_evaluated == slow.n_evaluated and not slow.counterexamples
+    assert r1.random() == g1.random()
+    # ascent_draws alone: the draws of ascend
+    pm = PointModel(Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0), rho1=0.5, e_x=0.3,
+                            neighbours=((3.0, 0.0),)))
+    a, b = np.random.default_rng(9), np.random.default_rng(9)
+    lo = np.array([[5.0, 5.0], [6.0, 6.0], [7.0, -7.0]])
+    ascend(pm, lo, lo + 0.25, a, starts=2)
+    ascent_draws(pm, 3, b, starts=2)
+    assert a.random() == b.random()
