@@ -83,6 +83,12 @@ SIGN_CHANGE = "exists (sign change on the symmetry line), type undetermined"
 # Not for starts far from every zero (the grid without cells): those may crawl at ‖g‖ ~ 1e-2 for 40
 # steps before they converge (tests/certify/test_speed_shortcuts.py shows one).
 _NEWTON_GATES = ((20, 1e-2), (25, 1e-3), (35, 1e-4))  # (STEPS, LEVEL)
+# and a start that stalls: from step 35 on, one whose ‖g‖ fell by less than 10 % over the last 10 steps stops
+# (the starts that pass every gate and still run all 60 steps without converging creep at ‖g‖ ~ 1e-6 … 1e-4,
+# falling by a sixth in 25 steps).  Measured on every start of the six presets: every distinct converged point
+# of the search is still found by some start, and a ratio of 0.7 (a stop unless ‖g‖ fell by 30 %) did as
+# well, 0.5 lost four on paper-sim; 6–11 % of the point-steps
+_NEWTON_STALL = (35, 10, 0.9)  # (FROM, OVER, RATIO)
 
 
 @dataclass
@@ -472,15 +478,17 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
                          starts: Optional[NDArray] = None, grid: float = 1.5, goal_radius: float = 0.25,
                          field_name: str = "V", cells: Optional[NDArray] = None, min_side: float = 1 / 256,
                          budget: int = 20_000, start_cell: float = 1 / 16,
-                         newton_gates: tuple = _NEWTON_GATES) -> CriticalSearch:
+                         newton_gates: tuple = _NEWTON_GATES,
+                         newton_stall: Optional[tuple] = _NEWTON_STALL) -> CriticalSearch:
     """The certified zeros of ∇_{x_i}V_i (module doc).  Without ``cells``: Newton from ``starts`` (rows:
     points) and a grid of side ``grid`` over the workspace disc (not exhaustive).  With ``cells`` (rows
     x_lo, y_lo, x_hi, y_hi: every cell where no zero was excluded beforehand): the exhaustive pass
     `exhaust` over them, then Newton from the centres of the boxes it left (one per ``start_cell``
     cell), ``starts`` unused.  Either way, on V_i's mirror line (`symmetry_line`) when there is one, the
-    roots of the gradient along it.  newton_gates (`_NEWTON_GATES`): the early stops of Newton from the
-    exhaustive pass's boxes, where a zero they miss stays in an unresolved box (said in the summary); the
-    grid's starts, far from the zeros and with nothing to catch a miss, always take every step."""
+    roots of the gradient along it.  newton_gates (`_NEWTON_GATES`), newton_stall (`_NEWTON_STALL`, None for
+    none): the early stops of Newton from the exhaustive pass's boxes, where a zero they miss stays in an
+    unresolved box (said in the summary); the grid's starts, far from the zeros and with nothing to catch a
+    miss, always take every step."""
     fld = _Field(params, offset, human, neighbours)
     out = CriticalSearch()
     uncertified: list[NDArray] = []
@@ -504,7 +512,7 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
         pts = pts[np.sort(first)]
         out.evaluated = len(pts)
         uncertified = _add_newton_points(fld, robot, field_name, out.points,
-                                         _newton(fld, pts, goal_radius, gates=newton_gates))
+                                         _newton(fld, pts, goal_radius, gates=newton_gates, stall=newton_stall))
         out.exhaustion = ex
     line = symmetry_line(fld.params, fld.fixed[0], fld.fixed[1], fld.Y, offset=True)
     if line is not None:
@@ -722,11 +730,13 @@ def _band_starts(fld: _Field, n_angles: int = 48) -> NDArray:
 
 
 def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: float = 1e-11,
-            gates: tuple = ()) -> list[NDArray]:
+            gates: tuple = (), stall: Optional[tuple] = None) -> list[NDArray]:
     """Levenberg–Marquardt steps on g from every row of x (Newton's step where it lowers ‖g‖,
     shorter and closer to −Hᵀg where it does not; steps ≤ 0.5 m, kept inside V_i's domain);
     returns the distinct converged points (‖g‖ ≤ tol, farther than goal_radius from the goal).
-    gates: (steps, level) pairs: a start with ‖g‖ > level after that many steps stops (`_NEWTON_GATES`)."""
+    gates: (steps, level) pairs: a start with ‖g‖ > level after that many steps stops (`_NEWTON_GATES`).
+    stall: (from, over, ratio): from that many steps on, a start whose ‖g‖ is above ratio × its ‖g‖ ``over``
+    steps before stops (`_NEWTON_STALL`)."""
     f = compiled_float(fld.f.f)
     fixed = [v.reshape(-1, 1) for v in fld.fixed]
 
@@ -738,12 +748,18 @@ def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: f
     ng = np.where(np.all(np.isfinite(g), 1), np.linalg.norm(g, axis=1), np.inf)
     mu = np.full(len(x), 1e-6)
     done = np.zeros(len(x), bool)
+    if stall is not None:
+        ring = np.empty((stall[1] + 1, len(x)))  # ‖g‖ of the last ``over`` + 1 steps
     for it in range(iters):
         # only the points still moving: converged ones, and ones whose damping has run away, stop
         done |= (ng <= tol) | (mu > 1e6) | ~np.isfinite(ng)
         for steps, level in gates:
             if it >= steps:
                 done |= ng > level  # still far from any zero after that many steps
+        if stall is not None:
+            ring[it % (stall[1] + 1)] = ng
+            if it >= stall[0]:
+                done |= ng > stall[2] * ring[(it - stall[1]) % (stall[1] + 1)]  # creeping, not converging
         act = np.flatnonzero(~done)
         if not len(act):
             break

@@ -64,7 +64,7 @@ def _key(p):
 def test_exhaustive_search_certifies_the_same_zeros_with_and_without_the_gates(human, neighbours):
     """The exhaustive pass over the cells a decrease region (Theorem 1, human at rest, 0.25 m cells)
     leaves unproved, then Newton from its boxes: the same certified zeros and the same uncertified
-    candidates with the gates as without (the reference: every start takes all 60 steps)."""
+    candidates with the gates and the stall stop as without (the reference: every start takes all 60 steps)."""
     from analysis.certify.verify import Resolution, Setting, verify_decrease
 
     p = load_scenario("paper-sim").nominal_params()
@@ -72,7 +72,8 @@ def test_exhaustive_search_certifies_the_same_zeros_with_and_without_the_gates(h
     r = verify_decrease(st, Resolution(cell=0.25, max_boxes=20_000))
     cells = r.boxes[r.status != 0]
     a = K.find_critical_points(p, 0, (0.0, 3.0), human, neighbours, cells=cells, budget=4000)
-    b = K.find_critical_points(p, 0, (0.0, 3.0), human, neighbours, cells=cells, budget=4000, newton_gates=())
+    b = K.find_critical_points(p, 0, (0.0, 3.0), human, neighbours, cells=cells, budget=4000, newton_gates=(),
+                               newton_stall=None)
     assert len(a.points) >= 1
     assert sorted(map(_key, a.points)) == sorted(map(_key, b.points))
     assert [c["centre"] for c in a.candidates] == [c["centre"] for c in b.candidates]
@@ -290,3 +291,30 @@ def test_at_rest_without_errors_the_region_skips_the_counterexample_search_and_e
     ascend(pm, lo, lo + 0.25, a, starts=2)
     ascent_draws(pm, 3, b, starts=2)
     assert a.random() == b.random()
+
+
+def test_the_stall_stop_ends_creeping_starts_and_keeps_the_zeros(field, monkeypatch):
+    """Newton from the centres of the exhaustive pass's unresolved boxes (paper-sim's robot 0, three
+    neighbours, the cells a Theorem 1-at-rest region leaves): with the stall stop (`_NEWTON_STALL`) fewer
+    point-steps, and the same converged points as with the level gates alone (each within 1e-6 m: another
+    start may reach a zero first)."""
+    from analysis.certify.verify import Resolution, Setting, verify_decrease
+
+    p = field.params
+    st = Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0), neighbours=tuple(map(tuple, field.Y)))
+    r = verify_decrease(st, Resolution(cell=0.25, max_boxes=20_000))
+    cells = r.boxes[r.status != 0]
+    ex = K.exhaust(field, cells[:, 0:2], cells[:, 2:4], 1 / 256, 4000)
+    b = ex.unresolved[~ex._at_goal()]
+    pts = 0.5 * (b[:, 0:2] + b[:, 2:4])
+    _, first = np.unique(np.floor(pts / (1 / 16)), axis=0, return_index=True)
+    pts = pts[np.sort(first)]
+    steps = []
+    real = K._lm_step
+    monkeypatch.setattr(K, "_lm_step", lambda fld, gH, x, *a: (steps.append(len(x)), real(fld, gH, x, *a))[1])
+    gates = np.asarray(K._newton(field, pts.copy(), 0.25, gates=K._NEWTON_GATES))
+    n_gates, steps[:] = sum(steps), []
+    stall = np.asarray(K._newton(field, pts.copy(), 0.25, gates=K._NEWTON_GATES, stall=K._NEWTON_STALL))
+    assert sum(steps) < n_gates and len(gates) > 0
+    d = np.linalg.norm(gates[:, None] - stall[None], axis=2)
+    assert np.all(d.min(1) < 1e-6) and np.all(d.min(0) < 1e-6)  # one zero per 1e-6 m cell (`_newton`)
