@@ -146,8 +146,9 @@ class CompiledIntervalFunction:
         r = 0
         for i, (lo, hi) in enumerate(arrays):
             n = f.nnz_in(i)
-            in_lo[r:r + n] = np.broadcast_to(lo, (n, B)) if lo.shape[0] == n else np.broadcast_to(lo[:1], (n, B))
-            in_hi[r:r + n] = np.broadcast_to(hi, (n, B)) if hi.shape[0] == n else np.broadcast_to(hi[:1], (n, B))
+            # the assignment broadcasts rows (n or 1) and columns (B or 1) as np.broadcast_to did, without its views
+            in_lo[r:r + n] = lo if lo.shape[0] == n else lo[:1]
+            in_hi[r:r + n] = hi if hi.shape[0] == n else hi[:1]
             r += n
         out_lo, out_hi = np.empty((self.program.n_out, B)), np.empty((self.program.n_out, B))
         out_bad = np.zeros((self.program.n_out, B), np.bool_)
@@ -513,7 +514,7 @@ class CompiledFloatFunction:
             m = f.nnz_in(i)
             if c.shape[0] != m:
                 raise ValueError(f"input {f.name_in(i)}: {c.shape[0]} rows, expected {m}")
-            ins[r:r + m] = np.broadcast_to(c, (m, n))
+            ins[r:r + m] = c  # broadcast over the n points where c is one column
             r += m
         out = np.empty((self.program.n_out, n))
         _run_float(self.program.code, self.program.const, ins, out, _FLOAT_CHUNK)

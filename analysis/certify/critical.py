@@ -288,11 +288,23 @@ def exhaust(fld: "_Field", lo: NDArray, hi: NDArray, min_side: float, budget: in
                       covered, covered_area)
 
 
+def _near(lo: NDArray, hi: NDArray, p) -> NDArray:
+    """Nearest distance from p to each box (per coordinate: the same operations as on (n, 2) arrays)."""
+    p = np.asarray(p, float)
+    return np.hypot(np.maximum(np.maximum(lo[:, 0] - p[0], p[0] - hi[:, 0]), 0.0),
+                    np.maximum(np.maximum(lo[:, 1] - p[1], p[1] - hi[:, 1]), 0.0))
+
+
+def _far(lo: NDArray, hi: NDArray, p) -> NDArray:
+    """Farthest distance from p to each box."""
+    p = np.asarray(p, float)
+    return np.hypot(np.maximum(np.abs(lo[:, 0] - p[0]), np.abs(hi[:, 0] - p[0])),
+                    np.maximum(np.abs(lo[:, 1] - p[1]), np.abs(hi[:, 1] - p[1])))
+
+
 def _box_dist(lo: NDArray, hi: NDArray, p: NDArray) -> tuple[NDArray, NDArray]:
     """Nearest and farthest distance from p to each box."""
-    near = np.hypot(*np.maximum(np.maximum(lo - p, p - hi), 0.0).T)
-    far = np.hypot(*np.maximum(np.abs(lo - p), np.abs(hi - p)).T)
-    return near, far
+    return _near(lo, hi, p), _far(lo, hi, p)
 
 
 @lru_cache(maxsize=16)
@@ -334,9 +346,9 @@ class _Field:
         (_box_dist's own formulas, each distance computed only where it is used)."""
         p = self.params
         x0 = np.asarray(p.x0, float)
-        out = np.hypot(*np.maximum(np.maximum(lo - x0, x0 - hi), 0.0).T) >= p.R
+        out = _near(lo, hi, x0) >= p.R
         for y, d in [(self.human, p.d_s_h)] + [(y, p.d_s) for y in self.Y]:
-            out |= np.hypot(*np.maximum(np.abs(lo - y), np.abs(hi - y)).T) <= d
+            out |= _far(lo, hi, y) <= d
         return out
 
     def outside_points(self, x: NDArray) -> NDArray:

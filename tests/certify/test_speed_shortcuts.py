@@ -318,3 +318,20 @@ def test_the_stall_stop_ends_creeping_starts_and_keeps_the_zeros(field, monkeypa
     assert sum(steps) < n_gates and len(gates) > 0
     d = np.linalg.norm(gates[:, None] - stall[None], axis=2)
     assert np.all(d.min(1) < 1e-6) and np.all(d.min(0) < 1e-6)  # one zero per 1e-6 m cell (`_newton`)
+
+
+def test_box_distances_per_coordinate_are_the_array_formulas_bit_for_bit():
+    """verify's and critical's box distances on rows of boxes, computed per coordinate, against the (n, 2)
+    array formulas they replace (the same operations: the same floats, infinite ends included)."""
+    from analysis.certify import verify as Vf
+
+    rng = np.random.default_rng(4)
+    lo = rng.uniform(-20, 20, (3000, 2))
+    hi = lo + rng.uniform(0, 1, (3000, 2)) * (rng.random((3000, 1)) < 0.8)
+    lo[:5, 0], hi[5:9, 1] = -np.inf, np.inf
+    for p in (rng.uniform(-3, 3, 2), (0.0, 0.0)):
+        near = np.hypot(*np.maximum(np.maximum(lo - np.asarray(p), np.asarray(p) - hi), 0.0).T)
+        far = np.hypot(*np.maximum(np.abs(lo - np.asarray(p)), np.abs(hi - np.asarray(p))).T)
+        for got, want in ((Vf._near_dist(lo, hi, p), near), (Vf._far_dist_lohi(lo, hi, p), far),
+                          (K._box_dist(lo, hi, p)[0], near), (K._box_dist(lo, hi, p)[1], far)):
+            assert np.array_equal(got, want)
