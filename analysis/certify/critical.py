@@ -759,25 +759,29 @@ def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: f
     g, H = gH(x)
     ng = np.where(np.all(np.isfinite(g), 1), np.linalg.norm(g, axis=1), np.inf)
     mu = np.full(len(x), 1e-6)
-    done = np.zeros(len(x), bool)
-    if stall is not None:
-        ring = np.empty((stall[1] + 1, len(x)))  # ‖g‖ of the last ``over`` + 1 steps
+    # the points still moving, compacted (a point that stops is written back to x, ng once)
+    idx = np.arange(len(x))
+    xa, ga, Ha, nga, mua = x, g, H, ng, mu
+    w = 0 if stall is None else stall[1] + 1
+    ring = np.empty((w, len(x)))  # ‖g‖ of the last ``over`` + 1 steps
     for it in range(iters):
-        # only the points still moving: converged ones, and ones whose damping has run away, stop
-        done |= (ng <= tol) | (mu > 1e6) | ~np.isfinite(ng)
+        # converged ones, and ones whose damping has run away, stop
+        stop = (nga <= tol) | (mua > 1e6) | ~np.isfinite(nga)
         for steps, level in gates:
             if it >= steps:
-                done |= ng > level  # still far from any zero after that many steps
+                stop |= nga > level  # still far from any zero after that many steps
         if stall is not None:
-            ring[it % (stall[1] + 1)] = ng
+            ring[it % w] = nga
             if it >= stall[0]:
-                done |= ng > stall[2] * ring[(it - stall[1]) % (stall[1] + 1)]  # creeping, not converging
-        act = np.flatnonzero(~done)
-        if not len(act):
+                stop |= nga > stall[2] * ring[(it - stall[1]) % w]  # creeping, not converging
+        if stop.any():
+            x[idx[stop]], ng[idx[stop]] = xa[stop], nga[stop]
+            keep = ~stop
+            idx, xa, ga, Ha, nga, mua, ring = idx[keep], xa[keep], ga[keep], Ha[keep], nga[keep], mua[keep], ring[:, keep]
+        if not len(idx):
             break
-        xa, ga, Ha, nga, mua = x[act], g[act], H[act], ng[act], mu[act]
         xa, ga, Ha, nga, mua = _lm_step(fld, gH, xa, ga, Ha, nga, mua)
-        x[act], g[act], H[act], ng[act], mu[act] = xa, ga, Ha, nga, mua
+    x[idx], ng[idx] = xa, nga
     ok = (ng <= tol) & (np.linalg.norm(x - fld.goal, axis=1) > goal_radius)
     x = x[ok][np.argsort(ng[ok], kind="stable")]
     # distinct points: one per 1e-6 m cell of a grid (the smallest gradient first); two at most
