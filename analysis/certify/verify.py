@@ -474,11 +474,40 @@ def confirm_counterexample(st: Setting, x, e_i, e_h, v_h, eps_v, e_Y=None) -> fl
     return float(confirm(st, z, np.asarray(v_h, float)[None], np.asarray(eps_v, float)[None])[0])
 
 
-def _annulus_meets(lo: NDArray, hi: NDArray, p: NDArray, a: float, b: float, closed_outer: bool) -> NDArray:
-    """Boxes meeting {a < ‖x − p‖ ≤ b} (closed_outer) or {a ≤ ‖x − p‖ < b} (otherwise)."""
+class BoxDistances:
+    """The nearest and farthest distances of boxes (rows lo, hi) from points, each computed once: the
+    worst case's regions test the same boxes against the same edges at every margin."""
+
+    def __init__(self, lo: NDArray, hi: NDArray):
+        self.lo, self.hi = lo, hi
+        self._near: dict = {}
+        self._far: dict = {}
+
+    def near(self, p) -> NDArray:
+        k = tuple(np.asarray(p, float).tolist())
+        if k not in self._near:
+            self._near[k] = _near_dist(self.lo, self.hi, np.asarray(p, float))
+        return self._near[k]
+
+    def far(self, p) -> NDArray:
+        k = tuple(np.asarray(p, float).tolist())
+        if k not in self._far:
+            self._far[k] = _far_dist_lohi(self.lo, self.hi, np.asarray(p, float))
+        return self._far[k]
+
+
+def _dists(lo: NDArray, hi: NDArray, d: Optional[BoxDistances]) -> BoxDistances:
+    return BoxDistances(lo, hi) if d is None else d
+
+
+def _annulus_meets(lo: NDArray, hi: NDArray, p: NDArray, a: float, b: float, closed_outer: bool,
+                   d: Optional[BoxDistances] = None) -> NDArray:
+    """Boxes meeting {a < ‖x − p‖ ≤ b} (closed_outer) or {a ≤ ‖x − p‖ < b} (otherwise); d: the boxes'
+    distances (`BoxDistances` of lo, hi) when the caller has them."""
     if not a < b:
         return np.zeros(len(lo), bool)
-    near, far = _near_dist(lo, hi, p), _far_dist_lohi(lo, hi, p)
+    d = _dists(lo, hi, d)
+    near, far = d.near(p), d.far(p)
     return ((far > a) & (near <= b)) if closed_outer else ((far >= a) & (near < b))
 
 
@@ -496,29 +525,30 @@ def on_domain_edge(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
     return out
 
 
-def law_undefined(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
+def law_undefined(st: Setting, lo: NDArray, hi: NDArray, d: Optional[BoxDistances] = None) -> NDArray:
     """x-boxes (rows lo, hi) holding an x in V_i's domain at which the law is undefined for some
     admissible error: ‖x̂_i − x0‖ ≥ R_law, or an active barrier (distance < R_s) at or within its
     d_s (the human's and each neighbour's, of x̂_i and of the goal x̂_id = x̂_h + d_i) — see
     safety.barriers' domain.  Exact for the disc errors: ‖x̂_i − x0‖ ranges up to ‖x_i − x0‖ + ρ₁,
     ‖x̂_i − x̂_h‖ down to ‖x_i − x_h‖ − ρ₁ − e_x, ‖x̂_i − x̂_j‖ down to ‖x_i − y_j‖ − ρ₁ − ρ₁ − τ
-    (y_j the listed neighbour position, τ its tube)."""
+    (y_j the listed neighbour position, τ its tube).  d: the boxes' distances (`BoxDistances`), if known."""
     pv, pl = st.params_V, st.params_law
     x0, xh, goal = np.asarray(pv.x0, float), np.asarray(st.human, float), st.goal
     if np.linalg.norm(goal - x0) + st.e_x >= pl.R:  # the goal estimate can leave the law's disc
         return np.ones(len(lo), bool)
-    out = _annulus_meets(lo, hi, x0, pl.R - st.rho1, pv.R, closed_outer=False)
+    d = _dists(lo, hi, d)
+    out = _annulus_meets(lo, hi, x0, pl.R - st.rho1, pv.R, closed_outer=False, d=d)
     reach_h = st.rho1 + st.e_x
     if np.linalg.norm(np.asarray(st.offset)) <= pl.d_s_h:  # the goal term (10) itself undefined when active
-        out |= _near_dist(lo, hi, xh) < pl.R_s + reach_h
+        out |= d.near(xh) < pl.R_s + reach_h
     elif pl.d_s_h < pl.R_s:
-        out |= _annulus_meets(lo, hi, xh, pv.d_s_h, pl.d_s_h + reach_h, closed_outer=True)
+        out |= _annulus_meets(lo, hi, xh, pv.d_s_h, pl.d_s_h + reach_h, closed_outer=True, d=d)
     reach_j = st.rho1 + st.ne + st.neighbour_tube
     for y in np.asarray(st.neighbours, float).reshape(st.K, 2):
         if np.linalg.norm(goal - y) - st.e_x - st.ne - st.neighbour_tube <= pl.d_s:  # x̂_id within d_s of x̂_j
-            out |= _near_dist(lo, hi, y) < pl.R_s + reach_j
+            out |= d.near(y) < pl.R_s + reach_j
         elif pl.d_s < pl.R_s:
-            out |= _annulus_meets(lo, hi, y, pv.d_s, pl.d_s + reach_j, closed_outer=True)
+            out |= _annulus_meets(lo, hi, y, pv.d_s, pl.d_s + reach_j, closed_outer=True, d=d)
     return out
 
 

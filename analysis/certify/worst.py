@@ -43,8 +43,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .refute import ascend, confirm
-from .verify import (Resolution, Setting, _Evaluator, _annulus_meets, _initial_boxes, _near_dist, _outside, _split,
-                     _split_x, law_undefined)
+from .verify import (BoxDistances, Resolution, Setting, _Evaluator, _annulus_meets, _initial_boxes, _outside,
+                     _split, _split_x, law_undefined)
 
 MARGINS = (0.05, 0.15, 0.5)
 WORST_CELL = 0.5  # the finest cell the regions R_m are built from (h = cell/2 = 0.25 m: R_m holds every point
@@ -70,16 +70,17 @@ class WorstCase:
         return asdict(self)
 
 
-def near_edges(st: Setting, lo: NDArray, hi: NDArray, m: float) -> NDArray:
+def near_edges(st: Setting, lo: NDArray, hi: NDArray, m: float, d: Optional[BoxDistances] = None) -> NDArray:
     """x-boxes (rows lo, hi) with a point within m of where the law may be undefined or of the edge
-    of V_i's domain (module doc)."""
+    of V_i's domain (module doc).  d: the boxes' distances (`verify.BoxDistances`), shared by the margins."""
+    d = BoxDistances(lo, hi) if d is None else d
     grown = replace(st, rho1=st.rho1 + m, neighbour_error=st.ne)
-    out = law_undefined(grown, lo, hi)
+    out = law_undefined(grown, lo, hi, d=d)
     p = st.params_V
-    out |= _annulus_meets(lo, hi, np.asarray(p.x0, float), p.R - m, p.R, closed_outer=False)
-    out |= _near_dist(lo, hi, np.asarray(st.human, float)) < p.d_s_h + m
+    out |= _annulus_meets(lo, hi, np.asarray(p.x0, float), p.R - m, p.R, closed_outer=False, d=d)
+    out |= d.near(st.human) < p.d_s_h + m
     for y in np.asarray(st.neighbours, float).reshape(st.K, 2):
-        out |= _near_dist(lo, hi, y) < p.d_s + st.neighbour_tube + m
+        out |= d.near(y) < p.d_s + st.neighbour_tube + m
     return out
 
 
@@ -95,10 +96,12 @@ def _region_boxes(st: Setting, res: Resolution, margins, cell: float) -> tuple[N
     while len(lo):
         o = _outside(st, lo, hi)
         lo, hi = lo[~o], hi[~o]
-        goal = _near_dist(lo[:, 0:2], hi[:, 0:2], st.goal) < res.inner
+        x_lo, x_hi = lo[:, 0:2], hi[:, 0:2]
+        d = BoxDistances(x_lo, x_hi)  # the same distances at every margin
+        goal = d.near(st.goal) < res.inner
         level = np.zeros(len(lo), np.int64)
         for m in ms:  # near_edges grows with m: the margins a box is far enough for are a prefix
-            level += ~(near_edges(st, lo[:, 0:2], hi[:, 0:2], m) | goal)
+            level += ~(near_edges(st, x_lo, x_hi, m, d) | goal)
         wide = (hi[:, 0:2] - lo[:, 0:2]).max(axis=1) > cell
         keep = (level == len(ms)) | ((level > 0) & ~wide)
         keep_lo.append(lo[keep])
