@@ -60,7 +60,7 @@ from safety.params import BarrierParams
 from . import intervals as I
 from .closed_loop import closed_loop
 from .compiled import compiled
-from .refute import Counterexample, PointModel, ascend, confirm
+from .refute import Counterexample, PointModel, ascend, ascent_draws, confirm
 
 STATUSES = ("proved", "refuted", "undecided", "undefined", "edge")
 
@@ -232,15 +232,16 @@ class DecreaseResult:
         bad = self._unproved()
         g = self.setting.goal
         lo2, hi2 = self.boxes[bad, 0:2], self.boxes[bad, 2:4]
-        spans = sorted(zip(_near_dist(lo2, hi2, g), _far_dist(self.boxes[bad], g)))
         reach = self.reach
+        near, far = _near_dist(lo2, hi2, g), _far_dist(self.boxes[bad], g)
+        order = np.lexsort((far, near))  # the spans (near, far) in ascending order, then the end (reach, reach)
+        a, b = np.append(near[order], reach), np.append(far[order], reach)
         width = 2 * self.resolution.cell if min_width is None else min_width
-        out, start = [], self.resolution.inner
-        for a, b in spans + [(reach, reach)]:
-            if a - start >= width:
-                out.append((float(start), float(a)))
-            start = max(start, b)
-        return out
+        # each span's start: the largest far end of the spans before it (at least ρ_min); a gap of
+        # ``width`` or more before its near end is an annulus
+        start = np.maximum.accumulate(np.concatenate([[self.resolution.inner], b[:-1]]))
+        gap = np.flatnonzero(a - start >= width)
+        return [(float(start[k]), float(a[k])) for k in gap]
 
     @property
     def rho_refuted(self) -> float:
@@ -269,11 +270,19 @@ def _far_dist(b: NDArray, p: NDArray) -> NDArray:
 
 
 def _near_dist(lo: NDArray, hi: NDArray, p: NDArray) -> NDArray:
+    if lo.ndim == 2 and lo.shape[1] == 2:  # rows of boxes: per coordinate (the same operations, no (n, 2) temporaries)
+        p = np.asarray(p, float)
+        return np.hypot(np.maximum(np.maximum(lo[:, 0] - p[0], p[0] - hi[:, 0]), 0.0),
+                        np.maximum(np.maximum(lo[:, 1] - p[1], p[1] - hi[:, 1]), 0.0))
     d = np.maximum(np.maximum(lo - p, p - hi), 0.0)
     return np.hypot(d[..., 0], d[..., 1])
 
 
 def _far_dist_lohi(lo: NDArray, hi: NDArray, p: NDArray) -> NDArray:
+    if lo.ndim == 2 and lo.shape[1] == 2:
+        p = np.asarray(p, float)
+        return np.hypot(np.maximum(np.abs(lo[:, 0] - p[0]), np.abs(hi[:, 0] - p[0])),
+                        np.maximum(np.abs(lo[:, 1] - p[1]), np.abs(hi[:, 1] - p[1])))
     d = np.maximum(np.abs(lo - p), np.abs(hi - p))
     return np.hypot(d[..., 0], d[..., 1])
 
@@ -423,6 +432,17 @@ class _Evaluator:
         return self.pm.worst_velocities(np.hstack([x, ei, eh, eY]))
 
 
+def nothing_to_refute(st: Setting) -> bool:
+    """The human at rest, no estimation error and no velocity error, the law's parameters V's own:
+    W = −k‖g‖² ≤ 0 at every state, 0 exactly where ∇V_i = 0.  No counterexample search can find a point
+    with W > 0, and the points with W = 0 are V_i's critical points, which the critical-point search finds
+    and certifies in the cells the region leaves (certify's `critical_points`): the region skips the search
+    (its boxes end proved, undecided or edge, never refuted; no preset's region of Theorem 1 at rest ever
+    had a counterexample)."""
+    return st.rho1 == 0 and st.e_x == 0 and st.ne == 0 and st.v_max == 0 and st.e_v == 0 and \
+        np.array_equal(param_vector(st.params_V), param_vector(st.params_law))
+
+
 def _inactive(L: NDArray, row: int, near: NDArray, p: BarrierParams) -> None:
     """Where every admissible state keeps x_i at least R_s from the obstacle (``near``: a lower bound
     of that distance), the collision term (11)–(12) is exactly 0 (σ = 0) whatever its logarithms'
@@ -454,11 +474,40 @@ def confirm_counterexample(st: Setting, x, e_i, e_h, v_h, eps_v, e_Y=None) -> fl
     return float(confirm(st, z, np.asarray(v_h, float)[None], np.asarray(eps_v, float)[None])[0])
 
 
-def _annulus_meets(lo: NDArray, hi: NDArray, p: NDArray, a: float, b: float, closed_outer: bool) -> NDArray:
-    """Boxes meeting {a < ‖x − p‖ ≤ b} (closed_outer) or {a ≤ ‖x − p‖ < b} (otherwise)."""
+class BoxDistances:
+    """The nearest and farthest distances of boxes (rows lo, hi) from points, each computed once: the
+    worst case's regions test the same boxes against the same edges at every margin."""
+
+    def __init__(self, lo: NDArray, hi: NDArray):
+        self.lo, self.hi = lo, hi
+        self._near: dict = {}
+        self._far: dict = {}
+
+    def near(self, p) -> NDArray:
+        k = tuple(np.asarray(p, float).tolist())
+        if k not in self._near:
+            self._near[k] = _near_dist(self.lo, self.hi, np.asarray(p, float))
+        return self._near[k]
+
+    def far(self, p) -> NDArray:
+        k = tuple(np.asarray(p, float).tolist())
+        if k not in self._far:
+            self._far[k] = _far_dist_lohi(self.lo, self.hi, np.asarray(p, float))
+        return self._far[k]
+
+
+def _dists(lo: NDArray, hi: NDArray, d: Optional[BoxDistances]) -> BoxDistances:
+    return BoxDistances(lo, hi) if d is None else d
+
+
+def _annulus_meets(lo: NDArray, hi: NDArray, p: NDArray, a: float, b: float, closed_outer: bool,
+                   d: Optional[BoxDistances] = None) -> NDArray:
+    """Boxes meeting {a < ‖x − p‖ ≤ b} (closed_outer) or {a ≤ ‖x − p‖ < b} (otherwise); d: the boxes'
+    distances (`BoxDistances` of lo, hi) when the caller has them."""
     if not a < b:
         return np.zeros(len(lo), bool)
-    near, far = _near_dist(lo, hi, p), _far_dist_lohi(lo, hi, p)
+    d = _dists(lo, hi, d)
+    near, far = d.near(p), d.far(p)
     return ((far > a) & (near <= b)) if closed_outer else ((far >= a) & (near < b))
 
 
@@ -476,29 +525,30 @@ def on_domain_edge(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
     return out
 
 
-def law_undefined(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
+def law_undefined(st: Setting, lo: NDArray, hi: NDArray, d: Optional[BoxDistances] = None) -> NDArray:
     """x-boxes (rows lo, hi) holding an x in V_i's domain at which the law is undefined for some
     admissible error: ‖x̂_i − x0‖ ≥ R_law, or an active barrier (distance < R_s) at or within its
     d_s (the human's and each neighbour's, of x̂_i and of the goal x̂_id = x̂_h + d_i) — see
     safety.barriers' domain.  Exact for the disc errors: ‖x̂_i − x0‖ ranges up to ‖x_i − x0‖ + ρ₁,
     ‖x̂_i − x̂_h‖ down to ‖x_i − x_h‖ − ρ₁ − e_x, ‖x̂_i − x̂_j‖ down to ‖x_i − y_j‖ − ρ₁ − ρ₁ − τ
-    (y_j the listed neighbour position, τ its tube)."""
+    (y_j the listed neighbour position, τ its tube).  d: the boxes' distances (`BoxDistances`), if known."""
     pv, pl = st.params_V, st.params_law
     x0, xh, goal = np.asarray(pv.x0, float), np.asarray(st.human, float), st.goal
     if np.linalg.norm(goal - x0) + st.e_x >= pl.R:  # the goal estimate can leave the law's disc
         return np.ones(len(lo), bool)
-    out = _annulus_meets(lo, hi, x0, pl.R - st.rho1, pv.R, closed_outer=False)
+    d = _dists(lo, hi, d)
+    out = _annulus_meets(lo, hi, x0, pl.R - st.rho1, pv.R, closed_outer=False, d=d)
     reach_h = st.rho1 + st.e_x
     if np.linalg.norm(np.asarray(st.offset)) <= pl.d_s_h:  # the goal term (10) itself undefined when active
-        out |= _near_dist(lo, hi, xh) < pl.R_s + reach_h
+        out |= d.near(xh) < pl.R_s + reach_h
     elif pl.d_s_h < pl.R_s:
-        out |= _annulus_meets(lo, hi, xh, pv.d_s_h, pl.d_s_h + reach_h, closed_outer=True)
+        out |= _annulus_meets(lo, hi, xh, pv.d_s_h, pl.d_s_h + reach_h, closed_outer=True, d=d)
     reach_j = st.rho1 + st.ne + st.neighbour_tube
     for y in np.asarray(st.neighbours, float).reshape(st.K, 2):
         if np.linalg.norm(goal - y) - st.e_x - st.ne - st.neighbour_tube <= pl.d_s:  # x̂_id within d_s of x̂_j
-            out |= _near_dist(lo, hi, y) < pl.R_s + reach_j
+            out |= d.near(y) < pl.R_s + reach_j
         elif pl.d_s < pl.R_s:
-            out |= _annulus_meets(lo, hi, y, pv.d_s, pl.d_s + reach_j, closed_outer=True)
+            out |= _annulus_meets(lo, hi, y, pv.d_s, pl.d_s + reach_j, closed_outer=True, d=d)
     return out
 
 
@@ -529,9 +579,10 @@ def _outside(st: Setting, lo: NDArray, hi: NDArray) -> NDArray:
     return out
 
 
-def _split(lo: NDArray, hi: NDArray, st: Setting, res: Resolution) -> tuple[NDArray, NDArray, NDArray]:
+def _split(lo: NDArray, hi: NDArray, st: Setting, res: Resolution, parents: bool = False):
     """Bisect each box in its widest group (relative to that group's limit); returns the
-    children and a mask of the boxes that could not be split any more."""
+    children and a mask of the boxes that could not be split any more (and with ``parents``
+    each child's parent, an index into the boxes that were split: ``lo[~final]``)."""
     w = hi - lo
     mins = np.array([res.cell, res.error_side(st.rho1), res.error_side(st.e_x)])
     ratio = np.stack([w[:, 2 * k:2 * k + 2].max(1) / mins[k] for k in range(3)], 1)
@@ -558,6 +609,8 @@ def _split(lo: NDArray, hi: NDArray, st: Setting, res: Resolution) -> tuple[NDAr
     keep = np.ones(len(clo), bool)
     for k, radius in ((1, st.rho1), (2, st.e_x)):
         keep &= _near_dist(clo[:, 2 * k:2 * k + 2], chi[:, 2 * k:2 * k + 2], np.zeros(2)) <= radius
+    if parents:
+        return clo[keep], chi[keep], final, np.tile(np.arange(int((~final).sum())), 4)[keep]
     return clo[keep], chi[keep], final
 
 
@@ -597,6 +650,7 @@ def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[n
     (for a claim refuted far from the goal, where only the refutation matters)."""
     rng = np.random.default_rng(0) if rng is None else rng
     ev = _Evaluator(st)
+    searchless = nothing_to_refute(st)
     lo, hi = _initial_boxes(st, res)
     out = _outside(st, lo, hi)
     lo, hi = lo[~out], hi[~out]
@@ -630,7 +684,8 @@ def verify_decrease(st: Setting, res: Resolution = Resolution(), rng: Optional[n
             # the box centres first: a confirmed counterexample ends the box at any size, and no sound bound
             # over a box that holds a point with W ≥ 0 is < 0, so those boxes skip the interval program (on
             # paper-sim every Theorem 4 box ends here: a fifth of the closed loop's interval evaluations)
-            ref = _refute(ev, st, _centres(blo, bhi, st), np.arange(len(blo)), len(blo), cex, max_counterexamples)
+            ref = np.zeros(len(blo), bool) if searchless else \
+                _refute(ev, st, _centres(blo, bhi, st), np.arange(len(blo)), len(blo), cex, max_counterexamples)
             _leaf(leaves_b, leaves_s, blo[ref], bhi[ref], 1)
             blo, bhi = blo[~ref], bhi[~ref]
             U, _ = ev.upper_bound(blo, bhi) if len(blo) else (np.zeros(0), None)
@@ -664,6 +719,10 @@ def _final_leaves(ev: _Evaluator, st: Setting, flo: NDArray, fhi: NDArray, rng: 
     x-box, over the box and every admissible error; refuted where a confirmed point is found."""
     xb, inv = np.unique(np.hstack([flo[:, 0:2], fhi[:, 0:2]]), axis=0, return_inverse=True)
     inv = inv.ravel()
+    if nothing_to_refute(st):  # W = −k‖∇V_i‖² ≤ 0: nothing to find
+        ascent_draws(ev.pm, len(xb), rng)
+        _leaf(leaves_b, leaves_s, flo, fhi, _open_status(st, flo, fhi))
+        return
     z, W = ascend(ev.pm, xb[:, 0:2], xb[:, 2:4], rng)
     cand = np.flatnonzero(W >= 0)
     ref_x = np.zeros(len(xb), bool)

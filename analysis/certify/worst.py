@@ -43,8 +43,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .refute import ascend, confirm
-from .verify import (Resolution, Setting, _Evaluator, _annulus_meets, _initial_boxes, _near_dist, _outside, _split,
-                     _split_x, law_undefined)
+from .verify import (BoxDistances, Resolution, Setting, _Evaluator, _annulus_meets, _initial_boxes, _outside,
+                     _split, _split_x, law_undefined)
 
 MARGINS = (0.05, 0.15, 0.5)
 WORST_CELL = 0.5  # the finest cell the regions R_m are built from (h = cell/2 = 0.25 m: R_m holds every point
@@ -70,16 +70,17 @@ class WorstCase:
         return asdict(self)
 
 
-def near_edges(st: Setting, lo: NDArray, hi: NDArray, m: float) -> NDArray:
+def near_edges(st: Setting, lo: NDArray, hi: NDArray, m: float, d: Optional[BoxDistances] = None) -> NDArray:
     """x-boxes (rows lo, hi) with a point within m of where the law may be undefined or of the edge
-    of V_i's domain (module doc)."""
+    of V_i's domain (module doc).  d: the boxes' distances (`verify.BoxDistances`), shared by the margins."""
+    d = BoxDistances(lo, hi) if d is None else d
     grown = replace(st, rho1=st.rho1 + m, neighbour_error=st.ne)
-    out = law_undefined(grown, lo, hi)
+    out = law_undefined(grown, lo, hi, d=d)
     p = st.params_V
-    out |= _annulus_meets(lo, hi, np.asarray(p.x0, float), p.R - m, p.R, closed_outer=False)
-    out |= _near_dist(lo, hi, np.asarray(st.human, float)) < p.d_s_h + m
+    out |= _annulus_meets(lo, hi, np.asarray(p.x0, float), p.R - m, p.R, closed_outer=False, d=d)
+    out |= d.near(st.human) < p.d_s_h + m
     for y in np.asarray(st.neighbours, float).reshape(st.K, 2):
-        out |= _near_dist(lo, hi, y) < p.d_s + st.neighbour_tube + m
+        out |= d.near(y) < p.d_s + st.neighbour_tube + m
     return out
 
 
@@ -95,10 +96,12 @@ def _region_boxes(st: Setting, res: Resolution, margins, cell: float) -> tuple[N
     while len(lo):
         o = _outside(st, lo, hi)
         lo, hi = lo[~o], hi[~o]
-        goal = _near_dist(lo[:, 0:2], hi[:, 0:2], st.goal) < res.inner
+        x_lo, x_hi = lo[:, 0:2], hi[:, 0:2]
+        d = BoxDistances(x_lo, x_hi)  # the same distances at every margin
+        goal = d.near(st.goal) < res.inner
         level = np.zeros(len(lo), np.int64)
         for m in ms:  # near_edges grows with m: the margins a box is far enough for are a prefix
-            level += ~(near_edges(st, lo[:, 0:2], hi[:, 0:2], m) | goal)
+            level += ~(near_edges(st, x_lo, x_hi, m, d) | goal)
         wide = (hi[:, 0:2] - lo[:, 0:2]).max(axis=1) > cell
         keep = (level == len(ms)) | ((level > 0) & ~wide)
         keep_lo.append(lo[keep])
@@ -177,13 +180,12 @@ def worst_at_margins(st: Setting, res: Resolution, margins, rng: np.random.Gener
         parts, lvs = [], []
         for m_, r in ((~inf, fine), (inf, loose)):
             plo, phi, plv, pU = lo[pick][m_], hi[pick][m_], lv[pick][m_], U[pick][m_]
-            clo, chi, final = _split(plo, phi, st, r)
+            clo, chi, final, parent = _split(plo, phi, st, r, parents=True)
             for k in range(M):
                 sel = final & (plv > k)
                 final_U[k] = max(final_U[k], float(pU[sel].max(initial=-np.inf)))
             parts.append((clo, chi))
-            # _split's children: 4 per split box, in blocks of the split boxes, the outside ones dropped
-            lvs.append(_child_levels(plo[~final], phi[~final], plv[~final], clo, chi))
+            lvs.append(plv[~final][parent])  # each child inherits the level of the box it was split from
         new_lo, new_hi = np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts])
         new_lv = np.concatenate(lvs)
         lo, hi, U, lv = lo[rest], hi[rest], U[rest], lv[rest]
@@ -214,20 +216,6 @@ def _ascend(ev: _Evaluator, lo: NDArray, hi: NDArray, U: NDArray, lv: NDArray, M
         xb, xl = xb[pick], xl[pick]
     z, W = ascend(ev.pm, xb[:, 0:2], xb[:, 2:4], rng, starts=3, iters=8)
     return z, W, xl
-
-
-def _child_levels(plo: NDArray, phi: NDArray, plv: NDArray, clo: NDArray, chi: NDArray) -> NDArray:
-    """Each child box inherits the level of the parent that contains it."""
-    if not len(clo):
-        return np.zeros(0, np.int64)
-    c = 0.5 * (clo + chi)
-    out = np.zeros(len(clo), np.int64)
-    found = np.zeros(len(clo), bool)
-    for j in range(len(plo)):  # few parents per call (≤ 512): a loop over parents, vectorised over children
-        inside = ~found & np.all((c >= plo[j]) & (c <= phi[j]), axis=1)
-        out[inside] = plv[j]
-        found |= inside
-    return out
 
 
 class _Best:

@@ -64,7 +64,7 @@ def _key(p):
 def test_exhaustive_search_certifies_the_same_zeros_with_and_without_the_gates(human, neighbours):
     """The exhaustive pass over the cells a decrease region (Theorem 1, human at rest, 0.25 m cells)
     leaves unproved, then Newton from its boxes: the same certified zeros and the same uncertified
-    candidates with the gates as without (the reference: every start takes all 60 steps)."""
+    candidates with the gates and the stall stop as without (the reference: every start takes all 60 steps)."""
     from analysis.certify.verify import Resolution, Setting, verify_decrease
 
     p = load_scenario("paper-sim").nominal_params()
@@ -72,7 +72,8 @@ def test_exhaustive_search_certifies_the_same_zeros_with_and_without_the_gates(h
     r = verify_decrease(st, Resolution(cell=0.25, max_boxes=20_000))
     cells = r.boxes[r.status != 0]
     a = K.find_critical_points(p, 0, (0.0, 3.0), human, neighbours, cells=cells, budget=4000)
-    b = K.find_critical_points(p, 0, (0.0, 3.0), human, neighbours, cells=cells, budget=4000, newton_gates=())
+    b = K.find_critical_points(p, 0, (0.0, 3.0), human, neighbours, cells=cells, budget=4000, newton_gates=(),
+                               newton_stall=None)
     assert len(a.points) >= 1
     assert sorted(map(_key, a.points)) == sorted(map(_key, b.points))
     assert [c["centre"] for c in a.candidates] == [c["centre"] for c in b.candidates]
@@ -238,3 +239,99 @@ def test_decrease_refutes_box_centres_before_bounding_and_bounds_only_the_rest(m
     assert res.n_evaluated == len(R) + len(B)
     res, R, B = _refuted_and_bounded(monkeypatch, 4, 2.0)  # Theorem 4: every evaluated box refuted at its centre
     assert len(R) == res.n_evaluated > 0 and len(B) == 0
+
+
+def test_split_names_each_childs_parent_the_box_that_holds_it():
+    """worst.py takes a child's margin level from `_split`'s parent index (it searched for the parent
+    whose box holds the child's centre before): every child lies in its parent, in no other box of the
+    split, and every split box's children are its own."""
+    from analysis.certify.verify import Resolution, Setting, _initial_boxes, _split
+
+    p = load_scenario("paper-sim").nominal_params()
+    st = Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0), rho1=0.6, e_x=0.9)
+    res = Resolution(cell=0.5, initial=2.0)
+    lo, hi = _initial_boxes(st, res)
+    for _ in range(3):  # x, then errors: children of both kinds of split
+        clo, chi, final, parent = _split(lo, hi, st, res, parents=True)
+        plo, phi = lo[~final], hi[~final]
+        assert len(parent) == len(clo) and parent.min() == 0 and parent.max() == len(plo) - 1
+        assert np.all(plo[parent] <= clo) and np.all(chi <= phi[parent])
+        c = 0.5 * (clo + chi)
+        holders = np.all((c[:, None] >= plo[None]) & (c[:, None] <= phi[None]), axis=2)
+        assert np.array_equal(np.argmax(holders, axis=1), parent) and np.all(holders.sum(1) == 1)
+        lo, hi = clo[::7], chi[::7]
+
+
+def test_at_rest_without_errors_the_region_skips_the_counterexample_search_and_ends_the_same(monkeypatch):
+    """With the human at rest and no error W = −k‖∇V_i‖² ≤ 0: the centres' test and the leaves' ascent can
+    find nothing, and the region skips them (`verify.nothing_to_refute`) with the same cells, statuses and
+    box count as with the search, and the random stream where the search would have left it."""
+    from analysis.certify import verify as Vf
+    from analysis.certify.refute import PointModel, ascend, ascent_draws
+    from analysis.certify.verify import Resolution, Setting, verify_decrease
+
+    p = load_scenario("paper-sim").nominal_params()
+    st = Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0),
+                 neighbours=((3.0, 0.0), (-3.0, 0.0)))
+    res = Resolution(cell=0.125, max_boxes=40_000)
+    r1, g1 = np.random.default_rng(5), np.random.default_rng(5)
+    fast = verify_decrease(st, res, r1)
+    assert Vf.nothing_to_refute(st)
+    monkeypatch.setattr(Vf, "nothing_to_refute", lambda s: False)
+    slow = verify_decrease(st, res, g1)
+    assert fast.count("undecided") > 0 and fast.count("proved") > 0  # leaves were left to search
+    assert np.array_equal(fast.boxes, slow.boxes) and np.array_equal(fast.status, slow.status)
+    assert fast.n_evaluated == slow.n_evaluated and not slow.counterexamples
+    assert r1.random() == g1.random()
+    # ascent_draws alone: the draws of ascend
+    pm = PointModel(Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0), rho1=0.5, e_x=0.3,
+                            neighbours=((3.0, 0.0),)))
+    a, b = np.random.default_rng(9), np.random.default_rng(9)
+    lo = np.array([[5.0, 5.0], [6.0, 6.0], [7.0, -7.0]])
+    ascend(pm, lo, lo + 0.25, a, starts=2)
+    ascent_draws(pm, 3, b, starts=2)
+    assert a.random() == b.random()
+
+
+def test_the_stall_stop_ends_creeping_starts_and_keeps_the_zeros(field, monkeypatch):
+    """Newton from the centres of the exhaustive pass's unresolved boxes (paper-sim's robot 0, three
+    neighbours, the cells a Theorem 1-at-rest region leaves): with the stall stop (`_NEWTON_STALL`) fewer
+    point-steps, and the same converged points as with the level gates alone (each within 1e-6 m: another
+    start may reach a zero first)."""
+    from analysis.certify.verify import Resolution, Setting, verify_decrease
+
+    p = field.params
+    st = Setting(params_V=p, params_law=p, offset=(0.0, 3.0), human=(0.0, 0.0), neighbours=tuple(map(tuple, field.Y)))
+    r = verify_decrease(st, Resolution(cell=0.25, max_boxes=20_000))
+    cells = r.boxes[r.status != 0]
+    ex = K.exhaust(field, cells[:, 0:2], cells[:, 2:4], 1 / 256, 4000)
+    b = ex.unresolved[~ex._at_goal()]
+    pts = 0.5 * (b[:, 0:2] + b[:, 2:4])
+    _, first = np.unique(np.floor(pts / (1 / 16)), axis=0, return_index=True)
+    pts = pts[np.sort(first)]
+    steps = []
+    real = K._lm_step
+    monkeypatch.setattr(K, "_lm_step", lambda fld, gH, x, *a: (steps.append(len(x)), real(fld, gH, x, *a))[1])
+    gates = np.asarray(K._newton(field, pts.copy(), 0.25, gates=K._NEWTON_GATES))
+    n_gates, steps[:] = sum(steps), []
+    stall = np.asarray(K._newton(field, pts.copy(), 0.25, gates=K._NEWTON_GATES, stall=K._NEWTON_STALL))
+    assert sum(steps) < n_gates and len(gates) > 0
+    d = np.linalg.norm(gates[:, None] - stall[None], axis=2)
+    assert np.all(d.min(1) < 1e-6) and np.all(d.min(0) < 1e-6)  # one zero per 1e-6 m cell (`_newton`)
+
+
+def test_box_distances_per_coordinate_are_the_array_formulas_bit_for_bit():
+    """verify's and critical's box distances on rows of boxes, computed per coordinate, against the (n, 2)
+    array formulas they replace (the same operations: the same floats, infinite ends included)."""
+    from analysis.certify import verify as Vf
+
+    rng = np.random.default_rng(4)
+    lo = rng.uniform(-20, 20, (3000, 2))
+    hi = lo + rng.uniform(0, 1, (3000, 2)) * (rng.random((3000, 1)) < 0.8)
+    lo[:5, 0], hi[5:9, 1] = -np.inf, np.inf
+    for p in (rng.uniform(-3, 3, 2), (0.0, 0.0)):
+        near = np.hypot(*np.maximum(np.maximum(lo - np.asarray(p), np.asarray(p) - hi), 0.0).T)
+        far = np.hypot(*np.maximum(np.abs(lo - np.asarray(p)), np.abs(hi - np.asarray(p))).T)
+        for got, want in ((Vf._near_dist(lo, hi, p), near), (Vf._far_dist_lohi(lo, hi, p), far),
+                          (K._box_dist(lo, hi, p)[0], near), (K._box_dist(lo, hi, p)[1], far)):
+            assert np.array_equal(got, want)
