@@ -270,21 +270,18 @@ def _far_dist(b: NDArray, p: NDArray) -> NDArray:
 
 
 def _near_dist(lo: NDArray, hi: NDArray, p: NDArray) -> NDArray:
-    if lo.ndim == 2 and lo.shape[1] == 2:  # rows of boxes: per coordinate (the same operations, no (n, 2) temporaries)
-        p = np.asarray(p, float)
-        return np.hypot(np.maximum(np.maximum(lo[:, 0] - p[0], p[0] - hi[:, 0]), 0.0),
-                        np.maximum(np.maximum(lo[:, 1] - p[1], p[1] - hi[:, 1]), 0.0))
-    d = np.maximum(np.maximum(lo - p, p - hi), 0.0)
-    return np.hypot(d[..., 0], d[..., 1])
+    """Nearest distance from the point p to each box [lo, hi] (the last axis x, y), per
+    coordinate: the same operations as on (…, 2) arrays, without their temporaries."""
+    p = np.asarray(p, float)
+    return np.hypot(np.maximum(np.maximum(lo[..., 0] - p[0], p[0] - hi[..., 0]), 0.0),
+                    np.maximum(np.maximum(lo[..., 1] - p[1], p[1] - hi[..., 1]), 0.0))
 
 
 def _far_dist_lohi(lo: NDArray, hi: NDArray, p: NDArray) -> NDArray:
-    if lo.ndim == 2 and lo.shape[1] == 2:
-        p = np.asarray(p, float)
-        return np.hypot(np.maximum(np.abs(lo[:, 0] - p[0]), np.abs(hi[:, 0] - p[0])),
-                        np.maximum(np.abs(lo[:, 1] - p[1]), np.abs(hi[:, 1] - p[1])))
-    d = np.maximum(np.abs(lo - p), np.abs(hi - p))
-    return np.hypot(d[..., 0], d[..., 1])
+    """Farthest distance from the point p to each box [lo, hi] (a corner), per coordinate."""
+    p = np.asarray(p, float)
+    return np.hypot(np.maximum(np.abs(lo[..., 0] - p[0]), np.abs(hi[..., 0] - p[0])),
+                    np.maximum(np.abs(lo[..., 1] - p[1]), np.abs(hi[..., 1] - p[1])))
 
 
 class _Evaluator:
