@@ -114,6 +114,16 @@ def _critical_on_map(ax, cert: dict, entry: dict) -> list:
     return handles
 
 
+def _certified_circle(entry: dict) -> float | None:
+    """The radius a region's map draws as "certified ρ", or None: a radius at or beyond the
+    workspace's reach certifies nowhere (the map's title says so), and neither it nor an infinite
+    one is drawn."""
+    rc = entry["rho_certified"]
+    if rc is None or not math.isfinite(rc) or rc >= min(100.0, entry.get("workspace_reach", math.inf)):
+        return None
+    return float(rc)
+
+
 def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
     import matplotlib
 
@@ -149,8 +159,8 @@ def _map_figure(entry: dict, title: str, cert: dict | None = None) -> str:
     ax.plot(*g, "k*", ms=10)
     marks += [Line2D([], [], marker="^", color="b", ls="none", label="human"),
               Line2D([], [], marker="*", color="k", ls="none", ms=10, label="goal x_id")]
-    rc = entry["rho_certified"]
-    if rc is not None and math.isfinite(rc) and rc < 100:
+    rc = _certified_circle(entry)
+    if rc is not None:
         ax.add_patch(Circle(g, rc, fill=False, ls="--", color="k"))
         marks.append(Line2D([], [], ls="--", color="k", label=f"certified ρ = {rc:.3g} m"))
     if entry.get("rho_max_paper"):

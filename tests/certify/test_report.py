@@ -99,3 +99,15 @@ def test_the_shared_map_names_each_theorem_in_full(tmp_path):
     titles = re.findall(r"Theorem 1 and Theorem 1 \(human at rest\), robot 0", page)
     assert titles and "Theorem 1 and 1" not in page
 
+
+
+def test_a_map_draws_a_certified_radius_only_inside_the_workspaces_reach():
+    """A radius at or beyond the reach is "certified nowhere" in the map's title: the map does not
+    draw it as "certified ρ" too (paper-sim's maps drew ρ = 32.2 m, where the reach is 31.9 m)."""
+    from analysis.certify.report import _certified_circle
+
+    e = {"rho_certified": 12.5, "workspace_reach": 32.1}
+    assert _certified_circle(e) == 12.5
+    assert _certified_circle({**e, "rho_certified": 32.1}) is None
+    assert _certified_circle({**e, "rho_certified": 32.2}) is None
+    assert _certified_circle({**e, "rho_certified": float("inf")}) is None
