@@ -958,7 +958,8 @@ def _bnb_full(monkeypatch, prune=False, rng=None, rho1=0.0):
         seen.setdefault("rngs", set()).add(id(rng))
         c = 0.5 * (lo + hi)
         z = np.hstack([c, np.zeros((len(lo), 4))])
-        return z, np.where(c[:, 0] > 1.0, 1.0, -1.0)
+        # W = 0 exactly right of x = 1: no decrease there (V̇ < 0 is strict), so a candidate to confirm
+        return z, np.where(c[:, 0] > 1.0, 0.0, -1.0)
 
     class PM:
         def worst_velocities(self, z):
@@ -996,6 +997,8 @@ def test_final_leaves_are_refuted_where_the_worst_case_search_confirms_a_point(m
     assert seen["rngs"] == {id(rng)}  # the caller's generator reaches the search
     refuted = r.boxes[r.status == P("refuted")]
     assert len(refuted) and np.all(refuted[:, 2] > 1.0)
+    # boxes whose centres lie left of 2.5 are refuted by the final search alone (its W = 0 candidates)
+    assert np.any(0.5 * (refuted[:, 0] + refuted[:, 2]) < 2.5)
     assert r.count("proved") > 0 and len(r.counterexamples) == len(refuted)
     # every leaf the law may be undefined in is marked so, and only those
     # (a box where the law is defined has no such child: what meets the annuli, its parent meets)
