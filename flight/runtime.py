@@ -482,7 +482,7 @@ class _Flight:
         h = period if loop.t_control is None else t - loop.t_control
         if loop.u_prev is not None:
             self.stack.advance(loop.u_prev, h)
-        rec, u, err = self._control(phase, loop.initialised, z_filter, z_hp, z_hv, h)
+        rec, u, err = self._control(phase, loop.initialised, z_filter, z_hp, z_hv, h, measured=z_own)
         loop.initialised = loop.initialised or rec is not None
         if err is not None and loop.failsafe is None:
             self._raise_failsafe(loop, t, Failsafe(err[0], err[1], t, err[2]))
@@ -583,8 +583,10 @@ class _Flight:
         return text + f"; the measured positions give {value:.6g}, {'inside it' if inside else 'outside it too'}"
 
     def _control(self, phase: int, initialised: bool, z_own: NDArray, z_hp: NDArray, z_hv: NDArray,
-                 period: float) -> tuple[Optional[Any], NDArray, Optional[Any]]:
-        """One ControlStack step (formation phase) → (step output, sanitized command, error)."""
+                 period: float, measured: Optional[NDArray] = None) -> tuple[Optional[Any], NDArray, Optional[Any]]:
+        """One ControlStack step (formation phase) → (step output, sanitized command, error);
+        ``measured``: the positions read this tick, which a domain error quotes (default z_own; the
+        filter's z_own has NaN rows for samples read before, `_fresh_samples`)."""
         n = len(z_own)
         if phase == PHASE_HOLD:
             return None, np.zeros((n, 2)), None
@@ -595,7 +597,8 @@ class _Flight:
                 self.stack.measure(z_own, z_hp, z_hv, period)
             out = self.stack.command()
         except BarrierDomainError as exc:
-            return None, np.zeros((n, 2)), ("barrier_domain", exc.robot, self._domain_message(exc, z_own, z_hp))
+            seen = z_own if measured is None else measured
+            return None, np.zeros((n, 2)), ("barrier_domain", exc.robot, self._domain_message(exc, seen, z_hp))
         except Exception as exc:  # noqa: BLE001 - any failure of the step (a solver's, a bug) brakes, never flies on
             return None, np.zeros((n, 2)), ("control_error", None, f"control step failed: {type(exc).__name__}: {exc}")
         u, replaced = sanitize_command(out.u_cmd, self.max_speed)

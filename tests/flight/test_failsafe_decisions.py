@@ -518,6 +518,11 @@ def test_estimates_leaving_the_domain_name_the_robot_and_both_numbers(scen):
     assert err[0] == "barrier_domain" and err[1] == 2 and not u.any()
     assert err[2] == (f"estimates left the barriers' domain: {exc} (estimated); the measured positions give 3, "
                       "inside it")
+    # a stale sample (NaN for the filter) still quotes the position read this tick
+    stale = z_own.copy()
+    stale[0] = np.nan
+    _, _, err_stale = f._control(PHASE_FORMATION, True, stale, z_hp, z_hp, 0.05, measured=z_own)
+    assert err_stale == err
     closer = z_own.copy()
     closer[2] = [1.0, 0.0]
     assert f._domain_message(exc, closer, z_hp).endswith("the measured positions give 1, outside it too")
