@@ -375,11 +375,14 @@ class _Flight:
         stamps = np.array([self.world.stamp(s) for s in samples])
         return x, alt, stamps, samples
 
-    def _leader_truth(self, t: float) -> tuple[NDArray, NDArray]:
+    def _leader_truth(self, t: float) -> tuple[NDArray, NDArray, Optional[float]]:
+        """The human's position and velocity at t, and the time of the leader vehicle's sample they
+        come from (None for a path leader: its state is exact at every t)."""
         if self.leader is None:
-            return self.leader_spec.path.state(t)
+            xh, vh = self.leader_spec.path.state(t)
+            return xh, vh, None
         s = self.leader.sample()
-        return self.world.position(s, None), self.world.velocity(s)
+        return self.world.position(s, None), self.world.velocity(s), self.world.stamp(s)
 
     def _check_links(self, now: float, stamps: NDArray, t: float) -> Optional[Failsafe]:
         everyone = self.links + ([self.leader] if self.leader else [])
@@ -469,13 +472,16 @@ class _Flight:
               stamps: NDArray, samples: list[Sample]) -> None:
         """One tick: measurements, the control step, the runtime monitor, the setpoints, the log."""
         o, s = self.o, self.s
-        xh, vh = self._leader_truth(t)
+        xh, vh, leader_stamp = self._leader_truth(t)
         z_own = x.copy()
         z_hp, z_hv = human_measurements(self.rng, s, len(x), xh, vh)
         if self.hook is not None:
             z_own, z_hp, z_hv = self.hook(t, z_own, z_hp, z_hv)
         z_filter = _fresh_samples(z_own, stamps, loop.stamps)
         loop.stamps = stamps
+        if leader_stamp is not None:  # a leader vehicle's sample read before is no new sample of the human
+            z_hp, z_hv = (_fresh_samples(z, np.full(len(z), leader_stamp), loop.leader_stamps) for z in (z_hp, z_hv))
+            loop.leader_stamps = np.full(len(z_hp), leader_stamp)
         phase = PHASE_FORMATION if loop.failsafe is None else PHASE_HOLD
         # the time since the last control step, not the nominal period: a busy loop drops ticks,
         # and the estimators must be propagated over the time that really passed
@@ -779,7 +785,9 @@ def _fresh_samples(z_own: NDArray, stamps: NDArray, previous: Optional[NDArray])
     the last tick read (its telemetry slower than the control rate, or its process or link
     stalled) gets a NaN row, a dropped sample the filter predicts through.  Fed again, the same
     sample would count as a new measurement while the filter moves the estimate on: the
-    filter grows over-confident and its innovations fail the consistency check."""
+    filter grows over-confident and its innovations fail the consistency check.  The same
+    for the robots' measurements of a leader vehicle (stamps: its sample's time in every row):
+    an old position with fresh noise is no sample of where the human is now (17)–(23)."""
     if previous is None:
         return z_own
     z = np.array(z_own, float, copy=True)
@@ -856,3 +864,4 @@ class _Loop:
     u_prev: Optional[NDArray] = None  # the command in force since t_control (None: no estimate to propagate)
     t_control: Optional[float] = None
     stamps: Optional[NDArray] = None  # each vehicle's position-sample time the last tick read
+    leader_stamps: Optional[NDArray] = None  # the leader vehicle's sample time the last tick read, per robot

@@ -400,7 +400,7 @@ def _failsafe_tick(scen, x, human, failsafe):
                                "robots.initial": [[-7.13, 7.89], [-12.87, -7.89], [-2.11, -2.87],
                                                   [-17.89, 2.87]][:n]}) if n != 4 else \
         scen.with_overrides({"noise.delta_p": 0.0, "noise.delta_v": 0.0})
-    f._leader_truth = lambda t: (np.asarray(human, float), np.zeros(2))
+    f._leader_truth = lambda t: (np.asarray(human, float), np.zeros(2), None)
     f._monitor = lambda *a, **k: None
     loop = _Loop(failsafe=failsafe, initialised=True, u_prev=np.ones((n, 2)), t_control=4.0, retreating=True)
     log = MemLog()
@@ -1133,13 +1133,14 @@ def test_world_positions_and_the_leaders_truth(scen):
     np.testing.assert_allclose(alt, [1.5] * 4)
     np.testing.assert_allclose(stamps, [10.0, 11.0, 12.0, 13.0])
     assert len(samples) == 4
-    xh, vh = f._leader_truth(0.0)
+    xh, vh, stamp = f._leader_truth(0.0)
+    assert stamp is None  # a path leader's state is exact at every t
     np.testing.assert_allclose(xh, scen.human_path.state(0.0)[0])
     leader = FakeLink(None, ned=(3.0, 4.0, -2.0))
     o = FlightOptions(frame="offsets", offsets=[[0, 0]] * 4, leader_offset=[1.0, 1.0])
     f = flight(scen, opts=o, leader=leader)
     f.world = _World(o, f.links, leader)
-    xh, vh = f._leader_truth(5.0)
+    xh, vh, _ = f._leader_truth(5.0)
     np.testing.assert_allclose(xh, [5.0, 4.0])  # (east, north) + the leader's offset
     np.testing.assert_allclose(vh, [-0.2, 0.3])
 

@@ -864,7 +864,7 @@ def stepping(scen, fail=False):
         return z_own + 1.0, z_hp, z_hv_hooked
 
     f.hook = hook
-    f._leader_truth = lambda t: (np.array([-10.0, 0.0]), np.array([0.5, 0.0]))
+    f._leader_truth = lambda t: (np.array([-10.0, 0.0]), np.array([0.5, 0.0]), None)
     f._monitor = lambda *args: monitored.append(args)
     return f, stack, hooked, monitored, z_hv_hooked
 
@@ -906,6 +906,29 @@ def test_a_position_sample_read_before_is_a_dropped_sample_for_the_filter_not_a_
     f._step(RowLog(), loop, 0.6, 100.6, 0.05, x, np.full(4, 2.0), np.array([100.58, 100.57, 100.52, 100.4]), samples)
     own_seen = stack.got[-1][1]
     assert np.isfinite(own_seen[[0, 1]]).all() and np.isnan(own_seen[[2, 3]]).all()
+
+
+def test_a_leader_sample_read_before_is_a_dropped_sample_of_the_human_for_every_robot(scen):
+    """A leader vehicle whose telemetry did not move on since the last tick gives every robot a
+    NaN measurement of the human (a dropped sample its estimator runs through), not the old
+    position with fresh noise again; the monitor still gets the leader's last known state."""
+    f, stack, _, monitored, _ = stepping(scen)
+    f.hook = None
+    readings = iter([(np.array([-10.0, 0.0]), np.array([0.5, 0.0]), 7.0),
+                     (np.array([-10.0, 0.0]), np.array([0.5, 0.0]), 7.0),
+                     (np.array([-9.9, 0.0]), np.array([0.5, 0.0]), 7.2)])
+    f._leader_truth = lambda t: next(readings)
+    x = np.array([[0.0, 8.0], [0.0, -8.0], [8.0, 0.0], [-8.0, 0.0]])
+    loop, samples = _Loop(), [lk.sample() for lk in f.links]
+    for k in range(3):
+        f._step(RowLog(), loop, 0.5 + 0.05 * k, 100.5 + 0.05 * k, 0.05, x, np.full(4, 2.0),
+                np.full(4, 100.4 + 0.05 * k), samples)
+    first, second, third = [g for g in stack.got if g[0] in ("reset", "measure")]
+    assert first[0] == "reset" and np.isfinite(first[2]).all() and np.isfinite(first[3]).all()  # a new sample
+    assert np.isnan(second[2]).all() and np.isnan(second[3]).all()  # read again: dropped for every robot
+    assert np.isfinite(third[2]).all() and np.isfinite(third[3]).all()  # a new sample
+    np.testing.assert_allclose(third[2], np.broadcast_to([-9.9, 0.0], (4, 2)), atol=scen.get("noise.delta_p") + 1e-12)
+    assert [m[3].tolist() for m in monitored] == [[-10.0, 0.0], [-10.0, 0.0], [-9.9, 0.0]]
 
 
 def test_a_failed_control_step_raises_its_failsafe_and_leaves_the_filter_uninitialised(scen):
@@ -1185,7 +1208,7 @@ def formation_step(scen, hook=None, u_prev=None, initialised=False, error=None):
     f.hook = hook
     truth_at, monitored = [], []
     xh, vh = np.array([-10.0, 1.0]), np.array([0.5, -0.25])
-    f._leader_truth = lambda t: truth_at.append(t) or (xh, vh)
+    f._leader_truth = lambda t: truth_at.append(t) or (xh, vh, None)
     f._monitor = lambda *args: monitored.append(args)
     x = np.array([[0.0, 8.0], [0.0, -8.0], [8.0, 0.0], [-8.0, 0.0]])
     alt, stamps = np.array([2.0, 2.1, 1.9, 2.0]), np.array([100.4, 100.3, 100.45, 100.5])
@@ -1249,7 +1272,7 @@ def test_the_estimators_are_propagated_with_the_command_in_force(scen):
     stack.advance = lambda u, h: advanced.append(u)
     stack.measure = lambda *a: None
     f = flight(scen, stack=stack, clock=FakeClock(t=100.5))
-    f._leader_truth = lambda t: (np.zeros(2), np.zeros(2))
+    f._leader_truth = lambda t: (np.zeros(2), np.zeros(2), None)
     f._monitor = lambda *a: None
     f._step(RowLog(), _Loop(initialised=True, u_prev=u_prev, t_control=0.4), 0.5, 100.5, 0.05, np.zeros((4, 2)),
             np.full(4, 2.0), np.full(4, 100.5), [lk.sample() for lk in f.links])
@@ -1356,7 +1379,7 @@ def test_after_connecting_the_leader_vehicle_is_mapped_with_its_offset(scen, mon
     f, _ = connecting(scen, monkeypatch, links, leader=leader, leader_offset=[1.0, -1.0],
                       leader_spec=LeaderSpec("vehicle", url="udpin://127.0.0.1:24099"))
     f._connect_and_check()
-    xh, _ = f._leader_truth(0.0)
+    xh, _, _ = f._leader_truth(0.0)
     np.testing.assert_allclose(xh, [5.0, 2.0])  # (east, north) + the leader's offset
 
 
