@@ -135,3 +135,15 @@ def fly_args(scenario, base: int, n: int, *extra: str):
     return parser.parse_args([str(scenario.source), "--origin", f"{ORIGIN.lat},{ORIGIN.lon},{ORIGIN.alt}",
                               "--altitude", "1.5", *ROOMY_FLAGS, *extra]
                              + sum((["--vehicle", u] for u in urls(base, n)), []))
+
+
+def kept_copy(folder: Path, name: str) -> Path:
+    """A copy of a flight's folder under build/failed-flights/ (git ignores build/), for a test whose
+    flight did not go as predicted: pytest rotates its temporary folders away after three runs, and
+    such a flight is replayed with `formsafe predict FOLDER` to see why."""
+    import shutil
+    import time
+
+    target = Path(__file__).resolve().parents[2] / "build" / "failed-flights" / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
+    shutil.copytree(folder, target)
+    return target

@@ -12,8 +12,8 @@ from flight.runtime import PHASE_FORMATION, PHASE_HOLD, fly
 from flight.sim_vehicle import MAIN_AUTO, SUB_AUTO_LOITER
 from pymavlink.dialects.v20 import common as mav
 
-from flight_helpers import (ORIGIN, all_on_ground, fast_configs, flight_options, fly_args, free_ports, homes_at, urls,
-                            wait_for)
+from flight_helpers import (ORIGIN, all_on_ground, fast_configs, flight_options, fly_args, free_ports, homes_at,
+                            kept_copy, urls, wait_for)
 
 
 def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, fleet_factory, tmp_path):
@@ -45,7 +45,10 @@ def test_four_vehicles_fly_the_formation_around_a_trajectory_and_land(scenario, 
     from analysis.predict import predict_flight
 
     prediction = predict_flight(tmp_path / "out", seeds=16)
-    assert prediction["predicted"], {k: r for k, r in prediction["rows"].items() if r.get("predicted") is False}
+    if not prediction["predicted"]:
+        kept = kept_copy(tmp_path / "out", "four-vehicles-trajectory")
+        pytest.fail(f"the flight (kept in {kept}) is not what simulate predicts: "
+                    f"{ {k: r for k, r in prediction['rows'].items() if r.get('predicted') is False} }")
     # telemetry is not the truth: the own-position error is not compared (the simulations' is against the truth)
     own = prediction["rows"]["max_own_estimation_error"]
     assert own["flight"] is None and "no true position" in own["not_compared"] and "predicted" not in own
@@ -155,7 +158,10 @@ def test_vehicle_leader_rover(scenario, fleet_factory, tmp_path):
     from analysis.predict import predict_flight
 
     prediction = predict_flight(tmp_path / "out", seeds=16)
-    assert prediction["predicted"], {k: r for k, r in prediction["rows"].items() if r.get("predicted") is False}
+    if not prediction["predicted"]:
+        kept = kept_copy(tmp_path / "out", "four-vehicles-trajectory")
+        pytest.fail(f"the flight (kept in {kept}) is not what simulate predicts: "
+                    f"{ {k: r for k, r in prediction['rows'].items() if r.get('predicted') is False} }")
     assert all_on_ground(fleet, skip=(4,))
 
 
