@@ -199,13 +199,23 @@ def scope(scenario, law: str, H: np.ndarray, source: str, eb: ErrorBounds, tube:
                  "so once all robots are within their tubes each V_i decreases where its region is proved, and a "
                  "robot outside its tube voids the others' guarantee (the transient of the whole team is not "
                  "verified)"),
-        "errors": (f"Theorem 4: own {own}, human ‖x̂_h − x_h‖ ≤ e_x = {eb.e_x:.4g} m, "
-                   f"‖v̂_h − v_h‖ ≤ e_v = {eb.e_v:.4g} m/s; Theorem 1: none"),
-        "not_verified": [
-            "human positions other than those listed (the path between them)",
-            "the interconnected system: each robot is verified with the others in their tubes (see team)",
-            "cells meeting the edge of V_i's domain (status edge): counted as unproved"],
+        "errors": ((f"Theorem 4: own {own}, human ‖x̂_h − x_h‖ ≤ e_x = {eb.e_x:.4g} m, "
+                    f"‖v̂_h − v_h‖ ≤ e_v = {eb.e_v:.4g} m/s; Theorem 1: none") if 4 in th else
+                   "none: Theorem 1 takes every position and velocity as known exactly"),
+        "not_verified": _not_verified(scenario, H),
     }
+
+
+def _not_verified(scenario, H: np.ndarray) -> list[str]:
+    """What the scope leaves out, as far as it applies: the path between the listed positions (a
+    human who never leaves them has none), the interconnected system (one robot has none)."""
+    out = []
+    path = np.asarray(scenario.human_path.points, float).reshape(-1, 2)
+    if any(np.min(np.linalg.norm(H - p, axis=1)) > 1e-9 for p in path) or (len(path) > 1 and human_speed_max(scenario) > 0):
+        out.append("human positions other than those listed (the path between them)")
+    if scenario.n_robots > 1:
+        out.append("the interconnected system: each robot is verified with the others in their tubes (see team)")
+    return out + ["cells meeting the edge of V_i's domain (status edge): counted as unproved"]
 
 
 def scope_lines(sc: dict) -> list[str]:
