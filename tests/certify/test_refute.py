@@ -5,7 +5,7 @@ safety.barriers' gradient and its own V̇ formula), and every reported point is 
 import numpy as np
 import pytest
 
-from analysis.certify.refute import PointModel, ascend, confirm
+from analysis.certify.refute import PointModel, ascend, ascent_draws, confirm
 from analysis.certify.verify import Resolution, Setting, verify_decrease
 from safety.barriers import value_and_gradient
 from safety.params import BarrierParams
@@ -58,3 +58,37 @@ def test_counterexamples_carry_their_errors_and_are_confirmed():
         fd = confirm(st, z, np.asarray(c.v_h)[None], np.asarray(c.eps_v)[None])[0]
         assert fd >= -1e-9 and fd == pytest.approx(c.W, rel=1e-5, abs=1e-7)
         assert pm.worst_velocities(z)[0][0] == pytest.approx(c.W, rel=1e-12)
+
+
+def test_every_point_the_ascent_returns_lies_in_its_cell_with_admissible_errors():
+    """A counterexample refutes the cell it lies in: whatever direction W rises in, the ascent keeps
+    x_i inside its own cell (both faces) and every error inside its disc."""
+    x = np.arange(-6.0, 6.0, 1.5)
+    lo = np.array([(a, b) for a in x for b in x])
+    hi = lo + 0.75
+    pm = PointModel(ST)
+    z, W = ascend(pm, lo, hi, np.random.default_rng(3), starts=3, iters=8)
+    assert np.isfinite(W).any()
+    assert np.all(z[:, 0:2] >= lo) and np.all(z[:, 0:2] <= hi)
+    assert np.all(np.linalg.norm(z[:, 2:4], axis=1) <= ST.rho1 * (1 + 1e-12))
+    assert np.all(np.linalg.norm(z[:, 4:6], axis=1) <= ST.e_x * (1 + 1e-12))
+    # W rises out of some cells through their upper faces: the ascent pressed against them
+    assert np.any(np.isclose(z[:, 0:2], hi)) and np.any(np.isclose(z[:, 0:2], lo))
+
+
+@pytest.mark.parametrize("m, starts", [(1, 2), (7, 2), (5, 3)])
+def test_skipping_the_ascent_leaves_the_random_stream_where_the_ascent_would(m, starts):
+    """A region that skips the search (nothing to find) draws what the ascent would have drawn, so
+    every later region and worst case of the run gets the numbers it got before."""
+    pm = PointModel(ST)
+    lo = np.column_stack([np.arange(m, dtype=float), np.full(m, 4.0)])
+    searched, skipped = np.random.default_rng(11), np.random.default_rng(11)
+    ascend(pm, lo, lo + 0.5, searched, starts=starts, iters=2)
+    if starts == 2:
+        ascent_draws(pm, m, skipped)  # the default number of starts is the ascent's
+    else:
+        ascent_draws(pm, m, skipped, starts=starts)
+    assert np.array_equal(searched.random(4), skipped.random(4))
+    untouched = np.random.default_rng(11)
+    ascent_draws(pm, 0, untouched)
+    assert untouched.random() == np.random.default_rng(11).random()
