@@ -479,9 +479,11 @@ class _Flight:
             z_own, z_hp, z_hv = self.hook(t, z_own, z_hp, z_hv)
         z_filter = _fresh_samples(z_own, stamps, loop.stamps)
         loop.stamps = stamps
-        if leader_stamp is not None:  # a leader vehicle's sample read before is no new sample of the human
-            z_hp, z_hv = (_fresh_samples(z, np.full(len(z), leader_stamp), loop.leader_stamps) for z in (z_hp, z_hv))
-            loop.leader_stamps = np.full(len(z_hp), leader_stamp)
+        if leader_stamp is not None and leader_stamp == loop.leader_stamp:
+            # a leader vehicle's sample read before: its old position with fresh noise is no sample of
+            # where the human is now (17)–(23); every robot's is dropped, as a stale own sample is
+            z_hp, z_hv = np.full_like(z_hp, np.nan), np.full_like(z_hv, np.nan)
+        loop.leader_stamp = leader_stamp
         phase = PHASE_FORMATION if loop.failsafe is None else PHASE_HOLD
         # the time since the last control step, not the nominal period: a busy loop drops ticks,
         # and the estimators must be propagated over the time that really passed
@@ -785,9 +787,7 @@ def _fresh_samples(z_own: NDArray, stamps: NDArray, previous: Optional[NDArray])
     the last tick read (its telemetry slower than the control rate, or its process or link
     stalled) gets a NaN row, a dropped sample the filter predicts through.  Fed again, the same
     sample would count as a new measurement while the filter moves the estimate on: the
-    filter grows over-confident and its innovations fail the consistency check.  The same
-    for the robots' measurements of a leader vehicle (stamps: its sample's time in every row):
-    an old position with fresh noise is no sample of where the human is now (17)–(23)."""
+    filter grows over-confident and its innovations fail the consistency check."""
     if previous is None:
         return z_own
     z = np.array(z_own, float, copy=True)
@@ -864,4 +864,4 @@ class _Loop:
     u_prev: Optional[NDArray] = None  # the command in force since t_control (None: no estimate to propagate)
     t_control: Optional[float] = None
     stamps: Optional[NDArray] = None  # each vehicle's position-sample time the last tick read
-    leader_stamps: Optional[NDArray] = None  # the leader vehicle's sample time the last tick read, per robot
+    leader_stamp: Optional[float] = None  # the leader vehicle's sample time the last tick read
