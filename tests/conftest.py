@@ -48,14 +48,19 @@ if _CPU_LOG:
         kids = resource.getrusage(resource.RUSAGE_CHILDREN)
         return own.ru_utime + own.ru_stime, kids.ru_utime + kids.ru_stime
 
+    import time
+
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(item, nextitem):
         own0, kids0 = _cpu_seconds()
+        start = time.time()
         yield
         own1, kids1 = _cpu_seconds()
-        with open(_CPU_LOG, "a") as log:
+        with open(_CPU_LOG, "a") as log:  # with the worker and the wall-clock span: how the workers were kept busy
             log.write(json.dumps({"test": item.nodeid, "own": round(own1 - own0, 3),
-                                  "children": round(kids1 - kids0, 3)}) + "\n")
+                                  "children": round(kids1 - kids0, 3),
+                                  "worker": os.environ.get("PYTEST_XDIST_WORKER", "main"),
+                                  "start": round(start, 3), "end": round(time.time(), 3)}) + "\n")
 
 
 # Under mutation testing (mutmut sets MUTANT_UNDER_TEST for each mutant's run) every test starts
