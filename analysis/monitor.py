@@ -425,7 +425,7 @@ class AssumptionWatch:
         self.open: dict[str, AssumptionEpisode] = {}
         self.episodes: list[AssumptionEpisode] = []
         if watch_sensing:
-            self._bound("sensing", "robots the human's information reaches (Assumption 2: all)", "robots")
+            self._bound("sensing", "robots out of reach of the human's information (Assumption 2: none)", "robots")
         if speed_limit is not None:
             self._bound("speed", "‖u_i‖ against the speed limit the margins assumed", "m/s")
         if watch_own:

@@ -156,13 +156,13 @@ def _bounds(run: RunFiles) -> dict[str, Any]:
 def metrics_table(metrics: dict[str, Any]) -> str:
     rows = []
     for k, v in metrics.items():
+        cls = ""
+        if k == "safety_violations":  # judged on the number: its text "0" would read as true
+            cls = ' class="bad"' if v else ' class="ok"'
         if isinstance(v, list):
             v = ", ".join(_number(x) for x in v)
         elif not isinstance(v, dict):
             v = _number(v)
-        cls = ""
-        if k == "safety_violations":
-            cls = ' class="bad"' if v else ' class="ok"'
         rows.append(f"<tr><th>{html.escape(k)}</th><td{cls}>{html.escape(str(v))}</td></tr>")
     return "<table>" + "".join(rows) + "</table>"
 

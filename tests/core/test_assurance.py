@@ -381,6 +381,8 @@ def test_sensing_breaks_when_one_robot_is_cut_off_and_says_how_many_it_reaches()
     x[2] = [0.0, 13.0]
     w.sample(2.05, x, np.zeros(2))
     assert w.open == {} and w.episodes[0].t_end == 2.05 and w.bounds["sensing"].held == 1
+    summary = w.bounds["sensing"].summary()  # the number the report prints beside its words
+    assert summary["max_measured"] == 1.0 and summary["bound_at_max"] == 0.0 and "out of reach" in summary["what"]
 
 
 def test_rho_track_bounds_half_a_pair_depth_and_the_whole_human_and_disc_depths():
@@ -664,7 +666,7 @@ def test_fewer_steps_than_one_correlation_length_are_one_trial():
 def test_each_watched_bound_says_what_it_compares_in_its_unit():
     w = _watch([])
     assert [(k, r.what, r.unit, r.correlation_steps) for k, r in w.bounds.items()] == [
-        ("sensing", "robots the human's information reaches (Assumption 2: all)", "robots", 1.0),
+        ("sensing", "robots out of reach of the human's information (Assumption 2: none)", "robots", 1.0),
         ("speed", "‖u_i‖ against the speed limit the margins assumed", "m/s", 1.0),
         ("rho1", "‖x_i − x̂_i‖ against ρ₁(t)", "m", 1.0),
         ("rho_track", "depth of the estimates inside a robust disc against ρ_track", "m", 1.0),

@@ -53,3 +53,13 @@ def test_summary_cells_are_rounded_in_words_and_flag_an_error_beyond_rho1():
     assert f"{3 * rho1:.4g} > ρ₁ = {rho1:.3g}" in table
     fine = RunFiles(Path("."), {}, {}, scenario, {"max_own_estimation_error": 0.5 * rho1}, [])
     assert "> ρ₁" not in html.unescape(summary_table([("r", fine)]))
+
+
+@pytest.mark.parametrize("violations, marked", [(0, "ok"), (3, "bad")])
+def test_the_metrics_table_marks_violation_steps_by_their_number(violations, marked):
+    """No violation step is marked good, any is marked bad (the text "0" once read as true: every
+    safe run's report showed its 0 violation steps in red)."""
+    from analysis.report import metrics_table
+
+    page = metrics_table({"safe": violations == 0, "safety_violations": violations, "steps": 2200})
+    assert f'<th>safety_violations</th><td class="{marked}">{violations}</td>' in page
