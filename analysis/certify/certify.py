@@ -504,8 +504,10 @@ def box_budget(cert: dict) -> dict:
     out = sum(bool(e["budget_exhausted"]) for e in es)
     text = (f"auto: {r['max_boxes']} per region, doubled while the queued boxes fit, up to {r['max_boxes_ceiling']}"
             if auto else f"fixed: {r['max_boxes']} per region")
-    text += (f"; largest used {max(used, default=r['max_boxes'])}, {raised} of {len(es)} region(s) raised, "
-             f"{out} ran out" + (" (not complete)" if out else ""))
+    evaluated = [e["boxes_evaluated"] for e in es if "boxes_evaluated" in e]
+    text += (f"; the largest budget a region reached {max(used, default=r['max_boxes'])}"
+             + (f" (the most boxes one evaluated: {max(evaluated)})" if evaluated else "")
+             + f", {raised} of {len(es)} region(s) raised, {out} ran out" + (" (not complete)" if out else ""))
     return {"mode": "auto" if auto else "fixed", "start": r["max_boxes"], "ceiling": r.get("max_boxes_ceiling"),
             "largest_used": max(used, default=r["max_boxes"]), "regions_raised": int(raised),
             "regions_ran_out": int(out), "rule": AUTO_RULE if auto else "a fixed number of boxes per region",

@@ -49,6 +49,14 @@ def test_the_verdict_states_the_budget():
     assert box_budget(cert)["mode"] == "fixed"
 
 
+def test_the_budget_line_tells_the_budget_from_the_boxes_a_region_evaluated():
+    """A region that finished with 502 of its 2000 boxes used 502, not 2000: the line says both."""
+    e = lambda n: {"box_budget": {"used": 2000}, "budget_exhausted": False, "boxes_evaluated": n}  # noqa: E731
+    b = box_budget({"resolution": {"max_boxes": 2000, "max_boxes_ceiling": None}, "decrease": [e(502), e(516)]})
+    assert b["text"] == ("fixed: 2000 per region; the largest budget a region reached 2000 (the most boxes one "
+                         "evaluated: 516), 0 of 2 region(s) raised, 0 ran out")
+
+
 @pytest.mark.parametrize("text, want", [("auto", (AUTO_START, AUTO_CEILING)), ("AUTO", (AUTO_START, AUTO_CEILING)),
                                         ("4000", (4000, None))])
 def test_max_boxes_parses(text, want):
