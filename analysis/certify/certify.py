@@ -1,8 +1,9 @@
 """One certification run of a Scenario: checks, bounds, decrease verification, verdict.
 
 Placement: for robot i and each human position in the
-list (default: the start and every task location), the other robots sit at their goals
-x_h + d_j and move with the human (ẋ_j = v_h), and the human moves with any velocity of
+list (default: the start and every task location), each other robot is anywhere within the
+neighbour tube τ of its goal x_h + d_j (the scope says τ; at τ = 0 it sits at its goal) and moves
+with the human (ẋ_j = v_h), and the human moves with any velocity of
 norm ≤ v_max (the largest speed on the scenario's path).  Theorem 4 is verified for the
 robust law (27) (V_i with the nominal R, d_s at the true state; the law's gradient with
 R_robust, d_s_robust at the estimates; errors ρ₁, e_x, e_v), Theorem 1 for the nominal
