@@ -195,9 +195,7 @@ class Exhaustion:
         if not covers:
             return
         U, b = np.asarray(covers), self.unresolved
-        inside = np.any(np.all(b[:, None, 0:2] >= U[None, :, 0:2], 2) & np.all(b[:, None, 2:4] <= U[None, :, 2:4], 2), 1)
-        meets = ~inside & np.any(np.all(b[:, None, 0:2] <= U[None, :, 2:4], 2)
-                                 & np.all(b[:, None, 2:4] >= U[None, :, 0:2], 2), 1)
+        inside, meets = _inside_meets(b, U)
         self.covered += int(inside.sum())
         self.covered_area += float(np.prod(b[inside, 2:4] - b[inside, 0:2], axis=1).sum())
         again = b[meets]
@@ -239,6 +237,18 @@ class Exhaustion:
                         "domain was excluded by the decrease region's proved cells (V̇ < 0 there implies ∇V ≠ 0)"}
 
 
+def _inside_meets(b: NDArray, U: NDArray) -> tuple[NDArray, NDArray]:
+    """Per box (rows x_lo, y_lo, x_hi, y_hi of b): it lies inside one of the boxes U (same rows), and,
+    not inside any, it meets one (closed boxes).  One cover at a time over the boxes' columns: the same
+    comparisons as the (boxes × covers × 2) broadcast, without its temporaries."""
+    x0, y0, x1, y1 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    inside, meets = np.zeros(len(b), bool), np.zeros(len(b), bool)
+    for u in U:
+        inside |= (x0 >= u[0]) & (y0 >= u[1]) & (x1 <= u[2]) & (y1 <= u[3])
+        meets |= (x0 <= u[2]) & (y0 <= u[3]) & (x1 >= u[0]) & (y1 >= u[1])
+    return inside, meets & ~inside
+
+
 def exhaust(fld: "_Field", lo: NDArray, hi: NDArray, min_side: float, budget: int,
             goal_radius: float = 0.25, edge_side: float = 0.25, covers: Optional[NDArray] = None) -> Exhaustion:
     """Branch and bound over the boxes (rows lo, hi): `_krawczyk` excludes a box (no zero) or proves
@@ -260,8 +270,7 @@ def exhaust(fld: "_Field", lo: NDArray, hi: NDArray, min_side: float, budget: in
             break
         blo, bhi, lo, hi = lo[:4096], hi[:4096], lo[4096:], hi[4096:]
         if covers is not None and len(covers):
-            inside = np.any(np.all(blo[:, None] >= covers[None, :, 0:2], 2)
-                            & np.all(bhi[:, None] <= covers[None, :, 2:4], 2), 1)
+            inside = _inside_meets(np.hstack([blo, bhi]), covers)[0]
             covered += int(inside.sum())
             covered_area += float(np.prod(bhi[inside] - blo[inside], axis=1).sum())
             blo, bhi = blo[~inside], bhi[~inside]
@@ -520,8 +529,7 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
         # zero on a box's edge fails the test on every box of the search's grid)
         b = ex.unresolved[~ex._at_goal()]
         pts = 0.5 * (b[:, 0:2] + b[:, 2:4])
-        _, first = np.unique(np.floor(pts / start_cell), axis=0, return_index=True)
-        pts = pts[np.sort(first)]
+        pts = pts[_first_per_cell(pts, start_cell)]
         out.evaluated = len(pts)
         uncertified = _add_newton_points(fld, robot, field_name, out.points,
                                          _newton(fld, pts, goal_radius, gates=newton_gates, stall=newton_stall))
@@ -546,6 +554,19 @@ def find_critical_points(params: BarrierParams, robot: int, offset, human, neigh
     out.candidates = _cluster(_candidates(fld, robot, field_name, rest))
     out.symmetry_line = None if line is None else [list(map(float, line[0])), list(map(float, line[1]))]
     return out
+
+
+def _first_per_cell(pts: NDArray, cell: float) -> NDArray:
+    """Indices (ascending) of the first point in each cell of a grid of side ``cell``: those of
+    np.unique(np.floor(pts / cell), axis=0, return_index=True), sorted, from one integer key per cell
+    (a stable sort of the keys finds each cell's first point) instead of a sort of the rows."""
+    f = np.floor(pts / cell)
+    if not len(f):
+        return np.zeros(0, np.int64)
+    c = (f - f.min(0)).astype(np.int64)  # cells 0 … n−1 per coordinate (the floors are exact integers)
+    key = c[:, 0] * (int(c[:, 1].max()) + 1) + c[:, 1]
+    _, first = np.unique(key, return_index=True)
+    return np.sort(first)
 
 
 def _boxes_of(pairs) -> tuple[NDArray, NDArray]:
@@ -763,7 +784,7 @@ def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: f
     idx = np.arange(len(x))
     xa, ga, Ha, nga, mua = x, g, H, ng, mu
     w = 0 if stall is None else stall[1] + 1
-    ring = np.empty((w, len(x)))  # ‖g‖ of the last ``over`` + 1 steps
+    ring = np.empty((len(x), w))  # ‖g‖ of the last ``over`` + 1 steps (a row per point)
     for it in range(iters):
         # converged ones, and ones whose damping has run away, stop
         stop = (nga <= tol) | (mua > 1e6) | ~np.isfinite(nga)
@@ -771,13 +792,16 @@ def _newton(fld: _Field, x: NDArray, goal_radius: float, iters: int = 60, tol: f
             if it >= steps:
                 stop |= nga > level  # still far from any zero after that many steps
         if stall is not None:
-            ring[it % w] = nga
+            ring[:, it % w] = nga
             if it >= stall[0]:
-                stop |= nga > stall[2] * ring[(it - stall[1]) % w]  # creeping, not converging
+                stop |= nga > stall[2] * ring[:, (it - stall[1]) % w]  # creeping, not converging
         if stop.any():
-            x[idx[stop]], ng[idx[stop]] = xa[stop], nga[stop]
-            keep = ~stop
-            idx, xa, ga, Ha, nga, mua, ring = idx[keep], xa[keep], ga[keep], Ha[keep], nga[keep], mua[keep], ring[:, keep]
+            # by index arrays (take): the rows a boolean mask would pick, in order, without its slow
+            # path for two-dimensional arrays
+            s, k = np.flatnonzero(stop), np.flatnonzero(~stop)
+            x[idx[s]], ng[idx[s]] = xa.take(s, 0), nga.take(s)
+            idx, xa, ga, Ha, nga, mua, ring = idx.take(k), xa.take(k, 0), ga.take(k, 0), Ha.take(k, 0), \
+                nga.take(k), mua.take(k), ring.take(k, 0)
         if not len(idx):
             break
         xa, ga, Ha, nga, mua = _lm_step(fld, gH, xa, ga, Ha, nga, mua)
