@@ -50,14 +50,35 @@ def _trial(x, g, H, mu, xn):
     return 0
 
 
+# hypot(a, b) is within an ulp of √(a² + b²), and a² + b² in floats within 3 ulps of its value: where
+# a² + b² is off r² by more than this factor, hypot(a, b) is on the same side of r (no call needed)
+_SURE = 1e-9
+
+
+@njit(cache=True, inline="always")
+def _hypot_cmp(a, b, r, r2lo, r2hi):
+    """(hypot(a, b) ≥ r, hypot(a, b) ≤ r), exactly as np.hypot's comparisons: decided from a² + b² where
+    it is below r2lo = r²(1 − _SURE) or above r2hi = r²(1 + _SURE), else (and for NaN) by np.hypot."""
+    s = a * a + b * b
+    if s < r2lo:
+        return False, True
+    if s > r2hi:
+        return True, False
+    h = np.hypot(a, b)
+    return h >= r, h <= r
+
+
 @njit(cache=True)
 def _accept(x, g, H, ng, mu, xn, gn, Hn, x0, R, C, D):
     """Keep each trial point whose ‖g‖ is lower and that lies in V_i's domain (`_Field.outside_points`:
-    ‖x − x0‖ < R and ‖x − c_j‖ > d_j for the human and each neighbour), μ/3 (≥ 1e-12); else undo, 4μ."""
+    ‖x − x0‖ < R and ‖x − c_j‖ > d_j for the human and each neighbour), μ/3 (≥ 1e-12); else undo, 4μ.
+    The distances' comparisons by `_hypot_cmp` (the same answers as np.hypot's, mostly without it)."""
+    R2lo, R2hi = R * R * (1.0 - _SURE), R * R * (1.0 + _SURE)
+    D2lo, D2hi = D * D * (1.0 - _SURE), D * D * (1.0 + _SURE)
     for k in range(x.shape[0]):
-        out = np.hypot(abs(xn[k, 0] - x0[0]), abs(xn[k, 1] - x0[1])) >= R
+        out = _hypot_cmp(abs(xn[k, 0] - x0[0]), abs(xn[k, 1] - x0[1]), R, R2lo, R2hi)[0]
         for j in range(C.shape[0]):
-            out = out or (np.hypot(abs(xn[k, 0] - C[j, 0]), abs(xn[k, 1] - C[j, 1])) <= D[j])
+            out = out or _hypot_cmp(abs(xn[k, 0] - C[j, 0]), abs(xn[k, 1] - C[j, 1]), D[j], D2lo[j], D2hi[j])[1]
         a, b = gn[k, 0], gn[k, 1]
         ok = (not out) and math.isfinite(a) and math.isfinite(b)
         ngn = math.sqrt(a * a + b * b) if ok else np.inf
