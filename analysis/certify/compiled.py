@@ -130,22 +130,23 @@ class CompiledIntervalFunction:
         self.f = f
         self.program = _Program(f)
         self.out_sizes = [f.nnz_out(i) for i in range(f.n_out())]
+        self.nnz_in = [f.nnz_in(i) for i in range(f.n_in())]  # read once: each call asked CasADi per input
 
     def __call__(self, inputs: Sequence[tuple[ArrayLike, ArrayLike]]) -> list[Interval]:
-        f = self.f
-        if len(inputs) != f.n_in():
-            raise ValueError(f"expected {f.n_in()} inputs, got {len(inputs)}")
+        f, nnz = self.f, self.nnz_in
+        if len(inputs) != len(nnz):
+            raise ValueError(f"expected {len(nnz)} inputs, got {len(inputs)}")
         arrays = []
         for i, (lo, hi) in enumerate(inputs):
-            lo, hi = np.atleast_2d(np.asarray(lo, float)), np.atleast_2d(np.asarray(hi, float))
-            if lo.shape[0] not in (f.nnz_in(i), 1):
-                raise ValueError(f"input {f.name_in(i)}: {lo.shape[0]} rows, expected {f.nnz_in(i)}")
+            lo, hi = _rows(lo), _rows(hi)
+            if lo.shape[0] not in (nnz[i], 1):
+                raise ValueError(f"input {f.name_in(i)}: {lo.shape[0]} rows, expected {nnz[i]}")
             arrays.append((lo, hi))
         B = max([1] + [max(lo.shape[1], hi.shape[1]) for lo, hi in arrays])
         in_lo, in_hi = np.empty((self.program.n_in, B)), np.empty((self.program.n_in, B))
         r = 0
         for i, (lo, hi) in enumerate(arrays):
-            n = f.nnz_in(i)
+            n = nnz[i]
             # the assignment broadcasts rows (n or 1) and columns (B or 1) as np.broadcast_to did, without its views
             in_lo[r:r + n] = lo if lo.shape[0] == n else lo[:1]
             in_hi[r:r + n] = hi if hi.shape[0] == n else hi[:1]
@@ -158,6 +159,13 @@ class CompiledIntervalFunction:
             result.append(Interval(out_lo[r:r + n], out_hi[r:r + n], out_bad[r:r + n]))
             r += n
         return result
+
+
+def _rows(a) -> np.ndarray:
+    """np.atleast_2d(np.asarray(a, float)) without its calls for what is already a 2-D float array."""
+    if type(a) is np.ndarray and a.ndim == 2 and a.dtype == np.float64:
+        return a
+    return np.atleast_2d(np.asarray(a, float))
 
 
 @lru_cache(maxsize=32)
@@ -503,15 +511,16 @@ class CompiledFloatFunction:
         self.f = f
         self.program = _Program(f)
         self.out_sizes = [f.nnz_out(i) for i in range(f.n_out())]
+        self.nnz_in = [f.nnz_in(i) for i in range(f.n_in())]
 
     def __call__(self, columns: Sequence[ArrayLike]) -> list[np.ndarray]:
         f = self.f
-        cols = [np.atleast_2d(np.asarray(c, float)) for c in columns]
+        cols = [_rows(c) for c in columns]
         n = max([1] + [c.shape[1] for c in cols])
         ins = np.empty((self.program.n_in, n))
         r = 0
         for i, c in enumerate(cols):
-            m = f.nnz_in(i)
+            m = self.nnz_in[i]
             if c.shape[0] != m:
                 raise ValueError(f"input {f.name_in(i)}: {c.shape[0]} rows, expected {m}")
             ins[r:r + m] = c  # broadcast over the n points where c is one column
