@@ -281,7 +281,10 @@ def exhaust(fld: "_Field", lo: NDArray, hi: NDArray, min_side: float, budget: in
         unique += [(klo[k], khi[k]) for k in np.flatnonzero(one & ~none)]
         open_ = ~none & ~one
         side = (bhi - blo).max(axis=1)
-        small = (side <= min_side) | ((side <= edge_side) & fld.on_edge(blo, bhi))
+        small = side <= min_side
+        # the edge test only where it decides (an open box above min_side, at most edge_side)
+        e = np.flatnonzero(open_ & ~small & (side <= edge_side))
+        small[e] = fld.on_edge(blo[e], bhi[e])
         left.append(np.hstack([blo[open_ & small], bhi[open_ & small]]))
         slo, shi = blo[open_ & ~small], bhi[open_ & ~small]
         if len(slo):
