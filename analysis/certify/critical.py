@@ -49,7 +49,7 @@ the goal), det H > 0 and tr H < 0 → maximum, det H < 0 → saddle; otherwise u
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import lru_cache
 from typing import Optional
@@ -113,7 +113,9 @@ class CriticalPoint:
     note: str = ""
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """asdict(self) without its recursive deep copy: the fields are numbers, strings and flat lists
+        of floats, each list copied."""
+        return {k: (list(v) if isinstance(v, list) else v) for k, v in self.__dict__.items()}
 
 
 @dataclass

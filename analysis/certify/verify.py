@@ -770,13 +770,29 @@ def _leaf(bs: list, ss: list, lo: NDArray, hi: NDArray, status) -> None:
         ss.append(np.broadcast_to(np.asarray(status), (len(lo),)).astype(np.int64))
 
 
+def _unique_rows(b: NDArray) -> tuple[NDArray, NDArray]:
+    """np.unique(b, axis=0, return_inverse=True) (inverse flattened) for float rows without NaN: the distinct
+    rows in lexicographic order and each row's index among them, by a stable lexsort of the columns
+    instead of a sort of the rows as records.  With a signed zero in b (equal to 0.0, not the same bits:
+    which of equal rows np.unique keeps is its own), np.unique itself."""
+    if not len(b) or np.isnan(b).any() or (np.signbit(b) & (b == 0)).any():
+        keys, inv = np.unique(b, axis=0, return_inverse=True)
+        return keys, inv.ravel()
+    order = np.lexsort(b.T[::-1])
+    s = b[order]
+    new = np.ones(len(s), bool)
+    new[1:] = np.any(s[1:] != s[:-1], axis=1)
+    inv = np.empty(len(b), np.int64)
+    inv[order] = np.cumsum(new) - 1
+    return s[new], inv
+
+
 def _merge(boxes: NDArray, status: NDArray) -> tuple[NDArray, NDArray]:
     """One row per distinct x-box (error sub-boxes merged): refuted > undefined > undecided > edge > proved."""
     if not len(boxes):
         return boxes, status
     rank_of = np.array([0, 4, 2, 3, 1])  # status -> rank
-    keys, inv = np.unique(boxes, axis=0, return_inverse=True)
-    inv = inv.ravel()
+    keys, inv = _unique_rows(boxes)
     best = np.zeros(len(keys), np.int64)
     np.maximum.at(best, inv, rank_of[status])
     return keys, np.argsort(rank_of)[best]
@@ -798,13 +814,17 @@ def _refute(ev: _Evaluator, st: Setting, pts: NDArray, owner: NDArray, n_boxes: 
     pick = order[first]
     fd = confirm(st, pts[pick], vh[pick], epsv[pick])
     ok = np.isfinite(fd) & (fd >= -1e-9 * np.maximum(1.0, np.abs(W[pick])))
-    for k, f in zip(pick[ok], fd[ok]):
-        found[int(owner[k])] = True
-        if len(cex) < max_cex:
-            cex.append(Counterexample(
-                x=pts[k, 0:2].tolist(), dist_to_goal=float(np.linalg.norm(pts[k, 0:2] - st.goal)),
-                e_i=pts[k, 2:4].tolist(), e_h=pts[k, 4:6].tolist(), v_h=vh[k].tolist(), eps_v=epsv[k].tolist(),
-                W=float(W[k]), Vdot_fd=float(f), e_Y=pts[k, 6:].reshape(-1, 2).tolist()))
+    sel, fsel = pick[ok], fd[ok]
+    found[owner[sel]] = True
+    # the first of them while the list has room, each row's numbers as lists (one tolist per array)
+    m = max(0, min(len(sel), max_cex - len(cex)))
+    t = sel[:m]
+    eY = pts[t, 6:].reshape(m, (pts.shape[1] - 6) // 2, 2)
+    rows = zip(t.tolist(), fsel[:m].tolist(), pts[t, 0:2].tolist(), pts[t, 2:4].tolist(), pts[t, 4:6].tolist(),
+               vh[t].tolist(), epsv[t].tolist(), eY.tolist(), W[t].tolist())
+    for k, f, x, ei, eh, v, ev_, eY, w in rows:
+        cex.append(Counterexample(x=x, dist_to_goal=float(np.linalg.norm(pts[k, 0:2] - st.goal)), e_i=ei, e_h=eh,
+                                  v_h=v, eps_v=ev_, W=w, Vdot_fd=f, e_Y=eY))
     return found
 
 

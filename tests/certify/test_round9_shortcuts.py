@@ -87,3 +87,29 @@ def test_newton_from_many_starts_is_each_start_alone(field):
     _, first = np.unique(np.floor(np.asarray(alone) / 1e-6), axis=0, return_index=True)
     assert set(key(together)) <= set(key(alone))
     assert len(together) == len(first)
+
+
+def test_unique_rows_is_np_unique_of_the_rows():
+    from analysis.certify.verify import _unique_rows
+
+    rng = np.random.default_rng(7)
+    g = np.arange(-8, 8) / 4
+    rows = np.stack([rng.choice(g, 4000), rng.choice(g, 4000), rng.choice(g, 4000), rng.choice(g, 4000)], 1)
+    for b in (rows, np.vstack([rows, rng.uniform(-3, 3, (500, 4))]), rows[:1], rows[:0],
+              np.array([[0.0, 1.0, 2.0, 3.0], [-0.0, 1.0, 2.0, 3.0], [0.0, 1.0, 2.0, 3.0]])):  # a signed zero
+        keys, inv = _unique_rows(b)
+        ref_keys, ref_inv = np.unique(b, axis=0, return_inverse=True)
+        assert np.array_equal(keys, ref_keys) and np.array_equal(inv, ref_inv.ravel())
+        assert np.array_equal(np.signbit(keys), np.signbit(ref_keys))
+    assert len(_unique_rows(rows)[0]) < len(rows)  # duplicates merged
+
+
+def test_critical_point_to_dict_is_asdict(field):
+    from dataclasses import asdict
+
+    s = K.find_critical_points(field.params, 0, (0.0, 3.0), (0.0, 0.0), field.Y, grid=3.0)
+    assert s.points
+    for p in s.points:
+        d = p.to_dict()
+        assert d == asdict(p) and list(d) == list(asdict(p))
+        assert d["enclosure"] is not p.enclosure  # a copy, as asdict's
