@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from .refute import ascend, confirm
 from .verify import (BoxDistances, Resolution, Setting, _Evaluator, _annulus_meets, _initial_boxes, _outside,
-                     _split, _split_x, law_undefined)
+                     _split, _split_x, _unique_rows, law_undefined)
 
 MARGINS = (0.05, 0.15, 0.5)
 WORST_CELL = 0.5  # the finest cell the regions R_m are built from (h = cell/2 = 0.25 m: R_m holds every point
@@ -202,8 +202,7 @@ def _ascend(ev: _Evaluator, lo: NDArray, hi: NDArray, U: NDArray, lv: NDArray, M
     """Projected gradient ascent (refute.ascend) over the x-boxes with the largest bounds (for each
     margin, the most promising of its own boxes); the error boxes are the full discs, which the
     ascent searches anyway.  Returns the points, W there and the level of their x-box."""
-    xb, inv = np.unique(np.hstack([lo[:, 0:2], hi[:, 0:2]]), axis=0, return_inverse=True)
-    inv = inv.ravel()
+    xb, inv = _unique_rows(np.hstack([lo[:, 0:2], hi[:, 0:2]]))  # np.unique of the rows (axis 0)
     key = np.full(len(xb), -np.inf)
     np.maximum.at(key, inv, U)
     xl = np.zeros(len(xb), np.int64)
