@@ -72,26 +72,7 @@ def human_error_bounds(scenario, kind: Optional[str] = None) -> ErrorBounds:
         e_x, e_v = a_priori_bounds(dp, dv, a, dt)
         return ErrorBounds(e_x, e_v, "set-membership: √2·(Δ_p + Δ_v·dt + a_max·dt²) over the hold, √2·Δ_v at the "
                            "sample, while some robot senses the human (per step at run time: the set's radii)")
-    key = (kind, _bound_inputs(scenario))
-    if key not in _BOUNDS:
-        _BOUNDS[key] = _estimator_bounds(scenario, kind, dp, dv)
-    b = _BOUNDS[key]
-    return ErrorBounds(b.e_x, b.e_v, b.source)
-
-
-_BOUNDS: dict[tuple, ErrorBounds] = {}
-
-
-def _bound_inputs(scenario) -> str:
-    """What the active–passive bound depends on (`analysis.estimators.human_bounds`): its
-    configuration, the noise, dt, the workspace, the path and the formation, and nothing else, so
-    that scenarios differing in the duration, the seed or the law (a campaign's sweep, its
-    workers' warm-up) share one computation (a quarter of a second)."""
-    from analysis.estimators import active_passive_config
-
-    d, path = scenario.data, scenario.human_path
-    return repr((active_passive_config(d), d["noise"], d["workspace"], float(scenario.get("dt")),
-                 path.points.tolist(), path.times.tolist(), np.asarray(scenario.offsets, float).tolist()))
+    return _estimator_bounds(scenario, kind, dp, dv)  # computed once per process (`analysis.estimators.human_bounds`)
 
 
 def _estimator_bounds(scenario, kind: str, dp: float, dv: float) -> ErrorBounds:
@@ -193,9 +174,9 @@ def margin_budget(scenario, law: Optional[str] = None) -> MarginBudget:
     elif not lag:
         track_src = f"not in the margins (barrier.lag_margins = false); the vehicle's would be {tm.rho:.3f} m"
     else:
-        p = tm.parts
-        track_src = (f"tracking_margin at U = {tm.speed:g} m/s: sampling {p.get('sampling', 0):.3f} + response "
-                     f"{p.get('response', 0):.3f} + wander {p.get('wander', 0):.3f} (axis {p.get('axis', '?')})")
+        p = tm.parts  # a finite margin's three parts: the scenario refuses lag_margins with an infinite ρ_track
+        track_src = (f"tracking_margin at U = {tm.speed:g} m/s: sampling {p['sampling']:.3f} + response "
+                     f"{p['response']:.3f} + wander {p['wander']:.3f} (axis {p['axis']})")
     eb = scenario.human_error()
     terms = [rho1, Term("rho_track", "ρ_track tracking", rho_track, "m", track_src),
              Term("e_x", "e_x human position", eb.e_x, "m", eb.source,

@@ -68,7 +68,7 @@ if _CPU_LOG:
 # tests filled them, and a result cached before the mutation would hide the mutated function (the
 # tracking margin, the error bounds, ρ per covariance, the compiled Functions), so its mutants
 # would survive whatever the tests check.
-_MEMO_DICTS = ("_TRACKING_MARGINS", "_DERIVED", "_BOUNDS")
+_MEMO_DICTS = ("_TRACKING_MARGINS", "_DERIVED")
 
 
 @pytest.fixture(autouse=True)

@@ -220,6 +220,25 @@ def test_a_set_that_weakens_a_fitted_term_is_named_and_one_that_strengthens_is_n
     assert lines[1].startswith("--set noise.delta_p=0.1") and "e_x" in lines[1]
 
 
+def test_every_vehicle_or_noise_set_is_judged_after_any_other_and_under_the_law_given():
+    """A --set of another key before it does not end the search; the terms are the given law's (the
+    nominal law's robust distances are d_s itself, which no noise moves); every smaller term named."""
+    from analysis.budget import weakened_terms
+
+    base = load_scenario("paper-sim-px4")
+    (line,) = weakened_terms(base, {"control.gain": 2.0, "noise.delta_v": 0.01})
+    ref, changed = margin_budget(base), margin_budget(base.with_overrides({"noise.delta_v": 0.01}))
+    assert line == ("--set noise.delta_v=0.01 (was 0.1) weakens the margins: "
+                    f"e_x {ref.value('e_x'):.3g} → {changed.value('e_x'):.3g}, "
+                    f"e_v {ref.value('e_v'):.3g} → {changed.value('e_v'):.3g}, "
+                    f"d_s,h,robust {ref.value('d_s_h_robust'):.3g} → {changed.value('d_s_h_robust'):.3g}")
+    (nominal,) = weakened_terms(base, {"noise.delta_v": 0.01}, law="nominal")
+    assert "e_v" in nominal and "d_s,h,robust" not in nominal
+    # a scenario whose own law is nominal, judged for the robust law: both budgets are the robust law's
+    assert weakened_terms(load_scenario("paper-sim-px4", {"law": "nominal"}), {"noise.delta_v": 0.01},
+                          law="robust") == [line]
+
+
 def test_a_human_set_contradicted_by_its_samples_is_a_breach():
     """The set-membership estimator's own flag (a step's samples contradicted the set, which would
     be empty) is an assumption breach, worded, counted, and exit 7; a consistent step is none."""
@@ -759,3 +778,31 @@ def test_judging_samples_in_blocks_changes_nothing(seed):
     eps = {b: sorted((e.name, e.t_start, e.t_end, e.worst, e.bound, e.detail) for e in w.episodes)
            for b, w in watches.items()}
     assert eps[1] == eps[64]
+
+
+def test_a_signal_inside_the_estimators_bound_ends_the_run_instead_of_a_fallback_bound(monkeypatch):
+    """A signal that compiled code handed back as a SystemError while the active–passive bound was
+    computed is the user's interruption: it is raised (SIGTERM's, with exit 143), not reported as a
+    bound that could not be computed (which would go on with the measurement bound)."""
+    import analysis.estimators
+    from analysis.budget import human_error_bounds
+
+    import signal
+
+    from analysis.signals import Terminated
+
+    def interrupted(*args):
+        try:
+            raise Terminated(signal.SIGTERM)
+        except KeyboardInterrupt as term:
+            raise SystemError("<numba> returned a result with an exception set") from term
+
+    monkeypatch.setattr(analysis.estimators, "human_bounds", interrupted)
+    with pytest.raises(KeyboardInterrupt) as caught:  # the signal itself, so the run ends with its own code
+        human_error_bounds(load_scenario("paper-sim-consistent"), "active-passive")
+    assert isinstance(caught.value, Terminated) and caught.value.exit_code == 143
+    monkeypatch.setattr(analysis.estimators, "human_bounds", lambda *a: None)  # a failure of its own: the fallback
+    s = load_scenario("paper-sim-consistent")
+    b = human_error_bounds(s, "active-passive")
+    assert "could not be computed" in b.source
+    assert (b.e_x, b.e_v) == (np.sqrt(2) * s.get("noise.delta_p"), np.sqrt(2) * s.get("noise.delta_v"))
