@@ -239,6 +239,23 @@ def test_every_vehicle_or_noise_set_is_judged_after_any_other_and_under_the_law_
                           law="robust") == [line]
 
 
+def test_the_dry_run_prints_the_budget_then_a_warning_per_weakening_set_or_that_none_weakens():
+    from analysis.budget import preflight_budget_text, weakened_terms
+
+    base = load_scenario("paper-sim-px4", {"law": "nominal"})  # flown with the robust law: its budget is printed
+    weak = {"noise.delta_v": 0.01}
+    flown = base.with_overrides(weak)
+    assert margin_budget(flown, "robust").table() != margin_budget(flown).table()
+    table = margin_budget(flown, "robust").table()
+    assert preflight_budget_text(flown, "robust") == table  # no overrides named: the table alone
+    assert preflight_budget_text(flown, "robust", weak) == table  # nothing to compare against without the base
+    assert preflight_budget_text(flown, "robust", weak, base) == "\n".join(
+        [table] + [f"warning: {w}" for w in weakened_terms(base, weak, "robust")])
+    stronger = {"noise.delta_v": 0.2}
+    assert preflight_budget_text(base.with_overrides(stronger), "robust", stronger, base) == "\n".join(
+        [margin_budget(base.with_overrides(stronger), "robust").table(), "no --set weakens a margin term"])
+
+
 def test_a_human_set_contradicted_by_its_samples_is_a_breach():
     """The set-membership estimator's own flag (a step's samples contradicted the set, which would
     be empty) is an assumption breach, worded, counted, and exit 7; a consistent step is none."""
