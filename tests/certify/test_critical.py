@@ -107,3 +107,29 @@ def test_certified_types_agree_with_finite_differences_on_the_consistent_formati
         ev = np.linalg.eigvalsh(0.5 * (Hf + Hf.T))
         expect = {"minimum": ev.min() > 0, "maximum": ev.max() < 0, "saddle": ev.min() < 0 < ev.max()}
         assert expect[p.type], (p, ev)
+
+
+def test_a_point_outside_the_domain_is_outside_and_a_box_whose_gradient_keeps_a_sign_holds_no_zero(lone):
+    """The two cheap exclusions of the critical-point search, on numbers worked out here: a point beyond
+    R from x0 or within a safety disc is outside V_i's domain (as its degenerate box is), one in between
+    is not; an enclosure of g with a component wholly on one side of 0 holds no zero of g."""
+    from analysis.certify import intervals as I
+    from analysis.certify.critical import _excludes_zero, _Field
+
+    p = lone.nominal_params()
+    neighbour = np.array([6.0, 0.0])
+    fld = _Field(p, GOAL_OFFSET, np.zeros(2), [neighbour])
+    x0, R = np.asarray(p.x0, float), p.R
+    pts = np.array([[0.0, 10.0],                        # inside: 10 m from the human, far from the neighbour
+                    x0 + [R + 0.01, 0.0],               # just beyond the workspace's edge
+                    x0 + [0.0, -(R - 0.01)],            # just inside it
+                    [0.5 * p.d_s_h, 0.0],               # inside the human's safety disc
+                    neighbour + [0.0, 0.9 * p.d_s],     # inside the neighbour's
+                    neighbour + [0.0, 1.1 * p.d_s]])    # just outside the neighbour's
+    assert fld.outside_points(pts).tolist() == [False, True, False, True, True, False]
+    assert np.array_equal(fld.outside_points(pts), fld.outside(pts, pts))
+    g = I.Interval.of(np.array([[0.5, -1.0, -1.0, -1.0], [-1.0, -1.0, -2.0, 1e-300]]),
+                      np.array([[2.0, 1.0, 1.0, 1.0], [1.0, -0.5, -1e-300, 3.0]]))
+    assert _excludes_zero(g).tolist() == [True, True, True, True]
+    assert not _excludes_zero(I.Interval.of(np.array([[-1.0], [0.0]]), np.array([[1.0], [2.0]])))[0]
+
