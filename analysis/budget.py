@@ -83,7 +83,7 @@ def _estimator_bounds(scenario, kind: str, dp: float, dv: float) -> ErrorBounds:
         if b is None:
             raise ValueError("the human path has a single point")
         return ErrorBounds(float(b.e_x), float(b.e_v), "the active–passive estimator's certified worst-case error ("
-                           "robots at the formation, the path's corners as accelerations over one sample)")
+                           "robots at the formation, the path's corners as velocity jumps)")
     except Exception as exc:  # noqa: BLE001 - reported, with the measurement bound used instead
         from analysis.signals import interruption_of, is_interruption
 

@@ -169,29 +169,32 @@ def human_estimator(kind: str, data: Mapping[str, Any], n: int):
 
 def human_bounds(data: Mapping[str, Any], human_path, offsets, dt: float):
     """Certified e_x, e_v of the active–passive estimator (estimation.bounds) for the robots in
-    formation around the human's start.  The path's corners are velocity jumps; they enter
-    as an acceleration of (largest jump)/dt over one sample.  None for a path with one point."""
+    formation around the human's start.  The path's velocity is constant between its knots, and
+    each knot (the start from rest and the stop at the end among them) is a velocity jump:
+    jumps, not an acceleration (`estimation.bounds._JumpEnvelopes`), at least the shortest
+    piece's duration apart.  None for a path with one point."""
     pts, ts = human_path.points, human_path.times
     if len(pts) < 2:
         return None
     v = np.diff(pts, axis=0) / np.diff(ts)[:, None]
     speed = float(np.linalg.norm(v, axis=1).max())
-    jumps = np.linalg.norm(np.diff(np.vstack([np.zeros(2), v, np.zeros(2)]), axis=0), axis=1)
+    jumps = np.diff(np.vstack([np.zeros(2), v, np.zeros(2)]), axis=0)
     noise, ws = data["noise"], data["workspace"]
     robots = pts[0] + np.asarray(offsets, float)
     return _human_error_bounds(active_passive_config(data), tuple(map(tuple, robots.tolist())),
                                tuple(pts[0].tolist()), float(dt), float(noise["delta_p"]), float(noise["delta_v"]),
                                tuple(map(float, ws["x0"])), float(ws["R0"]), max(speed, 1e-9),
-                               max(float(jumps.max()) / dt, 1e-9))
+                               tuple(map(tuple, jumps.tolist())), float(np.diff(ts).min()))
 
 
 @functools.lru_cache(maxsize=16)
 def _human_error_bounds(cfg: ActivePassiveConfig, robots: tuple, human: tuple, dt: float, delta_p: float,
-                        delta_v: float, x0: tuple, R0: float, speed: float, accel: float):
+                        delta_v: float, x0: tuple, R0: float, speed: float, jumps: tuple, spacing: float):
     """`estimation.human_error_bounds` once per process for equal numbers (≈ 0.3 s a call, a pure
     function of them, asked for by the stack, the margin budget and the report of one run); every
     caller gets the same result, which none changes."""
     from estimation import human_error_bounds
 
     return human_error_bounds(cfg, np.array(robots), np.array(human), dt, delta_p, delta_v, np.array(x0), R0,
-                              speed, accel, estimator_origin=np.array(x0))
+                              speed, 0.0, estimator_origin=np.array(x0), velocity_jumps=np.array(jumps),
+                              jump_spacing=spacing)

@@ -10,7 +10,11 @@ paper-sim-consistent, 10 seeds, its full 110 s):
     error/bound ratio over every step (≤ 1 when the set holds) and the a priori bound over a
     step while a robot senses the human (`estimation.a_priori_bounds`).
 The error of a step is the largest ‖x_h − x̂_h‖ (‖v_h − v̂_h‖) of the robots' estimates at the
-sample; steps before the team's first samples (no estimate yet) are left out.
+sample; steps before the team's first samples (no estimate yet) are left out.  The law holds
+v̂_h over the step while the human's velocity jumps at the path's corners, so the velocity error
+is also given between the samples (the held estimate against every velocity the human has until
+the next sample): what the active–passive e_v bounds, and larger than at the samples by about
+the corner's jump.
 Run: .venv/bin/python benchmarks/compare_human_estimators.py [--seeds 10] [--scenario NAME] [--set KEY=VALUE ...]
 """
 
@@ -33,6 +37,17 @@ def errors(arrays: dict) -> tuple[np.ndarray, np.ndarray]:
     return ex, ev
 
 
+def velocity_error_between_samples(arrays: dict, path, dt: float) -> np.ndarray:
+    """Per step, the largest ‖v_h(t) − v̂_h‖ over t in [t_k, t_k + dt) and the robots: v̂_h as the
+    law holds it, v_h at the sample and just after each knot of the path inside the step."""
+    vh_hat, out = arrays["human_vel_hat"], np.full(len(arrays["t"]), np.nan)
+    for k, t in enumerate(arrays["t"]):
+        seen = [arrays["human_vel_true"][k]] + [path.state(float(c) + 1e-9)[1]
+                                                 for c in path.times[(path.times >= t) & (path.times < t + dt)]]
+        out[k] = max(float(np.linalg.norm(vh_hat[k] - v, axis=1).max()) for v in seen)
+    return out
+
+
 def run(scenario, seeds: range) -> list[dict]:
     """Every seed's arrays and metrics."""
     out = []
@@ -48,34 +63,38 @@ def row_active_passive(scenario, runs: list[dict]) -> str:
     ev = np.concatenate([errors(r["arrays"])[1] for r in runs])
     started = np.isfinite(ex) & np.isfinite(ev)  # steps before the team's first samples hold no estimate
     ex, ev = ex[started], ev[started]
-    held = np.mean((ex <= b.e_x) & (ev <= b.e_v))
+    between = np.concatenate([velocity_error_between_samples(r["arrays"], scenario.human_path,
+                                                             float(scenario.get("dt"))) for r in runs])[started]
+    held = np.mean((ex <= b.e_x) & (between <= b.e_v))
     return _row("active-passive (17)–(23)", f"{b.e_x:.3f} (constant)", ex, ex.max() / b.e_x,
-                f"{b.e_v:.3f} (constant)", ev, ev.max() / b.e_v, held, runs)
+                f"{b.e_v:.3f} (constant)", ev, between.max() / b.e_v, held, runs,
+                f"; between samples {between.max():.3f}")
 
 
 def row_set_membership(scenario, runs: list[dict]) -> str:
     a_priori, _ = a_priori_bounds(scenario.get("noise.delta_p"), scenario.get("noise.delta_v"),
                                   scenario.get("human.accel_max"), scenario.get("dt"))
-    ex, ev, bx, bv = [], [], [], []
+    ex, ev, bx, bv, between = [], [], [], [], []
     for r in runs:
         a = r["arrays"]
         ok = np.isfinite(a["human_e_x"])
         e_x, e_v = errors(a)
         ex.append(e_x[ok]), ev.append(e_v[ok]), bx.append(a["human_e_x"][ok]), bv.append(a["human_e_v"][ok])
-    ex, ev, bx, bv = (np.concatenate(v) for v in (ex, ev, bx, bv))
-    held = np.mean((ex <= bx + 1e-9) & (ev <= bv + 1e-9))
+        between.append(velocity_error_between_samples(a, scenario.human_path, float(scenario.get("dt")))[ok])
+    ex, ev, bx, bv, between = (np.concatenate(v) for v in (ex, ev, bx, bv, between))
+    held = np.mean((ex <= bx + 1e-9) & (between <= bv + 1e-9))
     return _row("set-membership", f"{bx.min():.3f}–{bx.max():.3f} per step (median {np.median(bx):.3f}; "
                 f"a priori {a_priori:.3f})", ex, float(np.max(ex / bx)),
                 f"{bv.min():.3f}–{bv.max():.3f} per step (median {np.median(bv):.3f})", ev,
-                float(np.max(ev / bv)), held, runs)
+                float(np.max(between / bv)), held, runs, f"; between samples {between.max():.3f}")
 
 
-def _row(name, bx, ex, rx, bv, ev, rv, held, runs) -> str:
+def _row(name, bx, ex, rx, bv, ev, rv, held, runs, between: str = "") -> str:
     dh = min(r["metrics"]["min_human_distance"] for r in runs)
     goal = max(r["metrics"]["mean_goal_error_last_20pct"] for r in runs)
     viol = sum(r["metrics"]["safety_violations"] for r in runs)
     return (f"| {name} | {bx} | {ex.max():.3f} (mean {ex.mean():.3f}) | {rx:.3f} | {bv} | {ev.max():.3f} "
-            f"(mean {ev.mean():.3f}) | {rv:.3f} | {100 * held:.1f} % | {dh:.2f} | {goal:.2f} | {viol} |")
+            f"(mean {ev.mean():.3f}){between} | {rv:.3f} | {100 * held:.1f} % | {dh:.2f} | {goal:.2f} | {viol} |")
 
 
 def main() -> None:

@@ -43,6 +43,10 @@ the estimator runs (`ActivePassiveEstimator.method_for(N)`):
     for them, certified only up to that error.
   * "euler" (chosen explicitly): the discrete map I + hA_c of the Euler substeps, with
     per-substep input bound h ū: |e_i(s)| ≤ Σ_j sup_r |(F^r)_ij| e₀ + Σ_j Σ_r |(F^r)_ij| h ū_j.
+Jumps of c (the corners of a piecewise-linear path: v_h changes at once) are not a rate: each
+adds J·sup_t |(e^{A_c t} b)_i| along the one direction b = [1_n; 0] that a common jump of every
+robot's error takes, the latest corner whole and the earlier ones at their lag
+(`_JumpEnvelopes`; the Euler map takes them as the rate max J/dt).
 Either is exact worst-case arithmetic (the ℓ∞ gain) for a frozen graph and frozen
 activations; it is not a proof when they change.  It is a worst case over adversarial
 uncertainty: random uniform noise averages out and the errors seen are several times smaller.
@@ -144,10 +148,12 @@ def _reduced_map(cfg: ActivePassiveConfig, g, A: NDArray, k: NDArray, h: float) 
     return np.eye(len(Ac)) + h * Ac
 
 
-def _flow_sums(Ac: NDArray, n: int, dt: float, tol: float, max_iter: int, fine: int = FLOW_FINE):
+def _flow_sums(Ac: NDArray, n: int, dt: float, tol: float, max_iter: int, fine: int = FLOW_FINE,
+               jump_envelopes: bool = False):
     """Upper bounds on ∫₀^∞ |e^{A_c r}|_ee dr and sup_t of the rows of |e^{A_c t}|_ee, and the
     tail factor, on the grid t = k dt + i h + τ, h = dt/fine, τ ∈ [0, h] (module docstring):
-    |e^{A_c t}| ≤ |F^k E_h^i| G with F = e^{A_c dt}, E_h = e^{A_c h}, G = e^{|A_c| h}."""
+    |e^{A_c t}| ≤ |F^k E_h^i| G with F = e^{A_c dt}, E_h = e^{A_c h}, G = e^{|A_c| h}.
+    With ``jump_envelopes``, also what a jump of c needs (`_JumpEnvelopes`; else None)."""
     d, h = len(Ac), dt / fine
     Eh, G = expm(Ac * h), expm(np.abs(Ac) * h)
     window = [np.eye(d)]
@@ -155,18 +161,69 @@ def _flow_sums(Ac: NDArray, n: int, dt: float, tol: float, max_iter: int, fine: 
         window.append(Eh @ window[-1])
     window = np.hstack(window)                                         # (d, fine·d)
     F = Eh @ window[:, -d:]
-    P, S, sup_T, norm_sum = np.eye(d), np.zeros((n, n)), np.zeros(n), 0.0
+    P, S, sup_T, norm_sum, norm_max = np.eye(d), np.zeros((n, n)), np.zeros(n), 0.0, 0.0
+    rows = []
+    drift = (G - np.eye(d))[:, :n].sum(axis=1)  # |(e^{A_c τ} − I) b| ≤ (G − I)|b| for b = [1_n; 0], τ ≤ h
     for _ in range(max_iter):
         X = np.abs(P[:n] @ window).reshape(n, fine, d) @ G[:, :n]     # (n, fine, n)
         S += h * X.sum(axis=1)
-        sup_T = np.maximum(sup_T, X.sum(axis=2).max(axis=1))
-        norm_sum += float(np.abs(P).sum(axis=1).max())
+        per_sample = X.sum(axis=2).max(axis=1)
+        sup_T = np.maximum(sup_T, per_sample)
+        if jump_envelopes:
+            Y = (P[:n] @ window).reshape(n, fine, d)
+            rows.append((np.abs(Y[:, :, :n].sum(axis=2)) + np.abs(Y) @ drift).max(axis=1))
+        norm = float(np.abs(P).sum(axis=1).max())
+        norm_sum, norm_max = norm_sum + norm, max(norm_max, norm)
         P = F @ P
         theta = float(np.abs(P).sum(axis=1).max())
         if theta < tol:
             W = h * (np.abs(window).reshape(d, fine, d).sum(axis=1) @ G)
-            return S, sup_T, theta / (1.0 - theta) * norm_sum * float(W[:, :n].sum(axis=1).max())
+            tail = theta / (1.0 - theta) * norm_sum * float(W[:, :n].sum(axis=1).max())
+            if not jump_envelopes:
+                return S, sup_T, tail, None
+            window_max = float((np.abs(window).reshape(d, fine, d) @ G).sum(axis=2).max())
+            beyond = theta / (1.0 - theta) * norm_max * window_max
+            return S, sup_T, tail, _JumpEnvelopes(dt, np.array(rows), beyond)
     raise ConfigError("max_iter", max_iter, "the impulse response did not decay: the estimator is not stable here")
+
+
+@dataclass(frozen=True)
+class _JumpEnvelopes:
+    """What the jumps of c contribute (the corners of the human's path: v_h changes at once).
+
+    Split c = c̃ + (c − c̃), c̃ the value of c at the latest sample (the held sample's noiseless
+    part).  The estimator's state ξ depends on the samples only, so ẽ = ξ − c̃ obeys the error
+    system with c̃ in place of c and no stale sample: a jump J of c̃ at a sample time moves
+    every robot's ẽ by the same −J (ξ is continuous), the state b = [1_n; 0] of (e, q) times
+    −J; and c − c̃ is −J from the corner to the next sample (≤ dt), 0 after.  So at any t,
+    with the latest corner at lag L₀ and the m-th before it at least m·spacing older (taken
+    in by the estimator at most dt after it happened):
+        |e_i(t)| ≤ Σ_m J_m · unit(max(m·spacing − dt, 0))_i,
+    where unit(L) ≥ sup_{t ≥ L} |(Φ(t) b)_i| and unit(0) ≥ |(Φ(0) b)_i| = 1 covers the latest
+    corner both before the sample takes it in (J itself) and after.  With the sizes sorted
+    largest first the sum bounds every order of the corners (the rearrangement inequality
+    against a non-increasing envelope).  On [t0, t0 + h], |Φ(t) b| ≤ |Φ(t0) b| + |Φ(t0)|(G − I) b
+    (``rows``: the sample-wise sups, (K, n)); past the K samples summed, ``beyond`` =
+    θ/(1−θ)·max_r ‖F^r‖_∞·max_i ‖|E_h^i| G‖_∞ ≥ ‖e^{A_c t}‖_∞.  The direction b matters: the
+    consensus of e does not drive p (L·1 = 0), so it decays at the leaks' and the activations'
+    rate, not at the network's slowest."""
+
+    dt: float
+    rows: NDArray
+    beyond: float
+
+    def unit(self, lag: float) -> NDArray:
+        k = int(math.floor(max(lag, 0.0) / self.dt))
+        if k >= len(self.rows):
+            return np.full(self.rows.shape[1], self.beyond)
+        return np.maximum(self.rows[k:].max(axis=0), self.beyond)
+
+    def bound(self, jumps: NDArray, spacing: float) -> NDArray:
+        """Per robot, sup_t |e_i(t)| due to jumps of sizes ``jumps`` at least ``spacing`` s apart."""
+        out = np.zeros(self.rows.shape[1])
+        for m, J in enumerate(np.sort(np.abs(np.asarray(jumps, float)))[::-1]):
+            out += J * self.unit(m * spacing - self.dt)
+        return out
 
 
 def _impulse_sums(F: NDArray, n: int, tol: float, max_iter: int, block: int = 256):
@@ -210,24 +267,33 @@ class WorstCaseBound:
 
 def worst_case_bound(cfg: ActivePassiveConfig, positions: ArrayLike, k: ArrayLike, component: str, dt: float,
                      delta_bar: float, c_max: float, rate_max: float, e0_max: float | None = None,
-                     tol: float = 1e-9, max_iter: int = 2_000_000, integrator: str | None = None) -> WorstCaseBound:
+                     tol: float = 1e-9, max_iter: int = 2_000_000, integrator: str | None = None,
+                     jumps: ArrayLike | None = None, jump_spacing: float = 0.0) -> WorstCaseBound:
     """ℓ∞ worst case of the estimator's error e = ξ − c (see the module docstring).
 
     e0_max: bound on the initial error (default Δ̄: every robot starts from a sample or the
     mean of samples).  integrator: the estimator's ("exact", "chebyshev", "radau", "euler"; default the one
     `ActivePassiveEstimator` uses for this N).  The impulse response is summed until
-    ‖F^r‖_∞ < tol; the rest is bounded geometrically and added."""
+    ‖F^r‖_∞ < tol; the rest is bounded geometrically and added.
+    jumps: sizes |Δc| of c's jumps (a path's corners), at least ``jump_spacing`` s apart, on top
+    of the sustained rate bound ``rate_max`` (`_JumpEnvelopes`); the Euler map takes each as
+    the sustained rate max|Δc|/dt instead."""
     dt = check_positive("dt", dt)
-    for name, v in (("delta_bar", delta_bar), ("c_max", c_max), ("rate_max", rate_max)):
+    for name, v in (("delta_bar", delta_bar), ("c_max", c_max), ("rate_max", rate_max),
+                    ("jump_spacing", jump_spacing)):
         check_nonnegative(name, v)
+    jumps = _jump_sizes(jumps)
     A = sensing_graph(positions, cfg.R_s)
     n = len(A)
     k = _k_vector(k, n)
     g = _gains(cfg, component)
     probe = ActivePassiveEstimator(n, cfg, integrator=integrator or "auto")
     method = probe.method_for(n)
+    if method == "euler" and len(jumps):
+        rate_max, jumps = rate_max + float(jumps.max()) / dt, jumps[:0]
     u = forcing_bound(cfg, component, k, delta_bar, c_max, rate_max, dt)
     e0 = delta_bar if e0_max is None else check_nonnegative("e0_max", e0_max)
+    jump_part = np.zeros(n)
     if method == "euler":
         n_sub = max(1, math.ceil(dt * probe._stiffness(float(A.sum(axis=1).max(initial=0.0))) / 0.5))
         h = dt / n_sub
@@ -235,10 +301,22 @@ def worst_case_bound(cfg: ActivePassiveConfig, positions: ArrayLike, k: ArrayLik
         u = h * u
     else:
         n_sub = 1
-        S, sup_T, tail_factor = _flow_sums(_reduced_generator(cfg, g, A, k), n, dt, tol, max_iter // FLOW_FINE + 1)
+        S, sup_T, tail_factor, env = _flow_sums(_reduced_generator(cfg, g, A, k), n, dt, tol,
+                                                max_iter // FLOW_FINE + 1, jump_envelopes=len(jumps) > 0)
+        if env is not None:
+            jump_part = env.bound(jumps, jump_spacing)
     transient = sup_T * e0
-    steady = S @ u + tail_factor * float(u.max())
+    steady = S @ u + tail_factor * float(u.max()) + jump_part
     return WorstCaseBound(transient + steady, transient, steady, n_sub, method)
+
+
+def _jump_sizes(jumps: ArrayLike | None) -> NDArray:
+    if jumps is None:
+        return np.zeros(0)
+    sizes = np.abs(np.asarray(jumps, dtype=float)).reshape(-1)
+    if not np.all(np.isfinite(sizes)):
+        raise ConfigError("jumps", sizes.tolist(), "every jump size must be a finite number")
+    return sizes
 
 
 @dataclass(frozen=True)
@@ -253,20 +331,24 @@ class HumanErrorBounds:
 def human_error_bounds(cfg: ActivePassiveConfig, robot_positions: ArrayLike, human_position: ArrayLike, dt: float,
                        delta_p: float, delta_v: float, workspace_center: ArrayLike, R0: float,
                        speed_max: float, accel_max: float,
-                       estimator_origin: ArrayLike = (0.0, 0.0)) -> HumanErrorBounds:
+                       estimator_origin: ArrayLike = (0.0, 0.0), velocity_jumps: ArrayLike | None = None,
+                       jump_spacing: float = 0.0) -> HumanErrorBounds:
     """Certified e_x, e_v for robots frozen at ``robot_positions`` around the human (activations
     from the true distances).  c_max: |x_h − o| ≤ |x0 − o| + R0 per coordinate, o the
     estimator's ``origin`` (where its leaks pull; the human stays in W_c), |v_h| ≤ speed_max;
-    rates: speed_max for positions, accel_max for velocities."""
+    rates: speed_max for positions, accel_max (sustained) for velocities, and ``velocity_jumps``
+    (m, 2): the changes of v_h at the path's corners, at least ``jump_spacing`` s apart."""
     x = np.asarray(robot_positions, float)
     k = activation(np.linalg.norm(x - np.asarray(human_position, float), axis=1), cfg.R_s, cfg.R_k)
     x0 = np.asarray(workspace_center, float) - np.asarray(estimator_origin, float)
+    jumps = np.zeros((0, 2)) if velocity_jumps is None else np.asarray(velocity_jumps, float).reshape(-1, 2)
     comps = {}
     for name, idx in COMPONENTS.items():
         if idx < 2:
             comps[name] = worst_case_bound(cfg, x, k, name, dt, delta_p, abs(x0[idx]) + R0, speed_max)
         else:
-            comps[name] = worst_case_bound(cfg, x, k, name, dt, delta_v, speed_max, accel_max)
+            comps[name] = worst_case_bound(cfg, x, k, name, dt, delta_v, speed_max, accel_max,
+                                           jumps=jumps[:, idx - 2], jump_spacing=jump_spacing)
     e_x = math.hypot(comps["x"].bound, comps["y"].bound)
     e_v = math.hypot(comps["vx"].bound, comps["vy"].bound)
     return HumanErrorBounds(e_x, e_v, comps)

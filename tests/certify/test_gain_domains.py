@@ -75,7 +75,9 @@ def test_gain_of_the_scenario_reaches_the_certificate():
         sc = load_scenario("paper-sim-consistent").with_overrides({"control.gain": k})
         st = _settings(sc, "robust", 0, np.zeros(2), human_error_bounds(sc), 4)
         assert st.gain == k
-        r = verify_decrease(st, Resolution(cell=2.0, initial=4.0, max_boxes=200))
+        # 600 boxes: with the corners' e_v (1.19 m/s) 200 boxes reach only the k = 20 counterexamples
+        # of 0.03 while the 0.88 lies a few splits further
+        r = verify_decrease(st, Resolution(cell=2.0, initial=4.0, max_boxes=600))
         worst[k] = max(c.W for c in r.counterexamples)
     assert worst[20.0] > worst[1.0] > 0
 

@@ -520,7 +520,7 @@ def test_human_error_bounds_of_each_estimator():
     ap = human_error_bounds(load_scenario("paper-sim-consistent"))
     assert ap.e_x > math.sqrt(2) * 0.3 and ap.e_v > math.sqrt(2) * 0.1  # Theorem 2's, not the box's
     assert ap.source == ("the active–passive estimator's certified worst-case error (robots at the formation, the "
-                         "path's corners as accelerations over one sample)")
+                         "path's corners as velocity jumps)")
 
 
 def test_an_estimator_bound_that_cannot_be_computed_falls_back_to_the_measurement_bound_and_says_so():

@@ -16,11 +16,11 @@ def _fresh(name: str, overrides: dict | None = None):
     cfg = active_passive_config(sc.data)
     pts, ts = sc.human_path.points, sc.human_path.times
     v = np.diff(pts, axis=0) / np.diff(ts)[:, None]
-    jumps = np.linalg.norm(np.diff(np.vstack([[0.0, 0.0], v, [0.0, 0.0]]), axis=0), axis=1)
+    jumps = np.diff(np.vstack([[0.0, 0.0], v, [0.0, 0.0]]), axis=0)  # at rest before the start and after the end
     ws, dt = sc.data["workspace"], sc.get("dt")
     b = human_error_bounds(cfg, pts[0] + sc.offsets, pts[0], dt, sc.get("noise.delta_p"), sc.get("noise.delta_v"),
-                           ws["x0"], ws["R0"], np.linalg.norm(v, axis=1).max(), jumps.max() / dt,
-                           estimator_origin=ws["x0"])
+                           ws["x0"], ws["R0"], np.linalg.norm(v, axis=1).max(), 0.0,
+                           estimator_origin=ws["x0"], velocity_jumps=jumps, jump_spacing=np.diff(ts).min())
     return b.e_x, b.e_v
 
 
