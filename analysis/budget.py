@@ -70,8 +70,8 @@ def human_error_bounds(scenario, kind: Optional[str] = None) -> ErrorBounds:
 
         dt, a = float(scenario.get("dt")), float(scenario.get("human.accel_max"))
         e_x, e_v = a_priori_bounds(dp, dv, a, dt)
-        return ErrorBounds(e_x, e_v, "set-membership: √2·(Δ_p + Δ_v·dt + a_max·dt²) over the hold, √2·Δ_v at the "
-                           "sample, while some robot senses the human (per step at run time: the set's radii)")
+        return ErrorBounds(e_x, e_v, "set-membership: √2·(Δ_p + Δ_v·dt + a_max·dt²) and √2·(Δ_v + a_max·dt) over "
+                           "the hold, while some robot senses the human (per step at run time: the set's radii)")
     return _estimator_bounds(scenario, kind, dp, dv)  # computed once per process (`analysis.estimators.human_bounds`)
 
 

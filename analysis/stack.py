@@ -266,19 +266,19 @@ class ControlStack:
         self._d_h_nominal = scenario.nominal_params().d_s_h
 
     def _use_human_set(self) -> None:
-        """The QP's velocity ball e_v(t) and, with barrier.human_margin = "estimator", its human
-        disc the law's (`_update_margin` set it from e_x(t) over the hold of one dt), from the set
-        after this sample."""
+        """The QP's velocity ball e_v(t) over the hold of one dt and, with barrier.human_margin =
+        "estimator", its human disc the law's (`_update_margin` set it from e_x(t) over the hold),
+        from the set after this sample."""
         if not self._human_set:
             return
         e_x, e_v = self.human.bounds()
-        e_x_hold, _ = self.human.error_bounds()
+        e_x_hold, e_v_hold = self.human.error_bounds()
         self._human_e = (e_x, e_v, e_x_hold)
         if self.law == "nominal":  # (15) assumes perfect knowledge: the set is logged, not used
             return
         qp = self.qp_filter
         if isinstance(qp, QPFilter):
-            qp.e_v = e_v
+            qp.e_v = e_v_hold  # the ball holds v_h until the next sample, corners included
             if self.scenario.get("barrier.human_margin") == "estimator":
                 qp.params = qp.params.with_(d_s_human=self.params.d_s_h)
 

@@ -13,8 +13,8 @@ The error of a step is the largest ‖x_h − x̂_h‖ (‖v_h − v̂_h‖) of 
 sample; steps before the team's first samples (no estimate yet) are left out.  The law holds
 v̂_h over the step while the human's velocity jumps at the path's corners, so the velocity error
 is also given between the samples (the held estimate against every velocity the human has until
-the next sample): what the active–passive e_v bounds, and larger than at the samples by about
-the corner's jump.
+the next sample): what the active–passive e_v and the set's e_v over the hold (the QP's velocity
+ball) bound, and larger than at the samples by about the corner's jump.
 Run: .venv/bin/python benchmarks/compare_human_estimators.py [--seeds 10] [--scenario NAME] [--set KEY=VALUE ...]
 """
 
@@ -74,19 +74,21 @@ def row_active_passive(scenario, runs: list[dict]) -> str:
 def row_set_membership(scenario, runs: list[dict]) -> str:
     a_priori, _ = a_priori_bounds(scenario.get("noise.delta_p"), scenario.get("noise.delta_v"),
                                   scenario.get("human.accel_max"), scenario.get("dt"))
-    ex, ev, bx, bv, between = [], [], [], [], []
+    ex, ev, bx, bv, bv_hold, between = [], [], [], [], [], []
     for r in runs:
         a = r["arrays"]
         ok = np.isfinite(a["human_e_x"])
         e_x, e_v = errors(a)
         ex.append(e_x[ok]), ev.append(e_v[ok]), bx.append(a["human_e_x"][ok]), bv.append(a["human_e_v"][ok])
+        bv_hold.append(a["e_v_bound"][:, 0][ok])  # what the QP's velocity ball uses until the next sample
         between.append(velocity_error_between_samples(a, scenario.human_path, float(scenario.get("dt")))[ok])
-    ex, ev, bx, bv, between = (np.concatenate(v) for v in (ex, ev, bx, bv, between))
-    held = np.mean((ex <= bx + 1e-9) & (between <= bv + 1e-9))
+    ex, ev, bx, bv, bv_hold, between = (np.concatenate(v) for v in (ex, ev, bx, bv, bv_hold, between))
+    held = np.mean((ex <= bx + 1e-9) & (ev <= bv + 1e-9) & (between <= bv_hold + 1e-9))
     return _row("set-membership", f"{bx.min():.3f}–{bx.max():.3f} per step (median {np.median(bx):.3f}; "
                 f"a priori {a_priori:.3f})", ex, float(np.max(ex / bx)),
-                f"{bv.min():.3f}–{bv.max():.3f} per step (median {np.median(bv):.3f})", ev,
-                float(np.max(between / bv)), held, runs, f"; between samples {between.max():.3f}")
+                f"{bv.min():.3f}–{bv.max():.3f} per step at the sample (median {np.median(bv):.3f}), "
+                f"{bv_hold.min():.3f}–{bv_hold.max():.3f} over the hold", ev,
+                float(np.max(between / bv_hold)), held, runs, f"; between samples {between.max():.3f}")
 
 
 def _row(name, bx, ex, rx, bv, ev, rv, held, runs, between: str = "") -> str:

@@ -213,9 +213,10 @@ def path_accel_needed(times: ArrayLike, points: ArrayLike, dt: float) -> tuple[f
 def a_priori_bounds(delta_p: float, delta_v: float, accel_max: float, dt: float) -> tuple[float, float]:
     """(e_x, e_v) that hold before any data, while some robot senses the human at every sample:
     the set lies in the latest sample's ±Δ box, so per coordinate |x − x̂| ≤ Δ_p, |v − v̂| ≤ Δ_v,
-    and over the hold of one dt the extrapolated estimate adds Δ_v·dt + a·dt² (`hold_bounds`):
-    e_x = √2·(Δ_p + Δ_v·dt + a·dt²), e_v = √2·Δ_v at the sample."""
-    return math.sqrt(2.0) * (delta_p + delta_v * dt + accel_max * dt * dt), math.sqrt(2.0) * delta_v
+    and over the hold of one dt the extrapolated estimate adds Δ_v·dt + a·dt² and the velocity
+    a·dt (`hold_bounds`): e_x = √2·(Δ_p + Δ_v·dt + a·dt²), e_v = √2·(Δ_v + a·dt)."""
+    return (math.sqrt(2.0) * (delta_p + delta_v * dt + accel_max * dt * dt),
+            math.sqrt(2.0) * (delta_v + accel_max * dt))
 
 
 class SetMembershipEstimator:
@@ -283,12 +284,14 @@ class SetMembershipEstimator:
         return float(math.hypot(*rx)), float(math.hypot(*rv))
 
     def error_bounds(self) -> tuple[float, float]:
-        """(e_x, e_v) the law and the QP use after this sample: e_x over the hold of one sample
+        """(e_x, e_v) the law and the QP use after this sample, both over the hold of one sample
         period — the configured dt, the time to the next sample, not the gap before this one (a
-        flight that dropped ticks has already grown the set over that gap in `update`) — and
-        e_v at the sample."""
+        flight that dropped ticks has already grown the set over that gap in `update`).  e_v over
+        the hold, not at the sample: the QP's velocity ball is used until the next sample, and a
+        corner of the human's path in between changes v_h by up to accel_max·dt per coordinate
+        (its radius at the sample was exceeded up to 28× right after the corners)."""
         hold = self.config.dt if self.config.dt > 0 else (self.dt or 0.0)
-        return self.hold_bounds(hold)[0], self.bounds()[1]
+        return self.hold_bounds(hold)
 
     # -- samples ------------------------------------------------------------------------
     def _strips(self, meas: NDArray, delta: float) -> Optional[tuple[NDArray, NDArray]]:

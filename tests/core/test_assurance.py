@@ -514,9 +514,9 @@ def test_human_error_bounds_of_each_estimator():
     sm = human_error_bounds(s)
     dt, a = s.get("dt"), s.get("human.accel_max")
     assert sm.e_x == pytest.approx(math.sqrt(2) * (0.25 + 0.15 * dt + a * dt * dt), rel=1e-12)
-    assert sm.e_v == pytest.approx(math.sqrt(2) * 0.15, rel=1e-12)
-    assert sm.source == ("set-membership: √2·(Δ_p + Δ_v·dt + a_max·dt²) over the hold, √2·Δ_v at the sample, while "
-                         "some robot senses the human (per step at run time: the set's radii)")
+    assert sm.e_v == pytest.approx(math.sqrt(2) * (0.15 + a * dt), rel=1e-12)
+    assert sm.source == ("set-membership: √2·(Δ_p + Δ_v·dt + a_max·dt²) and √2·(Δ_v + a_max·dt) over the hold, "
+                         "while some robot senses the human (per step at run time: the set's radii)")
     ap = human_error_bounds(load_scenario("paper-sim-consistent"))
     assert ap.e_x > math.sqrt(2) * 0.3 and ap.e_v > math.sqrt(2) * 0.1  # Theorem 2's, not the box's
     assert ap.source == ("the active–passive estimator's certified worst-case error (robots at the formation, the "

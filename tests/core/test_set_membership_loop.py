@@ -33,6 +33,15 @@ def test_set_holds_the_true_human_state_at_every_step(seed, dropout):
     assert np.all(ex <= a["human_e_x"][ok] + 1e-9)
     assert np.all(ev <= a["human_e_v"][ok] + 1e-9)
     assert np.all(a["human_set_consistent"][ok])
+    # until the next sample: the held v̂_h against the human's velocity just after every corner inside
+    # the step (0.5 m/s jumps), within the e_v the QP's ball uses over the hold, not the sample's radius
+    dt, knots = s.get("dt"), s.human_path.times
+    for k in np.flatnonzero(ok):
+        t = a["t"][k]
+        for c in knots[(knots >= t) & (knots < t + dt)]:
+            v_after = s.human_path.state(float(c) + 1e-9)[1]
+            gap = np.linalg.norm(a["human_vel_hat"][k, 0] - v_after)
+            assert gap <= a["e_v_bound"][k, 0] + 1e-9, (t, gap, a["e_v_bound"][k, 0], a["human_e_v"][k])
     assert ex.max() > 0.5 * a["human_e_x"][ok][np.argmax(ex)]  # errors come near the set's edge
     if dropout:
         assert a["human_e_x"][ok].max() > 1.2 * np.median(a["human_e_x"][ok])  # the unseen steps grew it
@@ -44,7 +53,7 @@ def test_set_holds_the_true_human_state_at_every_step(seed, dropout):
 def test_law_and_qp_use_the_per_step_radii():
     """With barrier.human_margin = "estimator", after each sample the robust law's human disc is
     d_s_h + ρ₁ + ρ_track + e_x over the hold (ρ_track = 0: an integrator), and the QP filter's
-    human rows use that disc and the set's e_v."""
+    human rows use that disc and the set's e_v over the hold."""
     s = load_scenario("paper-sim-consistent", {**SM, "barrier.human_margin": "estimator"})
     stack = ControlStack(s, law="robust+qp")
     rng = np.random.default_rng(0)
@@ -61,7 +70,9 @@ def test_law_and_qp_use_the_per_step_radii():
         assert stack.params.d_s_h == pytest.approx(want, rel=1e-12)
         assert stack.controller.params.d_s_h == pytest.approx(want, rel=1e-12)
         assert stack.qp_filter.params.d_s_h == pytest.approx(want, rel=1e-12)
-        assert stack.qp_filter.e_v == pytest.approx(e_v, rel=1e-12)
+        # the ball is used until the next sample: the set's velocity radius grown by a corner's a·dt
+        assert stack.qp_filter.e_v == pytest.approx(stack.human.hold_bounds(s.get("dt"))[1], rel=1e-12)
+        assert stack.qp_filter.e_v >= e_v + s.get("human.accel_max") * s.get("dt")
         assert stack.human_set_bounds == {"e_x": e_x, "e_v": e_v, "e_x_hold": e_hold, "consistent": True}
         out = stack.command()
         assert out.extras["human_e_x"] == e_x and out.extras["d_s_h_law"] == pytest.approx(want, rel=1e-12)
@@ -72,7 +83,7 @@ def test_law_and_qp_use_the_per_step_radii():
 
 def test_the_paper_human_margin_keeps_the_papers_disc_and_the_sets_e_v():
     """barrier.human_margin = "paper" (the default): the human's disc stays d_s_h + 2ρ₁ whatever the
-    set says (Theorem 4 (iii)'s reading); the QP still takes the set's e_v."""
+    set says (Theorem 4 (iii)'s reading); the QP still takes the set's e_v over the hold."""
     s = load_scenario("paper-sim-consistent", SM)
     stack = ControlStack(s, law="robust+qp")
     rng = np.random.default_rng(1)
@@ -82,7 +93,7 @@ def test_the_paper_human_margin_keeps_the_papers_disc_and_the_sets_e_v():
         zp, zv = human_measurements(rng, xh, vh, x, s.get("noise.delta_p"), s.get("noise.delta_v"), s.get("barrier.R_s"))
         (stack.reset(x, zp, zv) if k == 0 else stack.measure(x, zp, zv, s.get("dt")))
         assert stack.params.d_s_h == pytest.approx(2.1 + 2 * 3.0 * math.sqrt(0.2), rel=1e-12)
-        assert stack.qp_filter.e_v == pytest.approx(stack.human.bounds()[1], rel=1e-12)
+        assert stack.qp_filter.e_v == pytest.approx(stack.human.hold_bounds(s.get("dt"))[1], rel=1e-12)
 
 
 def test_log_on_disk_carries_the_radii(tmp_path):

@@ -276,18 +276,21 @@ def test_restart_keeps_the_predicted_range_of_a_channel_nobody_sampled():
 
 
 def test_error_bounds_cover_the_hold_from_the_first_sample():
-    """error_bounds(): e_x over one period (the configured dt, the time to the next sample, also
-    after an update that came late: the set grew over that gap in the update itself), e_v at the sample; with every sample at +Δ the a priori bound is reached up to
-    the motion term a·dt² (the human stands still, so no drift is realised)."""
+    """error_bounds(): e_x and e_v over one period (the configured dt, the time to the next sample,
+    also after an update that came late: the set grew over that gap in the update itself); with
+    every sample at +Δ the a priori bound is reached, e_x up to the motion term a·dt² (the human
+    stands still, so no drift is realised), e_v exactly: Δ_v and the a·dt a corner may add before
+    the next sample, per coordinate."""
     n = 3
     est = SetMembershipEstimator(n, SetMembershipConfig(DP, DV, A_MAX, dt=DT))
     pos, vel = np.full((n, 2), DP), np.full((n, 2), DV)
     est.reset(pos, vel, np.zeros((n, 2)))
-    assert est.error_bounds() == est.hold_bounds(DT)[0:1] + est.bounds()[1:]
+    assert est.error_bounds() == est.hold_bounds(DT)
     e_x, e_v = a_priori_bounds(DP, DV, A_MAX, DT)
     assert est.error_bounds()[0] <= e_x + 1e-9  # the strips are widened by 1e-12 (floating point)
     assert est.error_bounds()[0] == pytest.approx(e_x, abs=math.sqrt(2) * A_MAX * DT**2)
     assert est.error_bounds()[1] == pytest.approx(e_v, rel=1e-9)
+    assert e_v == pytest.approx(math.sqrt(2) * (DV + A_MAX * DT), rel=1e-12)
     est.update(pos, vel, np.zeros((n, 2)), 5 * DT)  # a flight that dropped four ticks
     assert est.error_bounds()[0] == est.hold_bounds(DT)[0]
     assert est.error_bounds()[0] <= e_x + 1e-9  # the boxes of this sample still bound the set
