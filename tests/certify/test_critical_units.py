@@ -91,9 +91,15 @@ def test_krawczyk_needs_k_of_x_strictly_inside_x_and_wholly_outside_it(operator)
 # --- the tightening of a certified enclosure --------------------------------------------------------------
 
 def test_a_certified_zero_is_tightened_from_a_loose_box_to_nanometres(lone):
-    """The saddle behind the human (on the axis, ∂V/∂y = 0 in the transcription near y = −2.909): certified on
-    a box 0.2 mm wide, its enclosure is tightened by X ← X ∩ K(X) to under a nanometre and still holds it."""
+    """The saddle behind the human (on the axis, ∂V/∂y = 0 in the transcription near y = −2.909, its Hessian's
+    diagonal of opposite signs there): certified on a box 0.2 mm wide, its enclosure is tightened by
+    X ← X ∩ K(X) to under a nanometre and still holds it."""
     y = _axis_zero(-2.909)
+
+    def V(u, w):
+        return ref.V_i((u, w), (0.0, 0.0), OFFSET, [], P.R, P.x0, P.d_s, P.R_z, P.R_s, P.delta)
+    at = (mp.mpf(0), mp.mpf(y))
+    assert float(mp.diff(V, at, (2, 0))) * float(mp.diff(V, at, (0, 2))) < 0  # on the mirror axis: the eigenvalues
     lo, hi = np.array([[-1e-4, y - 1e-4]]), np.array([[1e-4, y + 1e-4]])
     assert C._krawczyk(lone, lo, hi)[1][0]  # the loose box passes Krawczyk's test
     [cp] = C._certify_points(lone, 0, "V", lo, hi)
