@@ -126,13 +126,16 @@ def test_a_second_ctrl_c_during_the_landing_keeps_the_log(scenario, fleet_factor
 
 
 def test_a_leader_walking_into_a_robot_exits_6_with_the_event(scenario, fleet_factory, tmp_path):
-    """The leader runs at 3 m/s straight at robot 0's start (8.4 m away, 20° east of north) and on,
-    while the vehicles may do 1.5 m/s and lag: the measured distance drops below d_s (whatever
-    failsafe the estimates trigger on the way: a hold only leaves the robot in the way), the
-    event is logged, every vehicle lands and the flight exits 6 (--force: the path takes the
-    goals out of the law's disc, which the pre-flight refuses).  Vehicle 0 cannot get out of the
-    way (PX4's speed limit 0.05 m/s, no wander): where the others would have dodged depends on
-    how fast a busy machine runs the loop, and the hold (4 s) outlasts the leader's passage."""
+    """The leader walks at 1.5 m/s straight at robot 0's start (8.4 m away, 20° east of north) and
+    on: the measured distance drops below d_s (whatever failsafe the estimates trigger on the way:
+    a hold only leaves the robot in the way), the event is logged, every vehicle lands and the
+    flight exits 6 (--force: the path takes the goals out of the law's disc, which the pre-flight
+    refuses).  Vehicle 0 cannot get out of the way (PX4's speed limit 0.05 m/s, no wander): where
+    the others would have dodged depends on how fast a busy machine runs the loop, and the hold
+    (7 s) outlasts the leader's passage.  At 3 m/s a loop starved for 0.77 s (beside mutation
+    testing on 2 cores) crossed the 1.25 m tracking band between two ticks: the first tick saw the
+    estimate already deeper than the band, the documented stop (exit 3) came before any distance
+    below d_s; at 1.5 m/s the band takes 0.83 s to cross."""
     from estimation.vehicle import VehicleModel
 
     base = free_ports(4)
@@ -141,11 +144,11 @@ def test_a_leader_walking_into_a_robot_exits_6_with_the_event(scenario, fleet_fa
     fleet = fleet_factory(configs)
     traj = tmp_path / "run.csv"
     x0, robot0 = np.array([-10.0, 0.0]), scenario.initial_positions[0]
-    far = x0 + 2.5 * (robot0 - x0)  # through robot 0's start and beyond, 21 m in 7 s
-    traj.write_text(f"t,x,y\n0,{x0[0]},{x0[1]}\n1,{x0[0]},{x0[1]}\n8,{far[0]:.3f},{far[1]:.3f}\n")
+    far = x0 + 2.5 * (robot0 - x0)  # through robot 0's start and beyond, 21 m in 14 s
+    traj.write_text(f"t,x,y\n0,{x0[0]},{x0[1]}\n1,{x0[0]},{x0[1]}\n15,{far[0]:.3f},{far[1]:.3f}\n")
     out = tmp_path / "out"
-    proc = _fly(scenario, base, out, "--duration", "9", "--leader", f"trajectory:{traj}", "--force",
-                "--set", "flight.hold_time=4")
+    proc = _fly(scenario, base, out, "--duration", "16", "--leader", f"trajectory:{traj}", "--force",
+                "--set", "flight.hold_time=7")
     code, text = proc.wait(timeout=WAIT), proc.stdout.read()
     assert code == 6, text
     assert "SAFETY DISTANCE VIOLATED" in text
