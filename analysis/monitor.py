@@ -407,7 +407,9 @@ class AssumptionWatch:
     Watched (each only where it applies): sensing connectivity (Assumption 2), the speed limit
     the margins assumed, ρ₁(t) against the true own-position error, ρ_track against how deep the
     estimates went into the robust discs (the overshoot it bounds: half the pair's depth for
-    robot–robot), e_x(t), e_v(t) against the true human-estimate errors, and in flight the own
+    robot–robot), e_x(t), e_v(t) against the true human-estimate errors (e_v, with ``corners``,
+    also against the velocity after each corner of the human's path before the next sample,
+    where the held estimate is furthest from it), and in flight the own
     filter's consistency (normalised innovations) and a non-empty human set.  A failed
     deterministic assumption is an episode (events "assumption", phase start/end); a
     probabilistic bound is judged at the end.  `finish` gives `assumption_breaches` and the
@@ -437,6 +439,8 @@ class AssumptionWatch:
             self._bound("e_v", "‖v_h − v̂_h‖ against e_v(t)", "m/s")
         self._nis: list[NDArray] = []
         self.fresh: list[AssumptionEpisode] = []  # opened since the caller last took them (flight reacts)
+        # (path, dt): the human's known path, whose corners change v_h before the next sample
+        self.corners: Optional[tuple[Any, float]] = None
 
     def _bound(self, name: str, what: str, unit: str, p: Optional[float] = None, corr: float = 1.0) -> None:
         self.bounds[name] = BoundRecord(name, what, unit, p, corr)
@@ -594,9 +598,23 @@ class AssumptionWatch:
             vh = np.array([rows[i][8] for i in have_v], float)
             err_v[have_v] = _norms(hv - vh[:, None, :])
             bnd_v[have_v] = np.array([rows[i][10] for i in have_v], float)[:, None]
+            if self.corners is not None:
+                err_v[have_v] = np.fmax(err_v[have_v], self._error_after_corners(ts[have_v], hv))
         judged = np.zeros(len(rows), bool)
         judged[have_v] = True
         self._judge(ts, "e_v", err_v, np.where(np.isnan(err_v), np.nan, bnd_v), judged)
+
+    def _error_after_corners(self, ts: NDArray, hv: NDArray) -> NDArray:
+        """Per sample and robot, the largest ‖v_h − v̂_h‖ just after a corner of the human's path
+        before the next sample (v̂_h held over the step, as the law and the QP hold it); NaN
+        where the step holds no corner."""
+        path, dt = self.corners
+        out = np.full(hv.shape[:2], np.nan)
+        for c in path.times[(path.times >= ts.min()) & (path.times < ts.max() + dt)]:
+            rows = (ts <= c) & (c < ts + dt)
+            if rows.any():
+                out[rows] = np.fmax(out[rows], _norms(hv[rows] - path.state(float(c) + 1e-9)[1]))
+        return out
 
     def _judge(self, ts: NDArray, name: str, values: NDArray, bounds: NDArray, judged: NDArray[np.bool_],
                detail: Callable[[int], str] = lambda i: "", deterministic: bool = True) -> None:
@@ -724,9 +742,12 @@ def assumption_watch(scenario: Any, stack: Any, sink: EventSink, flight: bool = 
     corr = max(1.0, 2.0 * tau / float(scenario.get("dt")))
     lag = bool(scenario.get("barrier.lag_margins")) and robust
     rho_track = scenario.tracking_margin().rho if lag else 0.0
-    return AssumptionWatch(sink, scenario.get("barrier.R_s"), scenario.speed_limit,
-                           rho_track if math.isfinite(rho_track) else 0.0,
-                           watch_own=stack.own_kind != "truth" and robust and not flight,
-                           watch_human=stack.human_kind not in ("truth", "lowpass") and stack.e_x is not None,
-                           rho1_probability=p_own, own_correlation_steps=corr,
-                           watch_sensing=stack.human_kind != "truth", block=1 if flight else SIMULATION_BLOCK)
+    watch = AssumptionWatch(sink, scenario.get("barrier.R_s"), scenario.speed_limit,
+                            rho_track if math.isfinite(rho_track) else 0.0,
+                            watch_own=stack.own_kind != "truth" and robust and not flight,
+                            watch_human=stack.human_kind not in ("truth", "lowpass") and stack.e_x is not None,
+                            rho1_probability=p_own, own_correlation_steps=corr,
+                            watch_sensing=stack.human_kind != "truth", block=1 if flight else SIMULATION_BLOCK)
+    if not flight:  # a simulated human walks the scenario's path: e_v is watched up to the next sample
+        watch.corners = (scenario.human_path, float(scenario.get("dt")))
+    return watch

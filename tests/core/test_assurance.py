@@ -349,6 +349,36 @@ def _watch(events: list, **kw) -> AssumptionWatch:
     return AssumptionWatch(events.append, **{**args, **kw})
 
 
+def test_e_v_is_watched_up_to_the_next_sample_where_the_path_turns():
+    """The law holds v̂_h over the step; a corner of the human's path inside it changes v_h at
+    once.  A watch that knows the path judges the held estimate also against the velocity just
+    after the corner: an estimate exact at the sample (1 m/s east) is 1 m/s off after the stop at
+    t = 1.02 s, above e_v = 0.1; a step without a corner, and a watch without the path, see only
+    the sample."""
+    from analysis.scenario import HumanPath
+
+    path = HumanPath(np.array([0.0, 1.02, 3.0]), np.array([[0.0, 0.0], [1.02, 0.0], [1.02, 0.0]]), np.zeros((0, 2)))
+    x = np.array([[0.0, 3.0], [3.0, 0.0]])
+    results = {}
+    for knows in (False, True):
+        events = []
+        w = _watch(events, speed_limit=None, rho_track=0.0, watch_own=False, watch_sensing=False)
+        if knows:
+            w.corners = (path, 0.05)
+        for t in (0.5, 1.0, 1.05):
+            xh, vh = path.state(t)
+            w.sample(t, x, xh, human_hat=np.tile(xh, (2, 1)), human_vel_hat=np.tile([1.0, 0.0], (2, 1)), vh=vh,
+                     e_x=0.1, e_v=0.1)
+        w.finish(1.1)
+        results[knows] = (w.bounds["e_v"], [e for e in events if e["bound"] == "e_v"])
+    blind, _ = results[False]
+    # robot-steps: 2 robots × 3 samples; blind, only the sample at 1.05 s (v_h = 0) is off
+    assert blind.steps == 6 and blind.held == 4 and blind.worst_value == pytest.approx(1.0)
+    seen, episodes = results[True]
+    assert seen.steps == 6 and seen.held == 2 and seen.worst_value == pytest.approx(1.0)  # 1.0 s's step too
+    assert episodes[0]["t_start"] == 1.0 and episodes[0]["value"] == pytest.approx(1.0)
+
+
 def test_the_watch_watches_only_what_applies():
     assert list(_watch([]).bounds) == ["sensing", "speed", "rho1", "rho_track", "e_x", "e_v"]
     none = _watch([], speed_limit=None, rho_track=0.0, watch_own=False, watch_human=False, watch_sensing=False)

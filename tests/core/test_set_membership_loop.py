@@ -42,6 +42,9 @@ def test_set_holds_the_true_human_state_at_every_step(seed, dropout):
             v_after = s.human_path.state(float(c) + 1e-9)[1]
             gap = np.linalg.norm(a["human_vel_hat"][k, 0] - v_after)
             assert gap <= a["e_v_bound"][k, 0] + 1e-9, (t, gap, a["e_v_bound"][k, 0], a["human_e_v"][k])
+    # the run's own watch judges e_v there too: its largest error is a corner's, not a sample's
+    assert r.metrics["bounds"]["e_v"]["max_measured"] > 0.4 > ev.max()
+    assert r.metrics["assumption_breaches"] == 0
     assert ex.max() > 0.5 * a["human_e_x"][ok][np.argmax(ex)]  # errors come near the set's edge
     if dropout:
         assert a["human_e_x"][ok].max() > 1.2 * np.median(a["human_e_x"][ok])  # the unseen steps grew it
