@@ -64,7 +64,8 @@ def human_error_bounds(scenario, kind: Optional[str] = None) -> ErrorBounds:
         return ErrorBounds(0.0, 0.0, "human estimator 'truth': no error")
     if kind == "measurement":
         return ErrorBounds(math.sqrt(2) * dp, math.sqrt(2) * dv,
-                           "human estimator 'measurement': √2·Δ_p, √2·Δ_v (uniform per coordinate)")
+                           "human estimator 'measurement': √2·Δ_p, √2·Δ_v at the sample (uniform per coordinate; "
+                           "not the path's corners before the next sample)")
     if kind == "set-membership":
         from estimation.set_membership import a_priori_bounds
 

@@ -748,6 +748,9 @@ def assumption_watch(scenario: Any, stack: Any, sink: EventSink, flight: bool = 
                             watch_human=stack.human_kind not in ("truth", "lowpass") and stack.e_x is not None,
                             rho1_probability=p_own, own_correlation_steps=corr,
                             watch_sensing=stack.human_kind != "truth", block=1 if flight else SIMULATION_BLOCK)
-    if not flight:  # a simulated human walks the scenario's path: e_v is watched up to the next sample
+    # A simulated human walks the scenario's path: e_v is watched up to the next sample where the
+    # estimator's bound claims it (the active–passive worst case takes the corners as jumps, the
+    # set's radius is grown over the hold); raw measurements bound the error at the sample only.
+    if not flight and stack.human_kind in ("active-passive", "set-membership"):
         watch.corners = (scenario.human_path, float(scenario.get("dt")))
     return watch

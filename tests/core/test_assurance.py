@@ -538,7 +538,8 @@ def test_human_error_bounds_of_each_estimator():
     s = load_scenario("paper-sim-px4", {"noise.delta_p": 0.25, "noise.delta_v": 0.15})
     meas = human_error_bounds(s, "measurement")
     assert (meas.e_x, meas.e_v) == (pytest.approx(math.sqrt(2) * 0.25), pytest.approx(math.sqrt(2) * 0.15))
-    assert meas.source == "human estimator 'measurement': √2·Δ_p, √2·Δ_v (uniform per coordinate)"
+    assert meas.source == ("human estimator 'measurement': √2·Δ_p, √2·Δ_v at the sample (uniform per coordinate; "
+                           "not the path's corners before the next sample)")
     assert human_error_bounds(s, "truth").source == "human estimator 'truth': no error"
     assert (human_error_bounds(s, "truth").e_x, human_error_bounds(s, "truth").e_v) == (0.0, 0.0)
     sm = human_error_bounds(s)
