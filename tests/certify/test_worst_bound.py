@@ -46,6 +46,7 @@ def test_found_within_the_upper_bound_and_the_gap_is_finite(task):
     for r in w["by_margin"]:
         assert r["found"] is not None and np.isfinite(r["upper_bound"])
         assert r["found"] <= r["upper_bound"] and r["gap"] == pytest.approx(r["upper_bound"] - r["found"])
-        # 10¹⁰–10¹⁹ × before the clamps; now found 0.56–0.57 against bounds of 6.6–8.3·10³ (the same bounds
-        # with e_v = 2.38, when found was 1.03: the gap is the barrier's near-singular terms, not e_v)
-        assert r["upper_bound"] < 1e4 and r["upper_bound"] < 3e4 * r["found"]
+        # 10¹⁰–10¹⁹ × before the clamps.  The bound is 6.6–8.3·10³ whatever e_v (with e_v = 2.38 the
+        # same, when found was 1.03 and this read < 10⁴·found): the barrier's near-singular terms, not
+        # e_v; found is 0.56–0.57 with the corners' e_v = 1.19, so the bound is held to 10⁴ itself
+        assert r["upper_bound"] < 1e4
