@@ -352,31 +352,33 @@ def _watch(events: list, **kw) -> AssumptionWatch:
 def test_e_v_is_watched_up_to_the_next_sample_where_the_path_turns():
     """The law holds v̂_h over the step; a corner of the human's path inside it changes v_h at
     once.  A watch that knows the path judges the held estimate also against the velocity just
-    after the corner: an estimate exact at the sample (1 m/s east) is 1 m/s off after the stop at
-    t = 1.02 s, above e_v = 0.1; a step without a corner, and a watch without the path, see only
-    the sample."""
+    after each corner before the next sample.  dt = 0.25 s, the estimate exact at every sample;
+    the human slows from 1 to 0.5 m/s at t = 1.1 s (inside the step from 1.0 s: the held 1 m/s is
+    0.5 off), stops at 1.5 s, exactly at a sample (the step from 1.25 s ends there: not its
+    corner), and walks on at 0.25 m/s from 1.6 s, inside the last step judged; e_v = 0.1.  The
+    samples are judged together (a simulation's block of 8)."""
     from analysis.scenario import HumanPath
 
-    path = HumanPath(np.array([0.0, 1.02, 3.0]), np.array([[0.0, 0.0], [1.02, 0.0], [1.02, 0.0]]), np.zeros((0, 2)))
+    path = HumanPath(np.array([0.0, 1.1, 1.5, 1.6, 3.0]),
+                     np.array([[0.0, 0.0], [1.1, 0.0], [1.3, 0.0], [1.3, 0.0], [1.65, 0.0]]), np.zeros((0, 2)))
     x = np.array([[0.0, 3.0], [3.0, 0.0]])
     results = {}
     for knows in (False, True):
         events = []
-        w = _watch(events, speed_limit=None, rho_track=0.0, watch_own=False, watch_sensing=False)
+        w = _watch(events, speed_limit=None, rho_track=0.0, watch_own=False, watch_sensing=False, block=8)
         if knows:
-            w.corners = (path, 0.05)
-        for t in (0.5, 1.0, 1.05):
+            w.corners = (path, 0.25)
+        for t in (0.5, 0.75, 1.0, 1.25, 1.5):
             xh, vh = path.state(t)
-            w.sample(t, x, xh, human_hat=np.tile(xh, (2, 1)), human_vel_hat=np.tile([1.0, 0.0], (2, 1)), vh=vh,
+            w.sample(t, x, xh, human_hat=np.tile(xh, (2, 1)), human_vel_hat=np.tile(vh, (2, 1)), vh=vh,
                      e_x=0.1, e_v=0.1)
-        w.finish(1.1)
+        w.finish(1.75)
         results[knows] = (w.bounds["e_v"], [e for e in events if e["bound"] == "e_v"])
-    blind, _ = results[False]
-    # robot-steps: 2 robots × 3 samples; blind, only the sample at 1.05 s (v_h = 0) is off
-    assert blind.steps == 6 and blind.held == 4 and blind.worst_value == pytest.approx(1.0)
-    seen, episodes = results[True]
-    assert seen.steps == 6 and seen.held == 2 and seen.worst_value == pytest.approx(1.0)  # 1.0 s's step too
-    assert episodes[0]["t_start"] == 1.0 and episodes[0]["value"] == pytest.approx(1.0)
+    blind, none = results[False]
+    assert blind.steps == 10 and blind.held == 10 and blind.worst_value == 0.0 and none == []
+    seen, episodes = results[True]  # robot-steps: 2 robots × 5 samples; the steps from 1.0 s and 1.5 s are off
+    assert seen.steps == 10 and seen.held == 6 and seen.worst_value == pytest.approx(0.5)
+    assert [e["t_start"] for e in episodes if e["phase"] == "start"] == [1.0, 1.5]
 
 
 def test_the_watch_watches_only_what_applies():
